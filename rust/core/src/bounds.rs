@@ -1,0 +1,380 @@
+//! Disturbance-bound providers: the gamma functions of Assumption 1 as data.
+//!
+//! Each disturbance component is either a constant interval or a [`GridTable`]: lower and upper
+//! values on the nodes of a rectilinear grid over a few chosen state or input coordinates. The
+//! tables are built (by `reachbox.gp`) so that the min / max over the corner nodes of a grid cell
+//! bounds the disturbance on the whole cell; a query box is answered with the min of the lower
+//! table and the max of the upper table over all nodes of the cells that touch it. That is exactly
+//! Theorem 7's grid minimum, answered in O(2^d) with a d-dimensional sparse table (no scanning).
+
+use crate::interval::Interval;
+use std::fmt;
+
+/// A coordinate a table is indexed by: state `x[i]` or input `u[i]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Coord {
+    X(u32),
+    U(u32),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum BoundsError {
+    Axis { dim: usize, why: &'static str },
+    Shape { expected: usize, got: usize },
+    Values { why: String },
+    NoDims,
+}
+
+impl fmt::Display for BoundsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BoundsError::Axis { dim, why } => write!(f, "grid axis {dim}: {why}"),
+            BoundsError::Shape { expected, got } => {
+                write!(f, "table has {got} values but the grid has {expected} nodes")
+            }
+            BoundsError::Values { why } => write!(f, "{why}"),
+            BoundsError::NoDims => write!(f, "a grid table needs at least one coordinate"),
+        }
+    }
+}
+
+impl std::error::Error for BoundsError {}
+
+/// Range-min (or max) over axis-aligned index blocks of a d-dimensional array, O(1) per query
+/// (2^d lookups). Level tuple `L` holds the min over blocks of extent `2^L[k]` along axis k.
+#[derive(Clone, Debug)]
+struct SparseTable {
+    shape: Vec<usize>,
+    nlev: Vec<usize>,
+    tables: Vec<Vec<f64>>,
+    take_min: bool,
+}
+
+fn floor_log2(x: usize) -> usize {
+    (usize::BITS - 1 - x.leading_zeros()) as usize
+}
+
+impl SparseTable {
+    fn new(shape: &[usize], data: &[f64], take_min: bool) -> SparseTable {
+        let d = shape.len();
+        let nlev: Vec<usize> = shape.iter().map(|&s| floor_log2(s) + 1).collect();
+        let nlevels: usize = nlev.iter().product();
+        let comb = |a: f64, b: f64| if take_min { a.min(b) } else { a.max(b) };
+        let mut tables: Vec<Vec<f64>> = Vec::with_capacity(nlevels);
+        for li in 0..nlevels {
+            let lev = unflatten(li, &nlev);
+            if li == 0 {
+                tables.push(data.to_vec());
+                continue;
+            }
+            // Extend along the first axis with a non-zero level from the table one level down.
+            let k = (0..d).find(|&k| lev[k] > 0).unwrap();
+            let mut prev_lev = lev.clone();
+            prev_lev[k] -= 1;
+            let prev = &tables[flatten(&prev_lev, &nlev)];
+            let prev_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << prev_lev[i])).collect();
+            let cur_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << lev[i])).collect();
+            let half = 1usize << prev_lev[k];
+            let pstride = stride_of(&prev_shape, k);
+            let total: usize = cur_shape.iter().product();
+            let mut cur = Vec::with_capacity(total);
+            let mut idx = vec![0usize; d];
+            for _ in 0..total {
+                let off = flatten(&idx, &prev_shape);
+                cur.push(comb(prev[off], prev[off + half * pstride]));
+                increment(&mut idx, &cur_shape);
+            }
+            tables.push(cur);
+        }
+        SparseTable { shape: shape.to_vec(), nlev, tables, take_min }
+    }
+
+    /// Min (max) over the index block `lo[k] ..= hi[k]` along every axis.
+    fn query(&self, lo: &[usize], hi: &[usize]) -> f64 {
+        let d = self.shape.len();
+        let mut lev = [0usize; MAX_DIMS];
+        let mut starts = [[0usize; 2]; MAX_DIMS];
+        for k in 0..d {
+            let l = floor_log2(hi[k] - lo[k] + 1);
+            lev[k] = l;
+            starts[k] = [lo[k], hi[k] + 1 - (1 << l)];
+        }
+        let table = &self.tables[flatten(&lev[..d], &self.nlev)];
+        let mut acc = if self.take_min { f64::INFINITY } else { f64::NEG_INFINITY };
+        for corner in 0..(1usize << d) {
+            let mut off = 0;
+            let mut stride = 1;
+            for k in (0..d).rev() {
+                let ext = self.shape[k] + 1 - (1 << lev[k]);
+                off += starts[k][corner >> k & 1] * stride;
+                stride *= ext;
+            }
+            let v = table[off];
+            acc = if self.take_min { acc.min(v) } else { acc.max(v) };
+        }
+        acc
+    }
+}
+
+/// Row-major flattening (last axis fastest).
+fn flatten(idx: &[usize], shape: &[usize]) -> usize {
+    idx.iter().zip(shape).fold(0, |acc, (&i, &s)| acc * s + i)
+}
+fn unflatten(mut f: usize, shape: &[usize]) -> Vec<usize> {
+    let mut idx = vec![0; shape.len()];
+    for k in (0..shape.len()).rev() {
+        idx[k] = f % shape[k];
+        f /= shape[k];
+    }
+    idx
+}
+fn stride_of(shape: &[usize], k: usize) -> usize {
+    shape[k + 1..].iter().product()
+}
+fn increment(idx: &mut [usize], shape: &[usize]) {
+    for k in (0..shape.len()).rev() {
+        idx[k] += 1;
+        if idx[k] < shape[k] {
+            return;
+        }
+        idx[k] = 0;
+    }
+}
+
+/// Most coordinates a single table may depend on (queries cost 2^d lookups).
+pub const MAX_DIMS: usize = 6;
+
+/// Lower / upper disturbance values on a rectilinear grid over a few coordinates.
+#[derive(Clone, Debug)]
+pub struct GridTable {
+    coords: Vec<Coord>,
+    axes: Vec<Vec<f64>>,
+    lower: SparseTable,
+    upper: SparseTable,
+    /// Bounds used for the part of a query outside the grid.
+    outside: Interval,
+}
+
+impl GridTable {
+    /// `lower` / `upper` are row-major over the axes (last axis fastest). Axes must be strictly
+    /// increasing and finite, values finite with `lower <= upper` at every node.
+    pub fn new(
+        coords: Vec<Coord>,
+        axes: Vec<Vec<f64>>,
+        lower: &[f64],
+        upper: &[f64],
+        outside: Interval,
+    ) -> Result<GridTable, BoundsError> {
+        let d = axes.len();
+        if d == 0 || coords.len() != d {
+            return Err(BoundsError::NoDims);
+        }
+        if d > MAX_DIMS {
+            return Err(BoundsError::Values { why: format!("a table may depend on at most {MAX_DIMS} coordinates, got {d}") });
+        }
+        for (k, ax) in axes.iter().enumerate() {
+            if ax.len() < 2 {
+                return Err(BoundsError::Axis { dim: k, why: "needs at least 2 nodes" });
+            }
+            if ax.iter().any(|v| !v.is_finite()) {
+                return Err(BoundsError::Axis { dim: k, why: "nodes must be finite" });
+            }
+            if ax.windows(2).any(|p| p[0] >= p[1]) {
+                return Err(BoundsError::Axis { dim: k, why: "nodes must be strictly increasing" });
+            }
+        }
+        let shape: Vec<usize> = axes.iter().map(|a| a.len()).collect();
+        let total: usize = shape.iter().product();
+        for t in [lower, upper] {
+            if t.len() != total {
+                return Err(BoundsError::Shape { expected: total, got: t.len() });
+            }
+        }
+        for (i, (&l, &u)) in lower.iter().zip(upper).enumerate() {
+            if l.is_nan() || u.is_nan() {
+                return Err(BoundsError::Values { why: format!("table value at node {i} is NaN") });
+            }
+            if l > u {
+                return Err(BoundsError::Values { why: format!("lower {l} > upper {u} at node {i}") });
+            }
+        }
+        Ok(GridTable {
+            coords,
+            axes,
+            lower: SparseTable::new(&shape, lower, true),
+            upper: SparseTable::new(&shape, upper, false),
+            outside,
+        })
+    }
+
+    pub fn coords(&self) -> &[Coord] {
+        &self.coords
+    }
+
+    /// Bounds over the box whose coordinate intervals `iv(c)` gives.
+    pub fn query(&self, iv: impl Fn(Coord) -> Interval) -> Interval {
+        let d = self.axes.len();
+        let mut lo = [0usize; MAX_DIMS];
+        let mut hi = [0usize; MAX_DIMS];
+        let mut partly_outside = false;
+        for k in 0..d {
+            let q = iv(self.coords[k]);
+            let ax = &self.axes[k];
+            let last = ax.len() - 1;
+            if !(q.lo <= ax[last] && q.hi >= ax[0]) || q.lo.is_nan() || q.hi.is_nan() {
+                return self.outside; // wholly outside along this axis
+            }
+            if q.lo < ax[0] || q.hi > ax[last] {
+                partly_outside = true;
+            }
+            // Corner nodes of every cell meeting the closed interval [q.lo, q.hi] (a query exactly
+            // on a node meets the cells on both sides of it).
+            lo[k] = ax.partition_point(|&v| v < q.lo).saturating_sub(1);
+            hi[k] = ax.partition_point(|&v| v <= q.hi).min(last);
+        }
+        let r = Interval { lo: self.lower.query(&lo[..d], &hi[..d]), hi: self.upper.query(&lo[..d], &hi[..d]) };
+        if partly_outside {
+            r.hull(self.outside)
+        } else {
+            r
+        }
+    }
+}
+
+/// One disturbance component's bounds.
+#[derive(Clone, Debug)]
+pub enum Component {
+    Constant(Interval),
+    Table(GridTable),
+}
+
+/// Bounds for all `p` disturbance components.
+#[derive(Clone, Debug)]
+pub struct Bounds {
+    comps: Vec<Component>,
+}
+
+impl Bounds {
+    pub fn new(comps: Vec<Component>) -> Bounds {
+        Bounds { comps }
+    }
+    pub fn constant(b: &[Interval]) -> Bounds {
+        Bounds { comps: b.iter().map(|&i| Component::Constant(i)).collect() }
+    }
+    pub fn p(&self) -> usize {
+        self.comps.len()
+    }
+    pub fn components(&self) -> &[Component] {
+        &self.comps
+    }
+    /// Does component k depend on state coordinate j?
+    pub fn depends_on_state(&self, k: usize, j: usize) -> bool {
+        match &self.comps[k] {
+            Component::Constant(_) => false,
+            Component::Table(t) => t.coords.contains(&Coord::X(j as u32)),
+        }
+    }
+    /// Check that every coordinate a table reads exists.
+    pub fn check_coords(&self, n: usize, m: usize) -> Result<(), BoundsError> {
+        for (k, c) in self.comps.iter().enumerate() {
+            if let Component::Table(t) = c {
+                for &co in &t.coords {
+                    let ok = match co {
+                        Coord::X(i) => (i as usize) < n,
+                        Coord::U(i) => (i as usize) < m,
+                    };
+                    if !ok {
+                        return Err(BoundsError::Values {
+                            why: format!("disturbance {k}: table coordinate {co:?} is out of range (n = {n}, m = {m})"),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+    /// Bounds of component k over the box with state intervals `x` and input intervals `u`.
+    #[inline]
+    pub fn eval(&self, k: usize, x: &[Interval], u: &[Interval]) -> Interval {
+        match &self.comps[k] {
+            Component::Constant(b) => *b,
+            Component::Table(t) => t.query(|c| match c {
+                Coord::X(i) => x[i as usize],
+                Coord::U(i) => u[i as usize],
+            }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn brute(axes: &[Vec<f64>], vals: &[f64], q: &[Interval], take_min: bool) -> f64 {
+        let shape: Vec<usize> = axes.iter().map(|a| a.len()).collect();
+        let total: usize = shape.iter().product();
+        let mut acc = if take_min { f64::INFINITY } else { f64::NEG_INFINITY };
+        let mut idx = vec![0; shape.len()];
+        for f in 0..total {
+            // a node counts if it is a corner of a cell [ax[c], ax[c+1]] meeting the closed query
+            let touches = (0..shape.len()).all(|k| {
+                let ax = &axes[k];
+                let i = idx[k];
+                let cell_touches = |c: usize| c + 1 < ax.len() && ax[c] <= q[k].hi && ax[c + 1] >= q[k].lo;
+                cell_touches(i) || (i > 0 && cell_touches(i - 1))
+            });
+            if touches {
+                acc = if take_min { acc.min(vals[f]) } else { acc.max(vals[f]) };
+            }
+            increment(&mut idx, &shape);
+        }
+        acc
+    }
+
+    #[test]
+    fn sparse_table_matches_scan_2d() {
+        let ax0: Vec<f64> = (0..13).map(|i| i as f64 * 0.5).collect();
+        let ax1: Vec<f64> = (0..7).map(|i| (i * i) as f64).collect();
+        let n = ax0.len() * ax1.len();
+        let lower: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
+        let upper: Vec<f64> = lower.iter().map(|v| v + 3.0 + (v * 0.37).sin()).collect();
+        let t = GridTable::new(vec![Coord::X(0), Coord::U(0)], vec![ax0.clone(), ax1.clone()], &lower, &upper, Interval::ENTIRE).unwrap();
+        let mut seed = 12345u64;
+        let mut rnd = |a: f64, b: f64| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            a + (b - a) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        for _ in 0..2000 {
+            let (a, b) = (rnd(0.0, 6.0), rnd(0.0, 6.0));
+            let (c, d) = (rnd(0.0, 36.0), rnd(0.0, 36.0));
+            let q = [Interval::hull_of(a, b), Interval::hull_of(c, d)];
+            let r = t.query(|co| match co {
+                Coord::X(_) => q[0],
+                Coord::U(_) => q[1],
+            });
+            assert_eq!(r.lo, brute(&[ax0.clone(), ax1.clone()], &lower, &q, true));
+            assert_eq!(r.hi, brute(&[ax0.clone(), ax1.clone()], &upper, &q, false));
+        }
+    }
+
+    #[test]
+    fn query_at_nodes_and_outside() {
+        let t = GridTable::new(
+            vec![Coord::X(0)],
+            vec![vec![0.0, 1.0, 2.0, 3.0]],
+            &[0.0, -1.0, 5.0, 2.0],
+            &[1.0, 0.0, 6.0, 3.0],
+            Interval::ENTIRE,
+        )
+        .unwrap();
+        let q = |a: f64, b: f64| t.query(|_| Interval { lo: a, hi: b });
+        assert_eq!(q(1.0, 1.0), Interval { lo: -1.0, hi: 6.0 }); // on a node: both cells
+        assert_eq!(q(0.5, 0.5), Interval { lo: -1.0, hi: 1.0 }); // inside cell 0
+        assert_eq!(q(1.2, 1.8), Interval { lo: -1.0, hi: 6.0 });
+        assert_eq!(q(0.0, 0.0), Interval { lo: -1.0, hi: 1.0 });
+        assert_eq!(q(3.5, 4.0), Interval::ENTIRE);
+        assert_eq!(q(2.5, 4.0), Interval::ENTIRE);
+        assert!(GridTable::new(vec![Coord::X(0)], vec![vec![0.0, 0.0]], &[0.0, 0.0], &[0.0, 0.0], Interval::ENTIRE).is_err());
+        assert!(GridTable::new(vec![Coord::X(0)], vec![vec![0.0, 1.0]], &[1.0, 0.0], &[0.0, 0.0], Interval::ENTIRE).is_err());
+    }
+}

@@ -1,0 +1,258 @@
+//! The face-based embedding vector field (Theorems 1 and 5).
+//!
+//! For the box `[lo, hi]` the embedding's lower component i is the lower end of the interval
+//! extension of `f_i` on the lower face (`x_i` pinned to `lo_i`, the other states over the box),
+//! the upper component the upper end on the upper face. Built from inclusion-monotone interval
+//! primitives this is a valid decomposition (Assumption 2), tight when the primitives are.
+//!
+//! Disturbance bounds enter as intervals: `DisturbanceMode::Box` bounds them once over the whole
+//! box (eq. 2.7, Theorem 1); `DisturbanceMode::Face` bounds them over each face (eq. 2.38,
+//! Theorem 5), which is never looser because the bounds are inclusion-monotone.
+//!
+//! Cost: one sweep of the tape on the box, then per state i and face only the ops that lie on a
+//! path from `x_i` (or from a disturbance whose bounds read `x_i`, in face mode) to `f_i`.
+
+use crate::bounds::Bounds;
+use crate::interval::Interval;
+use crate::tape::Tape;
+use std::fmt;
+
+/// Where disturbance bounds are evaluated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DisturbanceMode {
+    /// Over the whole box (Theorem 1, eq. 2.7).
+    Box,
+    /// Over each face (Theorem 5, eq. 2.38).
+    Face,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum EmbedError {
+    BoundsCount { expected: usize, got: usize },
+    Params { expected: usize, got: usize },
+    Bounds(String),
+}
+
+impl fmt::Display for EmbedError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            EmbedError::BoundsCount { expected, got } => {
+                write!(f, "the model has p = {expected} disturbances but the bounds give {got}")
+            }
+            EmbedError::Params { expected, got } => {
+                write!(f, "the model has {expected} parameters but {got} values were given")
+            }
+            EmbedError::Bounds(s) => write!(f, "{s}"),
+        }
+    }
+}
+
+impl std::error::Error for EmbedError {}
+
+/// The embedding of one tape with one bound provider and parameter vector.
+pub struct Embedding<'a> {
+    tape: &'a Tape,
+    bounds: &'a Bounds,
+    params: &'a [f64],
+    mode: DisturbanceMode,
+    /// Per state i: ops to re-evaluate on the faces of coordinate i (ascending).
+    face_ops: Vec<Vec<u32>>,
+    /// Per state i: disturbance components whose bounds change on the faces of i.
+    face_w: Vec<Vec<u32>>,
+}
+
+/// Scratch memory for one thread.
+pub struct Workspace {
+    x: Vec<Interval>,
+    w: Vec<Interval>,
+    v: Vec<Interval>,
+    saved: Vec<Interval>,
+    saved_w: Vec<Interval>,
+}
+
+impl<'a> Embedding<'a> {
+    pub fn new(
+        tape: &'a Tape,
+        bounds: &'a Bounds,
+        params: &'a [f64],
+        mode: DisturbanceMode,
+    ) -> Result<Embedding<'a>, EmbedError> {
+        if bounds.p() != tape.p() {
+            return Err(EmbedError::BoundsCount { expected: tape.p(), got: bounds.p() });
+        }
+        if params.len() != tape.n_params() {
+            return Err(EmbedError::Params { expected: tape.n_params(), got: params.len() });
+        }
+        bounds.check_coords(tape.n(), tape.m()).map_err(|e| EmbedError::Bounds(e.to_string()))?;
+        let n = tape.n();
+        let mut face_ops = Vec::with_capacity(n);
+        let mut face_w = Vec::with_capacity(n);
+        for i in 0..n {
+            let ws: Vec<u32> = match mode {
+                DisturbanceMode::Box => vec![],
+                DisturbanceMode::Face => {
+                    (0..tape.p()).filter(|&k| bounds.depends_on_state(k, i)).map(|k| k as u32).collect()
+                }
+            };
+            let ops: Vec<u32> = tape
+                .ancestors(i)
+                .iter()
+                .copied()
+                .filter(|&op| {
+                    tape.depends_on_x(op as usize, i) || ws.iter().any(|&k| tape.depends_on_w(op as usize, k as usize))
+                })
+                .collect();
+            face_ops.push(ops);
+            face_w.push(ws);
+        }
+        Ok(Embedding { tape, bounds, params, mode, face_ops, face_w })
+    }
+
+    pub fn tape(&self) -> &Tape {
+        self.tape
+    }
+    pub fn mode(&self) -> DisturbanceMode {
+        self.mode
+    }
+
+    pub fn workspace(&self) -> Workspace {
+        let z = Interval::point(0.0);
+        Workspace {
+            x: vec![z; self.tape.n()],
+            w: vec![z; self.tape.p()],
+            v: vec![z; self.tape.len()],
+            saved: Vec::with_capacity(self.tape.len()),
+            saved_w: vec![z; self.tape.p()],
+        }
+    }
+
+    /// The embedding vector field at the box `[lo, hi]` with input intervals `u` at time `t`.
+    /// A coordinate with `lo > hi` (possible inside an integrator stage) is read as its hull.
+    pub fn eval(
+        &self,
+        lo: &[f64],
+        hi: &[f64],
+        u: &[Interval],
+        t: f64,
+        ws: &mut Workspace,
+        dlo: &mut [f64],
+        dhi: &mut [f64],
+    ) {
+        let tape = self.tape;
+        let n = tape.n();
+        for j in 0..n {
+            ws.x[j] = Interval::hull_of(lo[j], hi[j]);
+        }
+        for k in 0..tape.p() {
+            ws.w[k] = self.bounds.eval(k, &ws.x, u);
+        }
+        tape.eval_interval(&ws.x, u, &ws.w, t, self.params, &mut ws.v);
+        let outs = tape.outputs();
+        for i in 0..n {
+            let out = outs[i] as usize;
+            let ops = &self.face_ops[i];
+            if ops.is_empty() {
+                dlo[i] = ws.v[out].lo;
+                dhi[i] = ws.v[out].hi;
+                continue;
+            }
+            ws.saved.clear();
+            ws.saved.extend(ops.iter().map(|&op| ws.v[op as usize]));
+            let whole = ws.x[i];
+            for &k in &self.face_w[i] {
+                ws.saved_w[k as usize] = ws.w[k as usize];
+            }
+            for (face, pin) in [(0, lo[i]), (1, hi[i])] {
+                ws.x[i] = Interval::point(pin);
+                for &k in &self.face_w[i] {
+                    ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
+                }
+                for &op in ops {
+                    let op = op as usize;
+                    ws.v[op] = tape.op_interval(op, &ws.v, &ws.x, u, &ws.w, t, self.params);
+                }
+                if face == 0 {
+                    dlo[i] = ws.v[out].lo;
+                } else {
+                    dhi[i] = ws.v[out].hi;
+                }
+            }
+            ws.x[i] = whole;
+            for &k in &self.face_w[i] {
+                ws.w[k as usize] = ws.saved_w[k as usize];
+            }
+            for (&op, &val) in ops.iter().zip(&ws.saved) {
+                ws.v[op as usize] = val;
+            }
+        }
+    }
+
+    /// The disturbance bounds over the whole box (for reporting and Theorem 3 checks).
+    pub fn box_bounds(&self, lo: &[f64], hi: &[f64], u: &[Interval], out: &mut [Interval]) {
+        let x: Vec<Interval> = lo.iter().zip(hi).map(|(&a, &b)| Interval::hull_of(a, b)).collect();
+        for (k, o) in out.iter_mut().enumerate() {
+            *o = self.bounds.eval(k, &x, u);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bounds::{Component, Coord, GridTable};
+    use crate::tape::Op::*;
+
+    /// Planar quadrotor eq. 3.19, x = [y, vy, z, vz, th, om], u = [u1, u2], w = [w1, w2].
+    pub fn quad_tape() -> Tape {
+        let ops = vec![
+            X(0), X(1), X(2), X(3), X(4), X(5), // 0..5
+            U(0), U(1), W(0), W(1),             // 6..9
+            Sin(4), Mul(6, 10), Neg(11), Add(12, 8), // 10..13 vy'
+            Cos(4), Mul(6, 14), Const(9.81), Sub(15, 16), Add(17, 9), // 14..18 vz'
+        ];
+        Tape::new(ops, vec![1, 13, 3, 18, 5, 7], 6, 2, 2, 0).unwrap()
+    }
+
+    #[test]
+    fn quadrotor_embedding_is_the_face_extension() {
+        let tape = quad_tape();
+        let b = Bounds::constant(&[Interval { lo: -0.1, hi: 0.1 }, Interval { lo: -0.2, hi: 0.3 }]);
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
+        let mut ws = emb.workspace();
+        let lo = [0.0, -1.0, 0.0, -1.0, -0.1, -0.2];
+        let hi = [1.0, 1.0, 1.0, 1.0, 0.1, 0.2];
+        let u = [Interval::point(9.81), Interval::point(0.0)];
+        let (mut dlo, mut dhi) = ([0.0; 6], [0.0; 6]);
+        emb.eval(&lo, &hi, &u, 0.0, &mut ws, &mut dlo, &mut dhi);
+        assert_eq!(dlo[0], -1.0);
+        assert_eq!(dhi[0], 1.0);
+        // vy' = -u1 sin(th) + w1 over th in [-0.1, 0.1]
+        let s = 9.81 * 0.1f64.sin();
+        assert!(dlo[1] <= -s - 0.1 && dlo[1] > -s - 0.1 - 1e-12);
+        assert!(dhi[1] >= s + 0.1 && dhi[1] < s + 0.1 + 1e-12);
+        // vz' = u1 cos(th) - 9.81 + w2
+        let c = 9.81 * 0.1f64.cos() - 9.81;
+        assert!(dlo[3] <= c - 0.2 && dlo[3] > c - 0.2 - 1e-12);
+        assert!(dhi[3] >= 0.3 && dhi[3] < 0.3 + 1e-12);
+    }
+
+    #[test]
+    fn face_mode_bounds_use_the_face() {
+        // x0' = -w0 with w0 in [x0 - 1, x0 + 1] tabulated on a grid of spacing 0.5.
+        let tape = Tape::new(vec![X(0), W(0), Neg(1)], vec![2], 1, 0, 1, 0).unwrap();
+        let ax: Vec<f64> = (0..=20).map(|i| -5.0 + 0.5 * i as f64).collect();
+        let lower: Vec<f64> = ax.iter().map(|v| v - 1.0).collect();
+        let upper: Vec<f64> = ax.iter().map(|v| v + 1.0).collect();
+        let t = GridTable::new(vec![Coord::X(0)], vec![ax], &lower, &upper, Interval::ENTIRE).unwrap();
+        let b = Bounds::new(vec![Component::Table(t)]);
+        let (mut dlo, mut dhi) = ([0.0], [0.0]);
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
+        emb.eval(&[-0.75], &[0.75], &[], 0.0, &mut emb.workspace(), &mut dlo, &mut dhi);
+        assert_eq!((dlo[0], dhi[0]), (-2.0, 2.0)); // w over the cells meeting [-0.75, 0.75]
+        emb.eval(&[-1.0], &[1.0], &[], 0.0, &mut emb.workspace(), &mut dlo, &mut dhi);
+        assert_eq!((dlo[0], dhi[0]), (-2.5, 2.5)); // a query on a node meets both cells
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
+        emb.eval(&[-0.75], &[0.75], &[], 0.0, &mut emb.workspace(), &mut dlo, &mut dhi);
+        assert_eq!((dlo[0], dhi[0]), (-0.5, 0.5)); // lower face: w <= 0.5 on cell [-1, -0.5]
+    }
+}

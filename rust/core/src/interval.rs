@@ -1,0 +1,534 @@
+//! Closed real intervals `[lo, hi]` with sound outward rounding.
+//!
+//! Every operation returns an interval that contains the exact image of its arguments:
+//!
+//! * `+ - * /`, `sqr`, integer powers and `sqrt`: the rounded-to-nearest result is moved one ulp
+//!   outward (`next_down` on the lower end, `next_up` on the upper end). IEEE 754 guarantees the
+//!   nearest result is within half an ulp, so one ulp is sound.
+//! * `exp log sin cos tan atan tanh` and real powers call the platform libm, which is accurate to
+//!   about one ulp but not correctly rounded; their results are widened by [`ELEM_ULPS`] ulps.
+//! * `neg abs min max` are exact.
+//!
+//! Domain edges are documented per function and are always sound: the part of an argument outside
+//! the real domain is ignored (`sqrt([-1, 4]) = [0, 2]`, `log([0, 1]) = [-inf, 0]`); an argument
+//! wholly outside the domain, or a division by `[0, 0]`, yields [`Interval::ENTIRE`] ("no
+//! information"), which integrators report as an unbounded tube rather than returning garbage.
+//! Infinite endpoints are allowed (`[-inf, 3]`), NaN endpoints and `lo > hi` are not.
+
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+use std::fmt;
+
+/// Ulps by which results of libm elementary functions are widened outward (glibc documents at most
+/// 1-2 ulps of error for these functions on x86_64 and aarch64; we take twice that).
+pub const ELEM_ULPS: u32 = 4;
+
+/// Beyond this magnitude sin/cos/tan return their full range: the float nearest a multiple of
+/// pi/2 is then too far from it for the critical-point test to stay tight.
+pub const TRIG_MAX_ARG: f64 = 1.0e9;
+
+/// A closed interval `[lo, hi]` with `lo <= hi`, neither NaN.
+#[derive(Clone, Copy, PartialEq, Debug)]
+pub struct Interval {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// Why an interval could not be built.
+#[derive(Clone, Copy, PartialEq, Debug)]
+pub enum IntervalError {
+    Nan,
+    Reversed { lo: f64, hi: f64 },
+    Empty { lo: f64, hi: f64 },
+}
+
+impl fmt::Display for IntervalError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            IntervalError::Nan => write!(f, "interval endpoint is NaN"),
+            IntervalError::Reversed { lo, hi } => {
+                write!(f, "invalid interval: lower end {lo} is above upper end {hi}")
+            }
+            IntervalError::Empty { lo, hi } => {
+                write!(f, "invalid interval [{lo}, {hi}]: contains no real number")
+            }
+        }
+    }
+}
+
+impl std::error::Error for IntervalError {}
+
+#[inline(always)]
+fn dn(x: f64) -> f64 {
+    x.next_down()
+}
+#[inline(always)]
+fn up(x: f64) -> f64 {
+    x.next_up()
+}
+#[inline]
+fn dn_k(mut x: f64, k: u32) -> f64 {
+    for _ in 0..k {
+        x = x.next_down();
+    }
+    x
+}
+#[inline]
+fn up_k(mut x: f64, k: u32) -> f64 {
+    for _ in 0..k {
+        x = x.next_up();
+    }
+    x
+}
+/// Product with the interval convention `0 * inf = 0` (an infinite endpoint is a bound, not a value).
+#[inline(always)]
+fn mul0(a: f64, b: f64) -> f64 {
+    let p = a * b;
+    if p.is_nan() {
+        0.0
+    } else {
+        p
+    }
+}
+
+/// Does `[a, b]` possibly contain `phase + k * period` for an integer k? Errs towards "yes" within
+/// the rounding error of the computed critical point, which keeps the result sound; where it errs,
+/// the function is within ~tol^2 of its extremum, far below an ulp, so tightness is kept.
+#[inline]
+fn may_contain_critical(a: f64, b: f64, phase: f64, period: f64) -> bool {
+    let k0 = ((a - phase) / period).ceil();
+    for dk in [-1.0, 0.0, 1.0] {
+        let c = phase + (k0 + dk) * period;
+        let tol = 1e-14 * c.abs().max(1.0);
+        if c >= a - tol && c <= b + tol {
+            return true;
+        }
+    }
+    false
+}
+
+impl Interval {
+    /// The whole real line: "no information".
+    pub const ENTIRE: Interval = Interval { lo: f64::NEG_INFINITY, hi: f64::INFINITY };
+
+    /// A validated interval.
+    pub fn new(lo: f64, hi: f64) -> Result<Interval, IntervalError> {
+        if lo.is_nan() || hi.is_nan() {
+            Err(IntervalError::Nan)
+        } else if lo > hi {
+            Err(IntervalError::Reversed { lo, hi })
+        } else if lo == f64::INFINITY || hi == f64::NEG_INFINITY {
+            Err(IntervalError::Empty { lo, hi })
+        } else {
+            Ok(Interval { lo, hi })
+        }
+    }
+
+    /// The degenerate interval `[x, x]`.
+    #[inline(always)]
+    pub const fn point(x: f64) -> Interval {
+        Interval { lo: x, hi: x }
+    }
+
+    /// The smallest interval containing `a` and `b` in either order (NaN-free inputs assumed).
+    #[inline(always)]
+    pub fn hull_of(a: f64, b: f64) -> Interval {
+        Interval { lo: a.min(b), hi: a.max(b) }
+    }
+
+    #[inline]
+    pub fn is_valid(&self) -> bool {
+        Interval::new(self.lo, self.hi).is_ok()
+    }
+    #[inline]
+    pub fn width(&self) -> f64 {
+        self.hi - self.lo
+    }
+    #[inline]
+    pub fn mid(&self) -> f64 {
+        0.5 * (self.lo + self.hi)
+    }
+    #[inline]
+    pub fn contains(&self, x: f64) -> bool {
+        self.lo <= x && x <= self.hi
+    }
+    #[inline]
+    pub fn contains_interval(&self, o: &Interval) -> bool {
+        self.lo <= o.lo && o.hi <= self.hi
+    }
+    #[inline]
+    pub fn is_finite(&self) -> bool {
+        self.lo.is_finite() && self.hi.is_finite()
+    }
+    #[inline]
+    pub fn hull(self, o: Interval) -> Interval {
+        Interval { lo: self.lo.min(o.lo), hi: self.hi.max(o.hi) }
+    }
+
+    // ---------------------------------------------------------------- arithmetic
+
+    #[inline]
+    pub fn add(self, o: Interval) -> Interval {
+        Interval { lo: dn(self.lo + o.lo), hi: up(self.hi + o.hi) }
+    }
+
+    #[inline]
+    pub fn sub(self, o: Interval) -> Interval {
+        Interval { lo: dn(self.lo - o.hi), hi: up(self.hi - o.lo) }
+    }
+
+    #[inline]
+    pub fn neg(self) -> Interval {
+        Interval { lo: -self.hi, hi: -self.lo }
+    }
+
+    #[inline]
+    pub fn mul(self, o: Interval) -> Interval {
+        let (a, b, c, d) = (self.lo, self.hi, o.lo, o.hi);
+        // Sign cases keep the common all-positive / point cases to two products.
+        if a >= 0.0 && c >= 0.0 {
+            return Interval { lo: dn(mul0(a, c)).max(0.0), hi: up(mul0(b, d)) };
+        }
+        let p1 = mul0(a, c);
+        let p2 = mul0(a, d);
+        let p3 = mul0(b, c);
+        let p4 = mul0(b, d);
+        Interval { lo: dn(p1.min(p2).min(p3.min(p4))), hi: up(p1.max(p2).max(p3.max(p4))) }
+    }
+
+    /// `1 / self`. An argument with 0 as an endpoint maps to a half-infinite interval
+    /// (`1/[0, 2] = [0.5, inf]`); one with 0 inside, or `[0, 0]`, maps to [`Interval::ENTIRE`].
+    #[inline]
+    pub fn recip(self) -> Interval {
+        let (a, b) = (self.lo, self.hi);
+        if a > 0.0 || b < 0.0 {
+            Interval { lo: dn(1.0 / b), hi: up(1.0 / a) }
+        } else if a == 0.0 && b > 0.0 {
+            Interval { lo: dn(1.0 / b), hi: f64::INFINITY }
+        } else if b == 0.0 && a < 0.0 {
+            Interval { lo: f64::NEG_INFINITY, hi: up(1.0 / a) }
+        } else {
+            Interval::ENTIRE
+        }
+    }
+
+    /// `self / o`: the hull of `{x / y : x in self, y in o, y != 0}`. When `o` contains 0 the
+    /// result may be half-infinite or [`Interval::ENTIRE`]; `o = [0, 0]` gives ENTIRE.
+    #[inline]
+    pub fn div(self, o: Interval) -> Interval {
+        let (a, b, c, d) = (self.lo, self.hi, o.lo, o.hi);
+        if c > 0.0 || d < 0.0 {
+            if !(self.is_finite() && o.is_finite()) {
+                return self.mul(o.recip());
+            }
+            let q1 = a / c;
+            let q2 = a / d;
+            let q3 = b / c;
+            let q4 = b / d;
+            return Interval { lo: dn(q1.min(q2).min(q3.min(q4))), hi: up(q1.max(q2).max(q3.max(q4))) };
+        }
+        // o contains 0.
+        if (c == 0.0 && d == 0.0) || (a <= 0.0 && b >= 0.0) {
+            return Interval::ENTIRE;
+        }
+        if c == 0.0 {
+            // o = [0, d], d > 0
+            if a > 0.0 {
+                Interval { lo: dn(a / d), hi: f64::INFINITY }
+            } else {
+                Interval { lo: f64::NEG_INFINITY, hi: up(b / d) }
+            }
+        } else if d == 0.0 {
+            // o = [c, 0], c < 0
+            if a > 0.0 {
+                Interval { lo: f64::NEG_INFINITY, hi: up(a / c) }
+            } else {
+                Interval { lo: dn(b / c), hi: f64::INFINITY }
+            }
+        } else {
+            Interval::ENTIRE
+        }
+    }
+
+    /// `x^2`, tight across 0.
+    #[inline]
+    pub fn sqr(self) -> Interval {
+        let (a, b) = (self.lo, self.hi);
+        if a >= 0.0 {
+            Interval { lo: dn(a * a).max(0.0), hi: up(b * b) }
+        } else if b <= 0.0 {
+            Interval { lo: dn(b * b).max(0.0), hi: up(a * a) }
+        } else {
+            Interval { lo: 0.0, hi: up(a.abs().max(b) * a.abs().max(b)) }
+        }
+    }
+
+    /// `x^n` for an integer n, tight (up to rounding) across 0 for even n. Negative n is
+    /// `1 / x^|n|` with [`Interval::recip`]'s conventions at 0. `x^0 = [1, 1]`.
+    pub fn powi(self, n: i32) -> Interval {
+        match n {
+            0 => Interval::point(1.0),
+            1 => self,
+            2 => self.sqr(),
+            n if n < 0 => self.powi(-n).recip(),
+            n => {
+                let n = n as u32;
+                let (a, b) = (self.lo, self.hi);
+                if n % 2 == 0 {
+                    if a >= 0.0 {
+                        Interval { lo: pow_dn(a, n), hi: pow_up(b, n) }
+                    } else if b <= 0.0 {
+                        Interval { lo: pow_dn(-b, n), hi: pow_up(-a, n) }
+                    } else {
+                        Interval { lo: 0.0, hi: pow_up((-a).max(b), n) }
+                    }
+                } else {
+                    // odd powers are increasing; x^n = -(|x|^n) for x < 0
+                    let lo = if a >= 0.0 { pow_dn(a, n) } else { -pow_up(-a, n) };
+                    let hi = if b >= 0.0 { pow_up(b, n) } else { -pow_dn(-b, n) };
+                    Interval { lo, hi }
+                }
+            }
+        }
+    }
+
+    /// `x^p` for a real (non-integer) exponent, defined for `x >= 0`; the part of the argument
+    /// below 0 is ignored, an argument wholly below 0 gives [`Interval::ENTIRE`]. For `p < 0`,
+    /// `0^p = inf`.
+    pub fn powf(self, p: f64) -> Interval {
+        if p == p.trunc() && p.abs() < i32::MAX as f64 {
+            return self.powi(p as i32);
+        }
+        if self.hi < 0.0 {
+            return Interval::ENTIRE;
+        }
+        let a = self.lo.max(0.0);
+        let b = self.hi;
+        if p > 0.0 {
+            Interval { lo: dn_k(a.powf(p), ELEM_ULPS).max(0.0), hi: up_k(b.powf(p), ELEM_ULPS) }
+        } else {
+            Interval { lo: dn_k(b.powf(p), ELEM_ULPS).max(0.0), hi: up_k(a.powf(p), ELEM_ULPS) }
+        }
+    }
+
+    /// Square root; the part of the argument below 0 is ignored (`sqrt([-1, 4]) = [0, 2]`), an
+    /// argument wholly below 0 gives [`Interval::ENTIRE`].
+    #[inline]
+    pub fn sqrt(self) -> Interval {
+        if self.hi < 0.0 {
+            return Interval::ENTIRE;
+        }
+        let a = self.lo.max(0.0);
+        Interval { lo: dn(a.sqrt()).max(0.0), hi: up(self.hi.sqrt()) }
+    }
+
+    #[inline]
+    pub fn exp(self) -> Interval {
+        Interval { lo: dn_k(self.lo.exp(), ELEM_ULPS).max(0.0), hi: up_k(self.hi.exp(), ELEM_ULPS) }
+    }
+
+    /// Natural logarithm; an argument reaching 0 or below has lower end `-inf`
+    /// (`log([0, 1]) = [-inf, 0]`), an argument wholly below 0 gives [`Interval::ENTIRE`].
+    #[inline]
+    pub fn log(self) -> Interval {
+        if self.hi < 0.0 {
+            return Interval::ENTIRE;
+        }
+        let lo = if self.lo > 0.0 { dn_k(self.lo.ln(), ELEM_ULPS) } else { f64::NEG_INFINITY };
+        let hi = up_k(self.hi.ln(), ELEM_ULPS);
+        Interval { lo, hi: hi.max(lo) }
+    }
+
+    /// Sine: the endpoint values, widened, plus +-1 wherever a maximum (pi/2 + 2k pi) or minimum
+    /// (-pi/2 + 2k pi) may lie inside the argument.
+    #[inline]
+    pub fn sin(self) -> Interval {
+        periodic_range(self, f64::sin, FRAC_PI_2, -FRAC_PI_2)
+    }
+
+    /// Cosine: as [`Interval::sin`] with maxima at 2k pi and minima at pi + 2k pi.
+    #[inline]
+    pub fn cos(self) -> Interval {
+        periodic_range(self, f64::cos, 0.0, PI)
+    }
+
+    /// Tangent; an argument that may contain a pole (pi/2 + k pi) gives [`Interval::ENTIRE`].
+    #[inline]
+    pub fn tan(self) -> Interval {
+        let (a, b) = (self.lo, self.hi);
+        if !(a.is_finite() && b.is_finite())
+            || b - a >= PI
+            || a.abs().max(b.abs()) > TRIG_MAX_ARG
+            || may_contain_critical(a, b, FRAC_PI_2, PI)
+        {
+            return Interval::ENTIRE;
+        }
+        Interval { lo: dn_k(a.tan(), ELEM_ULPS), hi: up_k(b.tan(), ELEM_ULPS) }
+    }
+
+    #[inline]
+    pub fn atan(self) -> Interval {
+        let bound = up(FRAC_PI_2); // the float FRAC_PI_2 is just below pi/2
+        Interval {
+            lo: dn_k(self.lo.atan(), ELEM_ULPS).max(-bound),
+            hi: up_k(self.hi.atan(), ELEM_ULPS).min(bound),
+        }
+    }
+
+    #[inline]
+    pub fn tanh(self) -> Interval {
+        Interval {
+            lo: dn_k(self.lo.tanh(), ELEM_ULPS).max(-1.0),
+            hi: up_k(self.hi.tanh(), ELEM_ULPS).min(1.0),
+        }
+    }
+
+    #[inline]
+    pub fn abs(self) -> Interval {
+        if self.lo >= 0.0 {
+            self
+        } else if self.hi <= 0.0 {
+            self.neg()
+        } else {
+            Interval { lo: 0.0, hi: (-self.lo).max(self.hi) }
+        }
+    }
+
+    #[inline]
+    pub fn min(self, o: Interval) -> Interval {
+        Interval { lo: self.lo.min(o.lo), hi: self.hi.min(o.hi) }
+    }
+
+    #[inline]
+    pub fn max(self, o: Interval) -> Interval {
+        Interval { lo: self.lo.max(o.lo), hi: self.hi.max(o.hi) }
+    }
+}
+
+/// Range of a 2 pi-periodic function with maxima at `pmax + 2k pi`, minima at `pmin + 2k pi`
+/// and monotone between them, valued in [-1, 1].
+#[inline]
+fn periodic_range(x: Interval, f: fn(f64) -> f64, pmax: f64, pmin: f64) -> Interval {
+    let (a, b) = (x.lo, x.hi);
+    if !(a.is_finite() && b.is_finite()) || b - a >= TAU || a.abs().max(b.abs()) > TRIG_MAX_ARG {
+        return Interval { lo: -1.0, hi: 1.0 };
+    }
+    let fa = f(a);
+    let fb = f(b);
+    let lo = if may_contain_critical(a, b, pmin, TAU) { -1.0 } else { dn_k(fa.min(fb), ELEM_ULPS) };
+    let hi = if may_contain_critical(a, b, pmax, TAU) { 1.0 } else { up_k(fa.max(fb), ELEM_ULPS) };
+    Interval { lo: lo.max(-1.0), hi: hi.min(1.0) }
+}
+
+/// Lower bound of `x^n` for `x >= 0` by binary powering with each product rounded down.
+fn pow_dn(x: f64, n: u32) -> f64 {
+    let down = |p: f64| if p == 0.0 { 0.0 } else { dn(p) };
+    let (mut base, mut e, mut acc) = (x, n, 1.0f64);
+    while e > 0 {
+        if e & 1 == 1 {
+            acc = down(acc * base);
+        }
+        e >>= 1;
+        if e > 0 {
+            base = down(base * base);
+        }
+    }
+    acc
+}
+
+/// Upper bound of `x^n` for `x >= 0` by binary powering with each product rounded up.
+fn pow_up(x: f64, n: u32) -> f64 {
+    if x == 0.0 {
+        return 0.0;
+    }
+    let (mut base, mut e, mut acc) = (x, n, 1.0f64);
+    while e > 0 {
+        if e & 1 == 1 {
+            acc = up(acc * base);
+        }
+        e >>= 1;
+        if e > 0 {
+            base = up(base * base);
+        }
+    }
+    acc
+}
+
+impl fmt::Display for Interval {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "[{}, {}]", self.lo, self.hi)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn iv(a: f64, b: f64) -> Interval {
+        Interval::new(a, b).unwrap()
+    }
+
+    #[test]
+    fn rejects_invalid() {
+        assert!(Interval::new(1.0, 0.0).is_err());
+        assert!(Interval::new(f64::NAN, 0.0).is_err());
+        assert!(Interval::new(f64::INFINITY, f64::INFINITY).is_err());
+        assert!(Interval::new(f64::NEG_INFINITY, 0.0).is_ok());
+    }
+
+    #[test]
+    fn domain_edges() {
+        let s = iv(-1.0, 4.0).sqrt();
+        assert_eq!(s.lo, 0.0);
+        assert!(s.hi >= 2.0 && s.hi <= 2.0f64.next_up());
+        let l = iv(0.0, 1.0).log();
+        assert_eq!(l.lo, f64::NEG_INFINITY);
+        assert!(l.hi >= 0.0 && l.hi < 1e-300 * 1e10);
+        assert_eq!(iv(-2.0, -1.0).sqrt(), Interval::ENTIRE);
+        assert_eq!(iv(1.0, 2.0).div(iv(0.0, 0.0)), Interval::ENTIRE);
+        assert_eq!(iv(1.0, 2.0).div(iv(-1.0, 1.0)), Interval::ENTIRE);
+        let h = iv(1.0, 2.0).div(iv(0.0, 4.0));
+        assert!(h.lo <= 0.25 && h.hi == f64::INFINITY);
+        let h = iv(1.0, 2.0).div(iv(-4.0, 0.0));
+        assert!(h.hi >= -0.25 && h.lo == f64::NEG_INFINITY);
+    }
+
+    #[test]
+    fn even_powers_tight_across_zero() {
+        let p = iv(-2.0, 1.0).powi(4);
+        assert_eq!(p.lo, 0.0);
+        assert!(p.hi >= 16.0 && p.hi < 16.0 + 1e-12);
+        let p = iv(-2.0, 1.0).powi(3);
+        assert!(p.lo <= -8.0 && p.lo > -8.0 - 1e-12 && p.hi >= 1.0 && p.hi < 1.0 + 1e-12);
+        let p = iv(-2.0, -1.0).powi(-2);
+        assert!(p.lo <= 0.25 && p.hi >= 1.0);
+    }
+
+    #[test]
+    fn trig_extrema() {
+        let s = iv(0.0, 2.0).sin();
+        assert_eq!(s.hi, 1.0);
+        assert!(s.lo <= 0.0 && s.lo > -1e-300);
+        let c = iv(3.0, 3.5).cos();
+        assert_eq!(c.lo, -1.0);
+        assert_eq!(iv(-10.0, 10.0).sin(), iv(-1.0, 1.0));
+        assert_eq!(iv(1.0, 2.0).tan(), Interval::ENTIRE);
+        let t = iv(-1.0, 1.0).tan();
+        assert!(t.lo <= (-1.0f64).tan() && t.hi >= 1.0f64.tan());
+    }
+
+    #[test]
+    fn mul_with_infinities_has_no_nan() {
+        let p = iv(0.0, 1.0).mul(Interval::ENTIRE);
+        assert_eq!(p, Interval::ENTIRE);
+        let p = iv(0.0, 0.0).mul(iv(1.0, f64::INFINITY));
+        assert!(p.lo <= 0.0 && p.hi >= 0.0 && !p.lo.is_nan() && !p.hi.is_nan());
+    }
+
+    #[test]
+    fn outward_rounding_contains_exact() {
+        // 0.1 + 0.2 is not representable; the interval must straddle the exact sum.
+        let s = Interval::point(0.1).add(Interval::point(0.2));
+        assert!(s.lo < s.hi);
+        assert!(s.lo <= 0.30000000000000004 && s.hi >= 0.3);
+    }
+}

@@ -1,0 +1,21 @@
+//! reachbox-core: the pure-Rust engine of reachbox.
+//!
+//! * [`interval`]: sound intervals with outward rounding and elementary functions.
+//! * [`decomp`]: tight oriented decomposition functions `d_sin`, `d_cos`, `d_mul` (thesis 2.76-2.77).
+//! * [`tape`]: compiled models (SSA op lists) evaluated on points and intervals.
+//! * [`bounds`]: disturbance-bound providers, constant or gridded with range-min/max queries.
+//! * [`embed`]: the face-based embedding vector field (Theorems 1 and 5).
+//! * [`integrate`]: Euler / RK4 tubes, point simulation and rayon batches.
+
+pub mod bounds;
+pub mod decomp;
+pub mod embed;
+pub mod integrate;
+pub mod interval;
+pub mod tape;
+
+pub use bounds::{Bounds, Component, Coord, GridTable};
+pub use embed::{DisturbanceMode, Embedding};
+pub use integrate::{reach, reach_batch, simulate, BatchItem, Inputs, Method, ReachSpec, TubeData};
+pub use interval::Interval;
+pub use tape::{Op, Tape};

@@ -1,0 +1,495 @@
+//! A compiled model: the expression DAG of `f(x, u, w, t)` as an SSA op list.
+//!
+//! Op `i` reads only ops `< i`, so one forward sweep evaluates the tape. The same tape is evaluated
+//! on points (true-system simulation) and on intervals (the embedding); a dual-number sweep for
+//! forward-mode derivatives fits the same loop (each op has a local derivative rule).
+//!
+//! For the face-based embedding the tape also knows, for every op, which state coordinates and
+//! disturbance inputs it depends on, and for every output the ops it is computed from: a face
+//! differs from the box in one coordinate, so only ops on a path from that coordinate to the
+//! output need re-evaluation (see `embed`).
+
+use crate::interval::Interval;
+use std::fmt;
+
+/// One SSA instruction. Operand fields are indices of earlier ops.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Op {
+    Const(f64),
+    Param(u32),
+    X(u32),
+    U(u32),
+    W(u32),
+    T,
+    Add(u32, u32),
+    Sub(u32, u32),
+    Mul(u32, u32),
+    Div(u32, u32),
+    Min(u32, u32),
+    Max(u32, u32),
+    Neg(u32),
+    Sqr(u32),
+    PowI(u32, i32),
+    PowF(u32, f64),
+    Sqrt(u32),
+    Exp(u32),
+    Log(u32),
+    Sin(u32),
+    Cos(u32),
+    Tan(u32),
+    Atan(u32),
+    Tanh(u32),
+    Abs(u32),
+}
+
+/// Op names and their numeric codes, the wire format between the Python tracer and the tape.
+/// `(name, code, arity)`; arity 0 ops read `a` as an index (`x`, `u`, `w`, `param`) or `c` as a
+/// value (`const`); `powi` / `powf` read the exponent from `c`.
+pub const OPCODES: &[(&str, u8, u8)] = &[
+    ("const", 0, 0),
+    ("param", 1, 0),
+    ("x", 2, 0),
+    ("u", 3, 0),
+    ("w", 4, 0),
+    ("t", 5, 0),
+    ("add", 10, 2),
+    ("sub", 11, 2),
+    ("mul", 12, 2),
+    ("div", 13, 2),
+    ("minimum", 14, 2),
+    ("maximum", 15, 2),
+    ("neg", 20, 1),
+    ("sqr", 21, 1),
+    ("powi", 22, 1),
+    ("powf", 23, 1),
+    ("sqrt", 24, 1),
+    ("exp", 25, 1),
+    ("log", 26, 1),
+    ("sin", 27, 1),
+    ("cos", 28, 1),
+    ("tan", 29, 1),
+    ("atan", 30, 1),
+    ("tanh", 31, 1),
+    ("abs", 32, 1),
+];
+
+/// Why a tape could not be built.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TapeError {
+    UnknownOpcode { op: usize, code: u8 },
+    ForwardReference { op: usize, arg: u32 },
+    InputOutOfRange { op: usize, kind: &'static str, index: u32, len: usize },
+    BadConstant { op: usize, value: f64 },
+    BadExponent { op: usize, value: f64 },
+    OutputCount { expected: usize, got: usize },
+    OutputOutOfRange { output: usize, index: u32 },
+    LengthMismatch,
+    Empty,
+}
+
+impl fmt::Display for TapeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TapeError::UnknownOpcode { op, code } => write!(f, "op {op}: unknown opcode {code}"),
+            TapeError::ForwardReference { op, arg } => {
+                write!(f, "op {op} reads op {arg}, which is not an earlier op")
+            }
+            TapeError::InputOutOfRange { op, kind, index, len } => {
+                write!(f, "op {op} reads {kind}[{index}] but {kind} has {len} entries")
+            }
+            TapeError::BadConstant { op, value } => {
+                write!(f, "op {op}: constant {value} is not finite")
+            }
+            TapeError::BadExponent { op, value } => {
+                write!(f, "op {op}: exponent {value} is not a finite number (or not an integer for powi)")
+            }
+            TapeError::OutputCount { expected, got } => {
+                write!(f, "the model has {got} outputs but n = {expected} states")
+            }
+            TapeError::OutputOutOfRange { output, index } => {
+                write!(f, "output {output} refers to op {index}, beyond the end of the tape")
+            }
+            TapeError::LengthMismatch => write!(f, "tape arrays (codes, a, b, c) differ in length"),
+            TapeError::Empty => write!(f, "the tape has no ops"),
+        }
+    }
+}
+
+impl std::error::Error for TapeError {}
+
+impl Op {
+    /// Decode one op from the wire format (see [`OPCODES`]).
+    pub fn from_code(code: u8, a: u32, b: u32, c: f64) -> Option<Op> {
+        Some(match code {
+            0 => Op::Const(c),
+            1 => Op::Param(a),
+            2 => Op::X(a),
+            3 => Op::U(a),
+            4 => Op::W(a),
+            5 => Op::T,
+            10 => Op::Add(a, b),
+            11 => Op::Sub(a, b),
+            12 => Op::Mul(a, b),
+            13 => Op::Div(a, b),
+            14 => Op::Min(a, b),
+            15 => Op::Max(a, b),
+            20 => Op::Neg(a),
+            21 => Op::Sqr(a),
+            22 => Op::PowI(a, if c == c.trunc() && c.abs() <= i32::MAX as f64 { c as i32 } else { return None }),
+            23 => Op::PowF(a, c),
+            24 => Op::Sqrt(a),
+            25 => Op::Exp(a),
+            26 => Op::Log(a),
+            27 => Op::Sin(a),
+            28 => Op::Cos(a),
+            29 => Op::Tan(a),
+            30 => Op::Atan(a),
+            31 => Op::Tanh(a),
+            32 => Op::Abs(a),
+            _ => return None,
+        })
+    }
+
+    /// Operands that are earlier ops.
+    #[inline]
+    pub fn args(&self) -> ([u32; 2], usize) {
+        use Op::*;
+        match *self {
+            Const(_) | Param(_) | X(_) | U(_) | W(_) | T => ([0, 0], 0),
+            Add(a, b) | Sub(a, b) | Mul(a, b) | Div(a, b) | Min(a, b) | Max(a, b) => ([a, b], 2),
+            Neg(a) | Sqr(a) | PowI(a, _) | PowF(a, _) | Sqrt(a) | Exp(a) | Log(a) | Sin(a)
+            | Cos(a) | Tan(a) | Atan(a) | Tanh(a) | Abs(a) => ([a, 0], 1),
+        }
+    }
+}
+
+/// A validated tape with its dependency structure.
+#[derive(Clone, Debug)]
+pub struct Tape {
+    ops: Vec<Op>,
+    outputs: Vec<u32>,
+    n: usize,
+    m: usize,
+    p: usize,
+    n_params: usize,
+    /// Bitset per op over the sources `x_0..x_{n-1}, w_0..w_{p-1}`, `words` u64 per op.
+    deps: Vec<u64>,
+    words: usize,
+    /// For each output, the ops it is computed from (itself included), ascending.
+    ancestors: Vec<Vec<u32>>,
+}
+
+impl Tape {
+    /// Validate and analyse a tape. `outputs[i]` is the op holding `f_i`.
+    pub fn new(
+        ops: Vec<Op>,
+        outputs: Vec<u32>,
+        n: usize,
+        m: usize,
+        p: usize,
+        n_params: usize,
+    ) -> Result<Tape, TapeError> {
+        if ops.is_empty() {
+            return Err(TapeError::Empty);
+        }
+        if outputs.len() != n {
+            return Err(TapeError::OutputCount { expected: n, got: outputs.len() });
+        }
+        for (i, op) in ops.iter().enumerate() {
+            let (args, k) = op.args();
+            for &a in &args[..k] {
+                if a as usize >= i {
+                    return Err(TapeError::ForwardReference { op: i, arg: a });
+                }
+            }
+            let check = |kind: &'static str, index: u32, len: usize| {
+                if index as usize >= len {
+                    Err(TapeError::InputOutOfRange { op: i, kind, index, len })
+                } else {
+                    Ok(())
+                }
+            };
+            match *op {
+                Op::Const(c) if !c.is_finite() => return Err(TapeError::BadConstant { op: i, value: c }),
+                Op::PowF(_, e) if !e.is_finite() => return Err(TapeError::BadExponent { op: i, value: e }),
+                Op::Param(j) => check("param", j, n_params)?,
+                Op::X(j) => check("x", j, n)?,
+                Op::U(j) => check("u", j, m)?,
+                Op::W(j) => check("w", j, p)?,
+                _ => {}
+            }
+        }
+        for (o, &idx) in outputs.iter().enumerate() {
+            if idx as usize >= ops.len() {
+                return Err(TapeError::OutputOutOfRange { output: o, index: idx });
+            }
+        }
+
+        let words = (n + p).div_ceil(64).max(1);
+        let mut deps = vec![0u64; ops.len() * words];
+        for (i, op) in ops.iter().enumerate() {
+            let src = match *op {
+                Op::X(j) => Some(j as usize),
+                Op::W(k) => Some(n + k as usize),
+                _ => None,
+            };
+            if let Some(s) = src {
+                deps[i * words + s / 64] |= 1u64 << (s % 64);
+            }
+            let (args, k) = op.args();
+            for &a in &args[..k] {
+                for wd in 0..words {
+                    deps[i * words + wd] |= deps[a as usize * words + wd];
+                }
+            }
+        }
+
+        let mut ancestors = Vec::with_capacity(n);
+        let mut mark = vec![false; ops.len()];
+        for &out in &outputs {
+            mark.iter_mut().for_each(|b| *b = false);
+            mark[out as usize] = true;
+            for i in (0..=out as usize).rev() {
+                if mark[i] {
+                    let (args, k) = ops[i].args();
+                    for &a in &args[..k] {
+                        mark[a as usize] = true;
+                    }
+                }
+            }
+            ancestors.push((0..=out).filter(|&i| mark[i as usize]).collect());
+        }
+
+        Ok(Tape { ops, outputs, n, m, p, n_params, deps, words, ancestors })
+    }
+
+    /// Build from the wire format (parallel arrays, see [`OPCODES`]).
+    pub fn from_codes(
+        codes: &[u8],
+        a: &[u32],
+        b: &[u32],
+        c: &[f64],
+        outputs: Vec<u32>,
+        n: usize,
+        m: usize,
+        p: usize,
+        n_params: usize,
+    ) -> Result<Tape, TapeError> {
+        let len = codes.len();
+        if a.len() != len || b.len() != len || c.len() != len {
+            return Err(TapeError::LengthMismatch);
+        }
+        let mut ops = Vec::with_capacity(len);
+        for i in 0..len {
+            match Op::from_code(codes[i], a[i], b[i], c[i]) {
+                Some(op) => ops.push(op),
+                None if codes[i] == 22 => return Err(TapeError::BadExponent { op: i, value: c[i] }),
+                None => return Err(TapeError::UnknownOpcode { op: i, code: codes[i] }),
+            }
+        }
+        Tape::new(ops, outputs, n, m, p, n_params)
+    }
+
+    pub fn ops(&self) -> &[Op] {
+        &self.ops
+    }
+    pub fn outputs(&self) -> &[u32] {
+        &self.outputs
+    }
+    pub fn n(&self) -> usize {
+        self.n
+    }
+    pub fn m(&self) -> usize {
+        self.m
+    }
+    pub fn p(&self) -> usize {
+        self.p
+    }
+    pub fn n_params(&self) -> usize {
+        self.n_params
+    }
+    pub fn len(&self) -> usize {
+        self.ops.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.ops.is_empty()
+    }
+    /// Ops that output `i` is computed from, ascending.
+    pub fn ancestors(&self, i: usize) -> &[u32] {
+        &self.ancestors[i]
+    }
+    /// Does op `op` depend on state coordinate `j`?
+    #[inline]
+    pub fn depends_on_x(&self, op: usize, j: usize) -> bool {
+        self.bit(op, j)
+    }
+    /// Does op `op` depend on disturbance input `k`?
+    #[inline]
+    pub fn depends_on_w(&self, op: usize, k: usize) -> bool {
+        self.bit(op, self.n + k)
+    }
+    #[inline]
+    fn bit(&self, op: usize, s: usize) -> bool {
+        self.deps[op * self.words + s / 64] >> (s % 64) & 1 == 1
+    }
+
+    /// Interval value of op `i` given the values of earlier ops in `v`.
+    #[inline(always)]
+    pub fn op_interval(
+        &self,
+        i: usize,
+        v: &[Interval],
+        x: &[Interval],
+        u: &[Interval],
+        w: &[Interval],
+        t: f64,
+        params: &[f64],
+    ) -> Interval {
+        use Op::*;
+        match self.ops[i] {
+            Const(c) => Interval::point(c),
+            Param(j) => Interval::point(params[j as usize]),
+            X(j) => x[j as usize],
+            U(j) => u[j as usize],
+            W(j) => w[j as usize],
+            T => Interval::point(t),
+            Add(a, b) => v[a as usize].add(v[b as usize]),
+            Sub(a, b) => v[a as usize].sub(v[b as usize]),
+            Mul(a, b) => v[a as usize].mul(v[b as usize]),
+            Div(a, b) => v[a as usize].div(v[b as usize]),
+            Min(a, b) => v[a as usize].min(v[b as usize]),
+            Max(a, b) => v[a as usize].max(v[b as usize]),
+            Neg(a) => v[a as usize].neg(),
+            Sqr(a) => v[a as usize].sqr(),
+            PowI(a, e) => v[a as usize].powi(e),
+            PowF(a, e) => v[a as usize].powf(e),
+            Sqrt(a) => v[a as usize].sqrt(),
+            Exp(a) => v[a as usize].exp(),
+            Log(a) => v[a as usize].log(),
+            Sin(a) => v[a as usize].sin(),
+            Cos(a) => v[a as usize].cos(),
+            Tan(a) => v[a as usize].tan(),
+            Atan(a) => v[a as usize].atan(),
+            Tanh(a) => v[a as usize].tanh(),
+            Abs(a) => v[a as usize].abs(),
+        }
+    }
+
+    /// Interval sweep over the whole tape into `v` (length `self.len()`).
+    pub fn eval_interval(
+        &self,
+        x: &[Interval],
+        u: &[Interval],
+        w: &[Interval],
+        t: f64,
+        params: &[f64],
+        v: &mut [Interval],
+    ) {
+        for i in 0..self.ops.len() {
+            v[i] = self.op_interval(i, v, x, u, w, t, params);
+        }
+    }
+
+    /// Point sweep over the whole tape into `v`; outputs are `v[outputs[i]]`.
+    pub fn eval_point(&self, x: &[f64], u: &[f64], w: &[f64], t: f64, params: &[f64], v: &mut [f64]) {
+        use Op::*;
+        for i in 0..self.ops.len() {
+            v[i] = match self.ops[i] {
+                Const(c) => c,
+                Param(j) => params[j as usize],
+                X(j) => x[j as usize],
+                U(j) => u[j as usize],
+                W(j) => w[j as usize],
+                T => t,
+                Add(a, b) => v[a as usize] + v[b as usize],
+                Sub(a, b) => v[a as usize] - v[b as usize],
+                Mul(a, b) => v[a as usize] * v[b as usize],
+                Div(a, b) => v[a as usize] / v[b as usize],
+                Min(a, b) => v[a as usize].min(v[b as usize]),
+                Max(a, b) => v[a as usize].max(v[b as usize]),
+                Neg(a) => -v[a as usize],
+                Sqr(a) => v[a as usize] * v[a as usize],
+                PowI(a, e) => v[a as usize].powi(e),
+                PowF(a, e) => v[a as usize].powf(e),
+                Sqrt(a) => v[a as usize].sqrt(),
+                Exp(a) => v[a as usize].exp(),
+                Log(a) => v[a as usize].ln(),
+                Sin(a) => v[a as usize].sin(),
+                Cos(a) => v[a as usize].cos(),
+                Tan(a) => v[a as usize].tan(),
+                Atan(a) => v[a as usize].atan(),
+                Tanh(a) => v[a as usize].tanh(),
+                Abs(a) => v[a as usize].abs(),
+            };
+        }
+    }
+
+    /// Outputs of a point evaluation, written to `out` (length n). `v` is scratch of `self.len()`.
+    pub fn eval_point_outputs(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        w: &[f64],
+        t: f64,
+        params: &[f64],
+        v: &mut [f64],
+        out: &mut [f64],
+    ) {
+        self.eval_point(x, u, w, t, params, v);
+        for (o, &idx) in out.iter_mut().zip(&self.outputs) {
+            *o = v[idx as usize];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// f(x, u, w) = [x1, -sin(x0) + u0 * w0]
+    fn pendulum() -> Tape {
+        use Op::*;
+        let ops = vec![X(0), X(1), U(0), W(0), Sin(0), Neg(4), Mul(2, 3), Add(5, 6)];
+        Tape::new(ops, vec![1, 7], 2, 1, 1, 0).unwrap()
+    }
+
+    #[test]
+    fn validates() {
+        use Op::*;
+        assert!(matches!(
+            Tape::new(vec![Add(0, 1)], vec![0], 1, 0, 0, 0),
+            Err(TapeError::ForwardReference { .. })
+        ));
+        assert!(matches!(
+            Tape::new(vec![X(3)], vec![0], 1, 0, 0, 0),
+            Err(TapeError::InputOutOfRange { .. })
+        ));
+        assert!(matches!(
+            Tape::new(vec![X(0)], vec![0, 0], 1, 0, 0, 0),
+            Err(TapeError::OutputCount { .. })
+        ));
+        assert!(Op::from_code(99, 0, 0, 0.0).is_none());
+    }
+
+    #[test]
+    fn dependencies_and_ancestors() {
+        let t = pendulum();
+        assert_eq!(t.ancestors(0), &[1]);
+        assert_eq!(t.ancestors(1), &[0, 2, 3, 4, 5, 6, 7]);
+        assert!(t.depends_on_x(7, 0) && !t.depends_on_x(7, 1) && t.depends_on_w(7, 0));
+    }
+
+    #[test]
+    fn point_and_interval_agree() {
+        let t = pendulum();
+        let mut v = vec![0.0; t.len()];
+        let mut out = [0.0; 2];
+        t.eval_point_outputs(&[0.3, 0.7], &[2.0], &[0.5], 0.0, &[], &mut v, &mut out);
+        assert_eq!(out, [0.7, -(0.3f64.sin()) + 1.0]);
+        let p = |x: f64| Interval::point(x);
+        let mut vi = vec![p(0.0); t.len()];
+        t.eval_interval(&[p(0.3), p(0.7)], &[p(2.0)], &[p(0.5)], 0.0, &[], &mut vi);
+        let r = vi[7];
+        assert!(r.lo <= out[1] && out[1] <= r.hi && r.width() < 1e-14);
+    }
+}

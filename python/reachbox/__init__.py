@@ -1,0 +1,63 @@
+"""reachbox: sound box reachable sets and invariant tubes of partly unknown nonlinear systems.
+
+A reachable set of ``x' = f(x, u, w)`` is over-approximated by one trajectory of a
+2n-dimensional mixed-monotone embedding system (thesis ch. 2), computed by a Rust engine from a
+traced model. See the README for a tour; the public names are:
+
+* :class:`Box`, :class:`System`, :class:`Tube`, :class:`TubeBatch`
+* :class:`ConstantBounds`, :class:`GridBounds`, :class:`GridTable`
+* the traceable functions ``sin cos tan atan tanh exp log sqrt abs minimum maximum clip`` and
+  :func:`param`
+* the oriented decompositions :func:`d_sin`, :func:`d_cos`, :func:`d_mul`
+"""
+
+from __future__ import annotations
+
+import numpy as _np
+from numpy.typing import ArrayLike as _ArrayLike
+
+from . import _core
+from .bounds import ConstantBounds, GridBounds, GridTable
+from .box import Box
+from .system import System, Tube, TubeBatch
+from .trace import abs, atan, clip, cos, exp, log, maximum, minimum, param, sin, sqrt, tan, tanh  # noqa: A004
+
+__version__ = _core.__version__
+
+__all__ = [
+    "Box", "System", "Tube", "TubeBatch", "ConstantBounds", "GridBounds", "GridTable",
+    "sin", "cos", "tan", "atan", "tanh", "exp", "log", "sqrt", "abs", "minimum", "maximum", "clip", "param",
+    "d_sin", "d_cos", "d_mul", "__version__",
+]
+
+
+def _f64(*arrays: _ArrayLike, name: str) -> list[_np.ndarray]:
+    try:
+        arrs = [_np.asarray(a, dtype=_np.float64) for a in arrays]
+        b = _np.broadcast_arrays(*arrs)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: arguments must be numeric arrays of broadcastable shapes ({e})") from None
+    return [_np.ascontiguousarray(x) for x in b]
+
+
+def d_sin(x: _ArrayLike, xhat: _ArrayLike) -> _np.ndarray:
+    """Tight oriented decomposition of sin (eq. 2.76): the min of sin over [x, xhat] where
+    x <= xhat, the max over [xhat, x] where xhat <= x. Vectorized, broadcasting."""
+    a, b = _f64(x, xhat, name="d_sin")
+    return _core.d_sin(a, b)
+
+
+def d_cos(x: _ArrayLike, xhat: _ArrayLike) -> _np.ndarray:
+    """Tight oriented decomposition of cos (eq. 2.77); see :func:`d_sin`."""
+    a, b = _f64(x, xhat, name="d_cos")
+    return _core.d_cos(a, b)
+
+
+def d_mul(b: _ArrayLike, bhat: _ArrayLike) -> _np.ndarray:
+    """Tight decomposition d^{b1 b2} of the product b1 * b2: ``b`` and ``bhat`` have shape (..., 2);
+    the min of the product over the box [b, bhat] where b <= bhat, the max over [bhat, b] where
+    bhat <= b. Unordered pairs raise ValueError."""
+    bb, hh = _f64(b, bhat, name="d_mul")
+    if bb.shape[-1:] != (2,):
+        raise ValueError(f"d_mul: b and bhat must have a last axis of length 2, got shape {bb.shape}")
+    return _core.d_mul(bb[..., 0].copy(), bb[..., 1].copy(), hh[..., 0].copy(), hh[..., 1].copy())

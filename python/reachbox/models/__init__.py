@@ -1,0 +1,52 @@
+"""The thesis's systems as traced :class:`reachbox.System` objects.
+
+Each function documents its state, input and disturbance order; equation numbers refer to
+``thesis.txt``.
+"""
+
+from __future__ import annotations
+
+from ..system import System
+from ..trace import atan, cos, sin, tan
+
+__all__ = ["planar_quadrotor", "bicycle", "equilibrium_example"]
+
+
+def planar_quadrotor(g: float = 9.81) -> System:
+    """Planar multirotor, eq. 3.19: x = [y, vy, z, vz, th, om], u = [u1 thrust, u2 roll
+    acceleration], w = [g1, g2] the wind accelerations (functions of z in the case studies)."""
+
+    def f(x, u, w, t):
+        y, vy, z, vz, th, om = x
+        return [vy, -u[0] * sin(th) + w[0], vz, u[0] * cos(th) - g + w[1], om, u[1]]
+
+    return System(f, n=6, m=2, p=2, name="planar_quadrotor")
+
+
+def bicycle(lr: float = 3.3, lf: float = 2.2, disturbance: str = "additive") -> System:
+    """Kinematic bicycle, eqs. 2.72-2.74 / 3.9-3.11: x = [X, Y, psi, v], u = [u1 acceleration,
+    u2 steering angle], one disturbance w.
+
+    ``disturbance="additive"``: v' = u1 + w (ch. 2.6.1, w = g(u1)); ``"friction"``:
+    v' = (1 - w) u1 (ch. 3.4.1, w = g(X, Y))."""
+    if disturbance not in ("additive", "friction"):
+        raise ValueError(f"unknown disturbance {disturbance!r}: expected 'additive' or 'friction'")
+
+    def f(x, u, w, t):
+        X, Y, psi, v = x
+        beta = atan(lr / (lf + lr) * tan(u[1]))
+        dv = u[0] + w[0] if disturbance == "additive" else (1.0 - w[0]) * u[0]
+        return [v * cos(psi + beta), v * sin(psi + beta), v / lr * sin(beta), dv]
+
+    return System(f, n=4, m=2, p=1, name=f"bicycle_{disturbance}")
+
+
+def equilibrium_example() -> System:
+    """The academic example of ch. 2.6.2, eq. 2.78: x1' = -x1 - x1^3 - x2 - w,
+    x2' = -x2 - x2^3 + x1 + w^3."""
+
+    def f(x, u, w, t):
+        x1, x2 = x
+        return [-x1 - x1**3 - x2 - w[0], -x2 - x2**3 + x1 + w[0] ** 3]
+
+    return System(f, n=2, m=0, p=1, name="equilibrium_example")

@@ -1,0 +1,426 @@
+"""Traced systems ``x' = f(x, u, w, t)``: point evaluation, box tubes (Theorems 1 and 5) and
+true-system simulation, all on one Rust tape."""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import _core
+from .bounds import ConstantBounds, GridBounds, as_bounds
+from .box import Box, as_vector
+from .trace import TracedModel, trace
+
+__all__ = ["System", "Tube", "TubeBatch", "METHODS", "DISTURBANCE_MODES"]
+
+METHODS = ("rk4", "euler")
+DISTURBANCE_MODES = ("face", "box")
+
+F64 = NDArray[np.float64]
+
+
+def _count(v: Any, name: str, minimum: int = 0) -> int:
+    if isinstance(v, bool) or not isinstance(v, (numbers.Integral, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(v).__name__}")
+    if int(v) < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {v}")
+    return int(v)
+
+
+def _positive(v: Any, name: str) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {type(v).__name__}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {v}")
+    return x
+
+
+def _finite(v: Any, name: str) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {type(v).__name__}") from None
+    if not np.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return x
+
+
+def _choice(v: Any, name: str, options: Sequence[str]) -> str:
+    if not isinstance(v, str):
+        raise TypeError(f"{name} must be a string, one of {', '.join(map(repr, options))}")
+    if v not in options:
+        raise ValueError(f"unknown {name} {v!r}: expected one of {', '.join(map(repr, options))}")
+    return v
+
+
+def _float_array(v: Any, name: str) -> F64:
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"{name} must be an array of numbers: {e}") from None
+    if np.isnan(a).any():
+        raise ValueError(f"{name} contains NaN")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} must be finite")
+    return a
+
+
+def _schedule(v: Any, k: int, steps: int, name: str, batch: bool) -> F64:
+    """A point schedule as (R, rows, k): (k,) constant, (steps, k) zero-order hold, and with
+    ``batch`` also (B, steps or 1, k) per problem."""
+    a = _float_array(v, name)
+    if a.ndim == 0 and k == 1:
+        a = a.reshape(1)
+    if a.ndim == 1:
+        if a.shape[0] != k:
+            raise ValueError(f"{name} has shape {a.shape}; expected ({k},) or ({steps}, {k})")
+        return a.reshape(1, 1, k)
+    if a.ndim == 2:
+        if a.shape != (steps, k):
+            raise ValueError(f"{name} has shape {a.shape}; expected ({k},) or ({steps}, {k})")
+        return a.reshape(1, steps, k)
+    if a.ndim == 3 and batch:
+        if a.shape[2] != k or a.shape[1] not in (1, steps):
+            raise ValueError(f"{name} has shape {a.shape}; expected (B, {steps} or 1, {k})")
+        return a
+    raise ValueError(f"{name} has shape {a.shape}; expected ({k},) or ({steps}, {k})" + (
+        f" or (B, {steps} or 1, {k})" if batch else ""))
+
+
+def _input_intervals(u: Any, m: int, steps: int, batch: bool = False) -> tuple[F64, F64]:
+    """Inputs as (lo, hi) schedules: a point / sequence, a Box, or a tuple (lo, hi) of arrays."""
+    if u is None:
+        if m:
+            raise ValueError(f"u is required: the model has m = {m} inputs")
+        z = np.zeros((1, 1, 0))
+        return z, z
+    if isinstance(u, Box):
+        u = (u.lower, u.upper)
+    if isinstance(u, tuple) and len(u) == 2 and all(np.ndim(x) >= 1 for x in u):
+        lo = _schedule(u[0], m, steps, "u lower", batch)
+        hi = _schedule(u[1], m, steps, "u upper", batch)
+        if lo.shape != hi.shape:
+            raise ValueError(f"u lower and upper differ in shape ({lo.shape} vs {hi.shape})")
+        if (lo > hi).any():
+            raise ValueError("u: lower end above upper end")
+        return lo, hi
+    a = _schedule(u, m, steps, "u", batch)
+    return a, a
+
+
+class _Params:
+    def __init__(self, names: tuple[str, ...], defaults: tuple[float | None, ...]) -> None:
+        self.names = names
+        self.values: dict[str, float | None] = dict(zip(names, defaults))
+
+    def update(self, values: Mapping[str, Any]) -> None:
+        for k, v in values.items():
+            if k not in self.values:
+                known = ", ".join(self.names) or "none"
+                raise ValueError(f"unknown parameter {k!r} (the model's parameters: {known})")
+            self.values[k] = _finite(v, f"parameter {k!r}")
+
+    def vector(self, override: Mapping[str, Any] | None) -> F64:
+        vals = dict(self.values)
+        if override:
+            tmp = _Params(self.names, tuple(vals[k] for k in self.names))
+            tmp.update(override)
+            vals = tmp.values
+        missing = [k for k in self.names if vals[k] is None]
+        if missing:
+            raise ValueError(
+                f"parameter {missing[0]!r} has no value: pass params={{{missing[0]!r}: ...}} or call set_params"
+            )
+        return np.asarray([vals[k] for k in self.names], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class Tube:
+    """Boxes over time: ``lower[k]``, ``upper[k]`` at ``times[k]`` (shape (steps + 1, n)), and with
+    ``substeps`` the boxes between samples, ``inner_lower`` / ``inner_upper`` (steps, substeps, n)."""
+
+    lower: F64
+    upper: F64
+    times: F64
+    inner_lower: F64
+    inner_upper: F64
+    inner_times: F64
+    method: str
+    disturbance: str
+
+    @property
+    def steps(self) -> int:
+        return int(self.lower.shape[0] - 1)
+
+    @property
+    def final(self) -> Box:
+        return Box(self.lower[-1], self.upper[-1])
+
+    def box(self, k: int) -> Box:
+        return Box(self.lower[k], self.upper[k])
+
+    def __len__(self) -> int:
+        return int(self.lower.shape[0])
+
+    def __iter__(self) -> Iterator[Box]:
+        for k in range(len(self)):
+            yield self.box(k)
+
+    def dense(self) -> tuple[F64, F64, F64]:
+        """All boxes in time order, sample and inner: (times, lower, upper)."""
+        n = self.lower.shape[1]
+        s = self.inner_lower.shape[1] if self.inner_lower.ndim == 3 else 0
+        if s == 0:
+            return self.times, self.lower, self.upper
+        steps = self.steps
+        lo = np.empty((steps * (s + 1) + 1, n))
+        hi = np.empty_like(lo)
+        t = np.empty(lo.shape[0])
+        lo[0], hi[0], t[0] = self.lower[0], self.upper[0], self.times[0]
+        body_lo = np.concatenate([self.inner_lower, self.lower[1:, None, :]], axis=1)
+        body_hi = np.concatenate([self.inner_upper, self.upper[1:, None, :]], axis=1)
+        body_t = np.concatenate([self.inner_times, self.times[1:, None]], axis=1)
+        lo[1:], hi[1:], t[1:] = body_lo.reshape(-1, n), body_hi.reshape(-1, n), body_t.reshape(-1)
+        return t, lo, hi
+
+    def escape(self, trajectories: ArrayLike) -> float:
+        """Largest distance by which sampled trajectories (shape (..., steps + 1, n), sampled at
+        ``times``) leave the tube; 0.0 when all are inside."""
+        x = np.asarray(trajectories, dtype=np.float64)
+        if x.shape[-2:] != self.lower.shape:
+            raise ValueError(f"trajectories must have trailing shape {self.lower.shape}, got {x.shape}")
+        out = np.maximum(self.lower - x, x - self.upper)
+        return float(max(0.0, np.max(out))) if out.size else 0.0
+
+
+@dataclass(frozen=True)
+class TubeBatch:
+    """B tubes: ``lower`` / ``upper`` of shape (B, steps + 1, n); ``batch[i]`` is a :class:`Tube`."""
+
+    lower: F64
+    upper: F64
+    times: F64
+    inner_lower: F64
+    inner_upper: F64
+    inner_times: F64
+    method: str
+    disturbance: str
+
+    def __len__(self) -> int:
+        return int(self.lower.shape[0])
+
+    def __getitem__(self, i: int) -> Tube:
+        return Tube(self.lower[i], self.upper[i], self.times, self.inner_lower[i], self.inner_upper[i],
+                    self.inner_times, self.method, self.disturbance)
+
+    def __iter__(self) -> Iterator[Tube]:
+        for i in range(len(self)):
+            yield self[i]
+
+
+def _bounds_list(w: Any, p: int, count: int) -> list["_core.Bounds"]:
+    if isinstance(w, list) and w and not all(isinstance(v, numbers.Real) for v in w):
+        if len(w) != count:
+            raise ValueError(f"w: give one bounds object or one per problem ({count}), got {len(w)}")
+        return [as_bounds(v, p, f"w[{i}]")._core for i, v in enumerate(w)]
+    return [as_bounds(w, p)._core]
+
+
+class System:
+    """A continuous-time system ``x' = f(x, u, w, t)`` with n states, m inputs, p disturbances.
+
+    ``f`` is traced once (see :mod:`reachbox.trace`) into a Rust tape; afterwards ``f`` is never
+    called again, so it must not branch on its arguments. ``f`` may read named parameters
+    (:func:`reachbox.param`) whose values can change without re-tracing.
+    """
+
+    def __init__(self, f: Callable[..., Any], n: int, m: int = 0, p: int = 0, *, name: str | None = None,
+                 params: Mapping[str, float] | None = None) -> None:
+        n = _count(n, "n", 1)
+        m = _count(m, "m")
+        p = _count(p, "p")
+        self.traced: TracedModel = trace(f, n, m, p)
+        self._tape = self.traced.compile()
+        self._params = _Params(self.traced.param_names, self.traced.param_defaults)
+        if params:
+            self._params.update(params)
+        self.name = name or getattr(f, "__name__", "system")
+
+    @property
+    def n(self) -> int:
+        return self._tape.n
+
+    @property
+    def m(self) -> int:
+        return self._tape.m
+
+    @property
+    def p(self) -> int:
+        return self._tape.p
+
+    @property
+    def params(self) -> dict[str, float | None]:
+        """Current parameter values (a copy)."""
+        return dict(self._params.values)
+
+    def set_params(self, **values: float) -> None:
+        """Set parameter values (no re-tracing)."""
+        self._params.update(values)
+
+    def __repr__(self) -> str:
+        return f"System({self.name!r}, n={self.n}, m={self.m}, p={self.p}, ops={len(self._tape)})"
+
+    # ------------------------------------------------------------------ point evaluation
+
+    def eval(self, x: ArrayLike, u: ArrayLike | None = None, w: ArrayLike | None = None, t: ArrayLike = 0.0,
+             *, params: Mapping[str, float] | None = None) -> F64:
+        """``f(x, u, w, t)`` at points; x (..., n), u (..., m), w (..., p), t (...) broadcast over
+        their leading axes. Returns (..., n)."""
+        if u is None and self.m:
+            raise ValueError(f"u is required: the model has m = {self.m} inputs")
+        if w is None and self.p:
+            raise ValueError(f"w is required: the model has p = {self.p} disturbances")
+        xa = _float_array(x, "x")
+        ua = _float_array(np.zeros(0) if u is None else u, "u")
+        wa = _float_array(np.zeros(0) if w is None else w, "w")
+        ta = _float_array(t, "t")
+        for name, a, k in (("x", xa, self.n), ("u", ua, self.m), ("w", wa, self.p)):
+            if a.ndim == 0 or a.shape[-1] != k:
+                raise ValueError(f"{name} must have a last axis of length {k}, got shape {a.shape}")
+        try:
+            lead = np.broadcast_shapes(xa.shape[:-1], ua.shape[:-1], wa.shape[:-1], ta.shape)
+        except ValueError:
+            raise ValueError(
+                f"cannot broadcast x {xa.shape}, u {ua.shape}, w {wa.shape}, t {ta.shape} over leading axes"
+            ) from None
+        rows = int(np.prod(lead))
+        flat = lambda a, k: np.ascontiguousarray(np.broadcast_to(a, lead + (k,)).reshape(rows, k))
+        out = self._tape.eval_point(flat(xa, self.n), flat(ua, self.m), flat(wa, self.p),
+                                    np.ascontiguousarray(np.broadcast_to(ta, lead).reshape(rows)),
+                                    self._params.vector(params))
+        return out.reshape(lead + (self.n,))
+
+    # ------------------------------------------------------------------ embedding
+
+    def embedding(self, lower: ArrayLike, upper: ArrayLike, u: Any = None, w: Any = None,
+                  disturbance: str = "face", t: float = 0.0, *,
+                  params: Mapping[str, float] | None = None) -> tuple[F64, F64]:
+        """The embedding vector field at boxes (shape (n,) or (N, n)) with a constant point or
+        interval input: returns (d_lower, d_upper) of the same shape."""
+        lo = _float_array(lower, "lower")
+        hi = _float_array(upper, "upper")
+        if lo.shape != hi.shape or lo.shape[-1:] != (self.n,) or lo.ndim > 2:
+            raise ValueError(f"lower and upper must both have shape (n,) or (N, n) with n = {self.n}")
+        ul, uh = _input_intervals(u, self.m, 1)
+        bounds = as_bounds(w, self.p)
+        mode = _choice(disturbance, "disturbance", DISTURBANCE_MODES)
+        dl, dh = self._tape.embedding(np.ascontiguousarray(np.atleast_2d(lo)), np.ascontiguousarray(np.atleast_2d(hi)),
+                                      ul[0, 0].copy(), uh[0, 0].copy(), bounds._core, self._params.vector(params),
+                                      mode, _finite(t, "t"))
+        return (dl[0], dh[0]) if lo.ndim == 1 else (dl, dh)
+
+    # ------------------------------------------------------------------ tubes
+
+    def reach(self, box: Box | tuple[ArrayLike, ArrayLike], u: Any = None, w: Any = None, *, dt: float, steps: int,
+              method: str = "rk4", disturbance: str = "face", substeps: int = 0, t0: float = 0.0,
+              params: Mapping[str, float] | None = None) -> Tube:
+        """Box tube from ``box`` over ``steps`` steps of ``dt``.
+
+        ``disturbance="box"`` bounds w over the whole box (Theorem 1, eq. 2.7); ``"face"`` over
+        each face (Theorem 5, eq. 2.38), never looser. ``u`` is a point (m,), a zero-order-hold
+        sequence (steps, m), or an interval: ``rb.Box`` or a tuple ``(lo, hi)`` of such arrays.
+        ``substeps=k`` splits each step into k + 1 micro-steps and keeps the k boxes between
+        samples in ``inner_lower`` / ``inner_upper``.
+        """
+        if not isinstance(box, Box):
+            if isinstance(box, tuple) and len(box) == 2:
+                box = Box(*box)
+            else:
+                raise TypeError(f"box must be an rb.Box or a (lower, upper) pair, got {type(box).__name__}")
+        if box.n != self.n:
+            raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
+        return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
+                           params, batch=False)
+
+    def reach_batch(self, lower0: ArrayLike, upper0: ArrayLike, u: Any = None, w: Any = None, *, dt: float,
+                    steps: int, method: str = "rk4", disturbance: str = "face", substeps: int = 0,
+                    t0: float = 0.0, params: Mapping[str, float] | None = None) -> TubeBatch:
+        """B tubes in parallel (Rust threads, GIL released). ``lower0``, ``upper0``: (B, n).
+        ``u``: shared as in :meth:`reach`, or per problem (B, steps or 1, m) (also as a (lo, hi)
+        tuple). ``w``: one bounds object, or a list of B."""
+        lo = _float_array(lower0, "lower0")
+        hi = _float_array(upper0, "upper0")
+        if lo.ndim != 2 or lo.shape != hi.shape or lo.shape[1] != self.n:
+            raise ValueError(f"lower0 and upper0 must have shape (B, {self.n}), got {lo.shape} and {hi.shape}")
+        return self._reach(lo, hi, u, w, dt, steps, method, disturbance, substeps, t0, params, batch=True)
+
+    def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: str, disturbance: str,
+               substeps: int, t0: float, params: Mapping[str, float] | None, batch: bool) -> Any:
+        dt = _positive(dt, "dt")
+        steps = _count(steps, "steps")
+        substeps = _count(substeps, "substeps")
+        t0 = _finite(t0, "t0")
+        method = _choice(method, "method", METHODS)
+        mode = _choice(disturbance, "disturbance", DISTURBANCE_MODES)
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise ValueError("the initial box must be finite")
+        if (lo > hi).any():
+            raise ValueError("the initial box has a lower end above its upper end")
+        b = lo.shape[0]
+        ul, uh = _input_intervals(u, self.m, steps, batch)
+        if ul.shape[0] not in (1, b):
+            raise ValueError(f"u has {ul.shape[0]} problems, expected {b}")
+        bounds = _bounds_list(w, self.p, b) if batch else [as_bounds(w, self.p)._core]
+        pv = self._params.vector(params)
+        L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
+                                        np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
+                                        dt, steps, substeps, method, mode, t0)
+        times = t0 + dt * np.arange(steps + 1)
+        inner_t = (t0 + dt * np.arange(steps)[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :])
+        n = self.n
+        IL = IL.reshape(b, steps, substeps, n)
+        IU = IU.reshape(b, steps, substeps, n)
+        if batch:
+            return TubeBatch(L, U, times, IL, IU, inner_t, method, mode)
+        return Tube(L[0], U[0], times, IL[0], IU[0], inner_t, method, mode)
+
+    # ------------------------------------------------------------------ simulation
+
+    def simulate(self, x0: ArrayLike, u: ArrayLike | None = None, w: ArrayLike | None = None, *, dt: float,
+                 steps: int, substeps: int = 10, t0: float = 0.0,
+                 params: Mapping[str, float] | None = None) -> F64:
+        """Point trajectories of the true system with RK4 (``substeps`` RK4 steps per ``dt``,
+        inputs and disturbances held over each ``dt``).
+
+        ``x0``: (n,) or (B, n). ``u``: (m,), (steps, m) or (B, steps or 1, m). ``w``: disturbance
+        values, (p,), (steps, p) or (B, steps or 1, p). Returns (steps + 1, n) or (B, steps + 1, n).
+        """
+        dt = _positive(dt, "dt")
+        steps = _count(steps, "steps")
+        substeps = _count(substeps, "substeps", 1)
+        t0 = _finite(t0, "t0")
+        x = _float_array(x0, "x0")
+        single = x.ndim == 1
+        x = np.atleast_2d(x)
+        if x.ndim != 2 or x.shape[1] != self.n:
+            raise ValueError(f"x0 must have shape ({self.n},) or (B, {self.n}), got {np.shape(x0)}")
+        if isinstance(w, (ConstantBounds, GridBounds)):
+            raise TypeError("simulate takes disturbance values w, not bounds: sample values inside the bounds")
+        if u is None and self.m:
+            raise ValueError(f"u is required: the model has m = {self.m} inputs")
+        if w is None and self.p:
+            raise ValueError(f"w is required: the model has p = {self.p} disturbances")
+        ua = _schedule(np.zeros(0) if u is None else u, self.m, steps, "u", True)
+        wa = _schedule(np.zeros(0) if w is None else w, self.p, steps, "w", True)
+        for name, a in (("u", ua), ("w", wa)):
+            if a.shape[0] not in (1, x.shape[0]):
+                raise ValueError(f"{name} has {a.shape[0]} trajectories, x0 has {x.shape[0]}")
+        out = self._tape.simulate(np.ascontiguousarray(x), np.ascontiguousarray(ua), np.ascontiguousarray(wa),
+                                  self._params.vector(params), dt, steps, substeps, t0)
+        return out[0] if single else out

@@ -1,0 +1,476 @@
+"""Tracing Python model functions into tapes.
+
+A model ``f(x, u, w, t)`` is called once with symbolic arguments: ``x``, ``u`` and ``w`` are numpy
+object arrays of :class:`Expr`, ``t`` is an :class:`Expr`. Every arithmetic operation records a
+node in an expression DAG; identical subexpressions are recorded once (hash-consing), so they are
+evaluated once. The DAG becomes a Rust tape (``reachbox._core.Tape``) evaluated on points and on
+intervals.
+
+Supported: ``+ - * /``, unary ``-``, ``**`` with int / float exponents (and ``c ** e`` for a
+constant ``c > 0``), the functions below (also as numpy ufuncs: ``np.sin(x[0])`` works), Python
+and numpy scalar constants, and named parameters (:func:`param`). Branching on symbolic values
+(``if x[0] > 0``) cannot be traced: use :func:`minimum`, :func:`maximum`, :func:`clip`.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import threading
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from . import _core
+
+__all__ = [
+    "Expr",
+    "Param",
+    "param",
+    "sin",
+    "cos",
+    "tan",
+    "atan",
+    "tanh",
+    "exp",
+    "log",
+    "sqrt",
+    "abs",
+    "minimum",
+    "maximum",
+    "clip",
+    "TracedModel",
+    "trace",
+]
+
+_OPCODES: dict[str, tuple[int, int]] = dict(_core.OPCODES)
+_COMMUTATIVE = {"add", "mul", "minimum", "maximum"}
+_state = threading.local()
+
+
+def _current() -> "_Tracer":
+    tr = getattr(_state, "tracer", None)
+    if tr is None:
+        raise TypeError(
+            "symbolic values exist only while a model is being traced: call them inside the "
+            "function given to rb.System"
+        )
+    return tr
+
+
+class _Tracer:
+    def __init__(self) -> None:
+        self.nodes: list[tuple[str, int, int, float]] = []
+        self.memo: dict[tuple, int] = {}
+        self.params: dict[str, int] = {}
+        self.param_defaults: dict[str, float | None] = {}
+
+    def node(self, op: str, a: int = 0, b: int = 0, c: float = 0.0) -> "Expr":
+        if op in _COMMUTATIVE and a > b:
+            a, b = b, a
+        key = (op, a, b, float(c).hex())
+        idx = self.memo.get(key)
+        if idx is None:
+            idx = len(self.nodes)
+            self.nodes.append((op, a, b, float(c)))
+            self.memo[key] = idx
+        return Expr(self, idx)
+
+    def lift(self, v: Any) -> "Expr":
+        """An operand as a node of this trace."""
+        if isinstance(v, Param):
+            return v._bind(self)
+        if isinstance(v, Expr):
+            if v._tr is not self:
+                raise TypeError("an expression from another trace was mixed into this model")
+            return v
+        c = _as_constant(v)
+        return self.node("const", c=c)
+
+
+def _as_constant(v: Any) -> float:
+    if isinstance(v, (bool, np.bool_)):
+        return float(v)
+    if isinstance(v, numbers.Real) or (isinstance(v, np.ndarray) and v.ndim == 0 and v.dtype.kind in "iuf"):
+        c = float(v)
+        if not math.isfinite(c):
+            raise ValueError(f"model constant {c} is not finite")
+        return c
+    if isinstance(v, np.ndarray):
+        raise TypeError(
+            f"a numpy array of shape {v.shape} met a symbolic scalar: index the state "
+            "(x[0], x[1], ...) and combine scalars, or use an object array of expressions"
+        )
+    raise TypeError(f"unsupported operand of type {type(v).__name__} in a traced model")
+
+
+def _tracer_of(*args: Any) -> _Tracer:
+    for a in args:
+        if isinstance(a, Expr) and a._tr is not None:
+            return a._tr
+    return _current()
+
+
+def _unary(op: str, x: Any, c: float = 0.0) -> "Expr":
+    tr = _tracer_of(x)
+    return tr.node(op, tr.lift(x)._id, 0, c)
+
+
+def _binary(op: str, x: Any, y: Any) -> "Expr":
+    tr = _tracer_of(x, y)
+    return tr.node(op, tr.lift(x)._id, tr.lift(y)._id)
+
+
+def _power(x: Any, e: Any) -> "Expr":
+    if isinstance(e, Expr):
+        # c ** e = exp(e log c) for a constant c > 0
+        c = _as_constant(x)
+        if c <= 0:
+            raise TypeError(f"{c} ** (symbolic) is only traced for a positive base")
+        return _unary("exp", _binary("mul", e, math.log(c)))
+    k = _as_constant(e)
+    if k == int(k) and abs(k) < 2**31:
+        k = int(k)
+        if k == 0:
+            return _tracer_of(x).lift(1.0)
+        if k == 1:
+            return _tracer_of(x).lift(x)
+        if k == 2:
+            return _unary("sqr", x)
+        if k == -1:
+            return _binary("div", 1.0, x)
+        return _unary("powi", x, float(k))
+    if k == 0.5:
+        return _unary("sqrt", x)
+    return _unary("powf", x, k)
+
+
+_NO_TRUTH = (
+    "symbolic expressions have no truth value or order: the model is traced once, so it cannot "
+    "branch on the state; use rb.minimum, rb.maximum or rb.clip instead"
+)
+
+
+class Expr:
+    """A symbolic scalar in a traced model."""
+
+    __slots__ = ("_tr", "_id")
+    __array_priority__ = 1000.0
+
+    def __init__(self, tr: _Tracer | None, idx: int) -> None:
+        self._tr = tr
+        self._id = idx
+
+    def __repr__(self) -> str:
+        if self._tr is None:
+            return "Expr(unbound)"
+        op, a, b, c = self._tr.nodes[self._id]
+        return f"Expr(#{self._id} {op})"
+
+    __hash__ = object.__hash__
+
+    def __add__(self, o: Any) -> "Expr":
+        return _binary("add", self, o)
+
+    def __radd__(self, o: Any) -> "Expr":
+        return _binary("add", o, self)
+
+    def __sub__(self, o: Any) -> "Expr":
+        return _binary("sub", self, o)
+
+    def __rsub__(self, o: Any) -> "Expr":
+        return _binary("sub", o, self)
+
+    def __mul__(self, o: Any) -> "Expr":
+        return _binary("mul", self, o)
+
+    def __rmul__(self, o: Any) -> "Expr":
+        return _binary("mul", o, self)
+
+    def __truediv__(self, o: Any) -> "Expr":
+        return _binary("div", self, o)
+
+    def __rtruediv__(self, o: Any) -> "Expr":
+        return _binary("div", o, self)
+
+    def __neg__(self) -> "Expr":
+        return _unary("neg", self)
+
+    def __pos__(self) -> "Expr":
+        return self
+
+    def __pow__(self, e: Any) -> "Expr":
+        return _power(self, e)
+
+    def __rpow__(self, b: Any) -> "Expr":
+        return _power(b, self)
+
+    def __abs__(self) -> "Expr":
+        return _unary("abs", self)
+
+    def __bool__(self) -> bool:
+        raise TypeError(_NO_TRUTH)
+
+    def __lt__(self, o: Any) -> bool:
+        raise TypeError(_NO_TRUTH)
+
+    __le__ = __gt__ = __ge__ = __lt__
+
+    def __eq__(self, o: Any) -> bool:  # type: ignore[override]
+        raise TypeError(_NO_TRUTH)
+
+    def __ne__(self, o: Any) -> bool:  # type: ignore[override]
+        raise TypeError(_NO_TRUTH)
+
+    def __float__(self) -> float:
+        raise TypeError(
+            "a symbolic expression cannot become a float: the model must use reachbox or numpy "
+            "functions (rb.sin, np.sin, ...), not math.* or float()"
+        )
+
+    __int__ = __index__ = __float__  # type: ignore[assignment]
+
+    # Methods numpy calls on the elements of object arrays (np.sin(x) with x an object array).
+    def sin(self) -> "Expr":
+        return _unary("sin", self)
+
+    def cos(self) -> "Expr":
+        return _unary("cos", self)
+
+    def tan(self) -> "Expr":
+        return _unary("tan", self)
+
+    def arctan(self) -> "Expr":
+        return _unary("atan", self)
+
+    def tanh(self) -> "Expr":
+        return _unary("tanh", self)
+
+    def exp(self) -> "Expr":
+        return _unary("exp", self)
+
+    def log(self) -> "Expr":
+        return _unary("log", self)
+
+    def sqrt(self) -> "Expr":
+        return _unary("sqrt", self)
+
+    def square(self) -> "Expr":
+        return _unary("sqr", self)
+
+    def __array_ufunc__(self, ufunc: np.ufunc, method: str, *inputs: Any, **kwargs: Any) -> Any:
+        fn = _UFUNCS.get(ufunc)
+        if method != "__call__" or kwargs or fn is None:
+            supported = ", ".join(sorted(u.__name__ for u in _UFUNCS))
+            raise TypeError(
+                f"numpy.{ufunc.__name__} ({method}) is not supported in traced models; supported: {supported}"
+            )
+        if any(isinstance(i, np.ndarray) and i.ndim > 0 for i in inputs):
+            return np.frompyfunc(fn, len(inputs), 1)(*inputs)
+        return fn(*inputs)
+
+
+class Param(Expr):
+    """A named model parameter whose value can change without re-tracing (see :func:`param`)."""
+
+    __slots__ = ("name", "default")
+
+    def __init__(self, name: str, default: float | None = None) -> None:
+        super().__init__(None, -1)
+        if not isinstance(name, str) or not name:
+            raise TypeError("a parameter name must be a non-empty string")
+        if default is not None:
+            default = float(default)
+            if not math.isfinite(default):
+                raise ValueError(f"parameter {name!r}: default {default} is not finite")
+        self.name = name
+        self.default = default
+
+    def __repr__(self) -> str:
+        return f"param({self.name!r}, {self.default!r})"
+
+    def _bind(self, tr: _Tracer) -> Expr:
+        if self.name not in tr.params:
+            tr.params[self.name] = len(tr.params)
+            tr.param_defaults[self.name] = self.default
+        elif self.default is not None:
+            prev = tr.param_defaults[self.name]
+            if prev is None:
+                tr.param_defaults[self.name] = self.default
+            elif prev != self.default:
+                raise ValueError(f"parameter {self.name!r} given two defaults ({prev} and {self.default})")
+        return tr.node("param", tr.params[self.name])
+
+
+def param(name: str, default: float | None = None) -> Param:
+    """A named parameter of a traced model (``rb.param("k", 2.0)``). Its value is set with
+    ``System.set_params`` or the ``params=`` argument of ``eval``/``reach``/``simulate``."""
+    return Param(name, default)
+
+
+def _elementwise(fn: Callable[..., Any], np_fn: Callable[..., Any], *args: Any) -> Any:
+    if any(isinstance(a, Expr) for a in args):
+        return fn(*args)
+    if any(isinstance(a, np.ndarray) and a.dtype == object for a in args):
+        return np.frompyfunc(lambda *xs: _elementwise(fn, np_fn, *xs), len(args), 1)(*args)
+    return np_fn(*args)
+
+
+def _make_unary(op: str, np_fn: Callable[[Any], Any], doc: str) -> Callable[[Any], Any]:
+    def f(x: Any) -> Any:
+        return _elementwise(lambda v: _unary(op, v), np_fn, x)
+
+    f.__name__ = op if op != "atan" else "atan"
+    f.__doc__ = doc
+    return f
+
+
+sin = _make_unary("sin", np.sin, "Sine (symbolic inside a model, numpy otherwise).")
+cos = _make_unary("cos", np.cos, "Cosine (symbolic inside a model, numpy otherwise).")
+tan = _make_unary("tan", np.tan, "Tangent (symbolic inside a model, numpy otherwise).")
+atan = _make_unary("atan", np.arctan, "Arctangent (symbolic inside a model, numpy otherwise).")
+tanh = _make_unary("tanh", np.tanh, "Hyperbolic tangent (symbolic inside a model, numpy otherwise).")
+exp = _make_unary("exp", np.exp, "Exponential (symbolic inside a model, numpy otherwise).")
+log = _make_unary("log", np.log, "Natural logarithm (symbolic inside a model, numpy otherwise).")
+sqrt = _make_unary("sqrt", np.sqrt, "Square root (symbolic inside a model, numpy otherwise).")
+abs = _make_unary("abs", np.abs, "Absolute value (symbolic inside a model, numpy otherwise).")  # noqa: A001
+
+
+def minimum(a: Any, b: Any) -> Any:
+    """Elementwise minimum (symbolic inside a model, numpy otherwise)."""
+    return _elementwise(lambda x, y: _binary("minimum", x, y), np.minimum, a, b)
+
+
+def maximum(a: Any, b: Any) -> Any:
+    """Elementwise maximum (symbolic inside a model, numpy otherwise)."""
+    return _elementwise(lambda x, y: _binary("maximum", x, y), np.maximum, a, b)
+
+
+def clip(a: Any, lo: Any, hi: Any) -> Any:
+    """``minimum(maximum(a, lo), hi)`` (symbolic inside a model, numpy otherwise)."""
+    return minimum(maximum(a, lo), hi)
+
+
+_UFUNCS: dict[np.ufunc, Callable[..., Any]] = {
+    np.add: lambda a, b: _binary("add", a, b),
+    np.subtract: lambda a, b: _binary("sub", a, b),
+    np.multiply: lambda a, b: _binary("mul", a, b),
+    np.true_divide: lambda a, b: _binary("div", a, b),
+    np.negative: lambda a: _unary("neg", a),
+    np.positive: lambda a: a,
+    np.power: _power,
+    np.square: lambda a: _unary("sqr", a),
+    np.sqrt: lambda a: _unary("sqrt", a),
+    np.exp: lambda a: _unary("exp", a),
+    np.log: lambda a: _unary("log", a),
+    np.sin: lambda a: _unary("sin", a),
+    np.cos: lambda a: _unary("cos", a),
+    np.tan: lambda a: _unary("tan", a),
+    np.arctan: lambda a: _unary("atan", a),
+    np.tanh: lambda a: _unary("tanh", a),
+    np.absolute: lambda a: _unary("abs", a),
+    np.fabs: lambda a: _unary("abs", a),
+    np.minimum: lambda a, b: _binary("minimum", a, b),
+    np.maximum: lambda a, b: _binary("maximum", a, b),
+    np.fmin: lambda a, b: _binary("minimum", a, b),
+    np.fmax: lambda a, b: _binary("maximum", a, b),
+}
+
+
+@dataclass(frozen=True)
+class TracedModel:
+    """The result of tracing: the wire format of a tape plus parameter names and defaults."""
+
+    codes: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    outputs: np.ndarray
+    n: int
+    m: int
+    p: int
+    param_names: tuple[str, ...]
+    param_defaults: tuple[float | None, ...]
+
+    def compile(self) -> "_core.Tape":
+        return _core.Tape(
+            self.codes.tolist(), self.a.tolist(), self.b.tolist(), self.c.tolist(),
+            self.outputs.tolist(), self.n, self.m, self.p, len(self.param_names),
+        )
+
+
+def _symbols(tr: _Tracer, kind: str, k: int) -> np.ndarray:
+    arr = np.empty(k, dtype=object)
+    for i in range(k):
+        arr[i] = tr.node(kind, i)
+    return arr
+
+
+def trace(f: Callable[..., Any], n: int, m: int, p: int) -> TracedModel:
+    """Trace ``f(x, u, w, t)`` into a tape of n outputs (dead nodes pruned)."""
+    if not callable(f):
+        raise TypeError(f"the model must be a callable f(x, u, w, t), got {type(f).__name__}")
+    tr = _Tracer()
+    prev = getattr(_state, "tracer", None)
+    _state.tracer = tr
+    try:
+        x, u, w = _symbols(tr, "x", n), _symbols(tr, "u", m), _symbols(tr, "w", p)
+        t = tr.node("t")
+        try:
+            out = f(x, u, w, t)
+        except TypeError as e:
+            raise TypeError(f"while tracing the model: {e}") from e
+        if isinstance(out, (Expr, numbers.Real)):
+            out = [out]
+        try:
+            outs = list(np.asarray(out, dtype=object).reshape(-1)) if not isinstance(out, (list, tuple)) else list(out)
+        except Exception as e:  # pragma: no cover - exotic return types
+            raise TypeError(f"the model must return a sequence of n = {n} expressions, got {type(out).__name__}") from e
+        if len(outs) != n:
+            raise ValueError(f"the model returned {len(outs)} outputs, expected n = {n}")
+        out_ids = []
+        for i, o in enumerate(outs):
+            if isinstance(o, np.ndarray) and o.ndim == 0:
+                o = o.item()
+            try:
+                out_ids.append(tr.lift(o)._id)
+            except TypeError as e:
+                raise TypeError(f"output {i} of the model: {e}") from e
+    finally:
+        _state.tracer = prev
+
+    # Keep only nodes the outputs need, renumbered in order.
+    live = np.zeros(len(tr.nodes), dtype=bool)
+    for i in out_ids:
+        live[i] = True
+    for i in range(len(tr.nodes) - 1, -1, -1):
+        if live[i]:
+            op, a, b, _ = tr.nodes[i]
+            arity = _OPCODES[op][1]
+            if arity >= 1:
+                live[a] = True
+            if arity == 2:
+                live[b] = True
+    new_id = np.cumsum(live) - 1
+    codes, aa, bb, cc = [], [], [], []
+    for i, (op, a, b, c) in enumerate(tr.nodes):
+        if not live[i]:
+            continue
+        code, arity = _OPCODES[op]
+        codes.append(code)
+        aa.append(int(new_id[a]) if arity >= 1 else a)
+        bb.append(int(new_id[b]) if arity == 2 else 0)
+        cc.append(c)
+    names = tuple(sorted(tr.params, key=tr.params.__getitem__))
+    # parameter indices are assigned at first use; renumbering keeps them
+    return TracedModel(
+        codes=np.asarray(codes, dtype=np.uint8),
+        a=np.asarray(aa, dtype=np.uint32),
+        b=np.asarray(bb, dtype=np.uint32),
+        c=np.asarray(cc, dtype=np.float64),
+        outputs=np.asarray([int(new_id[i]) for i in out_ids], dtype=np.uint32),
+        n=n, m=m, p=p,
+        param_names=names,
+        param_defaults=tuple(tr.param_defaults[k] for k in names),
+    )

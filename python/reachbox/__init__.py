@@ -56,7 +56,8 @@ def d_cos(x: _ArrayLike, xhat: _ArrayLike) -> _np.ndarray:
 def d_mul(b: _ArrayLike, bhat: _ArrayLike) -> _np.ndarray:
     """Tight decomposition d^{b1 b2} of the product b1 * b2: ``b`` and ``bhat`` have shape (..., 2);
     the min of the product over the box [b, bhat] where b <= bhat, the max over [bhat, b] where
-    bhat <= b. Unordered pairs raise ValueError."""
+    bhat <= b (when b == bhat both apply and the min branch, a lower bound, is returned; the same
+    tie rule holds for d_sin and d_cos). Unordered pairs raise ValueError."""
     bb, hh = _f64(b, bhat, name="d_mul")
     if bb.shape[-1:] != (2,):
         raise ValueError(f"d_mul: b and bhat must have a last axis of length 2, got shape {bb.shape}")

@@ -419,38 +419,50 @@ fn periodic_range(x: Interval, f: fn(f64) -> f64, pmax: f64, pmin: f64) -> Inter
     Interval { lo: lo.max(-1.0), hi: hi.min(1.0) }
 }
 
-/// Lower bound of `x^n` for `x >= 0` by binary powering with each product rounded down.
-fn pow_dn(x: f64, n: u32) -> f64 {
-    let down = |p: f64| if p == 0.0 { 0.0 } else { dn(p) };
+/// `x * y` for `x, y >= 0` rounded down (`dir < 0`) or up (`dir > 0`): the fused multiply-add
+/// residual tells whether the rounded product is above or below the exact one, so exact products
+/// (common in powers of small integers) are not widened and errors do not compound.
+#[inline]
+fn mul_directed(x: f64, y: f64, dir: i8) -> f64 {
+    let p = x * y;
+    if !p.is_finite() {
+        return if dir < 0 { f64::MAX } else { p };
+    }
+    if p < 1e-290 {
+        // near or below the subnormal range the residual itself can round away: widen always
+        return if dir < 0 { dn(p).max(0.0) } else { up(p) };
+    }
+    let r = x.mul_add(y, -p); // exact - rounded
+    if dir < 0 && r < 0.0 {
+        dn(p).max(0.0)
+    } else if dir > 0 && r > 0.0 {
+        up(p)
+    } else {
+        p
+    }
+}
+
+/// Bound of `x^n` for `x >= 0` by binary powering with directed products.
+fn pow_directed(x: f64, n: u32, dir: i8) -> f64 {
     let (mut base, mut e, mut acc) = (x, n, 1.0f64);
     while e > 0 {
         if e & 1 == 1 {
-            acc = down(acc * base);
+            acc = mul_directed(acc, base, dir);
         }
         e >>= 1;
         if e > 0 {
-            base = down(base * base);
+            base = mul_directed(base, base, dir);
         }
     }
     acc
 }
 
-/// Upper bound of `x^n` for `x >= 0` by binary powering with each product rounded up.
+fn pow_dn(x: f64, n: u32) -> f64 {
+    pow_directed(x, n, -1)
+}
+
 fn pow_up(x: f64, n: u32) -> f64 {
-    if x == 0.0 {
-        return 0.0;
-    }
-    let (mut base, mut e, mut acc) = (x, n, 1.0f64);
-    while e > 0 {
-        if e & 1 == 1 {
-            acc = up(acc * base);
-        }
-        e >>= 1;
-        if e > 0 {
-            base = up(base * base);
-        }
-    }
-    acc
+    pow_directed(x, n, 1)
 }
 
 impl fmt::Display for Interval {

@@ -37,20 +37,20 @@ def _f64(*arrays: _ArrayLike, name: str) -> list[_np.ndarray]:
         b = _np.broadcast_arrays(*arrs)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{name}: arguments must be numeric arrays of broadcastable shapes ({e})") from None
-    return [_np.ascontiguousarray(x) for x in b]
+    return [_np.array(x, dtype=_np.float64, order="C") for x in b]  # keeps 0-d shapes
 
 
 def d_sin(x: _ArrayLike, xhat: _ArrayLike) -> _np.ndarray:
     """Tight oriented decomposition of sin (eq. 2.76): the min of sin over [x, xhat] where
     x <= xhat, the max over [xhat, x] where xhat <= x. Vectorized, broadcasting."""
     a, b = _f64(x, xhat, name="d_sin")
-    return _core.d_sin(a, b)
+    return _core.d_sin(a, b)[()]
 
 
 def d_cos(x: _ArrayLike, xhat: _ArrayLike) -> _np.ndarray:
     """Tight oriented decomposition of cos (eq. 2.77); see :func:`d_sin`."""
     a, b = _f64(x, xhat, name="d_cos")
-    return _core.d_cos(a, b)
+    return _core.d_cos(a, b)[()]
 
 
 def d_mul(b: _ArrayLike, bhat: _ArrayLike) -> _np.ndarray:
@@ -61,4 +61,4 @@ def d_mul(b: _ArrayLike, bhat: _ArrayLike) -> _np.ndarray:
     bb, hh = _f64(b, bhat, name="d_mul")
     if bb.shape[-1:] != (2,):
         raise ValueError(f"d_mul: b and bhat must have a last axis of length 2, got shape {bb.shape}")
-    return _core.d_mul(bb[..., 0].copy(), bb[..., 1].copy(), hh[..., 0].copy(), hh[..., 1].copy())
+    return _core.d_mul(bb[..., 0].copy(), bb[..., 1].copy(), hh[..., 0].copy(), hh[..., 1].copy())[()]

@@ -329,7 +329,7 @@ class System:
 
     def reach(self, box: Box | tuple[ArrayLike, ArrayLike], u: Any = None, w: Any = None, *, dt: float, steps: int,
               method: str = "rk4", disturbance: str = "face", substeps: int = 0, t0: float = 0.0,
-              params: Mapping[str, float] | None = None) -> Tube:
+              inflate: bool = True, params: Mapping[str, float] | None = None) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
         ``disturbance="box"`` bounds w over the whole box (Theorem 1, eq. 2.7); ``"face"`` over
@@ -337,6 +337,13 @@ class System:
         sequence (steps, m), or an interval: ``rb.Box`` or a tuple ``(lo, hi)`` of such arrays.
         ``substeps=k`` splits each step into k + 1 micro-steps and keeps the k boxes between
         samples in ``inner_lower`` / ``inner_upper``.
+
+        ``inflate`` (default True) widens every step outward by an estimate of its truncation
+        error (RK4 against its embedded third-order pair plus a second difference of the field
+        that detects kinks; Euler against Heun). Fixed-step RK4 loses its order where the
+        embedding has kinks (an interval crossing 0 in a product or an abs, a min / max changing
+        branch), and there the plain tube can miss a true trajectory by ~1e-7; the widening costs
+        about 1e-6 of width at dt = 0.01. ``inflate=False`` gives the plain RK4 / Euler tube.
         """
         if not isinstance(box, Box):
             if isinstance(box, tuple) and len(box) == 2:
@@ -346,11 +353,11 @@ class System:
         if box.n != self.n:
             raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
         return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
-                           params, batch=False)
+                           inflate, params, batch=False)
 
     def reach_batch(self, lower0: ArrayLike, upper0: ArrayLike, u: Any = None, w: Any = None, *, dt: float,
                     steps: int, method: str = "rk4", disturbance: str = "face", substeps: int = 0,
-                    t0: float = 0.0, params: Mapping[str, float] | None = None) -> TubeBatch:
+                    t0: float = 0.0, inflate: bool = True, params: Mapping[str, float] | None = None) -> TubeBatch:
         """B tubes in parallel (Rust threads, GIL released). ``lower0``, ``upper0``: (B, n).
         ``u``: shared as in :meth:`reach`, or per problem (B, steps or 1, m) (also as a (lo, hi)
         tuple). ``w``: one bounds object, or a list of B."""
@@ -358,10 +365,12 @@ class System:
         hi = _float_array(upper0, "upper0")
         if lo.ndim != 2 or lo.shape != hi.shape or lo.shape[1] != self.n:
             raise ValueError(f"lower0 and upper0 must have shape (B, {self.n}), got {lo.shape} and {hi.shape}")
-        return self._reach(lo, hi, u, w, dt, steps, method, disturbance, substeps, t0, params, batch=True)
+        return self._reach(lo, hi, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params, batch=True)
 
     def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: str, disturbance: str,
-               substeps: int, t0: float, params: Mapping[str, float] | None, batch: bool) -> Any:
+               substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool) -> Any:
+        if not isinstance(inflate, (bool, np.bool_)):
+            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
         dt = _positive(dt, "dt")
         steps = _count(steps, "steps")
         substeps = _count(substeps, "substeps")
@@ -380,7 +389,7 @@ class System:
         pv = self._params.vector(params)
         L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
                                         np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
-                                        dt, steps, substeps, method, mode, t0)
+                                        dt, steps, substeps, method, mode, t0, bool(inflate))
         times = t0 + dt * np.arange(steps + 1)
         inner_t = (t0 + dt * np.arange(steps)[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :])
         n = self.n

@@ -50,6 +50,8 @@ pub struct ReachSpec {
     pub substeps: usize,
     pub method: Method,
     pub t0: f64,
+    /// Widen every step outward by an estimate of its truncation error (see [`reach`]).
+    pub inflate: bool,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -103,6 +105,19 @@ fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
 }
 
 /// Box tube of the embedding from `[x0_lo, x0_hi]` (Theorem 1 / Theorem 5 by the embedding's mode).
+///
+/// With `spec.inflate` every (micro-)step is widened outward, per embedding component, by an
+/// estimate of its truncation error built from its stages and `k5 = e(t + h, s_new)`:
+///
+/// * RK4: `h/6 |k4 - k5|` (RK4 against its embedded third-order pair with weights
+///   (1/6, 1/3, 1/3, 0, 1/6)) plus `h/12 |k1 - k2 - k3 + k5|`, a second difference of the field
+///   over the step. The second term is O(h^3) where the embedding is smooth but O(h^2) across a
+///   kink (a min / max / abs switching branch, a product changing sign case, a critical point of
+///   sin entering a face), exactly where fixed-step RK4 loses its order and the first term sees
+///   nothing. Measured cost on the test models: tubes about 1e-6 wider at dt = 0.01.
+/// * Euler: `h/2 |k1 - k2|` (Euler against Heun).
+///
+/// This is an estimate, not a validated enclosure; the Monte Carlo tests check it.
 pub fn reach(
     emb: &Embedding,
     x0_lo: &[f64],
@@ -152,6 +167,22 @@ pub fn reach(
             match spec.method {
                 Method::Euler => euler_step(&mut field, &mut s, t, h, &u, &mut scratch),
                 Method::Rk4 => rk4_step(&mut field, &mut s, t, h, &u, &mut scratch),
+            }
+            if spec.inflate && s.iter().all(|v| v.is_finite()) {
+                field(&s, t + h, &u, &mut scratch.tmp);
+                let sc = &scratch;
+                let err = |i: usize| match spec.method {
+                    Method::Euler => (0.5 * h * (sc.k1[i] - sc.tmp[i])).abs(),
+                    Method::Rk4 => {
+                        (h / 6.0 * (sc.k4[i] - sc.tmp[i])).abs()
+                            + (h / 12.0 * (sc.k1[i] - sc.k2[i] - sc.k3[i] + sc.tmp[i])).abs()
+                    }
+                };
+                for i in 0..n {
+                    let (el, eh) = (err(i), err(n + i));
+                    s[i] -= el;
+                    s[n + i] += eh;
+                }
             }
             for i in 0..n {
                 let (lo, hi) = (s[i], s[n + i]);
@@ -332,7 +363,7 @@ mod tests {
         let tape = Tape::new(vec![X(0), W(0), Neg(0), Add(2, 1)], vec![3], 1, 0, 1, 0).unwrap();
         let b = Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
-        let spec = ReachSpec { dt: 0.01, steps: 100, substeps: 0, method: Method::Rk4, t0: 0.0 };
+        let spec = ReachSpec { dt: 0.01, steps: 100, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
         let tube = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &spec).unwrap();
         let e = (-1.0f64).exp();
         assert!((tube.lower[100] - (-0.5 + 1.5 * e)).abs() < 1e-9);
@@ -341,6 +372,9 @@ mod tests {
         let t2 = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &spec2).unwrap();
         assert_eq!(t2.inner_lower.len(), 300);
         assert!((t2.lower[100] - tube.lower[100]).abs() < 1e-9);
+        let inflated = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &ReachSpec { inflate: true, ..spec }).unwrap();
+        assert!(inflated.lower[100] <= tube.lower[100] && inflated.upper[100] >= tube.upper[100]);
+        assert!(inflated.upper[100] - tube.upper[100] < 1e-5);
         let tb = reach_batch(&[emb], &[BatchItem { embedding: 0, x0_lo: &[1.0], x0_hi: &[2.0], inputs: Inputs::constant(&[], &[]) }], &spec);
         assert_eq!(tb[0].as_ref().unwrap(), &tube);
     }
@@ -350,7 +384,7 @@ mod tests {
         let tape = Tape::new(vec![X(0), Const(-300.0), Mul(1, 0)], vec![2], 1, 0, 0, 0).unwrap();
         let b = Bounds::constant(&[]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
-        let spec = ReachSpec { dt: 0.1, steps: 10, substeps: 0, method: Method::Euler, t0: 0.0 };
+        let spec = ReachSpec { dt: 0.1, steps: 10, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
         let r = reach(&emb, &[-1.0], &[1.0], &Inputs::constant(&[], &[]), &spec);
         assert!(matches!(r, Err(ReachError::Inverted { .. })));
         let tape = Tape::new(vec![X(0), Sqrt(0)], vec![1], 1, 0, 0, 0).unwrap();

@@ -349,7 +349,7 @@ impl PyTape {
     /// Box tubes for B problems: x0 (B, n); inputs (B, rows, m) lower / upper; one Bounds per
     /// problem or one shared. Returns (lower, upper) of shape (B, steps + 1, n) and inner boxes
     /// (B, steps * substeps, n). The GIL is released; problems run in parallel.
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, mode, t0))]
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, mode, t0, inflate))]
     #[allow(clippy::too_many_arguments)]
     fn reach<'py>(
         &self,
@@ -366,6 +366,7 @@ impl PyTape {
         method: &str,
         mode: &str,
         t0: f64,
+        inflate: bool,
     ) -> PyResult<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)> {
         let tape = self.tape.clone();
         let n = tape.n();
@@ -392,7 +393,7 @@ impl PyTape {
         }
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
-        let spec = ReachSpec { dt, steps, substeps, method, t0 };
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
         let bounds: Vec<Arc<Bounds>> = bounds.iter().map(|bd| bd.bounds.clone()).collect();
         let result = py.detach(move || -> Result<Vec<TubeData>, String> {
             let embs = bounds

@@ -61,6 +61,8 @@ pub enum ReachError {
     /// A bound became infinite or NaN (disturbance bounds outside their table, a division by an
     /// interval containing 0, a domain error, or a diverging system).
     Unbounded { step: usize, state: usize },
+    /// The bounds of disturbance `disturbance` were infinite on the box entering `step`.
+    DisturbanceUnbounded { step: usize, disturbance: usize },
     Args(String),
 }
 
@@ -77,6 +79,12 @@ impl fmt::Display for ReachError {
                 "the tube became unbounded in state {state} at step {step}: a disturbance bound is \
                  infinite (query outside its grid?), a division by an interval containing 0, a \
                  function outside its domain, or the system diverges"
+            ),
+            ReachError::DisturbanceUnbounded { step, disturbance } => write!(
+                f,
+                "the tube became unbounded at step {step}: the bounds of disturbance {disturbance} \
+                 are infinite on the box entering that step (the box left the grid of its table; \
+                 widen the grid or give finite 'outside' bounds)"
             ),
             ReachError::Args(s) => write!(f, "{s}"),
         }
@@ -154,6 +162,7 @@ pub fn reach(
     out.lower.extend_from_slice(&s[..n]);
     out.upper.extend_from_slice(&s[n..]);
     let mut scratch = Rk4Scratch::new(2 * n);
+    let mut prev = s.clone();
     let mut field = |st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| {
         let (lo, hi) = st.split_at(n);
         let (dlo, dhi) = ds.split_at_mut(n);
@@ -164,6 +173,7 @@ pub fn reach(
         let tk = spec.t0 + k as f64 * spec.dt;
         for j in 0..micro {
             let t = tk + j as f64 * h;
+            prev.copy_from_slice(&s);
             match spec.method {
                 Method::Euler => euler_step(&mut field, &mut s, t, h, &u, &mut scratch),
                 Method::Rk4 => rk4_step(&mut field, &mut s, t, h, &u, &mut scratch),
@@ -187,6 +197,11 @@ pub fn reach(
             for i in 0..n {
                 let (lo, hi) = (s[i], s[n + i]);
                 if !(lo.is_finite() && hi.is_finite()) {
+                    let mut wb = vec![Interval::point(0.0); tape.p()];
+                    emb.box_bounds(&prev[..n], &prev[n..], &u, &mut wb);
+                    if let Some(d) = wb.iter().position(|b| !b.is_finite()) {
+                        return Err(ReachError::DisturbanceUnbounded { step: k + 1, disturbance: d });
+                    }
                     return Err(ReachError::Unbounded { step: k + 1, state: i });
                 }
                 if lo > hi {

@@ -45,7 +45,7 @@ fn parse_method(s: &str) -> PyResult<Method> {
     match s {
         "rk4" => Ok(Method::Rk4),
         "euler" => Ok(Method::Euler),
-        _ => Err(PyValueError::new_err(format!("unknown method {s:?}: expected 'rk4' or 'euler'"))),
+        _ => Err(PyValueError::new_err(format!("unknown method '{s}': expected 'rk4' or 'euler'"))),
     }
 }
 
@@ -53,7 +53,7 @@ fn parse_mode(s: &str) -> PyResult<DisturbanceMode> {
     match s {
         "box" => Ok(DisturbanceMode::Box),
         "face" => Ok(DisturbanceMode::Face),
-        _ => Err(PyValueError::new_err(format!("unknown disturbance mode {s:?}: expected 'box' or 'face'"))),
+        _ => Err(PyValueError::new_err(format!("unknown disturbance mode '{s}': expected 'box' or 'face'"))),
     }
 }
 

@@ -1,0 +1,146 @@
+"""The package surface: the .pyi stub matches the compiled module, batches agree with single
+calls, concurrent batches from two Python threads agree with serial ones, and grid queries match a
+brute-force scan."""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+import threading
+
+import numpy as np
+import pytest
+
+import reachbox as rb
+from reachbox import _core
+from reachbox.models import planar_quadrotor
+
+STUB = pathlib.Path(rb.__file__).with_name("_core.pyi")
+
+
+def test_stub_matches_compiled_module():
+    tree = ast.parse(STUB.read_text())
+    declared: dict[str, set[str]] = {}
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef):
+            declared[node.name] = {n.name for n in node.body if isinstance(n, ast.FunctionDef)}
+        elif isinstance(node, ast.FunctionDef):
+            declared[node.name] = set()
+        elif isinstance(node, ast.AnnAssign):
+            declared[node.target.id] = set()
+    public = {k for k in dir(_core) if not k.startswith("_")} | {"__version__"}
+    assert public - {"F64"} <= set(declared), f"compiled names missing from the stub: {public - set(declared)}"
+    for name, members in declared.items():
+        if name == "F64":
+            continue
+        assert hasattr(_core, name), f"stub declares {name}, the module does not have it"
+        for m in members:
+            assert hasattr(getattr(_core, name), m), f"stub declares {name}.{m}"
+    assert (STUB.parent / "py.typed").exists()
+
+
+def test_public_names():
+    for name in ["Box", "System", "ConstantBounds", "GridBounds", "GridTable", "d_sin", "d_cos", "d_mul", "sin", "cos",
+                 "tan", "atan", "exp", "log", "sqrt", "abs", "minimum", "maximum", "clip", "param", "Tube"]:
+        assert hasattr(rb, name)
+
+
+def batch_problem(count=256):
+    q = planar_quadrotor()
+    lo, hi = rb.Box.from_center(np.zeros(6), np.full(6, 0.2)).partition([4, 4, 2, 2, 2, 1])
+    lo, hi = lo[:count], hi[:count]
+    t = np.arange(100) * 0.01
+    u = np.stack([9.81 + np.sin(t), 0.2 * np.cos(t)], -1)
+    return q, lo, hi, u
+
+
+def test_batch_equals_single_calls():
+    q, lo, hi, u = batch_problem(64)
+    w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])
+    tb = q.reach_batch(lo, hi, u=u, w=w, dt=0.01, steps=100, substeps=2)
+    assert tb.lower.shape == (64, 101, 6) and tb.inner_lower.shape == (64, 100, 2, 6)
+    for i in [0, 17, 63]:
+        single = q.reach(rb.Box(lo[i], hi[i]), u=u, w=w, dt=0.01, steps=100, substeps=2)
+        np.testing.assert_array_equal(tb[i].lower, single.lower)
+        np.testing.assert_array_equal(tb[i].inner_upper, single.inner_upper)
+    # per-problem bounds and inputs
+    ws = [rb.ConstantBounds([-0.01 * k] * 2, [0.01 * k] * 2) for k in range(64)]
+    tb2 = q.reach_batch(lo, hi, u=np.repeat(u[None], 64, 0), w=ws, dt=0.01, steps=100)
+    single = q.reach(rb.Box(lo[5], hi[5]), u=u, w=ws[5], dt=0.01, steps=100)
+    np.testing.assert_array_equal(tb2[5].upper, single.upper)
+
+
+def test_two_threads_match_serial():
+    q, lo, hi, u = batch_problem(256)
+    w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])
+    serial = [q.reach_batch(lo, hi, u=u, w=w, dt=0.01, steps=100).upper for _ in range(2)]
+    results: dict[int, np.ndarray] = {}
+
+    def work(k):
+        for _ in range(5):
+            results[k] = q.reach_batch(lo, hi, u=u, w=w, dt=0.01, steps=100).upper
+
+    ts = [threading.Thread(target=work, args=(k,)) for k in range(2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    for k in range(2):
+        np.testing.assert_array_equal(results[k], serial[k])
+
+
+def test_substeps_are_finer_integration_of_the_same_tube():
+    q, lo, hi, u = batch_problem(1)
+    w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])
+    box = rb.Box(lo[0], hi[0])
+    plain = q.reach(box, u=u, w=w, dt=0.01, steps=100)
+    sub = q.reach(box, u=u, w=w, dt=0.01, steps=100, substeps=3)
+    np.testing.assert_allclose(sub.lower, plain.lower, atol=1e-5)
+    times, dl, du = sub.dense()
+    assert dl.shape == (401, 6) and np.all(np.diff(times) > 0)
+    np.testing.assert_allclose(times[4::4], plain.times[1:])
+    # boxes between samples are consistent with the samples around them
+    assert np.all(dl[1:4] <= np.maximum(sub.lower[0], sub.lower[1]) + 1e-9)
+
+
+def test_grid_query_matches_brute_force():
+    rng = np.random.default_rng(3)
+    ax0 = np.sort(rng.uniform(-2, 2, 9))
+    ax1 = np.linspace(0, 1, 6)
+    lo = rng.normal(size=(9, 6))
+    hi = lo + rng.uniform(0, 1, (9, 6))
+    g = rb.GridBounds([rb.GridTable(["x0", "u1"], [ax0, ax1], lo, hi)])
+    for _ in range(300):
+        a, b = np.sort(rng.uniform(ax0[0], ax0[-1], 2))
+        c, d = np.sort(rng.uniform(0, 1, 2))
+        ql, qh = g.query([a, 0.0], [b, 0.0], [0.0, c], [0.0, d])
+        i0 = max(np.searchsorted(ax0, a, "left") - 1, 0)
+        i1 = min(np.searchsorted(ax0, b, "right"), 8)
+        j0 = max(np.searchsorted(ax1, c, "left") - 1, 0)
+        j1 = min(np.searchsorted(ax1, d, "right"), 5)
+        assert ql[0, 0] == lo[i0:i1 + 1, j0:j1 + 1].min()
+        assert qh[0, 0] == hi[i0:i1 + 1, j0:j1 + 1].max()
+
+
+def test_simulate_matches_scipy():
+    from scipy.integrate import solve_ivp
+
+    q = planar_quadrotor()
+    x0 = np.array([0.1, 0.2, -0.1, 0.3, 0.2, -0.4])
+    u = np.array([10.5, 0.7])
+    w = np.array([0.3, -0.2])
+    tr = q.simulate(x0, u=u, w=w, dt=0.05, steps=20, substeps=20)
+    ref = solve_ivp(lambda t, x: q.eval(x, u, w), (0, 1.0), x0, rtol=1e-12, atol=1e-12, t_eval=np.arange(21) * 0.05)
+    np.testing.assert_allclose(tr, ref.y.T, atol=1e-9)
+
+
+def test_box_helpers():
+    b = rb.Box([0.0, 0.0], [2.0, 1.0])
+    assert b.contains([1.0, 0.5]) and not b.contains([3.0, 0.5])
+    assert b.contains_box(rb.Box([0.5, 0.5], [1.0, 1.0])) and not b.contains_box(rb.Box([0.5, 0.5], [3.0, 1.0]))
+    assert b.intersects(rb.Box([2.0, 1.0], [3.0, 3.0])) and not b.intersects(rb.Box([2.1, 0.0], [3.0, 3.0]))
+    lo, hi = b.partition(2)
+    assert lo.shape == (4, 2) and np.isclose(np.prod(hi - lo, axis=1).sum(), b.volume())
+    assert b.vertices().shape == (4, 2)
+    with pytest.raises(ValueError, match="different dimension"):
+        b.intersects(rb.Box([0.0], [1.0]))

@@ -46,11 +46,11 @@ QT = np.arange(100) * 0.01
 QU = np.stack([9.81 + 0.5 * np.sin(QT), 0.3 * np.cos(2 * QT)], -1)
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_quadrotor_interval_wind(mode):
+@pytest.mark.parametrize("mode,method", [("box", "rk4"), ("face", "rk4"), ("face", "euler")])
+def test_quadrotor_interval_wind(mode, method):
     q = planar_quadrotor()
     lo, hi = np.array([-0.5, -0.5]), np.array([0.5, 0.5])
-    tube = q.reach(QBOX, u=QU, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100, disturbance=mode)
+    tube = q.reach(QBOX, u=QU, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100, disturbance=mode, method=method)
     check(tube, q, QBOX, QU, signals(lo, hi, 100 * FINE), 0.01)
 
 
@@ -128,6 +128,37 @@ def test_bicycle_input_dependent_table(mode):
         return [v * rb.cos(psi + beta), v * rb.sin(psi + beta), v / 3.3 * rb.sin(beta), u[0] - 0.8 * u[0] + w[0]]
 
     check(tube, rb.System(f, n=4, m=2, p=1), BBOX, BU, signals([-0.2], [0.2], 160 * FINE), 0.01)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_bicycle_interval_inputs(mode):
+    """Acceleration and steering known only to intervals around the maneuver: the tube must hold
+    every input signal inside them."""
+    b = bicycle()
+    ulo, uhi = BU - [1.0, 0.05], BU + [1.0, 0.05]
+    lo, hi = np.array([-1.0]), np.array([1.0])
+    tube = b.reach(BBOX, u=(ulo, uhi), w=rb.ConstantBounds(lo, hi), dt=0.01, steps=160, disturbance=mode)
+    ulo_f, uhi_f = np.repeat(ulo, FINE, 0), np.repeat(uhi, FINE, 0)
+
+    def inputs(k, g):
+        s = disturbance_signals(np.zeros(2), np.ones(2), k, 160 * FINE, g)
+        return ulo_f + s * (uhi_f - ulo_f)
+
+    r = monte_carlo_escape(tube, b, BBOX, inputs=inputs, signals=signals(lo, hi, 160 * FINE), dt=0.01, fine=FINE,
+                           count=COUNT, rng=3, tol=TOL)
+    assert r.escapes == 0, r
+
+
+def test_time_varying_model_and_parameters():
+    """x' = k cos(t) + w: the exact tube is x0 + k sin(t) +- 0.1 t."""
+    s = rb.System(lambda x, u, w, t: [rb.param("k", 2.0) * rb.cos(t) + w[0]], n=1, p=1)
+    w = rb.ConstantBounds([-0.1], [0.1])
+    tube = s.reach(rb.Box([0.0], [0.5]), w=w, dt=0.01, steps=100, t0=0.3, params={"k": 3.0})
+    tt = tube.times
+    np.testing.assert_allclose(tube.upper[:, 0], 0.5 + 3 * (np.sin(tt) - np.sin(0.3)) + 0.1 * (tt - 0.3), atol=1e-5)  # inflation: O(dt^3) per unit time
+    np.testing.assert_allclose(tube.lower[:, 0], 0.0 + 3 * (np.sin(tt) - np.sin(0.3)) - 0.1 * (tt - 0.3), atol=1e-5)  # inflation: O(dt^3) per unit time
+    assert np.all(tube.upper[:, 0] >= 0.5 + 3 * (np.sin(tt) - np.sin(0.3)) + 0.1 * (tt - 0.3) - 1e-12)
+    assert np.all(tube.lower[:, 0] <= 0.0 + 3 * (np.sin(tt) - np.sin(0.3)) - 0.1 * (tt - 0.3) + 1e-12)
 
 
 # ------------------------------------------------------------------ eq. 2.78 with an interval disturbance

@@ -58,6 +58,7 @@ class MonteCarloResult:
 
 def monte_carlo_escape(tube: Tube, true_system: System, box: Box, *, u: ArrayLike | None = None,
                        signals: Callable[[int, np.random.Generator], ArrayLike] | None = None,
+                       inputs: Callable[[int, np.random.Generator], ArrayLike] | None = None,
                        dt: float, fine: int = 10, count: int = 1000, rng: int | np.random.Generator | None = 0,
                        corners: bool = True, tol: float = 0.0, chunk: int = 2000,
                        substeps: int = 2) -> MonteCarloResult:
@@ -66,8 +67,10 @@ def monte_carlo_escape(tube: Tube, true_system: System, box: Box, *, u: ArrayLik
     The true system is integrated with steps of ``dt / fine`` (``substeps`` RK4 steps each), with
     ``u`` (a point (m,) or zero-order-hold (steps, m) schedule of the tube's steps) held over each
     tube step and disturbance values from ``signals(k, rng)`` of shape (k, steps * fine, p) held
-    over each fine step. Initial states are uniform in ``box`` (its vertices first with
-    ``corners``). Trajectories are compared with the tube at its sample times.
+    over each fine step. For a tube computed with interval inputs, ``inputs(k, rng)`` gives sampled
+    input signals of shape (k, steps * fine, m) instead of ``u``. Initial states are uniform in
+    ``box`` (its vertices first with ``corners``). Trajectories are compared with the tube at its
+    sample times.
     """
     g = np.random.default_rng(rng)
     steps = tube.steps
@@ -91,7 +94,8 @@ def monte_carlo_escape(tube: Tube, true_system: System, box: Box, *, u: ArrayLik
                 raise ValueError(f"signals must return shape ({k}, {nfine}, {true_system.p}), got {w.shape}")
         else:
             w = None
-        traj = true_system.simulate(xb, u=uf, w=w, dt=dt / fine, steps=nfine, substeps=substeps)
+        uk = uf if inputs is None else np.asarray(inputs(k, g), dtype=np.float64)
+        traj = true_system.simulate(xb, u=uk, w=w, dt=dt / fine, steps=nfine, substeps=substeps)
         sampled = traj[:, ::fine, :]
         gap = np.maximum(tube.lower - sampled, sampled - tube.upper).max(axis=(1, 2))
         worst = max(worst, float(gap.max()))

@@ -340,7 +340,7 @@ class System:
 
         ``inflate`` (default True) widens every step outward by an estimate of its truncation
         error (RK4 against its embedded third-order pair plus a second difference of the field
-        that detects kinks; Euler against Heun). Fixed-step RK4 loses its order where the
+        that detects kinks; for Euler twice its difference from Heun). Fixed-step RK4 loses its order where the
         embedding has kinks (an interval crossing 0 in a product or an abs, a min / max changing
         branch), and there the plain tube can miss a true trajectory by ~1e-7; the widening costs
         about 1e-6 of width at dt = 0.01. ``inflate=False`` gives the plain RK4 / Euler tube.

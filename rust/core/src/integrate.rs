@@ -123,7 +123,8 @@ fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
 ///   kink (a min / max / abs switching branch, a product changing sign case, a critical point of
 ///   sin entering a face), exactly where fixed-step RK4 loses its order and the first term sees
 ///   nothing. Measured cost on the test models: tubes about 1e-6 wider at dt = 0.01.
-/// * Euler: `h/2 |k1 - k2|` (Euler against Heun).
+/// * Euler: `h |k1 - k2|`, twice the Euler-against-Heun estimate: Euler's global error also
+///   carries the O(h^3) local terms that estimate leaves out (once is not enough on the quadrotor).
 ///
 /// This is an estimate, not a validated enclosure; the Monte Carlo tests check it.
 pub fn reach(
@@ -182,7 +183,7 @@ pub fn reach(
                 field(&s, t + h, &u, &mut scratch.tmp);
                 let sc = &scratch;
                 let err = |i: usize| match spec.method {
-                    Method::Euler => (0.5 * h * (sc.k1[i] - sc.tmp[i])).abs(),
+                    Method::Euler => (h * (sc.k1[i] - sc.tmp[i])).abs(),
                     Method::Rk4 => {
                         (h / 6.0 * (sc.k4[i] - sc.tmp[i])).abs()
                             + (h / 12.0 * (sc.k1[i] - sc.k2[i] - sc.k3[i] + sc.tmp[i])).abs()

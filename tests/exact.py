@@ -25,30 +25,26 @@ def _crit_inside(a: mp.mpf, b: mp.mpf, phase: mp.mpf, period: mp.mpf) -> bool:
     return phase + k * period <= b
 
 
-def sin_range(a: float, b: float) -> tuple[mp.mpf, mp.mpf]:
+def periodic_range(f, a: float, b: float, pmax: mp.mpf, pmin: mp.mpf) -> tuple[mp.mpf, mp.mpf]:
+    """Range of a 2 pi-periodic f in [-1, 1] with maxima at pmax + 2k pi and minima at pmin + 2k pi."""
     A, B = mpf(a), mpf(b)
     if B - A >= 2 * PI:
         return mp.mpf(-1), mp.mpf(1)
-    vals = [mp.sin(A), mp.sin(B)]
+    vals = [f(A), f(B)]
     lo, hi = min(vals), max(vals)
-    if _crit_inside(A, B, PI / 2, 2 * PI):
+    if _crit_inside(A, B, pmax, 2 * PI):
         hi = mp.mpf(1)
-    if _crit_inside(A, B, -PI / 2, 2 * PI):
+    if _crit_inside(A, B, pmin, 2 * PI):
         lo = mp.mpf(-1)
     return lo, hi
+
+
+def sin_range(a: float, b: float) -> tuple[mp.mpf, mp.mpf]:
+    return periodic_range(mp.sin, a, b, PI / 2, -PI / 2)
 
 
 def cos_range(a: float, b: float) -> tuple[mp.mpf, mp.mpf]:
-    A, B = mpf(a), mpf(b)
-    if B - A >= 2 * PI:
-        return mp.mpf(-1), mp.mpf(1)
-    vals = [mp.cos(A), mp.cos(B)]
-    lo, hi = min(vals), max(vals)
-    if _crit_inside(A, B, mp.mpf(0), 2 * PI):
-        hi = mp.mpf(1)
-    if _crit_inside(A, B, PI, 2 * PI):
-        lo = mp.mpf(-1)
-    return lo, hi
+    return periodic_range(mp.cos, a, b, mp.mpf(0), PI)
 
 
 def monotone(f, a: float, b: float) -> tuple[mp.mpf, mp.mpf]:

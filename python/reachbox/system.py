@@ -141,10 +141,7 @@ class _Params:
 
 
 @dataclass(frozen=True)
-class Tube:
-    """Boxes over time: ``lower[k]``, ``upper[k]`` at ``times[k]`` (shape (steps + 1, n)), and with
-    ``substeps`` the boxes between samples, ``inner_lower`` / ``inner_upper`` (steps, substeps, n)."""
-
+class _TubeFields:
     lower: F64
     upper: F64
     times: F64
@@ -153,6 +150,13 @@ class Tube:
     inner_times: F64
     method: str
     disturbance: str
+
+
+@dataclass(frozen=True)
+class Tube(_TubeFields):
+    """Boxes over time: ``lower[k]``, ``upper[k]`` at ``times[k]`` (shape (steps + 1, n)), and with
+    ``substeps`` the boxes between samples, ``inner_lower`` / ``inner_upper`` (steps, substeps, n),
+    at ``inner_times`` (steps, substeps)."""
 
     @property
     def steps(self) -> int:
@@ -200,17 +204,8 @@ class Tube:
 
 
 @dataclass(frozen=True)
-class TubeBatch:
+class TubeBatch(_TubeFields):
     """B tubes: ``lower`` / ``upper`` of shape (B, steps + 1, n); ``batch[i]`` is a :class:`Tube`."""
-
-    lower: F64
-    upper: F64
-    times: F64
-    inner_lower: F64
-    inner_upper: F64
-    inner_times: F64
-    method: str
-    disturbance: str
 
     def __len__(self) -> int:
         return int(self.lower.shape[0])

@@ -146,7 +146,8 @@ impl<'a> Embedding<'a> {
         for k in 0..tape.p() {
             ws.w[k] = self.bounds.eval(k, &ws.x, u);
         }
-        tape.eval_interval(&ws.x, u, &ws.w, t, self.params, &mut ws.v);
+        let ti = Interval::point(t);
+        tape.eval(&ws.x, u, &ws.w, ti, self.params, &mut ws.v);
         let outs = tape.outputs();
         for i in 0..n {
             let out = outs[i] as usize;
@@ -169,7 +170,7 @@ impl<'a> Embedding<'a> {
                 }
                 for &op in ops {
                     let op = op as usize;
-                    ws.v[op] = tape.op_interval(op, &ws.v, &ws.x, u, &ws.w, t, self.params);
+                    ws.v[op] = tape.op_value(op, &ws.v, &ws.x, u, &ws.w, ti, self.params);
                 }
                 if face == 0 {
                     dlo[i] = ws.v[out].lo;

@@ -465,6 +465,12 @@ fn pow_up(x: f64, n: u32) -> f64 {
     pow_directed(x, n, 1)
 }
 
+impl From<f64> for Interval {
+    fn from(x: f64) -> Interval {
+        Interval::point(x)
+    }
+}
+
 impl fmt::Display for Interval {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "[{}, {}]", self.lo, self.hi)

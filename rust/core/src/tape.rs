@@ -163,6 +163,64 @@ impl Op {
     }
 }
 
+/// A number type the tape evaluates on: `f64` for points (the true system), [`Interval`] for
+/// boxes (the embedding); a dual-number type for forward-mode derivatives fits here too.
+pub trait TapeValue: Copy {
+    fn constant(c: f64) -> Self;
+    fn add(self, o: Self) -> Self;
+    fn sub(self, o: Self) -> Self;
+    fn mul(self, o: Self) -> Self;
+    fn div(self, o: Self) -> Self;
+    fn min(self, o: Self) -> Self;
+    fn max(self, o: Self) -> Self;
+    fn neg(self) -> Self;
+    fn sqr(self) -> Self;
+    fn powi(self, e: i32) -> Self;
+    fn powf(self, e: f64) -> Self;
+    fn sqrt(self) -> Self;
+    fn exp(self) -> Self;
+    fn log(self) -> Self;
+    fn sin(self) -> Self;
+    fn cos(self) -> Self;
+    fn tan(self) -> Self;
+    fn atan(self) -> Self;
+    fn tanh(self) -> Self;
+    fn abs(self) -> Self;
+}
+
+macro_rules! forward {
+    ($ty:ty, $($name:ident => $path:path),* ; $($bin:ident => $bpath:path),*) => {
+        impl TapeValue for $ty {
+            #[inline(always)]
+            fn constant(c: f64) -> Self { <$ty>::from(c) }
+            #[inline(always)]
+            fn powi(self, e: i32) -> Self { <$ty>::powi(self, e) }
+            #[inline(always)]
+            fn powf(self, e: f64) -> Self { <$ty>::powf(self, e) }
+            $( #[inline(always)] fn $name(self) -> Self { $path(self) } )*
+            $( #[inline(always)] fn $bin(self, o: Self) -> Self { $bpath(self, o) } )*
+        }
+    };
+}
+
+forward!(f64,
+    neg => std::ops::Neg::neg, sqr => f64_sqr, sqrt => f64::sqrt, exp => f64::exp, log => f64::ln,
+    sin => f64::sin, cos => f64::cos, tan => f64::tan, atan => f64::atan, tanh => f64::tanh, abs => f64::abs;
+    add => std::ops::Add::add, sub => std::ops::Sub::sub, mul => std::ops::Mul::mul, div => std::ops::Div::div,
+    min => f64::min, max => f64::max);
+
+forward!(Interval,
+    neg => Interval::neg, sqr => Interval::sqr, sqrt => Interval::sqrt, exp => Interval::exp, log => Interval::log,
+    sin => Interval::sin, cos => Interval::cos, tan => Interval::tan, atan => Interval::atan, tanh => Interval::tanh,
+    abs => Interval::abs;
+    add => Interval::add, sub => Interval::sub, mul => Interval::mul, div => Interval::div,
+    min => Interval::min, max => Interval::max);
+
+#[inline(always)]
+fn f64_sqr(x: f64) -> f64 {
+    x * x
+}
+
 /// A validated tape with its dependency structure.
 #[derive(Clone, Debug)]
 pub struct Tape {
@@ -333,26 +391,18 @@ impl Tape {
         self.deps[op * self.words + s / 64] >> (s % 64) & 1 == 1
     }
 
-    /// Interval value of op `i` given the values of earlier ops in `v`.
+    /// Value of op `i` given the values of earlier ops in `v`, on any [`TapeValue`].
     #[inline(always)]
-    pub fn op_interval(
-        &self,
-        i: usize,
-        v: &[Interval],
-        x: &[Interval],
-        u: &[Interval],
-        w: &[Interval],
-        t: f64,
-        params: &[f64],
-    ) -> Interval {
+    #[allow(clippy::too_many_arguments)]
+    pub fn op_value<V: TapeValue>(&self, i: usize, v: &[V], x: &[V], u: &[V], w: &[V], t: V, params: &[f64]) -> V {
         use Op::*;
         match self.ops[i] {
-            Const(c) => Interval::point(c),
-            Param(j) => Interval::point(params[j as usize]),
+            Const(c) => V::constant(c),
+            Param(j) => V::constant(params[j as usize]),
             X(j) => x[j as usize],
             U(j) => u[j as usize],
             W(j) => w[j as usize],
-            T => Interval::point(t),
+            T => t,
             Add(a, b) => v[a as usize].add(v[b as usize]),
             Sub(a, b) => v[a as usize].sub(v[b as usize]),
             Mul(a, b) => v[a as usize].mul(v[b as usize]),
@@ -375,52 +425,10 @@ impl Tape {
         }
     }
 
-    /// Interval sweep over the whole tape into `v` (length `self.len()`).
-    pub fn eval_interval(
-        &self,
-        x: &[Interval],
-        u: &[Interval],
-        w: &[Interval],
-        t: f64,
-        params: &[f64],
-        v: &mut [Interval],
-    ) {
+    /// One sweep over the whole tape into `v` (length `self.len()`); outputs are `v[outputs[i]]`.
+    pub fn eval<V: TapeValue>(&self, x: &[V], u: &[V], w: &[V], t: V, params: &[f64], v: &mut [V]) {
         for i in 0..self.ops.len() {
-            v[i] = self.op_interval(i, v, x, u, w, t, params);
-        }
-    }
-
-    /// Point sweep over the whole tape into `v`; outputs are `v[outputs[i]]`.
-    pub fn eval_point(&self, x: &[f64], u: &[f64], w: &[f64], t: f64, params: &[f64], v: &mut [f64]) {
-        use Op::*;
-        for i in 0..self.ops.len() {
-            v[i] = match self.ops[i] {
-                Const(c) => c,
-                Param(j) => params[j as usize],
-                X(j) => x[j as usize],
-                U(j) => u[j as usize],
-                W(j) => w[j as usize],
-                T => t,
-                Add(a, b) => v[a as usize] + v[b as usize],
-                Sub(a, b) => v[a as usize] - v[b as usize],
-                Mul(a, b) => v[a as usize] * v[b as usize],
-                Div(a, b) => v[a as usize] / v[b as usize],
-                Min(a, b) => v[a as usize].min(v[b as usize]),
-                Max(a, b) => v[a as usize].max(v[b as usize]),
-                Neg(a) => -v[a as usize],
-                Sqr(a) => v[a as usize] * v[a as usize],
-                PowI(a, e) => v[a as usize].powi(e),
-                PowF(a, e) => v[a as usize].powf(e),
-                Sqrt(a) => v[a as usize].sqrt(),
-                Exp(a) => v[a as usize].exp(),
-                Log(a) => v[a as usize].ln(),
-                Sin(a) => v[a as usize].sin(),
-                Cos(a) => v[a as usize].cos(),
-                Tan(a) => v[a as usize].tan(),
-                Atan(a) => v[a as usize].atan(),
-                Tanh(a) => v[a as usize].tanh(),
-                Abs(a) => v[a as usize].abs(),
-            };
+            v[i] = self.op_value(i, v, x, u, w, t, params);
         }
     }
 
@@ -435,7 +443,7 @@ impl Tape {
         v: &mut [f64],
         out: &mut [f64],
     ) {
-        self.eval_point(x, u, w, t, params, v);
+        self.eval(x, u, w, t, params, v);
         for (o, &idx) in out.iter_mut().zip(&self.outputs) {
             *o = v[idx as usize];
         }
@@ -488,7 +496,7 @@ mod tests {
         assert_eq!(out, [0.7, -(0.3f64.sin()) + 1.0]);
         let p = |x: f64| Interval::point(x);
         let mut vi = vec![p(0.0); t.len()];
-        t.eval_interval(&[p(0.3), p(0.7)], &[p(2.0)], &[p(0.5)], 0.0, &[], &mut vi);
+        t.eval(&[p(0.3), p(0.7)], &[p(2.0)], &[p(0.5)], p(0.0), &[], &mut vi);
         let r = vi[7];
         assert!(r.lo <= out[1] && out[1] <= r.hi && r.width() < 1e-14);
     }

@@ -296,7 +296,7 @@ impl PyTape {
         let (mut ol, mut oh) = (vec![0.0; rows * n], vec![0.0; rows * n]);
         for r in 0..rows {
             let (x, u, w) = (mk(&xl, &xh, r, n)?, mk(&ul, &uh, r, m)?, mk(&wl, &wh, r, p)?);
-            tape.eval_interval(&x, &u, &w, ts[r], &params, &mut v);
+            tape.eval(&x, &u, &w, Interval::point(ts[r]), &params, &mut v);
             for (i, &o) in tape.outputs().iter().enumerate() {
                 ol[r * n + i] = v[o as usize].lo;
                 oh[r * n + i] = v[o as usize].hi;

@@ -69,10 +69,10 @@ def test_d_mul_tight_and_sound():
         ex = mul_range(b[i, 0], bh[i, 0], b[i, 1], bh[i, 1])
         if (b[i] == bh[i]).all():
             # b == bhat: both cases apply and ties resolve to the min branch (a lower bound)
-            assert mp.mpf(float(lo[i])) <= ex[0] and lo[i] >= nd(float(ex[0]), 2)
+            assert mp.mpf(float(lo[i])) <= ex[0] and lo[i] >= nd(float(ex[0]), 3)
             assert lo[i] == hi[i]
             continue
-        check_range(float(lo[i]), float(hi[i]), ex, 2, f"d_mul({b[i]}, {bh[i]})")
+        check_range(float(lo[i]), float(hi[i]), ex, 3, f"d_mul({b[i]}, {bh[i]})")
 
 
 def test_d_mul_unordered_is_an_error():

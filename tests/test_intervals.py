@@ -17,7 +17,7 @@ from exact import (check_range, cos_range, div_range, monotone, mul_range, powi_
                    sqr_range, tan_range)
 
 E = _core.ELEM_ULPS + 2  # our widening plus up to 2 ulps of libm error
-ARITH = 2  # one ulp of outward widening plus the half ulp of rounding
+ARITH = 3  # up to two ulps of outward widening plus the half ulp of rounding
 SETTINGS = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -92,7 +92,7 @@ def test_log(iv):
 @SETTINGS
 @given(interval(0, 1e300))
 def test_sqrt(iv):
-    check_range(*op("sqrt", *iv), monotone(mp.sqrt, *iv), 1, f"sqrt{iv}")
+    check_range(*op("sqrt", *iv), monotone(mp.sqrt, *iv), ARITH, f"sqrt{iv}")
 
 
 @SETTINGS

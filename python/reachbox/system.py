@@ -64,10 +64,8 @@ def _float_array(v: Any, name: str) -> F64:
         a = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise TypeError(f"{name} must be an array of numbers: {e}") from None
-    if np.isnan(a).any():
-        raise ValueError(f"{name} contains NaN")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name} must be finite")
+    if not np.isfinite(a).all():  # one pass in the common case; tell NaN from inf only on error
+        raise ValueError(f"{name} contains NaN" if np.isnan(a).any() else f"{name} must be finite")
     return a
 
 
@@ -372,9 +370,11 @@ class System:
         t0 = _finite(t0, "t0")
         method = _choice(method, "method", METHODS)
         mode = _choice(disturbance, "disturbance", DISTURBANCE_MODES)
-        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        if not batch:
+            pass  # a Box is validated (ordered, no NaN); finiteness is checked in Rust
+        elif not (np.isfinite(lo).all() and np.isfinite(hi).all()):
             raise ValueError("the initial box must be finite")
-        if (lo > hi).any():
+        elif (lo > hi).any():
             raise ValueError("the initial box has a lower end above its upper end")
         b = lo.shape[0]
         ul, uh = _input_intervals(u, self.m, steps, batch)
@@ -386,10 +386,12 @@ class System:
                                         np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
                                         dt, steps, substeps, method, mode, t0, bool(inflate))
         times = t0 + dt * np.arange(steps + 1)
-        inner_t = (t0 + dt * np.arange(steps)[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :])
-        n = self.n
-        IL = IL.reshape(b, steps, substeps, n)
-        IU = IU.reshape(b, steps, substeps, n)
+        if substeps:
+            inner_t = t0 + dt * np.arange(steps)[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :]
+        else:
+            inner_t = np.empty((steps, 0))
+        IL = IL.reshape(b, steps, substeps, self.n)
+        IU = IU.reshape(b, steps, substeps, self.n)
         if batch:
             return TubeBatch(L, U, times, IL, IU, inner_t, method, mode)
         return Tube(L[0], U[0], times, IL[0], IU[0], inner_t, method, mode)

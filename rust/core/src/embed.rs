@@ -59,6 +59,10 @@ pub struct Embedding<'a> {
     face_ops: Vec<Vec<u32>>,
     /// Per state i: disturbance components whose bounds change on the faces of i.
     face_w: Vec<Vec<u32>>,
+    /// States whose faces need re-evaluation (the others read the box sweep).
+    face_states: Vec<u32>,
+    /// Disturbance components given by tables (constant ones are set once per workspace).
+    table_w: Vec<u32>,
 }
 
 /// Scratch memory for one thread.
@@ -105,7 +109,11 @@ impl<'a> Embedding<'a> {
             face_ops.push(ops);
             face_w.push(ws);
         }
-        Ok(Embedding { tape, bounds, params, mode, face_ops, face_w })
+        let face_states = (0..n as u32).filter(|&i| !face_ops[i as usize].is_empty()).collect();
+        let table_w = (0..tape.p() as u32)
+            .filter(|&k| matches!(bounds.components()[k as usize], crate::bounds::Component::Table(_)))
+            .collect();
+        Ok(Embedding { tape, bounds, params, mode, face_ops, face_w, face_states, table_w })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -119,7 +127,16 @@ impl<'a> Embedding<'a> {
         let z = Interval::point(0.0);
         Workspace {
             x: vec![z; self.tape.n()],
-            w: vec![z; self.tape.p()],
+            // constant bounds do not depend on the box: set them once here
+            w: self
+                .bounds
+                .components()
+                .iter()
+                .map(|c| match c {
+                    crate::bounds::Component::Constant(b) => *b,
+                    crate::bounds::Component::Table(_) => z,
+                })
+                .collect(),
             v: vec![z; self.tape.len()],
             saved: Vec::with_capacity(self.tape.len()),
             saved_w: vec![z; self.tape.p()],
@@ -143,20 +160,21 @@ impl<'a> Embedding<'a> {
         for j in 0..n {
             ws.x[j] = Interval::hull_of(lo[j], hi[j]);
         }
-        for k in 0..tape.p() {
-            ws.w[k] = self.bounds.eval(k, &ws.x, u);
+        for &k in &self.table_w {
+            ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
         }
         let ti = Interval::point(t);
         tape.eval(&ws.x, u, &ws.w, ti, self.params, &mut ws.v);
         let outs = tape.outputs();
         for i in 0..n {
+            let o = ws.v[outs[i] as usize];
+            dlo[i] = o.lo;
+            dhi[i] = o.hi;
+        }
+        for &i in &self.face_states {
+            let i = i as usize;
             let out = outs[i] as usize;
             let ops = &self.face_ops[i];
-            if ops.is_empty() {
-                dlo[i] = ws.v[out].lo;
-                dhi[i] = ws.v[out].hi;
-                continue;
-            }
             ws.saved.clear();
             ws.saved.extend(ops.iter().map(|&op| ws.v[op as usize]));
             let whole = ws.x[i];
@@ -168,10 +186,7 @@ impl<'a> Embedding<'a> {
                 for &k in &self.face_w[i] {
                     ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
                 }
-                for &op in ops {
-                    let op = op as usize;
-                    ws.v[op] = tape.op_value(op, &ws.v, &ws.x, u, &ws.w, ti, self.params);
-                }
+                tape.eval_ops(ops, &ws.x, u, &ws.w, ti, self.params, &mut ws.v);
                 if face == 0 {
                     dlo[i] = ws.v[out].lo;
                 } else {

@@ -2,9 +2,10 @@
 //!
 //! Every operation returns an interval that contains the exact image of its arguments:
 //!
-//! * `+ - * /`, `sqr`, integer powers and `sqrt`: the rounded-to-nearest result is moved one ulp
-//!   outward (`next_down` on the lower end, `next_up` on the upper end). IEEE 754 guarantees the
-//!   nearest result is within half an ulp, so one ulp is sound.
+//! * `+ - * /`, `sqr` and `sqrt`: the rounded-to-nearest result is moved outward by one to two
+//!   ulps (`x -/+ (|x| 2^-52 + 2^-1074)`, branch-free). IEEE 754 guarantees the nearest result is
+//!   within half an ulp, so this is sound. Integer powers round each product in the needed
+//!   direction exactly (fused multiply-add residual).
 //! * `exp log sin cos tan atan tanh` and real powers call the platform libm, which is accurate to
 //!   about one ulp but not correctly rounded; their results are widened by [`ELEM_ULPS`] ulps.
 //! * `neg abs min max` are exact.
@@ -57,28 +58,72 @@ impl fmt::Display for IntervalError {
 
 impl std::error::Error for IntervalError {}
 
+/// `|x| * 2^-52 + 2^-1074` is at least one ulp of x, so `x - step(x)` rounds to at most
+/// `next_down(x)` (and `x + step(x)` to at least `next_up(x)`), at most two ulps away: branch-free
+/// outward rounding, several times cheaper than `next_down` / `next_up` on mixed signs.
+#[inline(always)]
+fn step(x: f64) -> f64 {
+    x.abs() * f64::EPSILON + f64::from_bits(1)
+}
 #[inline(always)]
 fn dn(x: f64) -> f64 {
-    x.next_down()
+    let r = x - step(x);
+    // inf - inf: a lower end that overflowed to +inf is bounded below by MAX
+    if r == r { r } else { f64::MAX }
 }
 #[inline(always)]
 fn up(x: f64) -> f64 {
-    x.next_up()
+    let r = x + step(x);
+    if r == r { r } else { -f64::MAX }
 }
+/// `k` ulps down (`k` times `next_down`), by integer arithmetic on the bits in the common range.
 #[inline]
-fn dn_k(mut x: f64, k: u32) -> f64 {
-    for _ in 0..k {
-        x = x.next_down();
+fn dn_k(x: f64, k: u32) -> f64 {
+    let a = x.abs();
+    if a > 1e-300 && a < 1e300 {
+        let b = x.to_bits();
+        return f64::from_bits(if x > 0.0 { b - k as u64 } else { b + k as u64 });
     }
-    x
+    let mut y = x;
+    for _ in 0..k {
+        y = y.next_down();
+    }
+    y
 }
+/// `k` ulps up (`k` times `next_up`).
 #[inline]
-fn up_k(mut x: f64, k: u32) -> f64 {
-    for _ in 0..k {
-        x = x.next_up();
-    }
-    x
+fn up_k(x: f64, k: u32) -> f64 {
+    -dn_k(-x, k)
 }
+/// `ceil` without the libm call baseline x86-64 makes (no SSE4.1 `roundsd`); for |x| < 2^62.
+#[inline(always)]
+fn fast_ceil(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t < x {
+        t + 1.0
+    } else {
+        t
+    }
+}
+/// Minimum / maximum by compare-and-select: intervals hold no NaN, so the NaN rules of
+/// `f64::min` (several instructions) are not needed.
+#[inline(always)]
+fn fmin(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+#[inline(always)]
+fn fmax(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
 /// Product with the interval convention `0 * inf = 0` (an infinite endpoint is a bound, not a value).
 #[inline(always)]
 fn mul0(a: f64, b: f64) -> f64 {
@@ -95,7 +140,7 @@ fn mul0(a: f64, b: f64) -> f64 {
 /// the function is within ~tol^2 of its extremum, far below an ulp, so tightness is kept.
 #[inline]
 fn may_contain_critical(a: f64, b: f64, phase: f64, period: f64) -> bool {
-    let k0 = ((a - phase) / period).ceil();
+    let k0 = fast_ceil((a - phase) * (1.0 / period));
     for dk in [-1.0, 0.0, 1.0] {
         let c = phase + (k0 + dk) * period;
         let tol = 1e-14 * c.abs().max(1.0);
@@ -132,7 +177,11 @@ impl Interval {
     /// The smallest interval containing `a` and `b` in either order (NaN-free inputs assumed).
     #[inline(always)]
     pub fn hull_of(a: f64, b: f64) -> Interval {
-        Interval { lo: a.min(b), hi: a.max(b) }
+        if a <= b {
+            Interval { lo: a, hi: b }
+        } else {
+            Interval { lo: b, hi: a }
+        }
     }
 
     #[inline]
@@ -192,7 +241,7 @@ impl Interval {
         let p2 = mul0(a, d);
         let p3 = mul0(b, c);
         let p4 = mul0(b, d);
-        Interval { lo: dn(p1.min(p2).min(p3.min(p4))), hi: up(p1.max(p2).max(p3.max(p4))) }
+        Interval { lo: dn(fmin(fmin(p1, p2), fmin(p3, p4))), hi: up(fmax(fmax(p1, p2), fmax(p3, p4))) }
     }
 
     /// `1 / self`. An argument with 0 as an endpoint maps to a half-infinite interval
@@ -395,12 +444,12 @@ impl Interval {
 
     #[inline]
     pub fn min(self, o: Interval) -> Interval {
-        Interval { lo: self.lo.min(o.lo), hi: self.hi.min(o.hi) }
+        Interval { lo: fmin(self.lo, o.lo), hi: fmin(self.hi, o.hi) }
     }
 
     #[inline]
     pub fn max(self, o: Interval) -> Interval {
-        Interval { lo: self.lo.max(o.lo), hi: self.hi.max(o.hi) }
+        Interval { lo: fmax(self.lo, o.lo), hi: fmax(self.hi, o.hi) }
     }
 }
 

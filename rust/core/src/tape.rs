@@ -391,44 +391,76 @@ impl Tape {
         self.deps[op * self.words + s / 64] >> (s % 64) & 1 == 1
     }
 
-    /// Value of op `i` given the values of earlier ops in `v`, on any [`TapeValue`].
+    /// Value of op `i` from the values of earlier ops in `v`.
+    ///
+    /// # Safety
+    /// `i < self.len()`, `v.len() >= i`, and `x`, `u`, `w`, `params` at least `n`, `m`, `p`,
+    /// `n_params` long: then every index below is in bounds, because `Tape::new` checked that
+    /// operands precede their op and leaf indices are below those lengths.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    pub fn op_value<V: TapeValue>(&self, i: usize, v: &[V], x: &[V], u: &[V], w: &[V], t: V, params: &[f64]) -> V {
+    unsafe fn op_value<V: TapeValue>(&self, i: usize, v: &[V], x: &[V], u: &[V], w: &[V], t: V, params: &[f64]) -> V {
         use Op::*;
-        match self.ops[i] {
+        let g = |k: u32| *v.get_unchecked(k as usize);
+        match *self.ops.get_unchecked(i) {
             Const(c) => V::constant(c),
-            Param(j) => V::constant(params[j as usize]),
-            X(j) => x[j as usize],
-            U(j) => u[j as usize],
-            W(j) => w[j as usize],
+            Param(j) => V::constant(*params.get_unchecked(j as usize)),
+            X(j) => *x.get_unchecked(j as usize),
+            U(j) => *u.get_unchecked(j as usize),
+            W(j) => *w.get_unchecked(j as usize),
             T => t,
-            Add(a, b) => v[a as usize].add(v[b as usize]),
-            Sub(a, b) => v[a as usize].sub(v[b as usize]),
-            Mul(a, b) => v[a as usize].mul(v[b as usize]),
-            Div(a, b) => v[a as usize].div(v[b as usize]),
-            Min(a, b) => v[a as usize].min(v[b as usize]),
-            Max(a, b) => v[a as usize].max(v[b as usize]),
-            Neg(a) => v[a as usize].neg(),
-            Sqr(a) => v[a as usize].sqr(),
-            PowI(a, e) => v[a as usize].powi(e),
-            PowF(a, e) => v[a as usize].powf(e),
-            Sqrt(a) => v[a as usize].sqrt(),
-            Exp(a) => v[a as usize].exp(),
-            Log(a) => v[a as usize].log(),
-            Sin(a) => v[a as usize].sin(),
-            Cos(a) => v[a as usize].cos(),
-            Tan(a) => v[a as usize].tan(),
-            Atan(a) => v[a as usize].atan(),
-            Tanh(a) => v[a as usize].tanh(),
-            Abs(a) => v[a as usize].abs(),
+            Add(a, b) => g(a).add(g(b)),
+            Sub(a, b) => g(a).sub(g(b)),
+            Mul(a, b) => g(a).mul(g(b)),
+            Div(a, b) => g(a).div(g(b)),
+            Min(a, b) => g(a).min(g(b)),
+            Max(a, b) => g(a).max(g(b)),
+            Neg(a) => g(a).neg(),
+            Sqr(a) => g(a).sqr(),
+            PowI(a, e) => g(a).powi(e),
+            PowF(a, e) => g(a).powf(e),
+            Sqrt(a) => g(a).sqrt(),
+            Exp(a) => g(a).exp(),
+            Log(a) => g(a).log(),
+            Sin(a) => g(a).sin(),
+            Cos(a) => g(a).cos(),
+            Tan(a) => g(a).tan(),
+            Atan(a) => g(a).atan(),
+            Tanh(a) => g(a).tanh(),
+            Abs(a) => g(a).abs(),
         }
+    }
+
+    #[inline(always)]
+    fn check_lengths<V>(&self, x: &[V], u: &[V], w: &[V], params: &[f64], v: &[V]) {
+        assert!(
+            x.len() >= self.n && u.len() >= self.m && w.len() >= self.p && params.len() >= self.n_params
+                && v.len() >= self.ops.len(),
+            "tape evaluated with arrays shorter than n, m, p, n_params or the tape"
+        );
     }
 
     /// One sweep over the whole tape into `v` (length `self.len()`); outputs are `v[outputs[i]]`.
     pub fn eval<V: TapeValue>(&self, x: &[V], u: &[V], w: &[V], t: V, params: &[f64], v: &mut [V]) {
+        self.check_lengths(x, u, w, params, v);
         for i in 0..self.ops.len() {
-            v[i] = self.op_value(i, v, x, u, w, t, params);
+            // SAFETY: lengths checked above; i < len.
+            let val = unsafe { self.op_value(i, v, x, u, w, t, params) };
+            unsafe { *v.get_unchecked_mut(i) = val };
+        }
+    }
+
+    /// Re-evaluate the listed ops (ascending, each below `self.len()`) in place, reading the
+    /// current values of all other ops from `v`: the face update of the embedding.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_ops<V: TapeValue>(&self, ops: &[u32], x: &[V], u: &[V], w: &[V], t: V, params: &[f64], v: &mut [V]) {
+        self.check_lengths(x, u, w, params, v);
+        let len = self.ops.len() as u32;
+        assert!(ops.iter().all(|&o| o < len), "op index beyond the tape");
+        for &i in ops {
+            // SAFETY: lengths checked above; i < len.
+            let val = unsafe { self.op_value(i as usize, v, x, u, w, t, params) };
+            unsafe { *v.get_unchecked_mut(i as usize) = val };
         }
     }
 

@@ -144,11 +144,54 @@ fn increment(idx: &mut [usize], shape: &[usize]) {
 /// Most coordinates a single table may depend on (queries cost 2^d lookups).
 pub const MAX_DIMS: usize = 6;
 
+/// One grid axis: its nodes, and for (numerically) uniform axes the origin and inverse spacing
+/// used to find a node by arithmetic instead of binary search.
+#[derive(Clone, Debug)]
+struct Axis {
+    nodes: Vec<f64>,
+    uniform: Option<(f64, f64)>,
+}
+
+impl Axis {
+    fn new(nodes: Vec<f64>) -> Axis {
+        let n = nodes.len();
+        let h = (nodes[n - 1] - nodes[0]) / (n - 1) as f64;
+        let uniform = nodes
+            .iter()
+            .enumerate()
+            .all(|(i, &v)| (v - (nodes[0] + i as f64 * h)).abs() <= 1e-9 * h)
+            .then_some((nodes[0], 1.0 / h));
+        Axis { nodes, uniform }
+    }
+
+    /// Number of nodes `< q` (`strict`) or `<= q`, exactly as `partition_point` would count them:
+    /// an arithmetic guess on uniform axes, corrected against the stored nodes.
+    #[inline]
+    fn count_below(&self, q: f64, strict: bool) -> usize {
+        let ax = &self.nodes;
+        let below = |v: f64| if strict { v < q } else { v <= q };
+        match self.uniform {
+            Some((a0, inv_h)) => {
+                let g = (q - a0) * inv_h; // a guess: truncation, no libm floor call
+                let mut c = if g < 0.0 { 0 } else { ((g as usize) + 1).min(ax.len()) };
+                while c > 0 && !below(ax[c - 1]) {
+                    c -= 1;
+                }
+                while c < ax.len() && below(ax[c]) {
+                    c += 1;
+                }
+                c
+            }
+            None => ax.partition_point(|&v| below(v)),
+        }
+    }
+}
+
 /// Lower / upper disturbance values on a rectilinear grid over a few coordinates.
 #[derive(Clone, Debug)]
 pub struct GridTable {
     coords: Vec<Coord>,
-    axes: Vec<Vec<f64>>,
+    axes: Vec<Axis>,
     lower: SparseTable,
     upper: SparseTable,
     /// Bounds used for the part of a query outside the grid.
@@ -200,7 +243,7 @@ impl GridTable {
         }
         Ok(GridTable {
             coords,
-            axes,
+            axes: axes.into_iter().map(Axis::new).collect(),
             lower: SparseTable::new(&shape, lower, true),
             upper: SparseTable::new(&shape, upper, false),
             outside,
@@ -219,7 +262,8 @@ impl GridTable {
         let mut partly_outside = false;
         for k in 0..d {
             let q = iv(self.coords[k]);
-            let ax = &self.axes[k];
+            let axis = &self.axes[k];
+            let ax = &axis.nodes;
             let last = ax.len() - 1;
             if !(q.lo <= ax[last] && q.hi >= ax[0]) || q.lo.is_nan() || q.hi.is_nan() {
                 return self.outside; // wholly outside along this axis
@@ -229,8 +273,8 @@ impl GridTable {
             }
             // Corner nodes of every cell meeting the closed interval [q.lo, q.hi] (a query exactly
             // on a node meets the cells on both sides of it).
-            lo[k] = ax.partition_point(|&v| v < q.lo).saturating_sub(1);
-            hi[k] = ax.partition_point(|&v| v <= q.hi).min(last);
+            lo[k] = axis.count_below(q.lo, true).saturating_sub(1);
+            hi[k] = axis.count_below(q.hi, false).min(last);
         }
         let r = Interval { lo: self.lower.query(&lo[..d], &hi[..d]), hi: self.upper.query(&lo[..d], &hi[..d]) };
         if partly_outside {
@@ -355,6 +399,23 @@ mod tests {
             assert_eq!(r.lo, brute(&[ax0.clone(), ax1.clone()], &lower, &q, true));
             assert_eq!(r.hi, brute(&[ax0.clone(), ax1.clone()], &upper, &q, false));
         }
+    }
+
+    #[test]
+    fn uniform_axis_lookup_matches_binary_search() {
+        let uni = Axis::new((0..2048).map(|i| -10.0 + 20.0 * i as f64 / 2047.0).collect());
+        assert!(uni.uniform.is_some());
+        let mut seed = 7u64;
+        for _ in 0..20000 {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let r = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            let q = -11.0 + 22.0 * r;
+            for q in [q, uni.nodes[(r * 2047.0) as usize]] {
+                assert_eq!(uni.count_below(q, true), uni.nodes.partition_point(|&v| v < q));
+                assert_eq!(uni.count_below(q, false), uni.nodes.partition_point(|&v| v <= q));
+            }
+        }
+        assert!(Axis::new(vec![0.0, 1.0, 3.0]).uniform.is_none());
     }
 
     #[test]

@@ -117,8 +117,8 @@ class GridTable:
         self.outside = (olo, ohi)
 
     def _spec(self) -> tuple:
-        return ("table", self.on, [a.tolist() for a in self.grid], self.lower.ravel().tolist(),
-                self.upper.ravel().tolist(), self.outside[0], self.outside[1])
+        return ("table", self.on, self.grid, np.ascontiguousarray(self.lower.ravel()),
+                np.ascontiguousarray(self.upper.ravel()), self.outside[0], self.outside[1])
 
     def __repr__(self) -> str:
         on = ", ".join(f"{k}{i}" for k, i in self.on)

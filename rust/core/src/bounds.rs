@@ -75,14 +75,20 @@ impl SparseTable {
             let prev_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << prev_lev[i])).collect();
             let cur_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << lev[i])).collect();
             let half = 1usize << prev_lev[k];
-            let pstride = stride_of(&prev_shape, k);
-            let total: usize = cur_shape.iter().product();
-            let mut cur = Vec::with_capacity(total);
-            let mut idx = vec![0usize; d];
-            for _ in 0..total {
-                let off = flatten(&idx, &prev_shape);
-                cur.push(comb(prev[off], prev[off + half * pstride]));
-                increment(&mut idx, &cur_shape);
+            // prev and cur differ only along axis k: view both as outer x mid x inner blocks
+            let outer: usize = cur_shape[..k].iter().product();
+            let inner: usize = cur_shape[k + 1..].iter().product();
+            let (mid, pmid) = (cur_shape[k], prev_shape[k]);
+            let mut cur = vec![0.0; outer * mid * inner];
+            for o in 0..outer {
+                for i in 0..mid {
+                    let src = (o * pmid + i) * inner;
+                    let dst = (o * mid + i) * inner;
+                    let (a, b) = (&prev[src..src + inner], &prev[src + half * inner..src + half * inner + inner]);
+                    for ((c, &x), &y) in cur[dst..dst + inner].iter_mut().zip(a).zip(b) {
+                        *c = comb(x, y);
+                    }
+                }
             }
             tables.push(cur);
         }
@@ -127,9 +133,6 @@ fn unflatten(mut f: usize, shape: &[usize]) -> Vec<usize> {
         f /= shape[k];
     }
     idx
-}
-fn stride_of(shape: &[usize], k: usize) -> usize {
-    shape[k + 1..].iter().product()
 }
 fn increment(idx: &mut [usize], shape: &[usize]) {
     for k in (0..shape.len()).rev() {

@@ -69,6 +69,14 @@ struct PyBounds {
     bounds: Arc<Bounds>,
 }
 
+/// A float64 numpy array (read without a Python-level loop) or any sequence of floats.
+fn float_vec(obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+    if let Ok(a) = obj.extract::<PyReadonlyArray1<f64>>() {
+        return Ok(a.as_array().to_vec());
+    }
+    obj.extract()
+}
+
 fn parse_coord(item: &Bound<'_, PyAny>) -> PyResult<Coord> {
     let (kind, idx): (String, u32) = item.extract()?;
     match kind.as_str() {
@@ -102,9 +110,13 @@ impl PyBounds {
                         .try_iter()?
                         .map(|i| parse_coord(&i?))
                         .collect::<PyResult<Vec<_>>>()?;
-                    let axes: Vec<Vec<f64>> = c.get_item(2)?.extract()?;
-                    let lower: Vec<f64> = c.get_item(3)?.extract()?;
-                    let upper: Vec<f64> = c.get_item(4)?.extract()?;
+                    let axes: Vec<Vec<f64>> = c
+                        .get_item(2)?
+                        .try_iter()?
+                        .map(|a| float_vec(&a?))
+                        .collect::<PyResult<_>>()?;
+                    let lower = float_vec(&c.get_item(3)?)?;
+                    let upper = float_vec(&c.get_item(4)?)?;
                     let olo: f64 = c.get_item(5)?.extract()?;
                     let ohi: f64 = c.get_item(6)?.extract()?;
                     let outside = Interval::new(olo, ohi)

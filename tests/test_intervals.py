@@ -133,7 +133,8 @@ def test_powi(iv, k):
     elif k == 0:
         assert (lo, hi) == (1.0, 1.0)
     else:
-        check_range(lo, hi, powi_range(a, b, k), k + 2, f"[{a}, {b}]^{k}")
+        # each of the <= 2 log2(k) directed products errs by one ulp, and errors compound: <= 2k ulps
+        check_range(lo, hi, powi_range(a, b, k), 2 * k + 2, f"[{a}, {b}]^{k}")
 
 
 @SETTINGS

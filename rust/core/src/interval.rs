@@ -477,15 +477,16 @@ fn mul_directed(x: f64, y: f64, dir: i8) -> f64 {
     if !p.is_finite() {
         return if dir < 0 { f64::MAX } else { p };
     }
+    // exactly one ulp where needed (not the up-to-two of `dn` / `up`): errors compound in powers
     if p < 1e-290 {
         // near or below the subnormal range the residual itself can round away: widen always
-        return if dir < 0 { dn(p).max(0.0) } else { up(p) };
+        return if dir < 0 { p.next_down().max(0.0) } else { p.next_up() };
     }
     let r = x.mul_add(y, -p); // exact - rounded
     if dir < 0 && r < 0.0 {
-        dn(p).max(0.0)
+        p.next_down().max(0.0)
     } else if dir > 0 && r > 0.0 {
-        up(p)
+        p.next_up()
     } else {
         p
     }

@@ -27,23 +27,28 @@ def timed(setup, fn, reps=50):
     return statistics.median(ts)
 
 
+def add_and_rebuild(X, y, gp, on, axes, reps):
+    """Median time of: add the last observation to a GP of the others, rebuild its table."""
+
+    def setup():
+        g = GaussianProcess(gp.length_scale, gp.signal_variance, gp.noise_variance).fit(X[:-1], y[:-1])
+        b = GPBounds([g], [on], [axes], sqrt_beta=3.0)
+        b.update()
+        return g, b
+
+    def step(s):
+        g, b = s
+        g.add(X[-1:], y[-1:])
+        b.update()
+
+    return timed(setup, step, reps)
+
+
 def one_d():
     rng = np.random.default_rng(0)
     X = rng.uniform(-10, 10, (201, 1))
     y = np.sin(X[:, 0]) + 0.1 * rng.normal(size=201)
-
-    def setup():
-        gp = GaussianProcess(1.5, 2.0, 0.01).fit(X[:200], y[:200])
-        b = GPBounds([gp], ["x2"], [np.linspace(-10, 10, 2048)], sqrt_beta=3.0)
-        b.update()
-        return gp, b
-
-    def step(s):
-        gp, b = s
-        gp.add(X[200:], y[200:])
-        b.update()
-
-    return timed(setup, step)
+    return add_and_rebuild(X, y, GaussianProcess(1.5, 2.0, 0.01), "x2", [np.linspace(-10, 10, 2048)], 50)
 
 
 def two_d():
@@ -51,19 +56,7 @@ def two_d():
     X = rng.uniform(-5, 5, (201, 2))
     y = np.sin(X[:, 0]) * np.cos(X[:, 1])
     ax = np.linspace(-5, 5, 128)
-
-    def setup():
-        gp = GaussianProcess([1.5, 1.5], 0.01, 1e-6).fit(X[:200], y[:200])
-        b = GPBounds([gp], [["x0", "x1"]], [[ax, ax]], sqrt_beta=3.0)
-        b.update()
-        return gp, b
-
-    def step(s):
-        gp, b = s
-        gp.add(X[200:], y[200:])
-        b.update()
-
-    return timed(setup, step, reps=20)
+    return add_and_rebuild(X, y, GaussianProcess([1.5, 1.5], 0.01, 1e-6), ["x0", "x1"], [ax, ax], 20)
 
 
 def vehicle_update():

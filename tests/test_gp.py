@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import reachbox as rb
+from reachbox.studies.vehicle import maneuver
 from reachbox.gp import (GaussianProcess, GPBounds, asymmetric_probability, beta_t, grid_bounds, nested_bounds,
                          sampled_box_bounds, theorem7_grid, z_scores)
 from reachbox.models import bicycle
@@ -212,14 +213,6 @@ def test_bad_input(call, match):
 
 
 # ------------------------------------------------------------------ ch. 2.6.1 icy road, Theorem 2
-
-def maneuver(t):
-    u1 = np.select([t < 0.5, t < 0.7], [-40 * t - 2, -22 + 20 * (t - 0.5) / 0.2], -2.0)
-    u2 = np.select([t < 0.3, t < 0.5, t < 0.7, t < 0.9, t < 1.4, t < 1.6],
-                   [0.5 * t / 0.3, 0.5, 0.5 - 0.5 * (t - 0.5) / 0.2, -0.5 * (t - 0.7) / 0.2, -0.5,
-                    -0.5 + 0.5 * (t - 1.4) / 0.2], 0.0)
-    return np.stack([u1, -u2], -1)
-
 
 def test_icy_road_tube_shrinks_as_observations_arrive():
     """GP sf = 45, l = 11, sn = 0.1, mu +- 3 sigma over u1; observations of g(a) = -0.8 a at

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import reachbox as rb
+from reachbox.studies.vehicle import maneuver
 from reachbox.models import bicycle, equilibrium_example, planar_quadrotor
 from reachbox.reach import disturbance_signals, monte_carlo_escape
 
@@ -92,15 +93,6 @@ def test_face_mode_equals_box_mode_when_no_face_reads_its_own_bound():
 
 
 # ------------------------------------------------------------------ kinematic bicycle, eq. 3.9
-
-def maneuver(t: np.ndarray) -> np.ndarray:
-    """The ch. 2.6.1 braking-and-turning maneuver (case_studies.md), steering sign flipped as in the code."""
-    u1 = np.select([t < 0.5, t < 0.7], [-40 * t - 2, -22 + 20 * (t - 0.5) / 0.2], -2.0)
-    u2 = np.select([t < 0.3, t < 0.5, t < 0.7, t < 0.9, t < 1.4, t < 1.6],
-                   [0.5 * t / 0.3, 0.5, 0.5 - 0.5 * (t - 0.5) / 0.2, -0.5 * (t - 0.7) / 0.2, -0.5,
-                    -0.5 + 0.5 * (t - 1.4) / 0.2], 0.0)
-    return np.stack([u1, -u2], -1)
-
 
 BBOX = rb.Box.from_center([0.0, 0.0, 0.0, 20.0], [0.5, 0.5, 0.05, 0.0])
 BU = maneuver(np.arange(160) * 0.01)

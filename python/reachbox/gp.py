@@ -24,6 +24,7 @@ from scipy.linalg import cho_solve, cholesky, solve_triangular
 from scipy.special import ndtr, ndtri
 
 from .bounds import GridBounds, GridTable
+from .system import _positive
 
 __all__ = [
     "GaussianProcess",
@@ -40,16 +41,6 @@ __all__ = [
 ]
 
 F64 = NDArray[np.float64]
-
-
-def _positive(v: float, name: str) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number, got {type(v).__name__}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise ValueError(f"{name} must be a positive finite number, got {v}")
-    return x
 
 
 def _matrix(X: ArrayLike, d: int | None, name: str) -> F64:

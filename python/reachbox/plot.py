@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike
 from .box import Box
 from .system import Tube
 
-__all__ = ["draw_box", "draw_tube", "draw_trajectories", "draw_tube_over_time"]
+__all__ = ["draw_box", "draw_tube", "draw_trajectories", "draw_tube_over_time", "draw_regions", "draw_gp"]
 
 
 def draw_box(ax: Any, box: Box | tuple[ArrayLike, ArrayLike], dims: Sequence[int] = (0, 1), **style: Any) -> Any:
@@ -55,3 +55,29 @@ def draw_tube_over_time(ax: Any, tube: Tube, dim: int, color: str = "tab:blue", 
             ax.plot(tube.times, tr[b, :, dim], color="k", alpha=0.3, lw=0.6,
                     label="true trajectories" if b == 0 else None)
     ax.set_xlabel("t [s]")
+
+
+def draw_regions(ax: Any, boxes: Sequence[Box], dims: Sequence[int] = (0, 1), kind: str = "obstacle",
+                 label: str | None = None) -> None:
+    """Filled boxes: ``kind`` "obstacle" (red hatched), "goal" (green) or "safe" (blue)."""
+    style = {"obstacle": dict(facecolor="tab:red", alpha=0.25, hatch="//", edgecolor="tab:red"),
+             "goal": dict(facecolor="tab:green", alpha=0.2, edgecolor="tab:green"),
+             "safe": dict(facecolor="tab:blue", alpha=0.1, edgecolor="tab:blue")}.get(kind)
+    if style is None:
+        raise ValueError(f"kind must be 'obstacle', 'goal' or 'safe', got {kind!r}")
+    for k, b in enumerate(boxes):
+        draw_box(ax, b, dims, fill=True, label=(label or kind) if k == 0 else None, **style)
+
+
+def draw_gp(ax: Any, gp: Any, grid: ArrayLike, sqrt_beta: float = 3.0, truth: Any = None,
+            t: float | None = None) -> None:
+    """A 1-D GP: mean, ``mu +- sqrt_beta sigma`` band, observations, and optionally the true function."""
+    x = np.asarray(grid, dtype=np.float64)
+    mu, sd = gp.predict(x[:, None], t=t)
+    ax.fill_between(x, mu - sqrt_beta * sd, mu + sqrt_beta * sd, alpha=0.3,
+                    label=f"$\\mu \\pm {sqrt_beta:g}\\sigma$")
+    ax.plot(x, mu, label="GP mean")
+    if truth is not None:
+        ax.plot(x, truth(x), "k--", label="true function")
+    if gp.n_observations:
+        ax.plot(gp.X[:, 0], gp.y, "ko", ms=4, label="observations")

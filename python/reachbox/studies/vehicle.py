@@ -115,7 +115,7 @@ def _figure(updates, true_traj, nominal_traj, gp, a_grid, out: pathlib.Path) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..plot import draw_box, draw_tube
+    from ..plot import draw_box, draw_gp, draw_tube
 
     out.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
@@ -135,12 +135,8 @@ def _figure(updates, true_traj, nominal_traj, gp, a_grid, out: pathlib.Path) -> 
     ax.set(xlabel="update time [s]", ylabel="final X-Y box area [m$^2$]", yscale="log",
            title="the over-approximation shrinks as observations arrive")
     ax = axes[1, 1]
-    mu, sd = gp.predict(a_grid[:, None])
-    ax.fill_between(a_grid, mu - 3 * sd, mu + 3 * sd, alpha=0.3, label="$\\mu \\pm 3\\sigma$ (all observations)")
-    ax.plot(a_grid, mu, label="GP mean")
-    ax.plot(a_grid, true_g(a_grid), "k--", label="true g(a) = -0.8 a")
-    ax.plot(gp.X[:, 0], gp.y, "ko", ms=4, label="observations")
-    ax.set(xlabel="acceleration input a = u1", ylabel="g(a)", title="learned disturbance")
+    draw_gp(ax, gp, a_grid, 3.0, truth=true_g)
+    ax.set(xlabel="acceleration input a = u1", ylabel="g(a)", title="learned disturbance, g(a) = -0.8 a")
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = out / "fig_2_3_vehicle_reach.png"

@@ -151,3 +151,31 @@ def test_symbolic_values_do_not_leak_between_threads():
     for t in th:
         t.join()
     assert not errors
+
+
+def test_interval_tape_contains_every_point_value_of_random_expressions():
+    """The tape's interval sweep over a box contains f at every sampled point of the box, for a
+    family of random expressions over every op (the property the embedding rests on)."""
+    import sys as _sys
+    import pathlib
+
+    _sys.path.insert(0, str(pathlib.Path(__file__).parent))
+    from test_soundness import random_system
+
+    rng = np.random.default_rng(12)
+    checked = 0
+    for k in range(40):
+        s, n, p = random_system(rng)
+        c = rng.uniform(-2, 2, n)
+        r = rng.uniform(0, 1.5, n)
+        wl, wh = -rng.uniform(0, 1, p), rng.uniform(0, 1, p)
+        lo, hi = s._tape.eval_interval((c - r)[None], (c + r)[None], np.zeros((1, 0)), np.zeros((1, 0)),
+                                       wl[None], wh[None], np.zeros(1), np.zeros(0))
+        x = rng.uniform(c - r, c + r, (500, n))
+        x[:2] = [c - r, c + r]
+        w = rng.uniform(wl, wh, (500, p))
+        f = s.eval(x, None, w)
+        ok = np.isfinite(f)
+        assert np.all(f[ok] >= lo[0][None].repeat(500, 0)[ok]) and np.all(f[ok] <= hi[0][None].repeat(500, 0)[ok])
+        checked += int(ok.sum())
+    assert checked > 40_000

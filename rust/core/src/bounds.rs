@@ -134,6 +134,7 @@ fn unflatten(mut f: usize, shape: &[usize]) -> Vec<usize> {
     }
     idx
 }
+#[cfg(test)]
 fn increment(idx: &mut [usize], shape: &[usize]) {
     for k in (0..shape.len()).rev() {
         idx[k] += 1;

@@ -69,12 +69,12 @@ fn step(x: f64) -> f64 {
 fn dn(x: f64) -> f64 {
     let r = x - step(x);
     // inf - inf: a lower end that overflowed to +inf is bounded below by MAX
-    if r == r { r } else { f64::MAX }
+    if r.is_nan() { f64::MAX } else { r }
 }
 #[inline(always)]
 fn up(x: f64) -> f64 {
     let r = x + step(x);
-    if r == r { r } else { -f64::MAX }
+    if r.is_nan() { -f64::MAX } else { r }
 }
 /// `k` ulps down (`k` times `next_down`), by integer arithmetic on the bits in the common range.
 #[inline]

@@ -14,7 +14,7 @@
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;
-use crate::tape::Tape;
+use crate::tape::{FaceProgram, Tape};
 use std::fmt;
 
 /// Where disturbance bounds are evaluated.
@@ -55,8 +55,8 @@ pub struct Embedding<'a> {
     bounds: &'a Bounds,
     params: &'a [f64],
     mode: DisturbanceMode,
-    /// Per state i: ops to re-evaluate on the faces of coordinate i (ascending).
-    face_ops: Vec<Vec<u32>>,
+    /// Per state i: the program re-evaluating the ops its faces change (empty: none).
+    face_progs: Vec<FaceProgram>,
     /// Per state i: disturbance components whose bounds change on the faces of i.
     face_w: Vec<Vec<u32>>,
     /// States whose faces need re-evaluation (the others read the box sweep).
@@ -70,8 +70,10 @@ pub struct Workspace {
     x: Vec<Interval>,
     w: Vec<Interval>,
     v: Vec<Interval>,
-    saved: Vec<Interval>,
-    saved_w: Vec<Interval>,
+    face_lo: Vec<Interval>,
+    face_hi: Vec<Interval>,
+    w_lo: Vec<Interval>,
+    w_hi: Vec<Interval>,
 }
 
 impl<'a> Embedding<'a> {
@@ -110,10 +112,11 @@ impl<'a> Embedding<'a> {
             face_w.push(ws);
         }
         let face_states = (0..n as u32).filter(|&i| !face_ops[i as usize].is_empty()).collect();
+        let face_progs = face_ops.iter().map(|ops| tape.face_program(ops)).collect();
         let table_w = (0..tape.p() as u32)
             .filter(|&k| matches!(bounds.components()[k as usize], crate::bounds::Component::Table(_)))
             .collect();
-        Ok(Embedding { tape, bounds, params, mode, face_ops, face_w, face_states, table_w })
+        Ok(Embedding { tape, bounds, params, mode, face_progs, face_w, face_states, table_w })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -138,8 +141,10 @@ impl<'a> Embedding<'a> {
                 })
                 .collect(),
             v: vec![z; self.tape.len()],
-            saved: Vec::with_capacity(self.tape.len()),
-            saved_w: vec![z; self.tape.p()],
+            face_lo: Vec::new(),
+            face_hi: Vec::new(),
+            w_lo: vec![z; self.tape.p()],
+            w_hi: vec![z; self.tape.p()],
         }
     }
 
@@ -173,33 +178,32 @@ impl<'a> Embedding<'a> {
         }
         for &i in &self.face_states {
             let i = i as usize;
-            let out = outs[i] as usize;
-            let ops = &self.face_ops[i];
-            ws.saved.clear();
-            ws.saved.extend(ops.iter().map(|&op| ws.v[op as usize]));
-            let whole = ws.x[i];
-            for &k in &self.face_w[i] {
-                ws.saved_w[k as usize] = ws.w[k as usize];
-            }
-            for (face, pin) in [(0, lo[i]), (1, hi[i])] {
-                ws.x[i] = Interval::point(pin);
-                for &k in &self.face_w[i] {
-                    ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
+            let face_w = &self.face_w[i];
+            if !face_w.is_empty() {
+                // bounds over the two faces of x_i, for the components that read x_i
+                ws.w_lo.copy_from_slice(&ws.w);
+                ws.w_hi.copy_from_slice(&ws.w);
+                let whole = ws.x[i];
+                for (pin, dst) in [(lo[i], &mut ws.w_lo), (hi[i], &mut ws.w_hi)] {
+                    ws.x[i] = Interval::point(pin);
+                    for &k in face_w {
+                        dst[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
+                    }
                 }
-                tape.eval_ops(ops, &ws.x, u, &ws.w, ti, self.params, &mut ws.v);
-                if face == 0 {
-                    dlo[i] = ws.v[out].lo;
-                } else {
-                    dhi[i] = ws.v[out].hi;
-                }
+                ws.x[i] = whole;
             }
-            ws.x[i] = whole;
-            for &k in &self.face_w[i] {
-                ws.w[k as usize] = ws.saved_w[k as usize];
-            }
-            for (&op, &val) in ops.iter().zip(&ws.saved) {
-                ws.v[op as usize] = val;
-            }
+            let (wl, wh): (&[Interval], &[Interval]) =
+                if face_w.is_empty() { (&ws.w, &ws.w) } else { (&ws.w_lo, &ws.w_hi) };
+            let (fl, fh) = tape.eval_face_pair(
+                &self.face_progs[i],
+                &ws.v,
+                (Interval::point(lo[i]), Interval::point(hi[i])),
+                (wl, wh),
+                &mut ws.face_lo,
+                &mut ws.face_hi,
+            );
+            dlo[i] = fl.lo;
+            dhi[i] = fh.hi;
         }
     }
 

@@ -221,6 +221,56 @@ fn f64_sqr(x: f64) -> f64 {
     x * x
 }
 
+/// The value of a non-leaf op from its operand values (`b` is ignored by unary ops): the one place
+/// that says what each op computes.
+#[inline(always)]
+pub fn apply<V: TapeValue>(op: Op, a: V, b: V) -> V {
+    use Op::*;
+    match op {
+        Add(..) => a.add(b),
+        Sub(..) => a.sub(b),
+        Mul(..) => a.mul(b),
+        Div(..) => a.div(b),
+        Min(..) => a.min(b),
+        Max(..) => a.max(b),
+        Neg(_) => a.neg(),
+        Sqr(_) => a.sqr(),
+        PowI(_, e) => a.powi(e),
+        PowF(_, e) => a.powf(e),
+        Sqrt(_) => a.sqrt(),
+        Exp(_) => a.exp(),
+        Log(_) => a.log(),
+        Sin(_) => a.sin(),
+        Cos(_) => a.cos(),
+        Tan(_) => a.tan(),
+        Atan(_) => a.atan(),
+        Tanh(_) => a.tanh(),
+        Abs(_) => a.abs(),
+        Const(_) | Param(_) | X(_) | U(_) | W(_) | T => unreachable!("leaves have no operands"),
+    }
+}
+
+/// Where a face-program operand comes from.
+const LOCAL: u32 = 1 << 31;
+
+/// The ops of one face list (those on a path from the pinned coordinate, or from a disturbance
+/// whose bounds change on the face, to the output), with operands resolved either to an earlier
+/// instruction of the program (`LOCAL | slot`) or to the box sweep (an op index). Both faces of
+/// the coordinate are evaluated in one pass: one dispatch per op, no save / restore of the sweep.
+#[derive(Clone, Debug)]
+pub struct FaceProgram {
+    instrs: Vec<(Op, u32, u32)>,
+}
+
+impl FaceProgram {
+    pub fn len(&self) -> usize {
+        self.instrs.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.instrs.is_empty()
+    }
+}
+
 /// A validated tape with its dependency structure.
 #[derive(Clone, Debug)]
 pub struct Tape {
@@ -401,33 +451,18 @@ impl Tape {
     #[allow(clippy::too_many_arguments)]
     unsafe fn op_value<V: TapeValue>(&self, i: usize, v: &[V], x: &[V], u: &[V], w: &[V], t: V, params: &[f64]) -> V {
         use Op::*;
-        let g = |k: u32| *v.get_unchecked(k as usize);
-        match *self.ops.get_unchecked(i) {
+        let op = *self.ops.get_unchecked(i);
+        match op {
             Const(c) => V::constant(c),
             Param(j) => V::constant(*params.get_unchecked(j as usize)),
             X(j) => *x.get_unchecked(j as usize),
             U(j) => *u.get_unchecked(j as usize),
             W(j) => *w.get_unchecked(j as usize),
             T => t,
-            Add(a, b) => g(a).add(g(b)),
-            Sub(a, b) => g(a).sub(g(b)),
-            Mul(a, b) => g(a).mul(g(b)),
-            Div(a, b) => g(a).div(g(b)),
-            Min(a, b) => g(a).min(g(b)),
-            Max(a, b) => g(a).max(g(b)),
-            Neg(a) => g(a).neg(),
-            Sqr(a) => g(a).sqr(),
-            PowI(a, e) => g(a).powi(e),
-            PowF(a, e) => g(a).powf(e),
-            Sqrt(a) => g(a).sqrt(),
-            Exp(a) => g(a).exp(),
-            Log(a) => g(a).log(),
-            Sin(a) => g(a).sin(),
-            Cos(a) => g(a).cos(),
-            Tan(a) => g(a).tan(),
-            Atan(a) => g(a).atan(),
-            Tanh(a) => g(a).tanh(),
-            Abs(a) => g(a).abs(),
+            _ => {
+                let ([a, b], _) = op.args();
+                apply(op, *v.get_unchecked(a as usize), *v.get_unchecked(b as usize))
+            }
         }
     }
 
@@ -462,6 +497,69 @@ impl Tape {
             let val = unsafe { self.op_value(i as usize, v, x, u, w, t, params) };
             unsafe { *v.get_unchecked_mut(i as usize) = val };
         }
+    }
+
+    /// The face program of the ascending op list `ops`, which must end with the output it serves.
+    pub fn face_program(&self, ops: &[u32]) -> FaceProgram {
+        let mut slot = vec![u32::MAX; self.ops.len()];
+        let mut instrs = Vec::with_capacity(ops.len());
+        for (k, &o) in ops.iter().enumerate() {
+            let op = self.ops[o as usize];
+            let ([a, b], n) = op.args();
+            let res = |x: u32| if slot[x as usize] != u32::MAX { LOCAL | slot[x as usize] } else { x };
+            let (ra, rb) = match n {
+                0 => (o, o),
+                1 => (res(a), res(a)),
+                _ => (res(a), res(b)),
+            };
+            instrs.push((op, ra, rb));
+            slot[o as usize] = k as u32;
+        }
+        FaceProgram { instrs }
+    }
+
+    /// Run a face program on the lower and upper face together: leaves `X` take `pin`, leaves
+    /// `W(k)` take `w_face[k]` (per face), other operands the box sweep `v`. Returns the value of
+    /// the last instruction on each face. Scratch vectors are resized as needed.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_face_pair(
+        &self,
+        prog: &FaceProgram,
+        v: &[Interval],
+        pin: (Interval, Interval),
+        w_face: (&[Interval], &[Interval]),
+        lo: &mut Vec<Interval>,
+        hi: &mut Vec<Interval>,
+    ) -> (Interval, Interval) {
+        let len = prog.instrs.len();
+        lo.resize(len, Interval::point(0.0));
+        hi.resize(len, Interval::point(0.0));
+        assert!(v.len() >= self.ops.len(), "box sweep shorter than the tape");
+        let fetch = |src: u32, lo: &[Interval], hi: &[Interval]| -> (Interval, Interval) {
+            if src & LOCAL != 0 {
+                let s = (src & !LOCAL) as usize;
+                (lo[s], hi[s])
+            } else {
+                let b = v[src as usize];
+                (b, b)
+            }
+        };
+        for k in 0..len {
+            let (op, a, b) = prog.instrs[k];
+            let (l, h) = match op {
+                Op::X(_) => pin,
+                Op::W(j) => (w_face.0[j as usize], w_face.1[j as usize]),
+                Op::Const(_) | Op::Param(_) | Op::U(_) | Op::T => (v[a as usize], v[a as usize]),
+                _ => {
+                    let (al, ah) = fetch(a, lo, hi);
+                    let (bl, bh) = fetch(b, lo, hi);
+                    (apply(op, al, bl), apply(op, ah, bh))
+                }
+            };
+            lo[k] = l;
+            hi[k] = h;
+        }
+        (lo[len - 1], hi[len - 1])
     }
 
     /// Outputs of a point evaluation, written to `out` (length n). `v` is scratch of `self.len()`.

@@ -485,20 +485,6 @@ impl Tape {
         }
     }
 
-    /// Re-evaluate the listed ops (ascending, each below `self.len()`) in place, reading the
-    /// current values of all other ops from `v`: the face update of the embedding.
-    #[allow(clippy::too_many_arguments)]
-    pub fn eval_ops<V: TapeValue>(&self, ops: &[u32], x: &[V], u: &[V], w: &[V], t: V, params: &[f64], v: &mut [V]) {
-        self.check_lengths(x, u, w, params, v);
-        let len = self.ops.len() as u32;
-        assert!(ops.iter().all(|&o| o < len), "op index beyond the tape");
-        for &i in ops {
-            // SAFETY: lengths checked above; i < len.
-            let val = unsafe { self.op_value(i as usize, v, x, u, w, t, params) };
-            unsafe { *v.get_unchecked_mut(i as usize) = val };
-        }
-    }
-
     /// The face program of the ascending op list `ops`, which must end with the output it serves.
     pub fn face_program(&self, ops: &[u32]) -> FaceProgram {
         let mut slot = vec![u32::MAX; self.ops.len()];

@@ -370,12 +370,9 @@ class System:
         t0 = _finite(t0, "t0")
         method = _choice(method, "method", METHODS)
         mode = _choice(disturbance, "disturbance", DISTURBANCE_MODES)
-        if not batch:
-            pass  # a Box is validated (ordered, no NaN); finiteness is checked in Rust
-        elif not (np.isfinite(lo).all() and np.isfinite(hi).all()):
-            raise ValueError("the initial box must be finite")
-        elif (lo > hi).any():
-            raise ValueError("the initial box has a lower end above its upper end")
+        # a single reach gets a validated Box (ordered, no NaN; finiteness is checked in Rust)
+        if batch and (lo > hi).any():
+            raise ValueError("lower0 has an entry above upper0")
         b = lo.shape[0]
         ul, uh = _input_intervals(u, self.m, steps, batch)
         if ul.shape[0] not in (1, b):

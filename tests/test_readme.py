@@ -19,6 +19,14 @@ def test_readme_example_runs(capsys):
     assert "Box(lower=" in capsys.readouterr().out
 
 
+def test_readme_gp_example_runs():
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    assert len(blocks) >= 2
+    scope: dict = {}
+    exec(compile(blocks[1], "README.md (GP example)", "exec"), scope)
+    assert scope["tube"].final.contains_box(scope["tighter"].final)
+
+
 def test_demo_command(tmp_path):
     r = subprocess.run([sys.executable, "-m", "reachbox", "demo", "--out", str(tmp_path), "--trajectories", "200"],
                        capture_output=True, text=True, timeout=300)

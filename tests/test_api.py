@@ -144,3 +144,17 @@ def test_box_helpers():
     assert b.vertices().shape == (4, 2)
     with pytest.raises(ValueError, match="different dimension"):
         b.intersects(rb.Box([0.0], [1.0]))
+
+
+def test_systems_pickle_without_the_python_function():
+    import pickle
+
+    s = rb.System(lambda x, u, w, t: [rb.param("k", 2.0) * rb.sin(x[0]) + w[0]], n=1, p=1)
+    s.set_params(k=3.0)
+    s2 = pickle.loads(pickle.dumps(s))
+    assert s2.params == {"k": 3.0}
+    np.testing.assert_array_equal(s2.eval([0.4], None, [0.1]), s.eval([0.4], None, [0.1]))
+    w = rb.ConstantBounds([-0.1], [0.1])
+    a = s.reach(rb.Box([0.0], [0.5]), w=w, dt=0.01, steps=20)
+    b = s2.reach(rb.Box([0.0], [0.5]), w=w, dt=0.01, steps=20)
+    np.testing.assert_array_equal(a.upper, b.upper)

@@ -245,6 +245,17 @@ class System:
             self._params.update(params)
         self.name = name or getattr(f, "__name__", "system")
 
+    def __getstate__(self) -> dict:
+        # the compiled tape is rebuilt from the traced wire format (f itself is not kept)
+        return {"traced": self.traced, "params": self.params, "name": self.name}
+
+    def __setstate__(self, state: dict) -> None:
+        self.traced = state["traced"]
+        self._tape = self.traced.compile()
+        self._params = _Params(self.traced.param_names, self.traced.param_defaults)
+        self._params.values.update(state["params"])
+        self.name = state["name"]
+
     @property
     def n(self) -> int:
         return self._tape.n

@@ -237,6 +237,15 @@ impl Interval {
         if a >= 0.0 && c >= 0.0 {
             return Interval { lo: dn(mul0(a, c)).max(0.0), hi: up(mul0(b, d)) };
         }
+        // a point factor (a constant, a zero-order-hold input) needs two products, not four
+        if a == b {
+            let (p, q) = (mul0(a, c), mul0(a, d));
+            return Interval { lo: dn(fmin(p, q)), hi: up(fmax(p, q)) };
+        }
+        if c == d {
+            let (p, q) = (mul0(a, c), mul0(b, c));
+            return Interval { lo: dn(fmin(p, q)), hi: up(fmax(p, q)) };
+        }
         let p1 = mul0(a, c);
         let p2 = mul0(a, d);
         let p3 = mul0(b, c);

@@ -451,18 +451,36 @@ impl Tape {
     #[allow(clippy::too_many_arguments)]
     unsafe fn op_value<V: TapeValue>(&self, i: usize, v: &[V], x: &[V], u: &[V], w: &[V], t: V, params: &[f64]) -> V {
         use Op::*;
-        let op = *self.ops.get_unchecked(i);
-        match op {
+        // One match with the operand fetch inlined: the hot loop of every tube. The arms mirror
+        // `apply` (a leaf check followed by `apply` costs a second dispatch, ~10% on the
+        // quadrotor); `apply_agrees_with_the_sweep` keeps the two in step.
+        let g = |k: u32| *v.get_unchecked(k as usize);
+        match *self.ops.get_unchecked(i) {
             Const(c) => V::constant(c),
             Param(j) => V::constant(*params.get_unchecked(j as usize)),
             X(j) => *x.get_unchecked(j as usize),
             U(j) => *u.get_unchecked(j as usize),
             W(j) => *w.get_unchecked(j as usize),
             T => t,
-            _ => {
-                let ([a, b], _) = op.args();
-                apply(op, *v.get_unchecked(a as usize), *v.get_unchecked(b as usize))
-            }
+            Add(a, b) => g(a).add(g(b)),
+            Sub(a, b) => g(a).sub(g(b)),
+            Mul(a, b) => g(a).mul(g(b)),
+            Div(a, b) => g(a).div(g(b)),
+            Min(a, b) => g(a).min(g(b)),
+            Max(a, b) => g(a).max(g(b)),
+            Neg(a) => g(a).neg(),
+            Sqr(a) => g(a).sqr(),
+            PowI(a, e) => g(a).powi(e),
+            PowF(a, e) => g(a).powf(e),
+            Sqrt(a) => g(a).sqrt(),
+            Exp(a) => g(a).exp(),
+            Log(a) => g(a).log(),
+            Sin(a) => g(a).sin(),
+            Cos(a) => g(a).cos(),
+            Tan(a) => g(a).tan(),
+            Atan(a) => g(a).atan(),
+            Tanh(a) => g(a).tanh(),
+            Abs(a) => g(a).abs(),
         }
     }
 
@@ -601,6 +619,25 @@ mod tests {
         assert_eq!(t.ancestors(0), &[1]);
         assert_eq!(t.ancestors(1), &[0, 2, 3, 4, 5, 6, 7]);
         assert!(t.depends_on_x(7, 0) && !t.depends_on_x(7, 1) && t.depends_on_w(7, 0));
+    }
+
+    #[test]
+    fn apply_agrees_with_the_sweep() {
+        use Op::*;
+        let ops = vec![
+            X(0), X(1), Add(0, 1), Sub(0, 1), Mul(0, 1), Div(0, 1), Min(0, 1), Max(0, 1), Neg(0), Sqr(0),
+            PowI(0, 3), PowF(1, 0.7), Sqrt(1), Exp(0), Log(1), Sin(0), Cos(0), Tan(0), Atan(0), Tanh(0), Abs(0),
+        ];
+        let k = ops.len();
+        let t = Tape::new(ops.clone(), vec![k as u32 - 1, 2], 2, 0, 0, 0).unwrap();
+        let x = [Interval { lo: -0.3, hi: 0.2 }, Interval { lo: 0.5, hi: 1.5 }];
+        let mut v = vec![Interval::point(0.0); k];
+        t.eval(&x, &[], &[], Interval::point(0.0), &[], &mut v);
+        for (i, &op) in ops.iter().enumerate().skip(2) {
+            let ([a, b], n) = op.args();
+            let want = apply(op, v[a as usize], v[if n == 2 { b } else { a } as usize]);
+            assert_eq!(v[i], want, "op {i} {op:?}");
+        }
     }
 
     #[test]

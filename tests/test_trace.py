@@ -179,3 +179,32 @@ def test_interval_tape_contains_every_point_value_of_random_expressions():
         assert np.all(f[ok] >= lo[0][None].repeat(500, 0)[ok]) and np.all(f[ok] <= hi[0][None].repeat(500, 0)[ok])
         checked += int(ok.sum())
     assert checked > 40_000
+
+
+def test_embedding_equals_the_naive_face_evaluation():
+    """The incremental embedding (face programs, pruned box sweep) equals the definition: the
+    interval extension of f_i on the lower / upper face of x_i, evaluated from scratch."""
+    import sys as _sys
+    import pathlib
+
+    _sys.path.insert(0, str(pathlib.Path(__file__).parent))
+    from test_soundness import random_system
+
+    rng = np.random.default_rng(21)
+    for k in range(30):
+        s, n, p = random_system(rng)
+        c = rng.uniform(-1, 1, n)
+        r = rng.uniform(0, 1, n)
+        lo, hi = c - r, c + r
+        wl, wh = -rng.uniform(0, 1, p), rng.uniform(0, 1, p)
+        dl, dh = s.embedding(lo, hi, w=rb.ConstantBounds(wl, wh))
+        for i in range(n):
+            flo, fhi = lo.copy(), hi.copy()
+            fhi[i] = lo[i]
+            a, _ = s._tape.eval_interval(flo[None], fhi[None], np.zeros((1, 0)), np.zeros((1, 0)), wl[None], wh[None],
+                                         np.zeros(1), np.zeros(0))
+            flo, fhi = lo.copy(), hi.copy()
+            flo[i] = hi[i]
+            _, b = s._tape.eval_interval(flo[None], fhi[None], np.zeros((1, 0)), np.zeros((1, 0)), wl[None], wh[None],
+                                         np.zeros(1), np.zeros(0))
+            assert dl[i] == a[0, i] and dh[i] == b[0, i], (k, i)

@@ -14,7 +14,7 @@
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;
-use crate::tape::{FaceProgram, Tape};
+use crate::tape::{FaceProgram, OpList, Tape};
 use std::fmt;
 
 /// Where disturbance bounds are evaluated.
@@ -63,6 +63,10 @@ pub struct Embedding<'a> {
     face_states: Vec<u32>,
     /// Disturbance components given by tables (constant ones are set once per workspace).
     table_w: Vec<u32>,
+    /// Ops whose value over the whole box is read (by an output without faces or by a face
+    /// program), with everything they are computed from, ascending; the box sweep does only these.
+    /// `None` when that is every op (then the plain sweep is cheaper).
+    box_ops: Option<OpList>,
 }
 
 /// Scratch memory for one thread.
@@ -112,11 +116,30 @@ impl<'a> Embedding<'a> {
             face_w.push(ws);
         }
         let face_states = (0..n as u32).filter(|&i| !face_ops[i as usize].is_empty()).collect();
-        let face_progs = face_ops.iter().map(|ops| tape.face_program(ops)).collect();
+        let face_progs: Vec<FaceProgram> = face_ops.iter().map(|ops| tape.face_program(ops)).collect();
+        let mut needed = vec![false; tape.len()];
+        for i in 0..n {
+            if face_ops[i].is_empty() {
+                needed[tape.outputs()[i] as usize] = true;
+            }
+            for op in face_progs[i].box_operands() {
+                needed[op as usize] = true;
+            }
+        }
+        for i in (0..tape.len()).rev() {
+            if needed[i] {
+                let (args, k) = tape.ops()[i].args();
+                for &a in &args[..k] {
+                    needed[a as usize] = true;
+                }
+            }
+        }
+        let list: Vec<u32> = (0..tape.len() as u32).filter(|&i| needed[i as usize]).collect();
+        let box_ops = if list.len() == tape.len() { None } else { tape.op_list(list) };
         let table_w = (0..tape.p() as u32)
             .filter(|&k| matches!(bounds.components()[k as usize], crate::bounds::Component::Table(_)))
             .collect();
-        Ok(Embedding { tape, bounds, params, mode, face_progs, face_w, face_states, table_w })
+        Ok(Embedding { tape, bounds, params, mode, face_progs, face_w, face_states, table_w, box_ops })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -169,9 +192,13 @@ impl<'a> Embedding<'a> {
             ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
         }
         let ti = Interval::point(t);
-        tape.eval(&ws.x, u, &ws.w, ti, self.params, &mut ws.v);
+        match &self.box_ops {
+            Some(list) => tape.eval_subset(list, &ws.x, u, &ws.w, ti, self.params, &mut ws.v),
+            None => tape.eval(&ws.x, u, &ws.w, ti, self.params, &mut ws.v),
+        }
         let outs = tape.outputs();
         for i in 0..n {
+            // states with faces are overwritten below
             let o = ws.v[outs[i] as usize];
             dlo[i] = o.lo;
             dhi[i] = o.hi;

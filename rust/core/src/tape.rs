@@ -250,6 +250,22 @@ pub fn apply<V: TapeValue>(op: Op, a: V, b: V) -> V {
     }
 }
 
+/// Ascending op indices validated against a tape (see [`Tape::op_list`]).
+#[derive(Clone, Debug)]
+pub struct OpList {
+    ops: Vec<u32>,
+    tape_len: usize,
+}
+
+impl OpList {
+    pub fn len(&self) -> usize {
+        self.ops.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.ops.is_empty()
+    }
+}
+
 /// Where a face-program operand comes from.
 const LOCAL: u32 = 1 << 31;
 
@@ -263,6 +279,15 @@ pub struct FaceProgram {
 }
 
 impl FaceProgram {
+    /// Ops of the box sweep this program reads.
+    pub fn box_operands(&self) -> impl Iterator<Item = u32> + '_ {
+        self.instrs.iter().flat_map(|&(op, a, b)| {
+            let leaf = op.args().1 == 0;
+            let keep = |x: u32| (x & LOCAL == 0 && !matches!(op, Op::X(_) | Op::W(_))).then_some(x);
+            let (ka, kb) = if leaf { (keep(a), None) } else { (keep(a), keep(b)) };
+            ka.into_iter().chain(kb)
+        })
+    }
     pub fn len(&self) -> usize {
         self.instrs.len()
     }
@@ -500,6 +525,24 @@ impl Tape {
             // SAFETY: lengths checked above; i < len.
             let val = unsafe { self.op_value(i, v, x, u, w, t, params) };
             unsafe { *v.get_unchecked_mut(i) = val };
+        }
+    }
+
+    /// A validated ascending list of this tape's ops, for [`Tape::eval_subset`].
+    pub fn op_list(&self, ops: Vec<u32>) -> Option<OpList> {
+        let ok = ops.windows(2).all(|p| p[0] < p[1]) && ops.last().is_none_or(|&o| (o as usize) < self.ops.len());
+        ok.then_some(OpList { ops, tape_len: self.ops.len() })
+    }
+
+    /// Sweep only the listed ops, leaving the rest of `v` as it is: the embedding sweeps just the
+    /// ops whose box value something reads.
+    pub fn eval_subset<V: TapeValue>(&self, list: &OpList, x: &[V], u: &[V], w: &[V], t: V, params: &[f64], v: &mut [V]) {
+        self.check_lengths(x, u, w, params, v);
+        assert_eq!(list.tape_len, self.ops.len(), "op list of another tape");
+        for &i in &list.ops {
+            // SAFETY: lengths checked above; i < len by construction of the list.
+            let val = unsafe { self.op_value(i as usize, v, x, u, w, t, params) };
+            unsafe { *v.get_unchecked_mut(i as usize) = val };
         }
     }
 

@@ -14,7 +14,7 @@
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;
-use crate::tape::{FaceProgram, OpList, Tape};
+use crate::tape::{FacePair, FaceProgram, OpList, Tape};
 use std::fmt;
 
 /// Where disturbance bounds are evaluated.
@@ -74,8 +74,7 @@ pub struct Workspace {
     x: Vec<Interval>,
     w: Vec<Interval>,
     v: Vec<Interval>,
-    face_lo: Vec<Interval>,
-    face_hi: Vec<Interval>,
+    faces: Vec<FacePair>,
     w_lo: Vec<Interval>,
     w_hi: Vec<Interval>,
 }
@@ -164,8 +163,7 @@ impl<'a> Embedding<'a> {
                 })
                 .collect(),
             v: vec![z; self.tape.len()],
-            face_lo: Vec::new(),
-            face_hi: Vec::new(),
+            faces: Vec::new(),
             w_lo: vec![z; self.tape.p()],
             w_hi: vec![z; self.tape.p()],
         }
@@ -226,8 +224,7 @@ impl<'a> Embedding<'a> {
                 &ws.v,
                 (Interval::point(lo[i]), Interval::point(hi[i])),
                 (wl, wh),
-                &mut ws.face_lo,
-                &mut ws.face_hi,
+                &mut ws.faces,
             );
             dlo[i] = fl.lo;
             dhi[i] = fh.hi;

@@ -215,22 +215,22 @@ impl Interval {
 
     // ---------------------------------------------------------------- arithmetic
 
-    #[inline]
+    #[inline(always)]
     pub fn add(self, o: Interval) -> Interval {
         Interval { lo: dn(self.lo + o.lo), hi: up(self.hi + o.hi) }
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn sub(self, o: Interval) -> Interval {
         Interval { lo: dn(self.lo - o.hi), hi: up(self.hi - o.lo) }
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn neg(self) -> Interval {
         Interval { lo: -self.hi, hi: -self.lo }
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn mul(self, o: Interval) -> Interval {
         let (a, b, c, d) = (self.lo, self.hi, o.lo, o.hi);
         // Sign cases keep the common all-positive / point cases to two products.
@@ -451,12 +451,12 @@ impl Interval {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn min(self, o: Interval) -> Interval {
         Interval { lo: fmin(self.lo, o.lo), hi: fmin(self.hi, o.hi) }
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn max(self, o: Interval) -> Interval {
         Interval { lo: fmax(self.lo, o.lo), hi: fmax(self.hi, o.hi) }
     }

@@ -221,6 +221,28 @@ fn f64_sqr(x: f64) -> f64 {
     x * x
 }
 
+/// The values of one op on the lower and the upper face of a coordinate: evaluating a face
+/// program on pairs dispatches once per op for both faces.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FacePair(pub Interval, pub Interval);
+
+macro_rules! pairwise {
+    ($($name:ident),* ; $($bin:ident),*) => {
+        impl TapeValue for FacePair {
+            #[inline(always)]
+            fn constant(c: f64) -> Self { FacePair(Interval::point(c), Interval::point(c)) }
+            #[inline(always)]
+            fn powi(self, e: i32) -> Self { FacePair(self.0.powi(e), self.1.powi(e)) }
+            #[inline(always)]
+            fn powf(self, e: f64) -> Self { FacePair(self.0.powf(e), self.1.powf(e)) }
+            $( #[inline(always)] fn $name(self) -> Self { FacePair(self.0.$name(), self.1.$name()) } )*
+            $( #[inline(always)] fn $bin(self, o: Self) -> Self { FacePair(self.0.$bin(o.0), self.1.$bin(o.1)) } )*
+        }
+    };
+}
+
+pairwise!(neg, sqr, sqrt, exp, log, sin, cos, tan, atan, tanh, abs; add, sub, mul, div, min, max);
+
 /// The value of a non-leaf op from its operand values (`b` is ignored by unary ops): the one place
 /// that says what each op computes.
 #[inline(always)]
@@ -567,46 +589,38 @@ impl Tape {
 
     /// Run a face program on the lower and upper face together: leaves `X` take `pin`, leaves
     /// `W(k)` take `w_face[k]` (per face), other operands the box sweep `v`. Returns the value of
-    /// the last instruction on each face. Scratch vectors are resized as needed.
-    #[allow(clippy::too_many_arguments)]
+    /// the last instruction on each face. The scratch vector is resized as needed.
     pub fn eval_face_pair(
         &self,
         prog: &FaceProgram,
         v: &[Interval],
         pin: (Interval, Interval),
         w_face: (&[Interval], &[Interval]),
-        lo: &mut Vec<Interval>,
-        hi: &mut Vec<Interval>,
+        scratch: &mut Vec<FacePair>,
     ) -> (Interval, Interval) {
         let len = prog.instrs.len();
-        lo.resize(len, Interval::point(0.0));
-        hi.resize(len, Interval::point(0.0));
+        let z = Interval::point(0.0);
+        scratch.resize(len, FacePair(z, z));
         assert!(v.len() >= self.ops.len(), "box sweep shorter than the tape");
-        let fetch = |src: u32, lo: &[Interval], hi: &[Interval]| -> (Interval, Interval) {
+        let fetch = |src: u32, f: &[FacePair]| -> FacePair {
             if src & LOCAL != 0 {
-                let s = (src & !LOCAL) as usize;
-                (lo[s], hi[s])
+                f[(src & !LOCAL) as usize]
             } else {
                 let b = v[src as usize];
-                (b, b)
+                FacePair(b, b)
             }
         };
         for k in 0..len {
             let (op, a, b) = prog.instrs[k];
-            let (l, h) = match op {
-                Op::X(_) => pin,
-                Op::W(j) => (w_face.0[j as usize], w_face.1[j as usize]),
-                Op::Const(_) | Op::Param(_) | Op::U(_) | Op::T => (v[a as usize], v[a as usize]),
-                _ => {
-                    let (al, ah) = fetch(a, lo, hi);
-                    let (bl, bh) = fetch(b, lo, hi);
-                    (apply(op, al, bl), apply(op, ah, bh))
-                }
+            scratch[k] = match op {
+                Op::X(_) => FacePair(pin.0, pin.1),
+                Op::W(j) => FacePair(w_face.0[j as usize], w_face.1[j as usize]),
+                Op::Const(_) | Op::Param(_) | Op::U(_) | Op::T => FacePair(v[a as usize], v[a as usize]),
+                _ => apply(op, fetch(a, scratch), fetch(b, scratch)),
             };
-            lo[k] = l;
-            hi[k] = h;
         }
-        (lo[len - 1], hi[len - 1])
+        let last = scratch[len - 1];
+        (last.0, last.1)
     }
 
     /// Outputs of a point evaluation, written to `out` (length n). `v` is scratch of `self.len()`.

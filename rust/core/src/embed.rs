@@ -9,8 +9,9 @@
 //! box (eq. 2.7, Theorem 1); `DisturbanceMode::Face` bounds them over each face (eq. 2.38,
 //! Theorem 5), which is never looser because the bounds are inclusion-monotone.
 //!
-//! Cost: one sweep of the tape on the box, then per state i and face only the ops that lie on a
-//! path from `x_i` (or from a disturbance whose bounds read `x_i`, in face mode) to `f_i`.
+//! Cost: one sweep of the tape on the box, restricted to the ops whose box value is read, then per
+//! state i a face program of only the ops on a path from `x_i` (or from a disturbance whose bounds
+//! read `x_i`, in face mode) to `f_i`, run for the lower and the upper face in one pass.
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;

@@ -74,6 +74,8 @@ def vehicle_reach_study(out: str | pathlib.Path = "out", plot: bool = True, traj
     a_grid = np.linspace(-30.0, 5.0, 351)
     bounds = None
     updates = []
+    print("ch. 2.6.1 vehicle on an icy road: reachable set at t = 1.6 s as observations of g(u1) arrive")
+    print("   t [s]  obs   final X-Y area [m^2]   update [ms]   escapes", flush=True)
     for k in range(int(round(T_END / 0.1))):
         t_k = 0.1 * k
         i0 = int(round(t_k / DT))
@@ -90,15 +92,13 @@ def vehicle_reach_study(out: str | pathlib.Path = "out", plot: bool = True, traj
         fin = tube.final
         updates.append({"t": t_k, "observations": gp.n_observations, "final_area": float(fin.width[0] * fin.width[1]),
                         "final": fin, "seconds": elapsed, "escapes": mc.escapes, "tube": tube})
+        u = updates[-1]
+        print(f"   {u['t']:.1f}   {u['observations']:3d}   {u['final_area']:18.4f}   {u['seconds'] * 1e3:10.3f}   "
+              f"{u['escapes']:d}/{trajectories}", flush=True)  # one row per update: the progress of the run
     res = {"updates": [{k: v for k, v in u.items() if k != "tube"} for u in updates],
            "median_update_s": float(np.median([u["seconds"] for u in updates])),
            "areas_shrink": bool(all(b["final_area"] <= a["final_area"] + 1e-12 for a, b in zip(updates, updates[1:]))),
            "escapes": int(sum(u["escapes"] for u in updates))}
-    print("ch. 2.6.1 vehicle on an icy road: reachable set at t = 1.6 s as observations of g(u1) arrive")
-    print("   t [s]  obs   final X-Y area [m^2]   update [ms]   escapes")
-    for u in updates:
-        print(f"   {u['t']:.1f}   {u['observations']:3d}   {u['final_area']:18.4f}   {u['seconds'] * 1e3:10.3f}   "
-              f"{u['escapes']:d}/{trajectories}")
     fin = updates[-1]["final"]
     print("   final box of the last update: " + ", ".join(
         f"{nm} [{a:.3f}, {b:.3f}]" for nm, a, b in zip(("X", "Y", "psi", "v"), fin.lower, fin.upper)))

@@ -193,6 +193,56 @@ def test_face_mode_is_tighter_when_a_face_reads_its_own_bound():
     assert (face_t.upper - face_t.lower < box_t.upper - box_t.lower - 1e-2).any()
 
 
+# ------------------------------------------------------------------ bounds over a linear output
+
+YC = np.array([0.8, -0.6])  # the table reads y = 0.8 z0 - 0.6 z1, a combination of both states
+LBOX = rb.Box.from_center([0.5, -0.3], [0.4, 0.3])
+
+
+def rotated_system(true: bool):
+    """z' = [[-2, 1.5], [-1.5, -2]] z + [1, 0.5] g(y), y = YC . z, g = sin (the truth) or a
+    disturbance bounded by a table over the output y (what a closed loop in eigen-coordinates
+    with a position-dependent wind looks like)."""
+
+    def f(z, u, w, t):
+        g = rb.sin(YC[0] * z[0] + YC[1] * z[1]) + w[0] if true else w[0]
+        return [-2 * z[0] + 1.5 * z[1] + g, -1.5 * z[0] - 2 * z[1] + 0.5 * g]
+
+    return rb.System(f, n=2, p=1)
+
+
+def output_table(noise: float):
+    y = np.linspace(-3, 3, 121)
+    m = 1.0 * (y[1] - y[0]) + noise  # |sin'| <= 1: sound on every cell
+    return rb.GridBounds([rb.GridTable(rb.LinearCoord(YC), y, np.sin(y) - m, np.sin(y) + m)])
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_bounds_over_a_linear_output(mode):
+    noise = 0.02
+    tube = rotated_system(False).reach(LBOX, w=output_table(noise), dt=0.01, steps=200, disturbance=mode)
+    check(tube, rotated_system(True), LBOX, None, signals([-noise], [noise], 200 * FINE), 0.01)
+
+
+def test_face_mode_re_queries_a_linear_output_on_each_face():
+    """Each face pins one state of y's combination, so Theorem 5 narrows y and the bounds."""
+    s, w = rotated_system(False), output_table(0.0)
+    bl, bh = s.embedding(LBOX.lower, LBOX.upper, w=w, disturbance="box")
+    fl, fh = s.embedding(LBOX.lower, LBOX.upper, w=w, disturbance="face")
+    assert np.all(fl >= bl) and np.all(fh <= bh) and (fh < bh - 1e-2).all()
+    # the face value is the field with the bounds queried over the face itself
+    for i in range(2):
+        for side, lo_face in ((0, True), (1, False)):
+            flo, fhi = LBOX.lower.copy(), LBOX.upper.copy()
+            if lo_face:
+                fhi[i] = flo[i]
+            else:
+                flo[i] = fhi[i]
+            ql, qh = w.query(flo, fhi)
+            dl, dh = s.embedding(LBOX.lower, LBOX.upper, w=rb.ConstantBounds(ql[0], qh[0]), disturbance="box")
+            assert (dl[i] == fl[i]) if lo_face else (dh[i] == fh[i])
+
+
 # ------------------------------------------------------------------ random expressions, 2-4 states
 
 def random_system(rng: np.random.Generator):

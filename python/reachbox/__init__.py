@@ -5,7 +5,7 @@ A reachable set of ``x' = f(x, u, w)`` is over-approximated by one trajectory of
 traced model. See the README for a tour; the public names are:
 
 * :class:`Box`, :class:`System`, :class:`Tube`, :class:`TubeBatch`
-* :class:`ConstantBounds`, :class:`GridBounds`, :class:`GridTable`
+* :class:`ConstantBounds`, :class:`GridBounds`, :class:`GridTable`, :class:`LinearCoord`
 * the traceable functions ``sin cos tan atan tanh exp log sqrt abs minimum maximum clip`` and
   :func:`param`
 * the oriented decompositions :func:`d_sin`, :func:`d_cos`, :func:`d_mul`
@@ -17,7 +17,7 @@ import numpy as _np
 from numpy.typing import ArrayLike as _ArrayLike
 
 from . import _core
-from .bounds import ConstantBounds, GridBounds, GridTable
+from .bounds import ConstantBounds, GridBounds, GridTable, LinearCoord
 from .box import Box
 from .system import System, Tube, TubeBatch
 from .trace import abs, atan, clip, cos, exp, log, maximum, minimum, param, sin, sqrt, tan, tanh  # noqa: A004
@@ -25,7 +25,7 @@ from .trace import abs, atan, clip, cos, exp, log, maximum, minimum, param, sin,
 __version__ = _core.__version__
 
 __all__ = [
-    "Box", "System", "Tube", "TubeBatch", "ConstantBounds", "GridBounds", "GridTable",
+    "Box", "System", "Tube", "TubeBatch", "ConstantBounds", "GridBounds", "GridTable", "LinearCoord",
     "sin", "cos", "tan", "atan", "tanh", "exp", "log", "sqrt", "abs", "minimum", "maximum", "clip", "param",
     "d_sin", "d_cos", "d_mul", "__version__",
 ]

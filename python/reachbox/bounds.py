@@ -21,19 +21,64 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from .box import as_vector
 
-__all__ = ["ConstantBounds", "GridTable", "GridBounds", "Bounds", "as_bounds"]
+__all__ = ["ConstantBounds", "GridTable", "LinearCoord", "GridBounds", "Bounds", "as_bounds"]
 
 _COORD = re.compile(r"^([xu])(\d+)$")
 
 
-def _parse_coord(c: object) -> tuple[str, int]:
+class LinearCoord:
+    """A table coordinate that is a linear output ``c . x`` of the state, e.g. the position
+    ``y = T[0] . z`` of a closed loop written in eigen-coordinates ``z``. Its interval over a box
+    (or, in face mode, over a face) is evaluated exactly up to outward rounding.
+
+    ``weights`` is the dense vector ``c`` (zeros are dropped) or a mapping ``{state index: c_j}``.
+    """
+
+    def __init__(self, weights: ArrayLike | dict) -> None:
+        if isinstance(weights, dict):
+            items = sorted(weights.items())
+            if not all(isinstance(j, (int, np.integer)) and j >= 0 for j, _ in items):
+                raise ValueError("LinearCoord: mapping keys must be state indices >= 0")
+            terms = [(int(j), float(c)) for j, c in items]
+        else:
+            c = np.asarray(weights, dtype=np.float64)
+            if c.ndim != 1:
+                raise ValueError(f"LinearCoord: weights must be a 1-D vector, got shape {c.shape}")
+            terms = [(int(j), float(v)) for j, v in enumerate(c) if v != 0.0]
+        terms = [(j, c) for j, c in terms if c != 0.0]
+        if not terms:
+            raise ValueError("LinearCoord: needs at least one nonzero weight")
+        if not all(np.isfinite(c) for _, c in terms):
+            raise ValueError("LinearCoord: weights must be finite")
+        self.terms: list[tuple[int, float]] = terms
+
+    def __call__(self, x: ArrayLike) -> NDArray[np.float64]:
+        """The output at states ``x`` (shape (..., n))."""
+        x = np.asarray(x, dtype=np.float64)
+        return sum(c * x[..., j] for j, c in self.terms)  # type: ignore[return-value]
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, LinearCoord) and other.terms == self.terms
+
+    def __repr__(self) -> str:
+        return "LinearCoord({" + ", ".join(f"{j}: {c:g}" for j, c in self.terms) + "})"
+
+
+def _parse_coord(c: object) -> tuple:
+    if isinstance(c, LinearCoord):
+        return ("lin", c.terms)
     if isinstance(c, str):
         mt = _COORD.match(c.strip())
         if mt:
             return mt.group(1), int(mt.group(2))
     elif isinstance(c, tuple) and len(c) == 2 and c[0] in ("x", "u") and isinstance(c[1], (int, np.integer)) and c[1] >= 0:
         return str(c[0]), int(c[1])
-    raise ValueError(f"coordinate {c!r}: expected 'x<i>' or 'u<i>' (e.g. 'x2', 'u0') or a tuple ('x', 2)")
+    raise ValueError(f"coordinate {c!r}: expected 'x<i>' or 'u<i>' (e.g. 'x2', 'u0'), a tuple ('x', 2), "
+                     "or an rb.LinearCoord")
+
+
+def _single_coord(on: object) -> bool:
+    return isinstance(on, (str, LinearCoord)) or (isinstance(on, tuple) and len(on) == 2 and on[0] in ("x", "u"))
 
 
 class ConstantBounds:
@@ -63,7 +108,7 @@ class GridTable:
     ----------
     on:
         The coordinates the table is indexed by, e.g. ``["x2"]`` (altitude z of the quadrotor) or
-        ``["x0", "x1"]``; inputs are ``"u<i>"``.
+        ``["x0", "x1"]``; inputs are ``"u<i>"``; :class:`LinearCoord` indexes by an output ``c . x``.
     grid:
         One strictly increasing 1-D array of nodes per coordinate (a single array for 1-D).
     lower, upper:
@@ -83,8 +128,7 @@ class GridTable:
         upper: ArrayLike,
         outside: tuple[float, float] = (-np.inf, np.inf),
     ) -> None:
-        single = isinstance(on, str) or (isinstance(on, tuple) and len(on) == 2 and on[0] in ("x", "u"))
-        coords = [_parse_coord(on)] if single else [_parse_coord(c) for c in on]  # type: ignore[union-attr]
+        coords = [_parse_coord(on)] if _single_coord(on) else [_parse_coord(c) for c in on]  # type: ignore[union-attr]
         one_axis = all(np.ndim(v) == 0 for v in grid)  # type: ignore[union-attr]
         axes_in = [grid] if one_axis else list(grid)  # type: ignore[arg-type]
         if len(axes_in) != len(coords):
@@ -121,7 +165,7 @@ class GridTable:
                 np.ascontiguousarray(self.upper.ravel()), self.outside[0], self.outside[1])
 
     def __repr__(self) -> str:
-        on = ", ".join(f"{k}{i}" for k, i in self.on)
+        on = ", ".join(f"{k}{i}" if k != "lin" else repr(LinearCoord(dict(i))) for k, i in self.on)
         return f"GridTable(on=[{on}], shape={self.lower.shape})"
 
 

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 from scipy.special import ndtr, ndtri
 
-from .bounds import GridBounds, GridTable
+from .bounds import GridBounds, GridTable, _single_coord
 from .system import _positive
 
 __all__ = [
@@ -430,7 +430,7 @@ class GPBounds:
                     raise TypeError(f"disturbance {k}: expected a GaussianProcess or a (lo, hi) pair") from None
                 self.parts.append((lo, hi))
                 continue
-            coords = [coords] if isinstance(coords, str) else list(coords)
+            coords = [coords] if _single_coord(coords) else list(coords)
             axes = [grid] if all(np.ndim(v) == 0 for v in grid) else list(grid)  # type: ignore[union-attr]
             if len(axes) != len(coords):
                 raise ValueError(f"disturbance {k}: {len(coords)} coordinates but {len(axes)} grid axes")

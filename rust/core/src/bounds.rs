@@ -10,11 +10,37 @@
 use crate::interval::Interval;
 use std::fmt;
 
-/// A coordinate a table is indexed by: state `x[i]` or input `u[i]`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+/// A coordinate a table is indexed by: state `x[i]`, input `u[i]`, or a linear output
+/// `sum_j c_j x[j]` of the state (e.g. a position that is a combination of the eigen-coordinates
+/// a closed loop is written in); its interval over a box is evaluated with outward rounding.
+#[derive(Clone, Debug, PartialEq)]
 pub enum Coord {
     X(u32),
     U(u32),
+    Lin(Vec<(u32, f64)>),
+}
+
+impl Coord {
+    /// The coordinate's interval over the box with state intervals `x` and input intervals `u`.
+    #[inline]
+    pub fn interval(&self, x: &[Interval], u: &[Interval]) -> Interval {
+        match self {
+            Coord::X(i) => x[*i as usize],
+            Coord::U(i) => u[*i as usize],
+            Coord::Lin(terms) => {
+                terms.iter().fold(Interval::point(0.0), |acc, &(j, c)| acc.add(Interval::point(c).mul(x[j as usize])))
+            }
+        }
+    }
+
+    /// Does the coordinate read state `x[j]`?
+    pub fn reads_state(&self, j: usize) -> bool {
+        match self {
+            Coord::X(i) => *i as usize == j,
+            Coord::U(_) => false,
+            Coord::Lin(terms) => terms.iter().any(|&(i, _)| i as usize == j),
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -258,14 +284,20 @@ impl GridTable {
         &self.coords
     }
 
+    /// Bounds over the box with state intervals `x` and input intervals `u`.
+    #[inline]
+    pub fn query(&self, x: &[Interval], u: &[Interval]) -> Interval {
+        self.query_with(|c| c.interval(x, u))
+    }
+
     /// Bounds over the box whose coordinate intervals `iv(c)` gives.
-    pub fn query(&self, iv: impl Fn(Coord) -> Interval) -> Interval {
+    pub fn query_with(&self, iv: impl Fn(&Coord) -> Interval) -> Interval {
         let d = self.axes.len();
         let mut lo = [0usize; MAX_DIMS];
         let mut hi = [0usize; MAX_DIMS];
         let mut partly_outside = false;
         for k in 0..d {
-            let q = iv(self.coords[k]);
+            let q = iv(&self.coords[k]);
             let axis = &self.axes[k];
             let ax = &axis.nodes;
             let last = ax.len() - 1;
@@ -319,17 +351,18 @@ impl Bounds {
     pub fn depends_on_state(&self, k: usize, j: usize) -> bool {
         match &self.comps[k] {
             Component::Constant(_) => false,
-            Component::Table(t) => t.coords.contains(&Coord::X(j as u32)),
+            Component::Table(t) => t.coords.iter().any(|c| c.reads_state(j)),
         }
     }
     /// Check that every coordinate a table reads exists.
     pub fn check_coords(&self, n: usize, m: usize) -> Result<(), BoundsError> {
         for (k, c) in self.comps.iter().enumerate() {
             if let Component::Table(t) = c {
-                for &co in &t.coords {
+                for co in &t.coords {
                     let ok = match co {
-                        Coord::X(i) => (i as usize) < n,
-                        Coord::U(i) => (i as usize) < m,
+                        Coord::X(i) => (*i as usize) < n,
+                        Coord::U(i) => (*i as usize) < m,
+                        Coord::Lin(terms) => terms.iter().all(|&(i, c)| (i as usize) < n && c.is_finite()),
                     };
                     if !ok {
                         return Err(BoundsError::Values {
@@ -346,10 +379,7 @@ impl Bounds {
     pub fn eval(&self, k: usize, x: &[Interval], u: &[Interval]) -> Interval {
         match &self.comps[k] {
             Component::Constant(b) => *b,
-            Component::Table(t) => t.query(|c| match c {
-                Coord::X(i) => x[i as usize],
-                Coord::U(i) => u[i as usize],
-            }),
+            Component::Table(t) => t.query(x, u),
         }
     }
 }
@@ -396,10 +426,7 @@ mod tests {
             let (a, b) = (rnd(0.0, 6.0), rnd(0.0, 6.0));
             let (c, d) = (rnd(0.0, 36.0), rnd(0.0, 36.0));
             let q = [Interval::hull_of(a, b), Interval::hull_of(c, d)];
-            let r = t.query(|co| match co {
-                Coord::X(_) => q[0],
-                Coord::U(_) => q[1],
-            });
+            let r = t.query(&q[..1], &q[1..]);
             assert_eq!(r.lo, brute(&[ax0.clone(), ax1.clone()], &lower, &q, true));
             assert_eq!(r.hi, brute(&[ax0.clone(), ax1.clone()], &upper, &q, false));
         }
@@ -432,7 +459,7 @@ mod tests {
             Interval::ENTIRE,
         )
         .unwrap();
-        let q = |a: f64, b: f64| t.query(|_| Interval { lo: a, hi: b });
+        let q = |a: f64, b: f64| t.query(&[Interval { lo: a, hi: b }], &[]);
         assert_eq!(q(1.0, 1.0), Interval { lo: -1.0, hi: 6.0 }); // on a node: both cells
         assert_eq!(q(0.5, 0.5), Interval { lo: -1.0, hi: 1.0 }); // inside cell 0
         assert_eq!(q(1.2, 1.8), Interval { lo: -1.0, hi: 6.0 });
@@ -441,5 +468,22 @@ mod tests {
         assert_eq!(q(2.5, 4.0), Interval::ENTIRE);
         assert!(GridTable::new(vec![Coord::X(0)], vec![vec![0.0, 0.0]], &[0.0, 0.0], &[0.0, 0.0], Interval::ENTIRE).is_err());
         assert!(GridTable::new(vec![Coord::X(0)], vec![vec![0.0, 1.0]], &[1.0, 0.0], &[0.0, 0.0], Interval::ENTIRE).is_err());
+    }
+
+    #[test]
+    fn linear_coordinate_query_encloses_the_output_range() {
+        let ax: Vec<f64> = (0..41).map(|i| -10.0 + 0.5 * i as f64).collect();
+        let lower: Vec<f64> = ax.iter().map(|v| v * v - 1.0).collect();
+        let upper: Vec<f64> = ax.iter().map(|v| v * v + 1.0).collect();
+        let form = Coord::Lin(vec![(0, 0.5), (2, -2.0)]);
+        let t = GridTable::new(vec![form.clone()], vec![ax.clone()], &lower, &upper, Interval::ENTIRE).unwrap();
+        let x = [Interval { lo: 1.0, hi: 3.0 }, Interval { lo: -100.0, hi: 100.0 }, Interval { lo: -0.5, hi: 0.25 }];
+        // 0.5 x0 - 2 x2 ranges over [0.5 - 0.5, 1.5 + 1] = [0, 2.5]
+        let y = form.interval(&x, &[]);
+        assert!(y.lo <= 0.0 && y.lo > -1e-14 && y.hi >= 2.5 && y.hi < 2.5 + 1e-14);
+        assert_eq!(t.query(&x, &[]), t.query_with(|_| Interval { lo: 0.0, hi: 2.5 }).hull(t.query_with(|_| y)));
+        let b = Bounds::new(vec![Component::Table(t)]);
+        assert!(b.depends_on_state(0, 0) && !b.depends_on_state(0, 1) && b.depends_on_state(0, 2));
+        assert!(b.check_coords(3, 0).is_ok() && b.check_coords(2, 0).is_err());
     }
 }

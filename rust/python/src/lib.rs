@@ -77,12 +77,20 @@ fn float_vec(obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
     obj.extract()
 }
 
+/// `("x" | "u", index)` or `("lin", [(state index, coefficient), ...])`.
 fn parse_coord(item: &Bound<'_, PyAny>) -> PyResult<Coord> {
-    let (kind, idx): (String, u32) = item.extract()?;
+    let kind: String = item.get_item(0)?.extract()?;
     match kind.as_str() {
-        "x" => Ok(Coord::X(idx)),
-        "u" => Ok(Coord::U(idx)),
-        _ => Err(PyValueError::new_err(format!("coordinate kind must be 'x' or 'u', got {kind:?}"))),
+        "x" => Ok(Coord::X(item.get_item(1)?.extract()?)),
+        "u" => Ok(Coord::U(item.get_item(1)?.extract()?)),
+        "lin" => {
+            let terms: Vec<(u32, f64)> = item.get_item(1)?.extract()?;
+            if terms.is_empty() || terms.iter().any(|t| !t.1.is_finite()) {
+                return Err(PyValueError::new_err("a linear coordinate needs at least one term and finite coefficients"));
+            }
+            Ok(Coord::Lin(terms))
+        }
+        _ => Err(PyValueError::new_err(format!("coordinate kind must be 'x', 'u' or 'lin', got {kind:?}"))),
     }
 }
 

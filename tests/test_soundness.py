@@ -229,7 +229,7 @@ def test_face_mode_re_queries_a_linear_output_on_each_face():
     s, w = rotated_system(False), output_table(0.0)
     bl, bh = s.embedding(LBOX.lower, LBOX.upper, w=w, disturbance="box")
     fl, fh = s.embedding(LBOX.lower, LBOX.upper, w=w, disturbance="face")
-    assert np.all(fl >= bl) and np.all(fh <= bh) and (fh < bh - 1e-2).all()
+    assert np.all(fl >= bl) and np.all(fh <= bh) and fl[1] > bl[1] + 0.1 and fh[1] < bh[1] - 0.1
     # the face value is the field with the bounds queried over the face itself
     for i in range(2):
         for side, lo_face in ((0, True), (1, False)):

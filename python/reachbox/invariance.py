@@ -26,7 +26,7 @@ from .box import Box
 from .system import System
 
 __all__ = ["InvarianceCheck", "is_forward_invariant", "EquilibriumSequence", "equilibrium_sequence",
-           "largest_invariant_box"]
+           "largest_invariant_box", "project_box"]
 
 F64 = NDArray[np.float64]
 Gamma = Callable[[F64, F64], tuple[ArrayLike, ArrayLike]]
@@ -151,19 +151,35 @@ def equilibrium_sequence(sys: System, box1: Box, gamma: Any, u: Any = None, *, t
     return seq
 
 
+def project_box(box: Box, output: ArrayLike) -> Box:
+    """The interval hull of ``C x`` over the box (exact for a linear map: centre ``C c``, radius
+    ``|C| r``), widened by a few ulps so rounding cannot shrink it."""
+    C = np.atleast_2d(np.asarray(output, dtype=np.float64))
+    if C.shape[1] != box.n:
+        raise ValueError(f"output must have {box.n} columns (one per state), got shape {C.shape}")
+    c, r = C @ box.center, np.abs(C) @ (0.5 * box.width)
+    slack = 8 * np.finfo(np.float64).eps * (np.abs(C) @ np.maximum(np.abs(box.lower), np.abs(box.upper)))
+    return Box(c - r - slack, c + r + slack)
+
+
 def largest_invariant_box(sys: System, center: ArrayLike, shape: ArrayLike, w: Any = None, u: Any = None, *,
                           disturbance: str = "face", obstacles: Sequence[Box] = (), dims: Sequence[int] | None = None,
-                          scale_max: float = 100.0, samples: int = 200, refine: int = 30) -> tuple[Box | None, float]:
+                          output: ArrayLike | None = None, scale_max: float = 100.0, samples: int = 200,
+                          refine: int = 30) -> tuple[Box | None, float]:
     """Grow ``center +- s * shape`` and return the largest invariant box (Theorem 3 or 6) that
     meets no obstacle, with its scale s. Obstacles are boxes in the coordinates ``dims`` (default:
-    all). Scans s on a geometric grid up to ``scale_max``, then bisects at the last change."""
+    all) or, with ``output`` (a k x n matrix), in the outputs ``C x`` (e.g. the positions of a
+    closed loop written in eigen-coordinates). Scans s on a geometric grid up to ``scale_max``,
+    then bisects at the last change."""
     c = np.asarray(center, dtype=np.float64)
     r = np.asarray(shape, dtype=np.float64)
+    if output is not None and dims is not None:
+        raise ValueError("give dims or output, not both")
     idx = list(range(c.size)) if dims is None else list(dims)
 
     def ok(s: float) -> bool:
         b = Box(c - s * r, c + s * r)
-        proj = Box(b.lower[idx], b.upper[idx])
+        proj = project_box(b, output) if output is not None else Box(b.lower[idx], b.upper[idx])
         if any(proj.intersects(o) for o in obstacles):
             return False
         try:

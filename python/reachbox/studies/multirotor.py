@@ -1,0 +1,427 @@
+"""Ch. 2.6.3: a planar multirotor explores an unknown wind field inside invariant safety sets.
+
+The model (eq. 2.83, unit mass and inertia): ``y'' = -tau sin(th) + g1(y)``,
+``z'' = tau cos(th) - a_g + g2(z)``, ``th' = u2``, with unknown winds g1(y), g2(z). Feedback
+linearization with dynamic extension (the thrust tau becomes a state, its rate zeta an input)
+turns each axis into a triple integrator whose nominal acceleration ``a_y = -tau sin th``,
+``a_z = tau cos th - a_g`` is a state:
+
+    y' = v_y,   v_y' = a_y + g1(y),   a_y' = sat(v1)        (and the same for z with g2(z))
+
+where ``(zeta, u2) = M(th, tau)^{-1} (sat(v1), sat(v2))`` is exact for tau > 0 and
+``sat(v) = 100 atan(0.01 v)``. The safety controller is PD to the origin, ``v = K xi`` with
+K = [-100, -68, -17]; the operational controller adds the integral term (gain -40) to reach a
+target. The eigenvector transformation ``xi = T z`` (real Jordan form of ``A + B K``) makes the
+linear part of each axis ``diag(l1, [[a, b], [-b, a]])``; in z the closed loop is
+
+    z' = Lam z + T^-1 e2 g(y) + T^-1 e3 h(K T z),    y = T[0] . z,    h(v) = sat(v) - v,
+
+with g bounded by GP tables over the linear output y (``rb.LinearCoord``) and the saturation
+residual h bounded exactly by a table over the output ``K T z`` (h is monotone). The safety set is
+a hypercube ``c +- r`` in z around the equilibrium for the GP mean, grown until Theorem 6 (bounds
+over each face) or Theorem 3 (bounds over the box) fails or its (y, z) projection meets an
+obstacle. Each round the vehicle flies (operational controller, with a switch to the safety
+controller near the set's boundary) to the corners of the set's (y, z) rectangle shrunk to 0.85x,
+observes the wind there, and the sets are recomputed.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..bounds import GridBounds, GridTable, LinearCoord
+from ..box import Box
+from ..gp import GaussianProcess, GPBounds
+from ..invariance import is_forward_invariant, largest_invariant_box, project_box
+from ..system import System
+
+A_G = 9.8
+K = np.array([-100.0, -68.0, -17.0])
+K_I = -40.0
+SAT = 100.0
+OBSTACLES = (Box([6.0, 0.0], [7.0, 6.0]), Box([-10.0, 6.0], [10.0, 7.0]))
+ROUNDS = 20
+SQRT_BETA = 2.0
+SHRINK = 0.85
+NOISE = 0.1
+
+
+def sat(v):
+    """The input saturation ``100 atan(0.01 v)``."""
+    return SAT * np.arctan(v / SAT)
+
+
+def true_winds() -> tuple[GaussianProcess, GaussianProcess]:
+    """The true winds: GP means (sf = 30, l = 5, sn = 0.1) through the case study's points."""
+    g1 = GaussianProcess(5.0, 30.0, 0.1**2).fit([[-10.0], [0.0], [10.0]], [-5.0, -5.0, -6.0])
+    g2 = GaussianProcess(5.0, 30.0, 0.1**2).fit([[-10.0], [0.0], [10.0]], [0.0, 5.0, 6.0])
+    return g1, g2
+
+
+def _wind(gp: GaussianProcess):
+    return lambda s: gp.predict(np.asarray(s, dtype=np.float64).reshape(-1, 1), return_std=False).reshape(np.shape(s))
+
+
+@dataclass(frozen=True)
+class Transform:
+    """The real Jordan form of one axis's closed loop ``A + B K``: ``xi = T z``, ``z' = Lam z``."""
+
+    T: np.ndarray
+    Tinv: np.ndarray
+    Lam: np.ndarray
+
+    @classmethod
+    def of(cls, k: np.ndarray) -> "Transform":
+        """Columns: the real eigenvector and the real / imaginary parts of the complex one. The
+        eigenvectors' scale and the complex one's phase are free; they are chosen so that the wind
+        input ``T^-1 e2`` moves every face of the unit cube by the same multiple of that face's
+        decay rate (``|l1|`` for the real mode, ``|a| - |b|`` for the rotating pair). A cube
+        ``c +- r`` then meets the wind's push equally on all faces, which makes the cube the
+        natural set to grow."""
+        A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], list(k)])
+        ev, V = np.linalg.eig(A)
+        real = int(np.argmin(np.abs(ev.imag)))
+        cplx = int(np.argmax(ev.imag))  # the eigenvalue a + ib with b > 0
+        l1, a, b = ev[real].real, ev[cplx].real, ev[cplx].imag
+        if not (l1 < 0 and a < 0 and abs(b) < abs(a)):
+            raise ValueError("the gains must give l1 < 0 and a complex pair with |b| < |a| (else no cube is invariant)")
+        T = np.column_stack([np.real(V[:, real]), V[:, cplx].real, V[:, cplx].imag])
+        d = np.linalg.solve(T, np.array([0.0, 1.0, 0.0]))  # the wind's direction in z
+        phi = np.arctan2(d[2], d[1]) - np.pi / 4  # rotate the pair so both get |d| / sqrt 2
+        c_, s_ = np.cos(phi), np.sin(phi)
+        T[:, 1:] = T[:, 1:] @ np.array([[c_, -s_], [s_, c_]])
+        d = np.linalg.solve(T, np.array([0.0, 1.0, 0.0]))
+        scale = np.array([abs(d[0]) / abs(l1), abs(d[1]) / (abs(a) - abs(b)), abs(d[2]) / (abs(a) - abs(b))])
+        T = T * scale
+        Lam = np.array([[l1, 0.0, 0.0], [0.0, a, b], [0.0, -b, a]])
+        Tinv = np.linalg.inv(T)
+        assert np.allclose(Tinv @ A @ T, Lam, atol=1e-9 * np.abs(Lam).max())
+        return cls(T, Tinv, Lam)
+
+    def full(self) -> tuple[np.ndarray, np.ndarray]:
+        """The 6-state (y axis, z axis) block-diagonal T and T^-1."""
+        Z = np.zeros((3, 3))
+        return np.block([[self.T, Z], [Z, self.T]]), np.block([[self.Tinv, Z], [Z, self.Tinv]])
+
+
+def closed_loop(tr: Transform) -> System:
+    """The safety closed loop in eigen-coordinates z = (z_y, z_z); disturbances
+    ``w = (g1(y), g2(z), h(v_y), h(v_z))``."""
+    L, Ti = tr.Lam, tr.Tinv
+
+    def f(z, u, w, t):
+        out = []
+        for ax in range(2):
+            zb = z[3 * ax:3 * ax + 3]
+            g, h = w[ax], w[2 + ax]
+            for i in range(3):
+                lin = sum(L[i, j] * zb[j] for j in range(3) if L[i, j] != 0.0)
+                out.append(lin + Ti[i, 1] * g + Ti[i, 2] * h)
+        return out
+
+    return System(f, n=6, p=4, name="multirotor_safety_loop")
+
+
+def outputs(tr: Transform) -> dict[str, np.ndarray]:
+    """Rows of the linear outputs in z: positions y, z and the controller's raw inputs v = K T z."""
+    T6, _ = tr.full()
+    kt = np.concatenate([K @ tr.T, np.zeros(3)])
+    return {"y": T6[0], "z": T6[3], "v_y": kt, "v_z": np.roll(kt, 3)}
+
+
+def saturation_table(coord: LinearCoord, vmax: float = 4000.0, nodes: int = 8001) -> GridTable:
+    """Bounds of ``h(v) = sat(v) - v`` over ``v = coord(z)``: h is decreasing, so a cell's corner
+    values are its exact range; the margin covers the rounding of the node values."""
+    v = np.linspace(-vmax, vmax, nodes)
+    h = sat(v) - v
+    m = 1e-12 * (1.0 + np.abs(v))
+    return GridTable(coord, v, h - m, h + m)
+
+
+class Explorer:
+    """The learning GPs, their bounds, and the invariant-set search of one theorem."""
+
+    def __init__(self, tr: Transform, grid: np.ndarray) -> None:
+        self.tr = tr
+        self.sys = closed_loop(tr)
+        out = outputs(tr)
+        self.C = np.vstack([out["y"], out["z"]])
+        self.gps = [GaussianProcess(8.0, 60.0, 0.1**2), GaussianProcess(8.0, 60.0, 0.1**2)]
+        self.grid = grid
+        self.gpb = GPBounds(self.gps, [LinearCoord(out["y"]), LinearCoord(out["z"])], [grid, grid],
+                            sqrt_beta=SQRT_BETA, monotone=True)
+        self.sat_tables = [saturation_table(LinearCoord(out["v_y"])), saturation_table(LinearCoord(out["v_z"]))]
+        self.bounds: GridBounds | None = None
+
+    def observe(self, y: float, z: float, g1: float, g2: float) -> None:
+        self.gps[0].add([[y]], [g1])
+        self.gps[1].add([[z]], [g2])
+
+    def update_bounds(self) -> GridBounds:
+        gpb = self.gpb.update()
+        self.bounds = GridBounds(list(gpb.components) + self.sat_tables)
+        return self.bounds
+
+    def center(self) -> np.ndarray:
+        """z of the equilibrium for the GP means: v_* = 0, a_* = -mu(p_*), p_* = 0.17 mu(p_*)."""
+        xi = []
+        for gp in self.gps:
+            p = 0.0
+            for _ in range(100):
+                mu = float(gp.predict([[p]], return_std=False)[0])
+                p_new = K[2] / -K[0] * -mu
+                if abs(p_new - p) < 1e-13:
+                    break
+                p = p_new
+            xi.append([p, 0.0, -mu])
+        _, T6i = self.tr.full()
+        return T6i @ np.concatenate(xi)
+
+    def safety_set(self, mode: str, scale_max: float = 40.0) -> tuple[Box | None, float, float]:
+        """The largest invariant hypercube meeting no obstacle; returns (box, r, seconds)."""
+        t0 = time.perf_counter()
+        box, r = largest_invariant_box(self.sys, self.center(), np.ones(6), self.bounds, disturbance=mode,
+                                       obstacles=OBSTACLES, output=self.C, scale_max=scale_max)
+        return box, r, time.perf_counter() - t0
+
+    def blocked_set(self, mode: str, r_safe: float, scale_max: float = 40.0, samples: int = 200) -> Box | None:
+        """The smallest invariant hypercube larger than the safety set (it meets an obstacle)."""
+        c = self.center()
+        for s in np.geomspace(max(r_safe, 1e-3) * 1.0001, scale_max, samples):
+            b = Box(c - s, c + s)
+            try:
+                if is_forward_invariant(self.sys, b, self.bounds, disturbance=mode):
+                    return b
+            except ValueError:
+                return None
+        return None
+
+
+def fly(s0: np.ndarray, target: tuple[float, float] | None, winds, tr: Transform, rta_box: Box | None,
+        seconds: float = 3.0, dt: float = 0.005, margin_frac: float = 0.02) -> np.ndarray:
+    """Simulate the physical multirotor, state ``s = (y, vy, z, vz, th, tau, iy, iz, safe)``, by
+    RK4 with the input held over each step. The operational controller is PID to ``target`` (PD
+    to the origin when None); with ``rta_box`` a runtime-assurance switch takes each step with the
+    operational input only if the step ends inside the box shrunk by ``margin_frac`` of its half
+    width (in z = T^-1 xi), else with the safety controller, which the box is invariant for.
+    ``s[8]`` counts the safety steps."""
+    g1, g2 = winds
+    _, T6i = tr.full()
+    ty, tz = (0.0, 0.0) if target is None else target
+    if rta_box is not None:
+        shrink = margin_frac * 0.5 * rta_box.width
+        lo_in, hi_in = rta_box.lower + shrink, rta_box.upper - shrink
+
+    def inputs(s, safe):
+        xi = xi_of_states(s)
+        if safe or target is None:
+            v = np.array([K @ xi[:3], K @ xi[3:]])
+        else:
+            v = np.array([K @ (xi[:3] - [ty, 0.0, 0.0]) + K_I * s[6], K @ (xi[3:] - [tz, 0.0, 0.0]) + K_I * s[7]])
+        return sat(v)
+
+    def rhs(s, v):
+        y, vy, z, vz, th, tau = s[:6]
+        zeta = -np.sin(th) * v[0] + np.cos(th) * v[1]  # (zeta, u2) = M^-1 v, det M = tau
+        u2 = (-np.cos(th) * v[0] - np.sin(th) * v[1]) / tau
+        return np.array([vy, -tau * np.sin(th) + g1(y), vz, tau * np.cos(th) - A_G + g2(z), u2, zeta,
+                         y - ty, z - tz, 0.0])
+
+    def step(s, v):
+        k1 = rhs(s, v)
+        k2 = rhs(s + 0.5 * dt * k1, v)
+        k3 = rhs(s + 0.5 * dt * k2, v)
+        k4 = rhs(s + dt * k3, v)
+        return s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    s = np.array(s0, dtype=np.float64)
+    path = [s.copy()]
+    for _ in range(int(round(seconds / dt))):
+        nxt = step(s, inputs(s, False))
+        if rta_box is not None:
+            zn = T6i @ xi_of_states(nxt)
+            if np.any(zn < lo_in) or np.any(zn > hi_in):
+                nxt = step(s, inputs(s, True))
+                nxt[6:8] = s[6:8]  # no integral wind-up while the safety controller acts
+                nxt[8] = s[8] + 1
+        s = nxt
+        path.append(s.copy())
+    return np.array(path)
+
+
+def equilibrium_state(tr: Transform, winds) -> np.ndarray:
+    """The physical state (y, vy, z, vz, th, tau, iy, iz, safe) at rest under the safety
+    controller in the true winds: p = 0.17 g(p), a = -g(p)."""
+    p = []
+    for g in winds:
+        q = 0.0
+        for _ in range(200):
+            q = K[2] / K[0] * float(g(q))
+        p.append(q)
+    ay, az = -float(winds[0](p[0])), -float(winds[1](p[1]))
+    tau, th = np.hypot(ay, az + A_G), np.arctan2(-ay, az + A_G)
+    return np.array([p[0], 0.0, p[1], 0.0, th, tau, 0.0, 0.0, 0.0])
+
+
+def xi_of_states(s: np.ndarray) -> np.ndarray:
+    """The linearizing coordinates xi = (y, vy, a_y, z, vz, a_z) of physical states (..., >= 6)."""
+    y, vy, z, vz, th, tau = (s[..., i] for i in range(6))
+    return np.stack([y, vy, -tau * np.sin(th), z, vz, tau * np.cos(th) - A_G], -1)
+
+
+def simulate_safety_loop(xi0: np.ndarray, winds, seconds: float, dt: float = 0.005) -> np.ndarray:
+    """Batched RK4 of the feedback-linearized safety loop (exact for the physical model with
+    tau > 0): xi0 of shape (B, 6); returns (steps + 1, B, 6)."""
+
+    def rhs(x):
+        d = np.empty_like(x)
+        for ax in range(2):
+            p, v, a = x[:, 3 * ax], x[:, 3 * ax + 1], x[:, 3 * ax + 2]
+            d[:, 3 * ax] = v
+            d[:, 3 * ax + 1] = a + winds[ax](p)
+            d[:, 3 * ax + 2] = sat(K[0] * p + K[1] * v + K[2] * a)
+        return d
+
+    x = np.array(xi0, dtype=np.float64)
+    out = [x.copy()]
+    for _ in range(int(round(seconds / dt))):
+        k1 = rhs(x)
+        k2 = rhs(x + 0.5 * dt * k1)
+        k3 = rhs(x + 0.5 * dt * k2)
+        k4 = rhs(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out.append(x.copy())
+    return np.array(out)
+
+
+def multirotor_explore_study(out: str | pathlib.Path = "out", plot: bool = True, rounds: int = ROUNDS,
+                             seed: int = 0, leg_seconds: float = 3.0) -> dict:
+    """Twenty rounds of: Theorem 6 and Theorem 3 safety sets from the current GP bounds, then a
+    flight to the four corners of the Theorem 6 set's (y, z) rectangle shrunk to 0.85x with one
+    noisy wind observation at each."""
+    rng = np.random.default_rng(seed)
+    tr = Transform.of(K)
+    T6, T6i = tr.full()
+    w1, w2 = true_winds()
+    winds = (_wind(w1), _wind(w2))
+    ex = Explorer(tr, np.linspace(-40.0, 40.0, 1601))
+    for p in (-1.0, 0.0, 1.0):  # observations near the start
+        ex.observe(p, p, float(winds[0](p)) + NOISE * rng.normal(), float(winds[1](p)) + NOISE * rng.normal())
+    state = equilibrium_state(tr, winds)
+    print("ch. 2.6.3 planar multirotor exploring a wind field: invariant safety sets (cube c +- r in the "
+          "eigen-coordinates)")
+    print("  round  obs   r (Thm 6)  r (Thm 3)   Thm 6 set in (y, z)                    t6 [ms]  t3 [ms]  flight",
+          flush=True)
+    history = []
+    for k in range(rounds + 1):
+        ex.update_bounds()
+        b6, r6, t6 = ex.safety_set("face")
+        b3, r3, t3 = ex.safety_set("box")
+        if b6 is None:
+            raise RuntimeError(f"round {k}: no invariant safety set found")
+        rect6 = project_box(b6, ex.C)
+        rect3 = project_box(b3, ex.C) if b3 is not None else None
+        blocked = ex.blocked_set("face", r6)
+        row = {"round": k, "observations": ex.gps[0].n_observations, "r6": r6, "r3": r3, "box6": b6, "box3": b3,
+               "rect6": rect6, "rect3": rect3, "blocked6": None if blocked is None else project_box(blocked, ex.C),
+               "seconds6": t6, "seconds3": t3, "bounds": ex.bounds}
+        if k == rounds:
+            history.append(row)
+            print(f"  {k:5d}  {row['observations']:3d}   {r6:9.4f}  {r3:9.4f}   {_fmt(rect6):38s} "
+                  f"{t6 * 1e3:7.1f}  {t3 * 1e3:7.1f}", flush=True)
+            break
+        c, hw = rect6.center, 0.5 * rect6.width * SHRINK
+        targets = [(c[0] + sy * hw[0], c[1] + sz * hw[1]) for sy in (-1, 1) for sz in (-1, 1)]
+        paths, inside, switched = [], True, 0
+        for tgt in targets:
+            state[6:] = 0.0  # fresh integrators and safety-step count
+            path = fly(state, tgt, winds, tr, b6, seconds=leg_seconds)
+            zs = xi_of_states(path) @ T6i.T
+            inside &= bool(np.all(zs >= b6.lower - 1e-9) and np.all(zs <= b6.upper + 1e-9))
+            switched += int(path[-1, 8])
+            state = path[-1].copy()
+            paths.append(path)
+            ex.observe(state[0], state[2], float(winds[0](state[0])) + NOISE * rng.normal(),
+                       float(winds[1](state[2])) + NOISE * rng.normal())
+        row.update(targets=targets, paths=paths, flights_inside=inside, rta_switches=switched)
+        history.append(row)
+        print(f"  {k:5d}  {row['observations']:3d}   {r6:9.4f}  {r3:9.4f}   {_fmt(rect6):38s} "
+              f"{t6 * 1e3:7.1f}  {t3 * 1e3:7.1f}  {'inside' if inside else 'LEFT THE SET'}, "
+              f"{switched} safety steps", flush=True)
+    res = {
+        "rounds": [{k: v for k, v in h.items() if k not in ("paths", "bounds")} for h in history],
+        "median_seconds_theorem6": float(np.median([h["seconds6"] for h in history])),
+        "median_seconds_theorem3": float(np.median([h["seconds3"] for h in history])),
+        "theorem6_at_least_theorem3": bool(all(h["r6"] >= h["r3"] for h in history)),
+        "obstacle_free": bool(all(not any(h["rect6"].intersects(o) for o in OBSTACLES) and
+                                  (h["rect3"] is None or not any(h["rect3"].intersects(o) for o in OBSTACLES))
+                                  for h in history)),
+        "flights_inside": bool(all(h.get("flights_inside", True) for h in history)),
+        "transform": tr, "final_box6": history[-1]["box6"], "final_bounds": history[-1]["bounds"],
+        "explorer": ex, "winds": winds,
+    }
+    print(f"  median time per set: Theorem 6 {res['median_seconds_theorem6'] * 1e3:.1f} ms, Theorem 3 "
+          f"{res['median_seconds_theorem3'] * 1e3:.1f} ms (thesis, MATLAB: 1.8 s and 0.8 s)")
+    print(f"  Theorem 6 set >= Theorem 3 set in every round: {res['theorem6_at_least_theorem3']}; sets meet no "
+          f"obstacle: {res['obstacle_free']}; every flight stayed in its safety set: {res['flights_inside']}")
+    if plot:
+        res["figures"] = _figure(history, winds, ex, pathlib.Path(out))
+    return res
+
+
+def _fmt(b: Box) -> str:
+    return f"y [{b.lower[0]:6.2f}, {b.upper[0]:5.2f}] z [{b.lower[1]:6.2f}, {b.upper[1]:5.2f}]"
+
+
+def _figure(history, winds, ex: Explorer, out: pathlib.Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..plot import draw_box, draw_regions
+
+    out.mkdir(parents=True, exist_ok=True)
+    first, last = history[0], history[-1]
+    fig, axes = plt.subplots(2, 2, figsize=(12, 10))
+    Y, Z = np.meshgrid(np.linspace(-9, 9, 13), np.linspace(-3, 9, 10))
+    for col, h in enumerate((first, last)):
+        ax = axes[0, col]
+        ax.quiver(Y, Z, winds[0](Y), winds[1](Z), color="0.6", width=0.003, label="true wind (g1(y), g2(z))")
+        draw_regions(ax, OBSTACLES, kind="obstacle", label="obstacles")
+        draw_box(ax, h["rect6"], edgecolor="tab:blue", lw=2, label="safety set, Theorem 6")
+        if h["blocked6"] is not None:
+            draw_box(ax, h["blocked6"], edgecolor="tab:blue", ls="--", lw=1.5,
+                     label="smallest larger invariant set (meets an obstacle)")
+        if h["rect3"] is not None:
+            draw_box(ax, h["rect3"], edgecolor="tab:green", ls="--", lw=1.5, label="safety set, Theorem 3")
+        for p in h.get("paths", []):
+            ax.plot(p[:, 0], p[:, 2], "k-", lw=0.7, alpha=0.6)
+        if "targets" in h:
+            t = np.array(h["targets"])
+            ax.plot(t[:, 0], t[:, 1], "k*", ms=9, label="observation targets (corners x 0.85)")
+        ax.set(xlim=(-10, 10), ylim=(-3, 9), xlabel="y [m]", ylabel="z [m]", aspect="equal",
+               title=f"round {h['round']} ({h['observations']} observations per GP): r6 = {h['r6']:.3f}, "
+                     f"r3 = {h['r3']:.3f}")
+        ax.legend(fontsize=7, loc="lower left")
+    grid = np.linspace(-10, 10, 401)
+    for k, (name, lab) in enumerate((("g1", "y"), ("g2", "z"))):
+        ax = axes[1, k]
+        gp = ex.gps[k]
+        mu, sd = gp.predict(grid[:, None])
+        ax.fill_between(grid, mu - SQRT_BETA * sd, mu + SQRT_BETA * sd, alpha=0.3, label="$\\mu \\pm 2\\sigma$")
+        ax.plot(grid, mu, label="GP mean (final)")
+        ax.plot(grid, winds[k](grid), "k--", label=f"true {name}")
+        ax.plot(gp.X[:, 0], gp.y, "ko", ms=3, label="observations")
+        ax.set(xlabel=f"{lab} [m]", ylabel=f"{name}({lab})", ylim=(-15, 15), title=f"wind {name} after the last round")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "fig_2_7_multirotor_explore.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"   figure: {path}")
+    return [str(path)]

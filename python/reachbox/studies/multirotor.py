@@ -189,14 +189,17 @@ class Explorer:
         return box, r, time.perf_counter() - t0
 
     def blocked_set(self, mode: str, r_safe: float, scale_max: float = 40.0, samples: int = 200) -> Box | None:
-        """The smallest invariant hypercube larger than the safety set (it meets an obstacle)."""
+        """The smallest invariant cube larger than the safety set that meets an obstacle (the
+        thesis's dashed set), or None when every larger cube on the scan fails invariance."""
         c = self.center()
         for s in np.geomspace(max(r_safe, 1e-3) * 1.0001, scale_max, samples):
             b = Box(c - s, c + s)
+            if not any(project_box(b, self.C).intersects(o) for o in OBSTACLES):
+                continue
             try:
                 if is_forward_invariant(self.sys, b, self.bounds, disturbance=mode):
                     return b
-            except ValueError:
+            except ValueError:  # the cube left the bounds' grid
                 return None
         return None
 
@@ -204,7 +207,7 @@ class Explorer:
 def fly(s0: np.ndarray, target: tuple[float, float] | None, winds, tr: Transform, rta_box: Box | None,
         seconds: float = 3.0, dt: float = 0.005, margin_frac: float = 0.02) -> np.ndarray:
     """Simulate the physical multirotor, state ``s = (y, vy, z, vz, th, tau, iy, iz, safe)``, by
-    RK4 with the input held over each step. The operational controller is PID to ``target`` (PD
+    RK4; each step runs one control law (evaluated continuously). The operational controller is PID to ``target`` (PD
     to the origin when None); with ``rta_box`` a runtime-assurance switch takes each step with the
     operational input only if the step ends inside the box shrunk by ``margin_frac`` of its half
     width (in z = T^-1 xi), else with the safety controller, which the box is invariant for.
@@ -224,28 +227,29 @@ def fly(s0: np.ndarray, target: tuple[float, float] | None, winds, tr: Transform
             v = np.array([K @ (xi[:3] - [ty, 0.0, 0.0]) + K_I * s[6], K @ (xi[3:] - [tz, 0.0, 0.0]) + K_I * s[7]])
         return sat(v)
 
-    def rhs(s, v):
+    def rhs(s, safe):
+        v = inputs(s, safe)  # a continuous-time control law, evaluated at every RK4 stage
         y, vy, z, vz, th, tau = s[:6]
         zeta = -np.sin(th) * v[0] + np.cos(th) * v[1]  # (zeta, u2) = M^-1 v, det M = tau
         u2 = (-np.cos(th) * v[0] - np.sin(th) * v[1]) / tau
         return np.array([vy, -tau * np.sin(th) + g1(y), vz, tau * np.cos(th) - A_G + g2(z), u2, zeta,
                          y - ty, z - tz, 0.0])
 
-    def step(s, v):
-        k1 = rhs(s, v)
-        k2 = rhs(s + 0.5 * dt * k1, v)
-        k3 = rhs(s + 0.5 * dt * k2, v)
-        k4 = rhs(s + dt * k3, v)
+    def step(s, safe):
+        k1 = rhs(s, safe)
+        k2 = rhs(s + 0.5 * dt * k1, safe)
+        k3 = rhs(s + 0.5 * dt * k2, safe)
+        k4 = rhs(s + dt * k3, safe)
         return s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
     s = np.array(s0, dtype=np.float64)
     path = [s.copy()]
     for _ in range(int(round(seconds / dt))):
-        nxt = step(s, inputs(s, False))
+        nxt = step(s, False)
         if rta_box is not None:
             zn = T6i @ xi_of_states(nxt)
             if np.any(zn < lo_in) or np.any(zn > hi_in):
-                nxt = step(s, inputs(s, True))
+                nxt = step(s, True)
                 nxt[6:8] = s[6:8]  # no integral wind-up while the safety controller acts
                 nxt[8] = s[8] + 1
         s = nxt

@@ -130,7 +130,7 @@ def test_face_mode_never_looser_on_the_vehicle_study():
 
 def test_cli_list_and_study(tmp_path):
     out = subprocess.run([sys.executable, "-m", "reachbox", "list"], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0 and "vehicle-reach" in out.stdout and "equilibrium-sequence" in out.stdout
+    assert out.returncode == 0 and all(n in out.stdout for n in ("vehicle-reach", "equilibrium-sequence", "multirotor-explore"))
     out = subprocess.run([sys.executable, "-m", "reachbox", "study", "equilibrium-sequence", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr

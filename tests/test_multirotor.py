@@ -12,8 +12,15 @@ from reachbox.studies import multirotor as mr
 
 
 @pytest.fixture(scope="module")
-def study():
-    return mr.multirotor_explore_study(plot=False, rounds=2, leg_seconds=2.0)
+def study(tmp_path_factory):
+    return mr.multirotor_explore_study(tmp_path_factory.mktemp("fig"), rounds=2, leg_seconds=2.0)
+
+
+def test_figure_is_written(study):
+    import pathlib
+
+    (path,) = study["figures"]
+    assert pathlib.Path(path).stat().st_size > 50_000
 
 
 def test_transform_is_the_balanced_real_jordan_form():

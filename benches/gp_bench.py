@@ -80,7 +80,25 @@ def vehicle_update():
     return timed(setup, step)
 
 
+def multirotor_sets():
+    """One ch. 2.6.3 round: rebuild the wind tables, then the Theorem 6 and Theorem 3 safety cubes
+    (each about 230 invariance checks of the 6-state closed loop)."""
+    from reachbox.studies import multirotor as mr
+
+    tr = mr.Transform.of(mr.K)
+    winds = tuple(mr._wind(g) for g in mr.true_winds())
+    ex = mr.Explorer(tr, np.linspace(-40.0, 40.0, 1601))
+    for p in (-1.0, 0.0, 1.0):
+        ex.observe(p, p, float(winds[0](p)), float(winds[1](p)))
+    ex.update_bounds()
+    t6 = statistics.median(ex.safety_set("face")[2] for _ in range(10))
+    t3 = statistics.median(ex.safety_set("box")[2] for _ in range(10))
+    return t6, t3
+
+
 if __name__ == "__main__":
     print(f"| GP n = 200, add 1 + rebuild 1-D table of 2048 nodes | {one_d() * 1e3:.2f} ms |")
     print(f"| GP n = 200, add 1 + rebuild 2-D table of 128 x 128 nodes | {two_d() * 1e3:.2f} ms |")
     print(f"| ch. 2.6.1 update: GP add + table (351 nodes) + 160-step tube | {vehicle_update() * 1e3:.3f} ms |")
+    t6, t3 = multirotor_sets()
+    print(f"| ch. 2.6.3 safety set search, Theorem 6 / Theorem 3 | {t6 * 1e3:.1f} ms / {t3 * 1e3:.1f} ms |")

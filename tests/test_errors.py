@@ -214,3 +214,17 @@ def test_unknown_method_at_the_core():
     with pytest.raises(ValueError, match="unknown method 'rk2'"):
         e._tape.reach(np.zeros((1, 2)), np.ones((1, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0)),
                       [_core.Bounds([("const", 0.0, 0.0)])], np.zeros(0), 0.01, 3, 0, "rk2", "box", 0.0, True)
+
+
+@pytest.mark.parametrize("bad,msg", [([0, 0], "nonzero"), ([[1, 2]], "1-D"), ({-1: 1.0}, "state indices"),
+                                     ([np.inf, 1], "finite")])
+def test_linear_coord_rejects_bad_weights(bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        rb.LinearCoord(bad)
+
+
+def test_linear_coord_reading_a_missing_state_is_a_clear_error():
+    t = rb.GridTable(rb.LinearCoord({1: 1.0}), [0.0, 1.0], [0.0, 0.0], [1.0, 1.0])
+    s = rb.System(lambda x, u, w, t: [w[0] * x[0]], n=1, p=1)
+    with pytest.raises(ValueError, match="out of range"):
+        s.reach(rb.Box([0.0], [1.0]), w=rb.GridBounds([t]), dt=0.1, steps=2)

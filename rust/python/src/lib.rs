@@ -98,7 +98,7 @@ fn parse_coord(item: &Bound<'_, PyAny>) -> PyResult<Coord> {
 impl PyBounds {
     /// `components`: a list with one entry per disturbance, either `("const", lo, hi)` or
     /// `("table", coords, axes, lower, upper, outside_lo, outside_hi)` with `coords` a list of
-    /// `("x" | "u", index)`, `axes` a list of 1-D float arrays and `lower` / `upper` flat
+    /// `("x" | "u", index)` or `("lin", [(state index, coefficient), ...])`, `axes` a list of 1-D float arrays and `lower` / `upper` flat
     /// row-major float arrays over the grid.
     #[new]
     fn new(components: Vec<Bound<'_, PyTuple>>) -> PyResult<Self> {

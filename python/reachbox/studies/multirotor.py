@@ -75,13 +75,18 @@ class Transform:
     Lam: np.ndarray
 
     @classmethod
-    def of(cls, k: np.ndarray) -> "Transform":
-        """Columns: the real eigenvector and the real / imaginary parts of the complex one. The
-        eigenvectors' scale and the complex one's phase are free; they are chosen so that the wind
-        input ``T^-1 e2`` moves every face of the unit cube by the same multiple of that face's
-        decay rate (``|l1|`` for the real mode, ``|a| - |b|`` for the rotating pair). A cube
-        ``c +- r`` then meets the wind's push equally on all faces, which makes the cube the
-        natural set to grow."""
+    def of(cls, k: np.ndarray, normalization: str = "unit") -> "Transform":
+        """Columns: the real eigenvector and the real / imaginary parts of the complex one. Their
+        scale (and the complex one's phase) is free and decides which cubes ``c +- r`` exist:
+
+        * ``"unit"``: unit-norm eigenvectors as ``numpy.linalg.eig`` (and MATLAB's ``eig``)
+          return them; the thesis's cube.
+        * ``"balanced"``: scales and phase such that the wind input ``T^-1 e2`` moves every face
+          of the unit cube by that face's decay rate (``|l1|`` for the real mode, ``|a| - |b|``
+          for the rotating pair), so the cube meets the wind's push equally on all faces.
+        """
+        if normalization not in ("unit", "balanced"):
+            raise ValueError(f"normalization must be 'unit' or 'balanced', got {normalization!r}")
         A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], list(k)])
         ev, V = np.linalg.eig(A)
         real = int(np.argmin(np.abs(ev.imag)))
@@ -89,14 +94,15 @@ class Transform:
         l1, a, b = ev[real].real, ev[cplx].real, ev[cplx].imag
         if not (l1 < 0 and a < 0 and abs(b) < abs(a)):
             raise ValueError("the gains must give l1 < 0 and a complex pair with |b| < |a| (else no cube is invariant)")
-        T = np.column_stack([np.real(V[:, real]), V[:, cplx].real, V[:, cplx].imag])
-        d = np.linalg.solve(T, np.array([0.0, 1.0, 0.0]))  # the wind's direction in z
-        phi = np.arctan2(d[2], d[1]) - np.pi / 4  # rotate the pair so both get |d| / sqrt 2
-        c_, s_ = np.cos(phi), np.sin(phi)
-        T[:, 1:] = T[:, 1:] @ np.array([[c_, -s_], [s_, c_]])
-        d = np.linalg.solve(T, np.array([0.0, 1.0, 0.0]))
-        scale = np.array([abs(d[0]) / abs(l1), abs(d[1]) / (abs(a) - abs(b)), abs(d[2]) / (abs(a) - abs(b))])
-        T = T * scale
+        vr, vc = np.real(V[:, real]), V[:, cplx]
+        T = np.column_stack([vr / np.linalg.norm(vr), *(lambda v: (v.real, v.imag))(vc / np.linalg.norm(vc))])
+        if normalization == "balanced":
+            d = np.linalg.solve(T, np.array([0.0, 1.0, 0.0]))  # the wind's direction in z
+            phi = np.arctan2(d[2], d[1]) - np.pi / 4  # rotate the pair so both get |d| / sqrt 2
+            c_, s_ = np.cos(phi), np.sin(phi)
+            T[:, 1:] = T[:, 1:] @ np.array([[c_, -s_], [s_, c_]])
+            d = np.linalg.solve(T, np.array([0.0, 1.0, 0.0]))
+            T = T * np.array([abs(d[0]) / abs(l1), abs(d[1]) / (abs(a) - abs(b)), abs(d[2]) / (abs(a) - abs(b))])
         Lam = np.array([[l1, 0.0, 0.0], [0.0, a, b], [0.0, -b, a]])
         Tinv = np.linalg.inv(T)
         assert np.allclose(Tinv @ A @ T, Lam, atol=1e-9 * np.abs(Lam).max())
@@ -143,10 +149,11 @@ def saturation_table(coord: LinearCoord, vmax: float = 4000.0, nodes: int = 8001
 
 
 class Explorer:
-    """The learning GPs, their bounds, and the invariant-set search of one theorem."""
+    """The learning GPs, their bounds, and the invariant-set search. ``saturated``: the safety
+    controller is ``sat(K xi)`` (certified through the residual table) instead of ``K xi``."""
 
-    def __init__(self, tr: Transform, grid: np.ndarray) -> None:
-        self.tr = tr
+    def __init__(self, tr: Transform, grid: np.ndarray, saturated: bool = False) -> None:
+        self.tr, self.saturated = tr, saturated
         self.sys = closed_loop(tr)
         out = outputs(tr)
         self.C = np.vstack([out["y"], out["z"]])
@@ -154,7 +161,9 @@ class Explorer:
         self.grid = grid
         self.gpb = GPBounds(self.gps, [LinearCoord(out["y"]), LinearCoord(out["z"])], [grid, grid],
                             sqrt_beta=SQRT_BETA, monotone=True)
-        self.sat_tables = [saturation_table(LinearCoord(out["v_y"])), saturation_table(LinearCoord(out["v_z"]))]
+        # h = sat(v) - v is exactly 0 for the linear safety controller
+        self.sat_tables = ([saturation_table(LinearCoord(out["v_y"])), saturation_table(LinearCoord(out["v_z"]))]
+                           if saturated else [(0.0, 0.0), (0.0, 0.0)])
         self.bounds: GridBounds | None = None
 
     def observe(self, y: float, z: float, g1: float, g2: float) -> None:
@@ -165,6 +174,18 @@ class Explorer:
         gpb = self.gpb.update()
         self.bounds = GridBounds(list(gpb.components) + self.sat_tables)
         return self.bounds
+
+    def bounds_hold(self, winds, rect: Box, samples: int = 801) -> bool:
+        """Do the true winds lie inside the current tables over the (y, z) rectangle? (The sets
+        are invariant with the probability that this holds.)"""
+        ok = True
+        for k in range(2):
+            s = np.linspace(rect.lower[k], rect.upper[k], samples)
+            z = np.linalg.lstsq(self.C[k:k + 1], s[None], rcond=None)[0].T  # states with output s
+            lo, hi = self.bounds.query(z, z)
+            g = winds[k](s)
+            ok &= bool(np.all(lo[:, k] <= g) and np.all(g <= hi[:, k]))
+        return ok
 
     def center(self) -> np.ndarray:
         """z of the equilibrium for the GP means: v_* = 0, a_* = -mu(p_*), p_* = 0.17 mu(p_*)."""
@@ -204,71 +225,87 @@ class Explorer:
         return None
 
 
-def fly(s0: np.ndarray, target: tuple[float, float] | None, winds, tr: Transform, rta_box: Box | None,
-        seconds: float = 3.0, dt: float = 0.005, margin_frac: float = 0.02) -> np.ndarray:
-    """Simulate the physical multirotor, state ``s = (y, vy, z, vz, th, tau, iy, iz, safe)``, by
-    RK4; each step runs one control law (evaluated continuously). The operational controller is PID to ``target`` (PD
-    to the origin when None); with ``rta_box`` a runtime-assurance switch takes each step with the
-    operational input only if the step ends inside the box shrunk by ``margin_frac`` of its half
-    width (in z = T^-1 xi), else with the safety controller, which the box is invariant for.
-    ``s[8]`` counts the safety steps."""
-    g1, g2 = winds
+def _rk4(rhs, x, dt):
+    k1 = rhs(x)
+    k2 = rhs(x + 0.5 * dt * k1)
+    k3 = rhs(x + 0.5 * dt * k2)
+    k4 = rhs(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _triple_integrators(x: np.ndarray, winds, v: np.ndarray) -> np.ndarray:
+    """xi' for xi = (y, vy, a_y, z, vz, a_z) (last axis) and jerks v (..., 2)."""
+    d = np.empty_like(x)
+    for ax in range(2):
+        d[..., 3 * ax] = x[..., 3 * ax + 1]
+        d[..., 3 * ax + 1] = x[..., 3 * ax + 2] + winds[ax](x[..., 3 * ax])
+        d[..., 3 * ax + 2] = v[..., ax]
+    return d
+
+
+def safety_input(xi: np.ndarray, saturated: bool = False) -> np.ndarray:
+    """The safety controller: PD to the origin, ``v = K xi`` per axis (saturated if asked)."""
+    v = np.stack([xi[..., :3] @ K, xi[..., 3:6] @ K], -1)
+    return sat(v) if saturated else v
+
+
+def fly(xi0: np.ndarray, target: tuple[float, float], winds, tr: Transform, rta_box: Box | None,
+        seconds: float = 3.0, dt: float = 0.005, margin_frac: float = 0.02, saturated: bool = False) -> np.ndarray:
+    """One exploration leg of the feedback-linearized vehicle, RK4 with continuous control laws.
+    The operational controller is PID to ``target`` (saturated). With ``rta_box`` a runtime
+    assurance switch takes each step with it only if the step ends inside the box shrunk by
+    ``margin_frac`` of its half width (in z = T^-1 xi), else with the safety controller, for which
+    the box is invariant. Returns rows ``(xi (6), integrals (2), safety steps so far)``."""
     _, T6i = tr.full()
-    ty, tz = (0.0, 0.0) if target is None else target
+    tgt = np.array([target[0], 0.0, 0.0, target[1], 0.0, 0.0])
     if rta_box is not None:
         shrink = margin_frac * 0.5 * rta_box.width
         lo_in, hi_in = rta_box.lower + shrink, rta_box.upper - shrink
 
-    def inputs(s, safe):
-        xi = xi_of_states(s)
-        if safe or target is None:
-            v = np.array([K @ xi[:3], K @ xi[3:]])
-        else:
-            v = np.array([K @ (xi[:3] - [ty, 0.0, 0.0]) + K_I * s[6], K @ (xi[3:] - [tz, 0.0, 0.0]) + K_I * s[7]])
-        return sat(v)
+    def operational(s):
+        e = s[:6] - tgt
+        v = sat(np.array([K @ e[:3] + K_I * s[6], K @ e[3:] + K_I * s[7]]))
+        return np.concatenate([_triple_integrators(s[:6], winds, v), [e[0], e[3], 0.0]])
 
-    def rhs(s, safe):
-        v = inputs(s, safe)  # a continuous-time control law, evaluated at every RK4 stage
-        y, vy, z, vz, th, tau = s[:6]
-        zeta = -np.sin(th) * v[0] + np.cos(th) * v[1]  # (zeta, u2) = M^-1 v, det M = tau
-        u2 = (-np.cos(th) * v[0] - np.sin(th) * v[1]) / tau
-        return np.array([vy, -tau * np.sin(th) + g1(y), vz, tau * np.cos(th) - A_G + g2(z), u2, zeta,
-                         y - ty, z - tz, 0.0])
+    def safety(s):
+        return np.concatenate([_triple_integrators(s[:6], winds, safety_input(s[:6], saturated)), [0.0, 0.0, 0.0]])
 
-    def step(s, safe):
-        k1 = rhs(s, safe)
-        k2 = rhs(s + 0.5 * dt * k1, safe)
-        k3 = rhs(s + 0.5 * dt * k2, safe)
-        k4 = rhs(s + dt * k3, safe)
-        return s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-    s = np.array(s0, dtype=np.float64)
+    s = np.concatenate([np.asarray(xi0, dtype=np.float64), [0.0, 0.0, 0.0]])
     path = [s.copy()]
     for _ in range(int(round(seconds / dt))):
-        nxt = step(s, False)
+        nxt = _rk4(operational, s, dt)
         if rta_box is not None:
-            zn = T6i @ xi_of_states(nxt)
+            zn = T6i @ nxt[:6]
             if np.any(zn < lo_in) or np.any(zn > hi_in):
-                nxt = step(s, True)
-                nxt[6:8] = s[6:8]  # no integral wind-up while the safety controller acts
+                nxt = _rk4(safety, s, dt)  # integrals frozen: no wind-up while it acts
                 nxt[8] = s[8] + 1
         s = nxt
         path.append(s.copy())
     return np.array(path)
 
 
-def equilibrium_state(tr: Transform, winds) -> np.ndarray:
-    """The physical state (y, vy, z, vz, th, tau, iy, iz, safe) at rest under the safety
-    controller in the true winds: p = 0.17 g(p), a = -g(p)."""
-    p = []
+def thrust(xi: np.ndarray) -> np.ndarray:
+    """The thrust tau = |(a_y, a_z + a_g)| the feedback linearization needs at xi (..., 6); the
+    linearization is singular where it reaches 0."""
+    return np.hypot(xi[..., 2], xi[..., 5] + A_G)
+
+
+def equilibrium_xi(winds) -> np.ndarray:
+    """xi at rest under the safety controller in the winds: p = 0.17 g(p), v = 0, a = -g(p)."""
+    xi = []
     for g in winds:
         q = 0.0
         for _ in range(200):
             q = K[2] / K[0] * float(g(q))
-        p.append(q)
-    ay, az = -float(winds[0](p[0])), -float(winds[1](p[1]))
-    tau, th = np.hypot(ay, az + A_G), np.arctan2(-ay, az + A_G)
-    return np.array([p[0], 0.0, p[1], 0.0, th, tau, 0.0, 0.0, 0.0])
+        xi += [q, 0.0, -float(g(q))]
+    return np.array(xi)
+
+
+def physical_state(xi: np.ndarray) -> np.ndarray:
+    """(y, vy, z, vz, th, tau) of the multirotor (eq. 2.83 with the thrust as a state) at xi."""
+    tau = thrust(xi)
+    th = np.arctan2(-xi[..., 2], xi[..., 5] + A_G)
+    return np.stack([xi[..., 0], xi[..., 1], xi[..., 3], xi[..., 4], th, tau], -1)
 
 
 def xi_of_states(s: np.ndarray) -> np.ndarray:
@@ -277,47 +314,63 @@ def xi_of_states(s: np.ndarray) -> np.ndarray:
     return np.stack([y, vy, -tau * np.sin(th), z, vz, tau * np.cos(th) - A_G], -1)
 
 
-def simulate_safety_loop(xi0: np.ndarray, winds, seconds: float, dt: float = 0.005) -> np.ndarray:
-    """Batched RK4 of the feedback-linearized safety loop (exact for the physical model with
-    tau > 0): xi0 of shape (B, 6); returns (steps + 1, B, 6)."""
+def simulate_physical(s0: np.ndarray, winds, seconds: float, dt: float = 0.005, saturated: bool = False) -> np.ndarray:
+    """The multirotor itself (eq. 2.83, states (y, vy, z, vz, th, tau), inputs zeta = tau' and
+    u2 = th') under the safety controller through the linearizing feedback
+    ``(zeta, u2) = M(th, tau)^-1 v`` (det M = tau), by RK4."""
 
-    def rhs(x):
-        d = np.empty_like(x)
-        for ax in range(2):
-            p, v, a = x[:, 3 * ax], x[:, 3 * ax + 1], x[:, 3 * ax + 2]
-            d[:, 3 * ax] = v
-            d[:, 3 * ax + 1] = a + winds[ax](p)
-            d[:, 3 * ax + 2] = sat(K[0] * p + K[1] * v + K[2] * a)
-        return d
+    def rhs(s):
+        y, vy, z, vz, th, tau = s
+        v = safety_input(xi_of_states(s), saturated)
+        zeta = -np.sin(th) * v[0] + np.cos(th) * v[1]
+        u2 = (-np.cos(th) * v[0] - np.sin(th) * v[1]) / tau
+        return np.array([vy, -tau * np.sin(th) + winds[0](y), vz, tau * np.cos(th) - A_G + winds[1](z), u2, zeta])
 
+    s = np.array(s0, dtype=np.float64)
+    out = [s.copy()]
+    for _ in range(int(round(seconds / dt))):
+        s = _rk4(rhs, s, dt)
+        out.append(s.copy())
+    return np.array(out)
+
+
+def simulate_safety_loop(xi0: np.ndarray, winds, seconds: float, dt: float = 0.005,
+                         saturated: bool = False) -> np.ndarray:
+    """Batched RK4 of the feedback-linearized safety loop: xi0 (B, 6) -> (steps + 1, B, 6)."""
+    rhs = lambda x: _triple_integrators(x, winds, safety_input(x, saturated))  # noqa: E731
     x = np.array(xi0, dtype=np.float64)
     out = [x.copy()]
     for _ in range(int(round(seconds / dt))):
-        k1 = rhs(x)
-        k2 = rhs(x + 0.5 * dt * k1)
-        k3 = rhs(x + 0.5 * dt * k2)
-        k4 = rhs(x + dt * k3)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = _rk4(rhs, x, dt)
         out.append(x.copy())
     return np.array(out)
 
 
 def multirotor_explore_study(out: str | pathlib.Path = "out", plot: bool = True, rounds: int = ROUNDS,
-                             seed: int = 0, leg_seconds: float = 3.0) -> dict:
+                             seed: int = 0, leg_seconds: float = 3.0, saturated: bool = False,
+                             normalization: str = "unit") -> dict:
     """Twenty rounds of: Theorem 6 and Theorem 3 safety sets from the current GP bounds, then a
     flight to the four corners of the Theorem 6 set's (y, z) rectangle shrunk to 0.85x with one
-    noisy wind observation at each."""
+    noisy wind observation at each.
+
+    The defaults are the thesis's computation: the cube in unit-norm eigen-coordinates and the
+    safety controller ``K xi`` unsaturated (its sets reach several metres, where
+    ``100 atan(0.01 v)`` would be far from ``v``; every simulation here then uses that safety
+    controller, so the certificate and the truth agree). ``saturated=True`` certifies the
+    saturated safety controller ``sat(K xi)`` instead (exactly, through the residual table); the
+    study always reports what that gives with the final bounds."""
     rng = np.random.default_rng(seed)
-    tr = Transform.of(K)
+    tr = Transform.of(K, normalization)
     T6, T6i = tr.full()
     w1, w2 = true_winds()
     winds = (_wind(w1), _wind(w2))
-    ex = Explorer(tr, np.linspace(-40.0, 40.0, 1601))
+    ex = Explorer(tr, np.linspace(-40.0, 40.0, 1601), saturated=saturated)
     for p in (-1.0, 0.0, 1.0):  # observations near the start
         ex.observe(p, p, float(winds[0](p)) + NOISE * rng.normal(), float(winds[1](p)) + NOISE * rng.normal())
-    state = equilibrium_state(tr, winds)
+    xi = equilibrium_xi(winds)
+    min_thrust = float(thrust(xi))
     print("ch. 2.6.3 planar multirotor exploring a wind field: invariant safety sets (cube c +- r in the "
-          "eigen-coordinates)")
+          f"{normalization} eigen-coordinates, safety controller {'sat(K xi)' if saturated else 'K xi'})")
     print("  round  obs   r (Thm 6)  r (Thm 3)   Thm 6 set in (y, z)                    t6 [ms]  t3 [ms]  flight",
           flush=True)
     history = []
@@ -332,7 +385,7 @@ def multirotor_explore_study(out: str | pathlib.Path = "out", plot: bool = True,
         blocked = ex.blocked_set("face", r6)
         row = {"round": k, "observations": ex.gps[0].n_observations, "r6": r6, "r3": r3, "box6": b6, "box3": b3,
                "rect6": rect6, "rect3": rect3, "blocked6": None if blocked is None else project_box(blocked, ex.C),
-               "seconds6": t6, "seconds3": t3, "bounds": ex.bounds}
+               "seconds6": t6, "seconds3": t3, "bounds": ex.bounds, "bounds_hold": ex.bounds_hold(winds, rect6)}
         if k == rounds:
             history.append(row)
             print(f"  {k:5d}  {row['observations']:3d}   {r6:9.4f}  {r3:9.4f}   {_fmt(rect6):38s} "
@@ -342,15 +395,15 @@ def multirotor_explore_study(out: str | pathlib.Path = "out", plot: bool = True,
         targets = [(c[0] + sy * hw[0], c[1] + sz * hw[1]) for sy in (-1, 1) for sz in (-1, 1)]
         paths, inside, switched = [], True, 0
         for tgt in targets:
-            state[6:] = 0.0  # fresh integrators and safety-step count
-            path = fly(state, tgt, winds, tr, b6, seconds=leg_seconds)
-            zs = xi_of_states(path) @ T6i.T
+            path = fly(xi, tgt, winds, tr, b6, seconds=leg_seconds, saturated=saturated)
+            zs = path[:, :6] @ T6i.T
             inside &= bool(np.all(zs >= b6.lower - 1e-9) and np.all(zs <= b6.upper + 1e-9))
             switched += int(path[-1, 8])
-            state = path[-1].copy()
+            min_thrust = min(min_thrust, float(thrust(path[:, :6]).min()))
+            xi = path[-1, :6].copy()
             paths.append(path)
-            ex.observe(state[0], state[2], float(winds[0](state[0])) + NOISE * rng.normal(),
-                       float(winds[1](state[2])) + NOISE * rng.normal())
+            ex.observe(xi[0], xi[3], float(winds[0](xi[0])) + NOISE * rng.normal(),
+                       float(winds[1](xi[3])) + NOISE * rng.normal())
         row.update(targets=targets, paths=paths, flights_inside=inside, rta_switches=switched)
         history.append(row)
         print(f"  {k:5d}  {row['observations']:3d}   {r6:9.4f}  {r3:9.4f}   {_fmt(rect6):38s} "
@@ -365,13 +418,32 @@ def multirotor_explore_study(out: str | pathlib.Path = "out", plot: bool = True,
                                   (h["rect3"] is None or not any(h["rect3"].intersects(o) for o in OBSTACLES))
                                   for h in history)),
         "flights_inside": bool(all(h.get("flights_inside", True) for h in history)),
+        "bounds_hold": bool(all(h["bounds_hold"] for h in history)),
+        "min_thrust": min_thrust,
         "transform": tr, "final_box6": history[-1]["box6"], "final_bounds": history[-1]["bounds"],
-        "explorer": ex, "winds": winds,
+        "explorer": ex, "winds": winds, "saturated": saturated,
     }
+    # the other controller's certificate with the same final observations, for comparison
+    other = {}
+    for norm in ("unit", "balanced"):
+        alt = Explorer(Transform.of(K, norm), ex.grid, saturated=not saturated)
+        alt.gps = ex.gps
+        alt.gpb = GPBounds(ex.gps, [LinearCoord(outputs(alt.tr)["y"]), LinearCoord(outputs(alt.tr)["z"])],
+                           [ex.grid, ex.grid], sqrt_beta=SQRT_BETA)
+        alt.update_bounds()
+        b, r, _ = alt.safety_set("face")
+        other[norm] = (r, None if b is None else project_box(b, alt.C))
+    res["other_controller"] = other
     print(f"  median time per set: Theorem 6 {res['median_seconds_theorem6'] * 1e3:.1f} ms, Theorem 3 "
           f"{res['median_seconds_theorem3'] * 1e3:.1f} ms (thesis, MATLAB: 1.8 s and 0.8 s)")
     print(f"  Theorem 6 set >= Theorem 3 set in every round: {res['theorem6_at_least_theorem3']}; sets meet no "
           f"obstacle: {res['obstacle_free']}; every flight stayed in its safety set: {res['flights_inside']}")
+    print(f"  true winds inside the GP bounds over every set: {res['bounds_hold']}; smallest thrust the "
+          f"linearizing feedback asked for on the flights: {min_thrust:.2f} (singular at 0)")
+    name = "K xi (unsaturated)" if saturated else "sat(K xi) = 100 atan(0.01 K xi)"
+    for norm, (r, rect) in other.items():
+        print(f"  with the safety controller {name} instead, final bounds, {norm} cube: "
+              + (f"r = {r:.3f}, {_fmt(rect)}" if rect is not None else "no invariant cube"))
     if plot:
         res["figures"] = _figure(history, winds, ex, pathlib.Path(out))
     return res
@@ -392,26 +464,28 @@ def _figure(history, winds, ex: Explorer, out: pathlib.Path) -> list[str]:
     out.mkdir(parents=True, exist_ok=True)
     first, last = history[0], history[-1]
     fig, axes = plt.subplots(2, 2, figsize=(12, 10))
-    Y, Z = np.meshgrid(np.linspace(-9, 9, 13), np.linspace(-3, 9, 10))
+    Y, Z = np.meshgrid(np.linspace(-9, 9, 13), np.linspace(-5, 9, 11))
+    flown = history[-2] if len(history) > 1 else first  # the final set's round has no flights
     for col, h in enumerate((first, last)):
         ax = axes[0, col]
         ax.quiver(Y, Z, winds[0](Y), winds[1](Z), color="0.6", width=0.003, label="true wind (g1(y), g2(z))")
         draw_regions(ax, OBSTACLES, kind="obstacle", label="obstacles")
         draw_box(ax, h["rect6"], edgecolor="tab:blue", lw=2, label="safety set, Theorem 6")
-        if h["blocked6"] is not None:
+        if h["blocked6"] is not None and h["blocked6"].width[0] > 1.02 * h["rect6"].width[0]:  # else it coincides
             draw_box(ax, h["blocked6"], edgecolor="tab:blue", ls="--", lw=1.5,
                      label="smallest larger invariant set (meets an obstacle)")
         if h["rect3"] is not None:
             draw_box(ax, h["rect3"], edgecolor="tab:green", ls="--", lw=1.5, label="safety set, Theorem 3")
-        for p in h.get("paths", []):
-            ax.plot(p[:, 0], p[:, 2], "k-", lw=0.7, alpha=0.6)
-        if "targets" in h:
-            t = np.array(h["targets"])
-            ax.plot(t[:, 0], t[:, 1], "k*", ms=9, label="observation targets (corners x 0.85)")
-        ax.set(xlim=(-10, 10), ylim=(-3, 9), xlabel="y [m]", ylabel="z [m]", aspect="equal",
+        fl = h if "paths" in h else flown
+        for p in fl.get("paths", []):
+            ax.plot(p[:, 0], p[:, 3], "k-", lw=0.7, alpha=0.6)
+        if "targets" in fl:
+            t = np.array(fl["targets"])
+            ax.plot(t[:, 0], t[:, 1], "k*", ms=9, label=f"round {fl['round']} targets (corners x 0.85), flights")
+        ax.set(xlim=(-10, 10), ylim=(-6, 9), xlabel="y [m]", ylabel="z [m]", aspect="equal",
                title=f"round {h['round']} ({h['observations']} observations per GP): r6 = {h['r6']:.3f}, "
                      f"r3 = {h['r3']:.3f}")
-        ax.legend(fontsize=7, loc="lower left")
+        ax.legend(fontsize=6.5, loc="lower right", framealpha=0.9)
     grid = np.linspace(-10, 10, 401)
     for k, (name, lab) in enumerate((("g1", "y"), ("g2", "z"))):
         ax = axes[1, k]

@@ -4,25 +4,32 @@ The model (eq. 2.83, unit mass and inertia): ``y'' = -tau sin(th) + g1(y)``,
 ``z'' = tau cos(th) - a_g + g2(z)``, ``th' = u2``, with unknown winds g1(y), g2(z). Feedback
 linearization with dynamic extension (the thrust tau becomes a state, its rate zeta an input)
 turns each axis into a triple integrator whose nominal acceleration ``a_y = -tau sin th``,
-``a_z = tau cos th - a_g`` is a state:
+``a_z = tau cos th - a_g`` is a state (``xi = (y, v_y, a_y, z, v_z, a_z)``):
 
-    y' = v_y,   v_y' = a_y + g1(y),   a_y' = sat(v1)        (and the same for z with g2(z))
+    y' = v_y,   v_y' = a_y + g1(y),   a_y' = v1        (and the same for z with g2(z))
 
-where ``(zeta, u2) = M(th, tau)^{-1} (sat(v1), sat(v2))`` is exact for tau > 0 and
-``sat(v) = 100 atan(0.01 v)``. The safety controller is PD to the origin, ``v = K xi`` with
-K = [-100, -68, -17]; the operational controller adds the integral term (gain -40) to reach a
-target. The eigenvector transformation ``xi = T z`` (real Jordan form of ``A + B K``) makes the
-linear part of each axis ``diag(l1, [[a, b], [-b, a]])``; in z the closed loop is
+with ``(zeta, u2) = M(th, tau)^-1 v`` (det M = tau: exact while tau > 0). The safety controller
+is PD to the origin, ``v = K xi`` with K = [-100, -68, -17]; the operational controller is PID to
+a target (integral gain -40), saturated by ``sat(v) = 100 atan(0.01 v)``. The eigenvector
+transformation ``xi = T z`` (real Jordan form of ``A + B K``) makes each axis's linear part
+``diag(l1, [[a, b], [-b, a]])``; in z the safety loop is
 
-    z' = Lam z + T^-1 e2 g(y) + T^-1 e3 h(K T z),    y = T[0] . z,    h(v) = sat(v) - v,
+    z' = Lam z + T^-1 e2 g(y) + T^-1 e3 h(K T z),    y = T[0] . z,
 
-with g bounded by GP tables over the linear output y (``rb.LinearCoord``) and the saturation
-residual h bounded exactly by a table over the output ``K T z`` (h is monotone). The safety set is
-a hypercube ``c +- r`` in z around the equilibrium for the GP mean, grown until Theorem 6 (bounds
-over each face) or Theorem 3 (bounds over the box) fails or its (y, z) projection meets an
-obstacle. Each round the vehicle flies (operational controller, with a switch to the safety
-controller near the set's boundary) to the corners of the set's (y, z) rectangle shrunk to 0.85x,
-observes the wind there, and the sets are recomputed.
+with g bounded by GP tables over the linear output y (``rb.LinearCoord``). ``h`` is 0 for the
+thesis's linear safety controller (the default); with ``saturated=True`` the safety controller is
+``sat(K xi)`` and ``h = sat(v) - v`` is bounded exactly by a table over the output ``K T z``. The
+safety set is a cube ``c +- r`` in z around the equilibrium for the GP means, grown until
+Theorem 6 (bounds over each face) or Theorem 3 (bounds over the box) fails or its (y, z)
+projection meets an obstacle. Each round the vehicle flies (operational controller, with a
+runtime-assurance switch to the safety controller) towards the corners of the set's (y, z)
+rectangle shrunk to 0.85x, observes the wind where it gets to, and the sets are recomputed.
+
+Two things the thesis leaves implicit, measured by the study: the sets are for the linearized
+system, which the multirotor realises only while the thrust ``tau = |(a_y, a_z + a_g)|`` stays
+positive (the cube of several metres contains ``tau = 0``; the flights report the least thrust
+they needed); and with the saturated safety controller far smaller cubes are invariant (the study
+prints them), since ``sat(v)`` is 20 % below ``v`` already at ``|v| = 100``, a 1 m offset.
 """
 
 from __future__ import annotations

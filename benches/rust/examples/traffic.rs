@@ -11,7 +11,8 @@ fn main() {
     let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
     let t = std::time::Instant::now();
     let mut acc = 0.0;
-    for _ in 0..20 { acc += reach(&emb, &lo, &hi, &Inputs::constant(&[], &[]), &spec).unwrap().upper[5]; }
-    println!("n={n} {:.2} ms per 1000-step tube ({acc})", t.elapsed().as_secs_f64() * 1e3 / 20.0);
+    for _ in 0..std::env::args().nth(2).map(|s| s.parse().unwrap()).unwrap_or(20) { acc += reach(&emb, &lo, &hi, &Inputs::constant(&[], &[]), &spec).unwrap().upper[5]; }
+    let reps: f64 = std::env::args().nth(2).map(|s| s.parse().unwrap()).unwrap_or(20.0);
+    println!("n={n} {:.2} ms per 1000-step tube ({acc})", t.elapsed().as_secs_f64() * 1e3 / reps);
     println!("tape ops {}", tape.len());
 }

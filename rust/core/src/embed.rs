@@ -15,8 +15,12 @@
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;
-use crate::tape::{FacePair, FaceProgram, OpList, Tape};
+use crate::tape::{FaceGroup, FacePair, FaceProgram, OpList, Tape};
 use std::fmt;
+
+/// Face programs sharing a pattern run as a group from this many members on (below it the
+/// per-state loop is as fast).
+const MIN_GROUP: usize = 4;
 
 /// Where disturbance bounds are evaluated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,8 +64,11 @@ pub struct Embedding<'a> {
     face_progs: Vec<FaceProgram>,
     /// Per state i: disturbance components whose bounds change on the faces of i.
     face_w: Vec<Vec<u32>>,
-    /// States whose faces need re-evaluation (the others read the box sweep).
+    /// States whose faces need re-evaluation one by one (the others read the box sweep or belong
+    /// to a group).
     face_states: Vec<u32>,
+    /// States whose face programs share a pattern, run together (chains, networks).
+    face_groups: Vec<FaceGroup>,
     /// Disturbance components given by tables (constant ones are set once per workspace).
     table_w: Vec<u32>,
     /// Ops whose value over the whole box is read (by an output without faces or by a face
@@ -115,8 +122,14 @@ impl<'a> Embedding<'a> {
             face_ops.push(ops);
             face_w.push(ws);
         }
-        let face_states = (0..n as u32).filter(|&i| !face_ops[i as usize].is_empty()).collect();
         let face_progs: Vec<FaceProgram> = face_ops.iter().map(|ops| tape.face_program(ops)).collect();
+        // states whose faces change no bounds may share a pattern with others
+        let (groupable, mut face_states): (Vec<u32>, Vec<u32>) = (0..n as u32)
+            .filter(|&i| !face_ops[i as usize].is_empty())
+            .partition(|&i| face_w[i as usize].is_empty());
+        let (face_groups, rest) = FaceGroup::group(&face_progs, &groupable, MIN_GROUP);
+        face_states.extend(rest);
+        face_states.sort_unstable();
         let mut needed = vec![false; tape.len()];
         for i in 0..n {
             if face_ops[i].is_empty() {
@@ -139,7 +152,7 @@ impl<'a> Embedding<'a> {
         let table_w = (0..tape.p() as u32)
             .filter(|&k| matches!(bounds.components()[k as usize], crate::bounds::Component::Table(_)))
             .collect();
-        Ok(Embedding { tape, bounds, params, mode, face_progs, face_w, face_states, table_w, box_ops })
+        Ok(Embedding { tape, bounds, params, mode, face_progs, face_w, face_states, face_groups, table_w, box_ops })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -230,6 +243,9 @@ impl<'a> Embedding<'a> {
             dlo[i] = fl.lo;
             dhi[i] = fh.hi;
         }
+        for g in &self.face_groups {
+            g.eval(&ws.v, lo, hi, &mut ws.faces, dlo, dhi);
+        }
     }
 
     /// The disturbance bounds over the whole box (for reporting and Theorem 3 checks).
@@ -245,6 +261,7 @@ impl<'a> Embedding<'a> {
 mod tests {
     use super::*;
     use crate::bounds::{Component, Coord, GridTable};
+    use crate::tape::Op;
     use crate::tape::Op::*;
 
     /// Planar quadrotor eq. 3.19, x = [y, vy, z, vz, th, om], u = [u1, u2], w = [w1, w2].
@@ -299,5 +316,103 @@ mod tests {
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
         emb.eval(&[-0.75], &[0.75], &[], 0.0, &mut emb.workspace(), &mut dlo, &mut dhi);
         assert_eq!((dlo[0], dhi[0]), (-0.5, 0.5)); // lower face: w <= 0.5 on cell [-1, -0.5]
+    }
+
+    /// The definition: f_i's interval extension on each face of x_i, evaluated from scratch.
+    fn naive_faces(tape: &Tape, bounds: &Bounds, lo: &[f64], hi: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let n = tape.n();
+        let x: Vec<Interval> = lo.iter().zip(hi).map(|(&a, &b)| Interval::hull_of(a, b)).collect();
+        let w: Vec<Interval> = (0..tape.p()).map(|k| bounds.eval(k, &x, &[])).collect();
+        let mut v = vec![Interval::point(0.0); tape.len()];
+        let (mut dl, mut dh) = (vec![0.0; n], vec![0.0; n]);
+        for i in 0..n {
+            for (pin, lower) in [(lo[i], true), (hi[i], false)] {
+                let mut xf = x.clone();
+                xf[i] = Interval::point(pin);
+                tape.eval(&xf, &[], &w, Interval::point(0.0), &[], &mut v);
+                let o = v[tape.outputs()[i] as usize];
+                if lower {
+                    dl[i] = o.lo;
+                } else {
+                    dh[i] = o.hi;
+                }
+            }
+        }
+        (dl, dh)
+    }
+
+    /// A chain of n cells where cell i's rate reads cells i-1, i, i+1 through a random mix of the
+    /// ops a pattern may hold (with constants of both signs and a nonlinear op in some variants),
+    /// so that face programs fall into groups.
+    fn random_chain(n: usize, variant: u64) -> Tape {
+        let mut s = variant.wrapping_mul(0x9E3779B97F4A7C15) | 1;
+        let mut rnd = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let mut ops: Vec<Op> = (0..n as u32).map(X).collect();
+        let push = |ops: &mut Vec<Op>, op: Op| -> u32 {
+            ops.push(op);
+            (ops.len() - 1) as u32
+        };
+        let ka = push(&mut ops, Const(0.5));
+        let kb = push(&mut ops, Const(-1.25));
+        let kc = push(&mut ops, Const(3.0));
+        let w0 = push(&mut ops, W(0));
+        let choice: Vec<u64> = (0..6).map(|_| rnd() % 8).collect();
+        let mut outs = Vec::new();
+        for i in 0..n {
+            let l = if i == 0 { w0 } else { (i - 1) as u32 };
+            let r = if i + 1 == n { kc } else { (i + 1) as u32 };
+            let me = i as u32;
+            let mut acc = me;
+            for (j, &c) in choice.iter().enumerate() {
+                let other = [l, r, ka, kb, kc, me][j % 6];
+                acc = match c {
+                    0 => push(&mut ops, Add(acc, other)),
+                    1 => push(&mut ops, Sub(other, acc)),
+                    2 => push(&mut ops, Mul(ka, acc)),
+                    3 => push(&mut ops, Mul(acc, kb)),
+                    4 => push(&mut ops, Min(acc, other)),
+                    5 => push(&mut ops, Max(other, acc)),
+                    6 => push(&mut ops, Neg(acc)),
+                    _ => push(&mut ops, if variant % 3 == 0 { Atan(acc) } else { Sub(acc, l) }),
+                };
+            }
+            outs.push(acc);
+        }
+        Tape::new(ops, outs, n, 0, 1, 0).unwrap()
+    }
+
+    #[test]
+    fn grouped_face_programs_equal_the_definition_bitwise() {
+        let bounds = Bounds::constant(&[Interval { lo: -0.5, hi: 0.75 }]);
+        let mut seed = 99u64;
+        let mut unif = move |a: f64, b: f64| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            a + (b - a) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let mut grouped = 0;
+        for variant in 0..60 {
+            let n = 12;
+            let tape = random_chain(n, variant);
+            let emb = Embedding::new(&tape, &bounds, &[], DisturbanceMode::Face).unwrap();
+            grouped += emb.face_groups.len();
+            let mut ws = emb.workspace();
+            for _ in 0..20 {
+                let lo: Vec<f64> = (0..n).map(|_| unif(-2.0, 2.0)).collect();
+                let hi: Vec<f64> = lo.iter().map(|&a| a + unif(0.0, 1.5)).collect();
+                let (mut dl, mut dh) = (vec![0.0; n], vec![0.0; n]);
+                emb.eval(&lo, &hi, &[], 0.0, &mut ws, &mut dl, &mut dh);
+                let (nl, nh) = naive_faces(&tape, &bounds, &lo, &hi);
+                for i in 0..n {
+                    assert_eq!(dl[i].to_bits(), nl[i].to_bits(), "variant {variant} state {i} lower");
+                    assert_eq!(dh[i].to_bits(), nh[i].to_bits(), "variant {variant} state {i} upper");
+                }
+            }
+        }
+        assert!(grouped >= 60, "the chains should form groups, got {grouped}");
     }
 }

@@ -318,6 +318,173 @@ impl FaceProgram {
     }
 }
 
+/// A number per non-leaf op kind (operands ignored), for grouping programs by pattern.
+fn op_kind(op: &Op) -> u8 {
+    use Op::*;
+    match op {
+        Add(..) => 0,
+        Sub(..) => 1,
+        Mul(..) => 2,
+        Div(..) => 3,
+        Min(..) => 4,
+        Max(..) => 5,
+        Neg(_) => 6,
+        Sqr(_) => 7,
+        PowI(..) => 8,
+        PowF(..) => 9,
+        Sqrt(_) => 10,
+        Exp(_) => 11,
+        Log(_) => 12,
+        Sin(_) => 13,
+        Cos(_) => 14,
+        Tan(_) => 15,
+        Atan(_) => 16,
+        Tanh(_) => 17,
+        Abs(_) => 18,
+        Const(_) | Param(_) | X(_) | U(_) | W(_) | T => 255,
+    }
+}
+
+/// An operand of a [`FaceGroup`] instruction: the same earlier instruction for every member, or
+/// a box-sweep op per member.
+#[derive(Clone, Debug)]
+enum GroupSrc {
+    Local(u32),
+    Box(Vec<u32>),
+}
+
+/// The face programs of several states that share one instruction pattern (same ops, same local
+/// wiring; box operands and the pinned state differ per member), e.g. the cells of a chain or a
+/// network. They run instruction by instruction across the members: one dispatch per
+/// instruction for the whole group, and a tight loop of one op over the members.
+#[derive(Clone, Debug)]
+pub struct FaceGroup {
+    states: Vec<u32>,
+    ops: Vec<Op>,
+    srcs: Vec<(GroupSrc, GroupSrc)>,
+}
+
+impl FaceGroup {
+    /// Group the programs of `states` (only pins `X` and non-leaf ops; no disturbance leaves)
+    /// by pattern. Returns the groups of at least `min_size` members and the states left over.
+    pub fn group(progs: &[FaceProgram], states: &[u32], min_size: usize) -> (Vec<FaceGroup>, Vec<u32>) {
+        use std::collections::HashMap;
+        type Key = Vec<(u8, u64, u32, u32)>;
+        let key = |p: &FaceProgram| -> Option<Key> {
+            p.instrs
+                .iter()
+                .map(|&(op, a, b)| {
+                    let (tag, payload) = match op {
+                        Op::X(_) => (0u8, 0u64),
+                        Op::PowI(_, e) => (1, e as u32 as u64),
+                        Op::PowF(_, e) => (2, e.to_bits()),
+                        _ if op.args().1 > 0 => (3 + op_kind(&op), 0),
+                        _ => return None, // other leaves (W in face mode, ...) stay per state
+                    };
+                    let loc = |x: u32| if x & LOCAL != 0 { x } else { u32::MAX };
+                    let n = op.args().1;
+                    Some((tag, payload, if n > 0 { loc(a) } else { 0 }, if n > 1 { loc(b) } else { 0 }))
+                })
+                .collect()
+        };
+        let mut order: Vec<Key> = Vec::new();
+        let mut members: HashMap<Key, Vec<u32>> = HashMap::new();
+        let mut rest = Vec::new();
+        for &i in states {
+            match key(&progs[i as usize]) {
+                Some(k) => {
+                    if !members.contains_key(&k) {
+                        order.push(k.clone());
+                    }
+                    members.entry(k).or_default().push(i);
+                }
+                None => rest.push(i),
+            }
+        }
+        let mut groups = Vec::new();
+        for k in order {
+            let ms = members.remove(&k).unwrap();
+            if ms.len() < min_size {
+                rest.extend(ms);
+                continue;
+            }
+            let first = &progs[ms[0] as usize].instrs;
+            let srcs = (0..first.len())
+                .map(|j| {
+                    let src = |pick: fn(&(Op, u32, u32)) -> u32| {
+                        let x = pick(&first[j]);
+                        if x & LOCAL != 0 {
+                            GroupSrc::Local(x & !LOCAL)
+                        } else {
+                            GroupSrc::Box(ms.iter().map(|&i| pick(&progs[i as usize].instrs[j])).collect())
+                        }
+                    };
+                    (src(|t| t.1), src(|t| t.2))
+                })
+                .collect();
+            groups.push(FaceGroup { states: ms, ops: first.iter().map(|t| t.0).collect(), srcs });
+        }
+        rest.sort_unstable();
+        (groups, rest)
+    }
+
+    pub fn states(&self) -> &[u32] {
+        &self.states
+    }
+
+    /// Run the group on the lower and upper faces of its members' states; writes the lower end
+    /// of each member's output on its lower face to `dlo[state]`, the upper end on its upper face
+    /// to `dhi[state]`. Bitwise equal to running each member's [`FaceProgram`].
+    pub fn eval(&self, v: &[Interval], lo: &[f64], hi: &[f64], scratch: &mut Vec<FacePair>, dlo: &mut [f64], dhi: &mut [f64]) {
+        let m = self.states.len();
+        let len = self.ops.len();
+        let z = Interval::point(0.0);
+        scratch.resize(len * m, FacePair(z, z));
+        for k in 0..len {
+            let (done, rest) = scratch.split_at_mut(k * m);
+            let out = &mut rest[..m];
+            let op = self.ops[k];
+            if let Op::X(_) = op {
+                for (o, &i) in out.iter_mut().zip(&self.states) {
+                    *o = FacePair(Interval::point(lo[i as usize]), Interval::point(hi[i as usize]));
+                }
+                continue;
+            }
+            let (sa, sb) = &self.srcs[k];
+            let fetch = |src: &GroupSrc, s: usize| -> FacePair {
+                match src {
+                    GroupSrc::Local(slot) => done[*slot as usize * m + s],
+                    GroupSrc::Box(ix) => {
+                        let b = v[ix[s] as usize];
+                        FacePair(b, b)
+                    }
+                }
+            };
+            // one monomorphic loop per op kind
+            macro_rules! each {
+                ($f:expr) => {
+                    for s in 0..m {
+                        out[s] = $f(fetch(sa, s), fetch(sb, s));
+                    }
+                };
+            }
+            match op {
+                Op::Add(..) => each!(|a: FacePair, b| a.add(b)),
+                Op::Sub(..) => each!(|a: FacePair, b| a.sub(b)),
+                Op::Mul(..) => each!(|a: FacePair, b| a.mul(b)),
+                Op::Min(..) => each!(|a: FacePair, b| a.min(b)),
+                Op::Max(..) => each!(|a: FacePair, b| a.max(b)),
+                _ => each!(|a, b| apply(op, a, b)),
+            }
+        }
+        let last = &scratch[(len - 1) * m..len * m];
+        for (p, &i) in last.iter().zip(&self.states) {
+            dlo[i as usize] = p.0.lo;
+            dhi[i as usize] = p.1.hi;
+        }
+    }
+}
+
 /// A validated tape with its dependency structure.
 #[derive(Clone, Debug)]
 pub struct Tape {

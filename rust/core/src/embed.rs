@@ -83,6 +83,7 @@ pub struct Workspace {
     w: Vec<Interval>,
     v: Vec<Interval>,
     faces: Vec<FacePair>,
+    ends: Vec<(f64, f64)>,
     w_lo: Vec<Interval>,
     w_hi: Vec<Interval>,
 }
@@ -127,7 +128,12 @@ impl<'a> Embedding<'a> {
         let (groupable, mut face_states): (Vec<u32>, Vec<u32>) = (0..n as u32)
             .filter(|&i| !face_ops[i as usize].is_empty())
             .partition(|&i| face_w[i as usize].is_empty());
-        let (face_groups, rest) = FaceGroup::group(&face_progs, &groupable, MIN_GROUP);
+        let const_value = |i: u32| match tape.ops()[i as usize] {
+            crate::tape::Op::Const(c) => Some(c),
+            crate::tape::Op::Param(j) => params.get(j as usize).copied(),
+            _ => None,
+        };
+        let (face_groups, rest) = FaceGroup::group(&face_progs, &groupable, MIN_GROUP, const_value);
         face_states.extend(rest);
         face_states.sort_unstable();
         let mut needed = vec![false; tape.len()];
@@ -178,6 +184,7 @@ impl<'a> Embedding<'a> {
                 .collect(),
             v: vec![z; self.tape.len()],
             faces: Vec::new(),
+            ends: Vec::new(),
             w_lo: vec![z; self.tape.p()],
             w_hi: vec![z; self.tape.p()],
         }
@@ -244,7 +251,7 @@ impl<'a> Embedding<'a> {
             dhi[i] = fh.hi;
         }
         for g in &self.face_groups {
-            g.eval(&ws.v, lo, hi, &mut ws.faces, dlo, dhi);
+            g.eval(&ws.v, lo, hi, &mut ws.faces, &mut ws.ends, dlo, dhi);
         }
     }
 
@@ -394,12 +401,13 @@ mod tests {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             a + (b - a) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
         };
-        let mut grouped = 0;
+        let (mut grouped, mut one_sided) = (0, 0);
         for variant in 0..60 {
             let n = 12;
             let tape = random_chain(n, variant);
             let emb = Embedding::new(&tape, &bounds, &[], DisturbanceMode::Face).unwrap();
             grouped += emb.face_groups.len();
+            one_sided += emb.face_groups.iter().filter(|g| g.is_one_sided()).count();
             let mut ws = emb.workspace();
             for _ in 0..20 {
                 let lo: Vec<f64> = (0..n).map(|_| unif(-2.0, 2.0)).collect();
@@ -414,5 +422,7 @@ mod tests {
             }
         }
         assert!(grouped >= 60, "the chains should form groups, got {grouped}");
+        // both kinds run: single ends (monotone patterns) and full pairs (atan, mixed ends)
+        assert!(one_sided >= 20 && grouped - one_sided >= 5, "{one_sided} of {grouped} groups one-sided");
     }
 }

@@ -76,6 +76,52 @@ fn up(x: f64) -> f64 {
     let r = x + step(x);
     if r.is_nan() { -f64::MAX } else { r }
 }
+/// Single ends of the endpoint-separable ops (one end of the result from one end of each
+/// operand), bit for bit the corresponding end of the full [`Interval`] op. Used where only one end
+/// of a face's value is needed (face programs of monotone structure).
+pub(crate) mod ends {
+    use super::{dn, fmax, fmin, mul0, up};
+    #[inline(always)]
+    pub fn add_lo(a: f64, b: f64) -> f64 {
+        dn(a + b)
+    }
+    #[inline(always)]
+    pub fn add_hi(a: f64, b: f64) -> f64 {
+        up(a + b)
+    }
+    /// `a` the lower end of the minuend, `b` the upper end of the subtrahend.
+    #[inline(always)]
+    pub fn sub_lo(a: f64, b: f64) -> f64 {
+        dn(a - b)
+    }
+    #[inline(always)]
+    pub fn sub_hi(a: f64, b: f64) -> f64 {
+        up(a - b)
+    }
+    #[inline(always)]
+    pub fn min(a: f64, b: f64) -> f64 {
+        fmin(a, b)
+    }
+    #[inline(always)]
+    pub fn max(a: f64, b: f64) -> f64 {
+        fmax(a, b)
+    }
+    /// Lower end of `k * o` for the point `k`: `o`'s lower end if `k >= 0`, its upper end if not.
+    #[inline(always)]
+    pub fn mul_k_lo(k: f64, o: f64) -> f64 {
+        if k >= 0.0 && o >= 0.0 {
+            dn(mul0(k, o)).max(0.0)
+        } else {
+            dn(mul0(k, o))
+        }
+    }
+    /// Upper end of `k * o`: `o`'s upper end if `k >= 0`, its lower end if not.
+    #[inline(always)]
+    pub fn mul_k_hi(k: f64, o: f64) -> f64 {
+        up(mul0(k, o))
+    }
+}
+
 /// `k` ulps down (`k` times `next_down`), by integer arithmetic on the bits in the common range.
 #[inline]
 fn dn_k(x: f64, k: u32) -> f64 {

@@ -362,12 +362,178 @@ pub struct FaceGroup {
     states: Vec<u32>,
     ops: Vec<Op>,
     srcs: Vec<(GroupSrc, GroupSrc)>,
+    /// When every op is endpoint-separable (+, -, neg, min, max, product with a constant) and
+    /// each value is needed at one end per face, the group runs on those single ends: 2 numbers
+    /// per op and member instead of 4.
+    one_sided: Option<OneSided>,
+}
+
+/// A row of a one-sided group's values: per member, the needed end on the lower face and on the
+/// upper face.
+#[derive(Clone, Copy, Debug)]
+enum Row {
+    /// Rows of the scratch: the gathered box operands first, then the instructions.
+    Scratch(u32),
+    /// Rows of constants (a constant or parameter operand), filled when the group is built.
+    Const(u32),
+}
+
+#[derive(Clone, Debug)]
+struct OneSided {
+    /// Per instruction: the end wanted on the lower / upper face (`true` = upper) and the rows of
+    /// operands a and b.
+    instrs: Vec<(bool, bool, Row, Row)>,
+    /// Per gathered box operand: the members' box-sweep ops and the ends read on each face.
+    gathers: Vec<(Vec<u32>, bool, bool)>,
+    consts: Vec<(f64, f64)>,
+}
+
+/// Which end of each operand an op needs for one end of its result (`true` = upper), for the
+/// endpoint-separable ops; `k_nonneg` is the sign class of a constant factor.
+fn operand_ends(op: Op, hi: bool, const_side: u8, k_nonneg: bool) -> Option<(bool, bool)> {
+    Some(match op {
+        Op::Add(..) | Op::Min(..) | Op::Max(..) => (hi, hi),
+        Op::Sub(..) => (hi, !hi),
+        Op::Neg(_) => (!hi, !hi),
+        Op::Mul(..) => {
+            let o = if k_nonneg { hi } else { !hi };
+            if const_side == 0 { (hi, o) } else { (o, hi) }
+        }
+        _ => return None,
+    })
+}
+
+/// The end each instruction's value is needed at on the lower / upper face, if the program is
+/// endpoint-separable with one end per value (backwards from the output: lower end on the lower
+/// face, upper end on the upper face); products need a constant factor of one sign class across
+/// the members. Also returns which side of each product is the constant.
+fn one_sided_ends(
+    ops: &[Op],
+    srcs: &[(GroupSrc, GroupSrc)],
+    const_value: &impl Fn(u32) -> Option<f64>,
+) -> (Option<Vec<(bool, bool)>>, Vec<u8>, Vec<bool>) {
+    let len = ops.len();
+    let mut const_side = vec![0u8; len];
+    let mut k_nonneg = vec![true; len];
+    for k in 0..len {
+        if let Op::Mul(..) = ops[k] {
+            let class = |src: &GroupSrc| -> Option<bool> {
+                let GroupSrc::Box(ix) = src else { return None };
+                let signs: Option<Vec<bool>> = ix.iter().map(|&i| const_value(i).map(|c| c >= 0.0)).collect();
+                let signs = signs?;
+                signs.iter().all(|&c| c == signs[0]).then_some(signs[0])
+            };
+            match (class(&srcs[k].0), class(&srcs[k].1)) {
+                (Some(c), _) => (const_side[k], k_nonneg[k]) = (0, c),
+                (None, Some(c)) => (const_side[k], k_nonneg[k]) = (1, c),
+                _ => return (None, const_side, k_nonneg),
+            }
+        }
+    }
+    // need[k][face]: None = not yet known
+    let mut need: Vec<[Option<bool>; 2]> = vec![[None, None]; len];
+    need[len - 1] = [Some(false), Some(true)];
+    for k in (0..len).rev() {
+        if let Op::X(_) = ops[k] {
+            continue; // a pin is a point: either end is the pin
+        }
+        for face in 0..2 {
+            let Some(e) = need[k][face] else { return (None, const_side, k_nonneg) };
+            let Some((ea, eb)) = operand_ends(ops[k], e, const_side[k], k_nonneg[k]) else {
+                return (None, const_side, k_nonneg);
+            };
+            let unary = ops[k].args().1 == 1;
+            for (src, want) in [(&srcs[k].0, ea), (&srcs[k].1, eb)].into_iter().take(if unary { 1 } else { 2 }) {
+                if let GroupSrc::Local(slot) = src {
+                    let slot = *slot as usize;
+                    if matches!(ops[slot], Op::X(_)) {
+                        continue;
+                    }
+                    match need[slot][face] {
+                        None => need[slot][face] = Some(want),
+                        Some(w) if w == want => {}
+                        Some(_) => return (None, const_side, k_nonneg), // both ends needed
+                    }
+                }
+            }
+        }
+    }
+    let ends = need.iter().map(|n| (n[0].unwrap_or(false), n[1].unwrap_or(true))).collect();
+    (Some(ends), const_side, k_nonneg)
+}
+
+impl OneSided {
+    fn build(
+        ops: &[Op],
+        srcs: &[(GroupSrc, GroupSrc)],
+        const_value: &impl Fn(u32) -> Option<f64>,
+        m: usize,
+    ) -> Option<OneSided> {
+        let (ends, const_side, k_nonneg) = one_sided_ends(ops, srcs, const_value);
+        let ends = ends?;
+        let mut gathers = Vec::new();
+        let mut consts = Vec::new();
+        let mut instrs = Vec::with_capacity(ops.len());
+        for (k, &op) in ops.iter().enumerate() {
+            let (el, eu) = ends[k];
+            if let Op::X(_) = op {
+                instrs.push((el, eu, Row::Scratch(0), Row::Scratch(0)));
+                continue;
+            }
+            let kn = k_nonneg[k];
+            let (al, bl) = operand_ends(op, el, const_side[k], kn)?;
+            let (au, bu) = operand_ends(op, eu, const_side[k], kn)?;
+            let mut row = |src: &GroupSrc, wl: bool, wu: bool| -> Row {
+                match src {
+                    GroupSrc::Local(slot) => Row::Scratch(0x8000_0000 | *slot),
+                    GroupSrc::Box(ix) => {
+                        let cv: Option<Vec<f64>> = ix.iter().map(|&i| const_value(i)).collect();
+                        match cv {
+                            Some(c) => {
+                                consts.extend(c.iter().map(|&c| (c, c)));
+                                Row::Const((consts.len() / m - 1) as u32)
+                            }
+                            None => {
+                                gathers.push((ix.clone(), wl, wu));
+                                Row::Scratch((gathers.len() - 1) as u32)
+                            }
+                        }
+                    }
+                }
+            };
+            let mut ra = row(&srcs[k].0, al, au);
+            let mut rb = if op.args().1 == 2 { row(&srcs[k].1, bl, bu) } else { ra };
+            if let Op::Mul(..) = op {
+                if const_side[k] == 1 {
+                    std::mem::swap(&mut ra, &mut rb); // the constant first
+                }
+            }
+            instrs.push((el, eu, ra, rb));
+        }
+        // local rows come after the gathered ones
+        let ng = gathers.len() as u32;
+        for ins in &mut instrs {
+            for r in [&mut ins.2, &mut ins.3] {
+                if let Row::Scratch(j) = r {
+                    if *j & 0x8000_0000 != 0 {
+                        *j = ng + (*j & 0x7fff_ffff);
+                    }
+                }
+            }
+        }
+        Some(OneSided { instrs, gathers, consts })
+    }
 }
 
 impl FaceGroup {
     /// Group the programs of `states` (only pins `X` and non-leaf ops; no disturbance leaves)
     /// by pattern. Returns the groups of at least `min_size` members and the states left over.
-    pub fn group(progs: &[FaceProgram], states: &[u32], min_size: usize) -> (Vec<FaceGroup>, Vec<u32>) {
+    pub fn group(
+        progs: &[FaceProgram],
+        states: &[u32],
+        min_size: usize,
+        const_value: impl Fn(u32) -> Option<f64>,
+    ) -> (Vec<FaceGroup>, Vec<u32>) {
         use std::collections::HashMap;
         type Key = Vec<(u8, u64, u32, u32)>;
         let key = |p: &FaceProgram| -> Option<Key> {
@@ -409,7 +575,7 @@ impl FaceGroup {
                 continue;
             }
             let first = &progs[ms[0] as usize].instrs;
-            let srcs = (0..first.len())
+            let srcs: Vec<(GroupSrc, GroupSrc)> = (0..first.len())
                 .map(|j| {
                     let src = |pick: fn(&(Op, u32, u32)) -> u32| {
                         let x = pick(&first[j]);
@@ -422,7 +588,9 @@ impl FaceGroup {
                     (src(|t| t.1), src(|t| t.2))
                 })
                 .collect();
-            groups.push(FaceGroup { states: ms, ops: first.iter().map(|t| t.0).collect(), srcs });
+            let ops: Vec<Op> = first.iter().map(|t| t.0).collect();
+            let one_sided = OneSided::build(&ops, &srcs, &const_value, ms.len());
+            groups.push(FaceGroup { states: ms, ops, srcs, one_sided });
         }
         rest.sort_unstable();
         (groups, rest)
@@ -432,10 +600,28 @@ impl FaceGroup {
         &self.states
     }
 
+    /// Does the group run on single ends (see `ends`)?
+    pub fn is_one_sided(&self) -> bool {
+        self.one_sided.is_some()
+    }
+
     /// Run the group on the lower and upper faces of its members' states; writes the lower end
     /// of each member's output on its lower face to `dlo[state]`, the upper end on its upper face
     /// to `dhi[state]`. Bitwise equal to running each member's [`FaceProgram`].
-    pub fn eval(&self, v: &[Interval], lo: &[f64], hi: &[f64], scratch: &mut Vec<FacePair>, dlo: &mut [f64], dhi: &mut [f64]) {
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval(
+        &self,
+        v: &[Interval],
+        lo: &[f64],
+        hi: &[f64],
+        scratch: &mut Vec<FacePair>,
+        ends_scratch: &mut Vec<(f64, f64)>,
+        dlo: &mut [f64],
+        dhi: &mut [f64],
+    ) {
+        if let Some(os) = &self.one_sided {
+            return self.eval_ends(os, v, lo, hi, ends_scratch, dlo, dhi);
+        }
         let m = self.states.len();
         let len = self.ops.len();
         let z = Interval::point(0.0);
@@ -481,6 +667,77 @@ impl FaceGroup {
         for (p, &i) in last.iter().zip(&self.states) {
             dlo[i as usize] = p.0.lo;
             dhi[i as usize] = p.1.hi;
+        }
+    }
+
+    /// The one-sided run: per instruction and member the needed end on the lower face and on the
+    /// upper face, one tight loop over the members per instruction.
+    #[allow(clippy::too_many_arguments)]
+    fn eval_ends(
+        &self,
+        os: &OneSided,
+        v: &[Interval],
+        lo: &[f64],
+        hi: &[f64],
+        vals: &mut Vec<(f64, f64)>,
+        dlo: &mut [f64],
+        dhi: &mut [f64],
+    ) {
+        use crate::interval::ends as e;
+        let m = self.states.len();
+        let len = self.ops.len();
+        let ng = os.gathers.len();
+        vals.resize((ng + len) * m, (0.0, 0.0));
+        for (g, (ix, el, eu)) in os.gathers.iter().enumerate() {
+            let end = |b: Interval, h: bool| if h { b.hi } else { b.lo };
+            for (o, &i) in vals[g * m..(g + 1) * m].iter_mut().zip(ix) {
+                let b = v[i as usize];
+                *o = (end(b, *el), end(b, *eu));
+            }
+        }
+        for k in 0..len {
+            let (done, rest) = vals.split_at_mut((ng + k) * m);
+            let out = &mut rest[..m];
+            let op = self.ops[k];
+            if let Op::X(_) = op {
+                for (o, &i) in out.iter_mut().zip(&self.states) {
+                    *o = (lo[i as usize], hi[i as usize]);
+                }
+                continue;
+            }
+            let (el, eu, ra, rb) = os.instrs[k];
+            let row = |r: Row| -> &[(f64, f64)] {
+                match r {
+                    Row::Scratch(j) => &done[j as usize * m..(j as usize + 1) * m],
+                    Row::Const(j) => &os.consts[j as usize * m..(j as usize + 1) * m],
+                }
+            };
+            let (xa, xb) = (row(ra), row(rb));
+            // one monomorphic loop per op kind; `h`: the upper end is wanted
+            macro_rules! each {
+                ($f:expr) => {{
+                    let f = $f;
+                    for ((o, a), b) in out.iter_mut().zip(xa).zip(xb) {
+                        *o = (f(a.0, b.0, el), f(a.1, b.1, eu));
+                    }
+                }};
+            }
+            match op {
+                Op::Add(..) => each!(|a, b, h: bool| if h { e::add_hi(a, b) } else { e::add_lo(a, b) }),
+                Op::Sub(..) => each!(|a, b, h: bool| if h { e::sub_hi(a, b) } else { e::sub_lo(a, b) }),
+                Op::Neg(_) => each!(|a: f64, _b, _h| -a),
+                Op::Min(..) => each!(|a, b, _h| e::min(a, b)),
+                Op::Max(..) => each!(|a, b, _h| e::max(a, b)),
+                // the constant factor is in the row the builder put first
+                Op::Mul(..) => each!(|k, o, h: bool| if h { e::mul_k_hi(k, o) } else { e::mul_k_lo(k, o) }),
+                _ => unreachable!("checked when grouped"),
+            }
+        }
+        let vals = &vals[ng * m..];
+        let last = &vals[(len - 1) * m..len * m];
+        for (p, &i) in last.iter().zip(&self.states) {
+            dlo[i as usize] = p.0;
+            dhi[i as usize] = p.1;
         }
     }
 }

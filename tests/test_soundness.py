@@ -243,6 +243,43 @@ def test_face_mode_re_queries_a_linear_output_on_each_face():
             assert (dl[i] == fl[i]) if lo_face else (dh[i] == fh[i])
 
 
+# ------------------------------------------------------------------ a chain (grouped face programs)
+
+def traffic_chain(n: int):
+    """Cell transmission model of n cells with an interval inflow w (the TIRA-style chain): cell
+    i's rate reads cells i-1, i, i+1 through min-flows, so the face programs of all inner cells
+    share one pattern and run as a (one-sided) group."""
+    c, v, wv, xbar = 40.0, 0.5, 0.25, 320.0
+
+    def f(x, u, w, t):
+        flows = [w[0]] + [rb.minimum(rb.minimum(v * x[i - 1], wv * (xbar - x[i])), c) for i in range(1, n)]
+        flows.append(rb.minimum(v * x[n - 1], c))
+        return [flows[i] - flows[i + 1] for i in range(n)]
+
+    return rb.System(f, n=n, p=1)
+
+
+def test_traffic_chain_tube_and_embedding():
+    n = 10
+    s = traffic_chain(n)
+    box = rb.Box(50.0 + np.arange(n) % 7, 55.0 + np.arange(n) % 7)
+    wl, wh = np.array([20.0]), np.array([30.0])
+    # the grouped embedding is the definition, bitwise
+    dl, dh = s.embedding(box.lower, box.upper, w=rb.ConstantBounds(wl, wh))
+    for i in range(n):
+        for lower in (True, False):
+            flo, fhi = box.lower.copy(), box.upper.copy()
+            if lower:
+                fhi[i] = flo[i]
+            else:
+                flo[i] = fhi[i]
+            a, b = s._tape.eval_interval(flo[None], fhi[None], np.zeros((1, 0)), np.zeros((1, 0)), wl[None], wh[None],
+                                         np.zeros(1), np.zeros(0))
+            assert (dl[i] == a[0, i]) if lower else (dh[i] == b[0, i])
+    tube = s.reach(box, w=rb.ConstantBounds(wl, wh), dt=0.01, steps=200)
+    check(tube, s, box, None, signals(wl, wh, 200 * FINE), 0.01, count=2000)
+
+
 # ------------------------------------------------------------------ random expressions, 2-4 states
 
 def random_system(rng: np.random.Generator):

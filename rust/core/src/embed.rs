@@ -11,7 +11,11 @@
 //!
 //! Cost: one sweep of the tape on the box, restricted to the ops whose box value is read, then per
 //! state i a face program of only the ops on a path from `x_i` (or from a disturbance whose bounds
-//! read `x_i`, in face mode) to `f_i`, run for the lower and the upper face in one pass.
+//! read `x_i`, in face mode) to `f_i`, run for the lower and the upper face in one pass. States
+//! whose programs share a pattern (the cells of a chain or network) run as a [`FaceGroup`]:
+//! instruction by instruction across the states; when the pattern is endpoint-separable
+//! (+, -, neg, min, max, products with constants) each face computes only the one end it needs.
+//! Every path gives the same bits as the definition (tested).
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;

@@ -158,3 +158,19 @@ def test_systems_pickle_without_the_python_function():
     a = s.reach(rb.Box([0.0], [0.5]), w=w, dt=0.01, steps=20)
     b = s2.reach(rb.Box([0.0], [0.5]), w=w, dt=0.01, steps=20)
     np.testing.assert_array_equal(a.upper, b.upper)
+
+
+def test_bounds_pickle():
+    """Bounds cross process boundaries (multiprocessing) and give the same tubes."""
+    import pickle
+
+    t = rb.GridTable(rb.LinearCoord([0.5, -1.0]), np.linspace(-3, 3, 13), -np.ones(13), np.ones(13))
+    g = rb.GridBounds([t, (0.0, 0.5)])
+    c = rb.ConstantBounds([-1.0, 0.0], [1.0, 0.5])
+    s = rb.System(lambda x, u, w, t: [-x[0] + w[0], -x[1] + w[1] * x[0]], n=2, p=2)
+    box = rb.Box([0.0, 0.0], [0.5, 0.5])
+    for b in (g, c):
+        b2 = pickle.loads(pickle.dumps(b))
+        assert type(b2) is type(b) and b2.p == b.p
+        np.testing.assert_array_equal(s.reach(box, w=b2, dt=0.01, steps=10).upper,
+                                      s.reach(box, w=b, dt=0.01, steps=10).upper)

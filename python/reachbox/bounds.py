@@ -97,6 +97,9 @@ class ConstantBounds:
     def p(self) -> int:
         return int(self.lower.shape[0])
 
+    def __reduce__(self):  # the Rust object is rebuilt from the arrays (pickle, multiprocessing)
+        return (ConstantBounds, (self.lower, self.upper))
+
     def __repr__(self) -> str:
         return f"ConstantBounds(lower={self.lower.tolist()}, upper={self.upper.tolist()})"
 
@@ -194,6 +197,9 @@ class GridBounds:
     @property
     def p(self) -> int:
         return len(self.components)
+
+    def __reduce__(self):  # the Rust object is rebuilt from the components (pickle, multiprocessing)
+        return (GridBounds, (self.components,))
 
     def query(self, lower: ArrayLike, upper: ArrayLike, u_lower: ArrayLike | None = None,
               u_upper: ArrayLike | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

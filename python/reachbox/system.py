@@ -3,6 +3,7 @@ true-system simulation, all on one Rust tape."""
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -24,6 +25,8 @@ F64 = NDArray[np.float64]
 
 
 def _count(v: Any, name: str, minimum: int = 0) -> int:
+    if type(v) is int and v >= minimum:  # the common case first: reach is called in control loops
+        return v
     if isinstance(v, bool) or not isinstance(v, (numbers.Integral, np.integer)):
         raise TypeError(f"{name} must be an integer, got {type(v).__name__}")
     if int(v) < minimum:
@@ -32,6 +35,8 @@ def _count(v: Any, name: str, minimum: int = 0) -> int:
 
 
 def _positive(v: Any, name: str) -> float:
+    if type(v) is float and 0.0 < v < math.inf:
+        return v
     try:
         x = float(v)
     except (TypeError, ValueError):
@@ -42,6 +47,8 @@ def _positive(v: Any, name: str) -> float:
 
 
 def _finite(v: Any, name: str) -> float:
+    if type(v) is float and -math.inf < v < math.inf:
+        return v
     try:
         x = float(v)
     except (TypeError, ValueError):
@@ -118,6 +125,7 @@ class _Params:
         self.values: dict[str, float | None] = dict(zip(names, defaults))
 
     def update(self, values: Mapping[str, Any]) -> None:
+        self._vector = None
         for k, v in values.items():
             if k not in self.values:
                 known = ", ".join(self.names) or "none"
@@ -125,6 +133,9 @@ class _Params:
             self.values[k] = _finite(v, f"parameter {k!r}")
 
     def vector(self, override: Mapping[str, Any] | None) -> F64:
+        cached = getattr(self, "_vector", None)
+        if not override and cached is not None:
+            return cached
         vals = dict(self.values)
         if override:
             tmp = _Params(self.names, tuple(vals[k] for k in self.names))
@@ -135,7 +146,11 @@ class _Params:
             raise ValueError(
                 f"parameter {missing[0]!r} has no value: pass params={{{missing[0]!r}: ...}} or call set_params"
             )
-        return np.asarray([vals[k] for k in self.names], dtype=np.float64)
+        vec = np.asarray([vals[k] for k in self.names], dtype=np.float64)
+        if not override:
+            vec.setflags(write=False)
+            self._vector = vec
+        return vec
 
 
 @dataclass(frozen=True)

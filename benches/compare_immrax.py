@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 import reachbox as rb
-from reachbox.models import bicycle, planar_quadrotor
+from reachbox.models import bicycle, planar_quadrotor, traffic_chain
 
 try:
     import jax
@@ -166,17 +166,6 @@ def wind_grid():
     return z, np.stack([g1 - m, g2 - m]), np.stack([g1 + m, g2 + m])
 
 
-def traffic_system(n):
-    c, v, w, xbar = 40.0, 0.5, 0.25, 320.0
-
-    def f(x, u, d, t):
-        flows = [d[0]] + [rb.minimum(rb.minimum(v * x[i - 1], w * (xbar - x[i])), c) for i in range(1, n)]
-        flows.append(rb.minimum(v * x[n - 1], c))
-        return [flows[i] - flows[i + 1] for i in range(n)]
-
-    return rb.System(f, n=n, p=1)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=30)
@@ -279,7 +268,7 @@ def main() -> None:
     # Scale: traffic chain, 1000 RK4 steps
     scale = {}
     for n in (10, 30, 100, 300):
-        s = traffic_system(n)
+        s = traffic_chain(n)
         lo0 = 50.0 + (np.arange(n) % 7)
         b = rb.Box(lo0, lo0 + 5.0)
         w = rb.ConstantBounds([20.0], [30.0])

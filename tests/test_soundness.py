@@ -20,7 +20,7 @@ import pytest
 
 import reachbox as rb
 from reachbox.studies.vehicle import maneuver
-from reachbox.models import bicycle, equilibrium_example, planar_quadrotor
+from reachbox.models import bicycle, equilibrium_example, planar_quadrotor, traffic_chain
 from reachbox.reach import disturbance_signals, monte_carlo_escape
 
 TOL = 1e-9
@@ -245,21 +245,9 @@ def test_face_mode_re_queries_a_linear_output_on_each_face():
 
 # ------------------------------------------------------------------ a chain (grouped face programs)
 
-def traffic_chain(n: int):
-    """Cell transmission model of n cells with an interval inflow w (the TIRA-style chain): cell
-    i's rate reads cells i-1, i, i+1 through min-flows, so the face programs of all inner cells
-    share one pattern and run as a (one-sided) group."""
-    c, v, wv, xbar = 40.0, 0.5, 0.25, 320.0
-
-    def f(x, u, w, t):
-        flows = [w[0]] + [rb.minimum(rb.minimum(v * x[i - 1], wv * (xbar - x[i])), c) for i in range(1, n)]
-        flows.append(rb.minimum(v * x[n - 1], c))
-        return [flows[i] - flows[i + 1] for i in range(n)]
-
-    return rb.System(f, n=n, p=1)
-
-
 def test_traffic_chain_tube_and_embedding():
+    """Cell i's rate reads cells i-1, i, i+1 through min-flows, so the face programs of all inner
+    cells share one pattern and run as a (one-sided) group."""
     n = 10
     s = traffic_chain(n)
     box = rb.Box(50.0 + np.arange(n) % 7, 55.0 + np.arange(n) % 7)

@@ -10,7 +10,23 @@ from numpy.typing import ArrayLike
 from .box import Box
 from .system import Tube
 
-__all__ = ["draw_box", "draw_tube", "draw_trajectories", "draw_tube_over_time", "draw_regions", "draw_gp"]
+__all__ = ["draw_box", "draw_tube", "draw_trajectories", "draw_tube_over_time", "draw_regions", "draw_gp",
+           "save_figure"]
+
+
+def save_figure(fig: Any, out: Any, name: str, dpi: int = 110) -> str:
+    """Lay out, write ``out/name`` (creating ``out``), close the figure, say where it went."""
+    import pathlib
+
+    import matplotlib.pyplot as plt
+
+    path = pathlib.Path(out) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    print(f"   figure: {path}")
+    return str(path)
 
 
 def draw_box(ax: Any, box: Box | tuple[ArrayLike, ArrayLike], dims: Sequence[int] = (0, 1), **style: Any) -> Any:

@@ -7,9 +7,9 @@ Each function documents its state, input and disturbance order; equation numbers
 from __future__ import annotations
 
 from ..system import System
-from ..trace import atan, cos, sin, tan
+from ..trace import atan, cos, minimum, sin, tan
 
-__all__ = ["planar_quadrotor", "bicycle", "equilibrium_example"]
+__all__ = ["planar_quadrotor", "bicycle", "equilibrium_example", "traffic_chain"]
 
 
 def planar_quadrotor(g: float = 9.81) -> System:
@@ -50,3 +50,19 @@ def equilibrium_example() -> System:
         return [-x1 - x1**3 - x2 - w[0], -x2 - x2**3 + x1 + w[0] ** 3]
 
     return System(f, n=2, m=0, p=1, name="equilibrium_example")
+
+
+def traffic_chain(n: int, capacity: float = 40.0, free_speed: float = 0.5, wave_speed: float = 0.25,
+                  jam: float = 320.0) -> System:
+    """A cell transmission model of a road of n cells (the kind of chain in the TIRA toolbox's
+    99-link example): x[i] the vehicles in cell i, one disturbance w = the inflow into cell 0.
+    The flow from cell i-1 to i is ``min(free_speed x[i-1], wave_speed (jam - x[i]), capacity)``;
+    the last cell empties at ``min(free_speed x[n-1], capacity)``."""
+
+    def f(x, u, w, t):
+        flows = [w[0]] + [minimum(minimum(free_speed * x[i - 1], wave_speed * (jam - x[i])), capacity)
+                          for i in range(1, n)]
+        flows.append(minimum(free_speed * x[n - 1], capacity))
+        return [flows[i] - flows[i + 1] for i in range(n)]
+
+    return System(f, n=n, p=1, name=f"traffic_chain_{n}")

@@ -46,9 +46,8 @@ def _figures(s2, s1, out: pathlib.Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..plot import draw_box
+    from ..plot import draw_box, save_figure
 
-    out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, seq, first, last, title in (
         ("fig_2_4_theorem4.png", s2, "tab:red", "tab:green", "Theorem 4, m = 2, from [(-7,-7),(7,7)]"),
@@ -64,9 +63,5 @@ def _figures(s2, s1, out: pathlib.Path) -> list[str]:
         ax.set(xlim=(-lim, lim), ylim=(-lim, lim), xlabel="$x_1$", ylabel="$x_2$", title=title)
         ax.plot([], [], "k--", lw=0.8, label="iterates $k = 2, 3, \\dots$")
         ax.legend(loc="upper left", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
-        paths.append(str(out / name))
-        print(f"  figure: {out / name}")
+        paths.append(save_figure(fig, out, name, dpi=120))
     return paths

@@ -240,6 +240,16 @@ def _rk4(rhs, x, dt):
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def _rk4_path(rhs, x0: np.ndarray, seconds: float, dt: float) -> np.ndarray:
+    """The states at every step of fixed-step RK4 from x0, stacked on a new first axis."""
+    x = np.array(x0, dtype=np.float64)
+    out = [x.copy()]
+    for _ in range(int(round(seconds / dt))):
+        x = _rk4(rhs, x, dt)
+        out.append(x.copy())
+    return np.array(out)
+
+
 def _triple_integrators(x: np.ndarray, winds, v: np.ndarray) -> np.ndarray:
     """xi' for xi = (y, vy, a_y, z, vz, a_z) (last axis) and jerks v (..., 2)."""
     d = np.empty_like(x)
@@ -333,24 +343,13 @@ def simulate_physical(s0: np.ndarray, winds, seconds: float, dt: float = 0.005, 
         u2 = (-np.cos(th) * v[0] - np.sin(th) * v[1]) / tau
         return np.array([vy, -tau * np.sin(th) + winds[0](y), vz, tau * np.cos(th) - A_G + winds[1](z), u2, zeta])
 
-    s = np.array(s0, dtype=np.float64)
-    out = [s.copy()]
-    for _ in range(int(round(seconds / dt))):
-        s = _rk4(rhs, s, dt)
-        out.append(s.copy())
-    return np.array(out)
+    return _rk4_path(rhs, s0, seconds, dt)
 
 
 def simulate_safety_loop(xi0: np.ndarray, winds, seconds: float, dt: float = 0.005,
                          saturated: bool = False) -> np.ndarray:
     """Batched RK4 of the feedback-linearized safety loop: xi0 (B, 6) -> (steps + 1, B, 6)."""
-    rhs = lambda x: _triple_integrators(x, winds, safety_input(x, saturated))  # noqa: E731
-    x = np.array(xi0, dtype=np.float64)
-    out = [x.copy()]
-    for _ in range(int(round(seconds / dt))):
-        x = _rk4(rhs, x, dt)
-        out.append(x.copy())
-    return np.array(out)
+    return _rk4_path(lambda x: _triple_integrators(x, winds, safety_input(x, saturated)), xi0, seconds, dt)
 
 
 def multirotor_explore_study(out: str | pathlib.Path = "out", plot: bool = True, rounds: int = ROUNDS,
@@ -466,9 +465,8 @@ def _figure(history, winds, ex: Explorer, out: pathlib.Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..plot import draw_box, draw_regions
+    from ..plot import draw_box, draw_regions, save_figure
 
-    out.mkdir(parents=True, exist_ok=True)
     first, last = history[0], history[-1]
     fig, axes = plt.subplots(2, 2, figsize=(12, 10))
     Y, Z = np.meshgrid(np.linspace(-9, 9, 13), np.linspace(-5, 9, 11))
@@ -504,9 +502,4 @@ def _figure(history, winds, ex: Explorer, out: pathlib.Path) -> list[str]:
         ax.plot(gp.X[:, 0], gp.y, "ko", ms=3, label="observations")
         ax.set(xlabel=f"{lab} [m]", ylabel=f"{name}({lab})", ylim=(-15, 15), title=f"wind {name} after the last round")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "fig_2_7_multirotor_explore.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    print(f"   figure: {path}")
-    return [str(path)]
+    return [save_figure(fig, out, "fig_2_7_multirotor_explore.png")]

@@ -115,9 +115,8 @@ def _figure(updates, true_traj, nominal_traj, gp, a_grid, out: pathlib.Path) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..plot import draw_box, draw_gp, draw_tube
+    from ..plot import draw_box, draw_gp, draw_tube, save_figure
 
-    out.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
     for row, k in enumerate((0, 3)):
         ax = axes[row, 0]
@@ -138,9 +137,4 @@ def _figure(updates, true_traj, nominal_traj, gp, a_grid, out: pathlib.Path) -> 
     draw_gp(ax, gp, a_grid, 3.0, truth=true_g)
     ax.set(xlabel="acceleration input a = u1", ylabel="g(a)", title="learned disturbance, g(a) = -0.8 a")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "fig_2_3_vehicle_reach.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    print(f"   figure: {path}")
-    return [str(path)]
+    return [save_figure(fig, out, "fig_2_3_vehicle_reach.png")]

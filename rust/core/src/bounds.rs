@@ -203,7 +203,14 @@ impl Axis {
         match self.uniform {
             Some((a0, inv_h)) => {
                 let g = (q - a0) * inv_h; // a guess: truncation, no libm floor call
-                let mut c = if g < 0.0 { 0 } else { ((g as usize) + 1).min(ax.len()) };
+                // (an infinite end, possible inside an integrator stage, must not overflow)
+                let mut c = if g < 0.0 {
+                    0
+                } else if g < ax.len() as f64 {
+                    (g as usize + 1).min(ax.len())
+                } else {
+                    ax.len()
+                };
                 while c > 0 && !below(ax[c - 1]) {
                     c -= 1;
                 }

@@ -81,6 +81,26 @@ pub struct Embedding<'a> {
     box_ops: Option<OpList>,
 }
 
+/// Scratch memory for one thread of [`Embedding::eval_lanes`]: the arrays of [`Workspace`],
+/// state-major over the lanes, and one problem's box and inputs for the bound providers.
+pub struct LaneWorkspace {
+    lanes: usize,
+    x: Vec<Interval>,
+    w: Vec<Interval>,
+    v: Vec<Interval>,
+    faces: Vec<FacePair>,
+    w_lo: Vec<Interval>,
+    w_hi: Vec<Interval>,
+    xl: Vec<Interval>,
+    ul: Vec<Interval>,
+}
+
+impl LaneWorkspace {
+    pub fn lanes(&self) -> usize {
+        self.lanes
+    }
+}
+
 /// Scratch memory for one thread.
 pub struct Workspace {
     x: Vec<Interval>,
@@ -259,6 +279,106 @@ impl<'a> Embedding<'a> {
         }
     }
 
+    /// Scratch memory for [`Embedding::eval_lanes`] on `lanes` problems.
+    pub fn lane_workspace(&self, lanes: usize) -> LaneWorkspace {
+        let one = self.workspace();
+        let z = Interval::point(0.0);
+        let (n, p) = (self.tape.n(), self.tape.p());
+        LaneWorkspace {
+            lanes,
+            x: vec![z; n * lanes],
+            // constant bounds are the same in every lane: set them once here
+            w: one.w.iter().flat_map(|&b| std::iter::repeat_n(b, lanes)).collect(),
+            v: vec![z; self.tape.len() * lanes],
+            faces: Vec::new(),
+            w_lo: vec![z; p * lanes],
+            w_hi: vec![z; p * lanes],
+            xl: vec![z; n],
+            ul: vec![z; self.tape.m()],
+        }
+    }
+
+    /// [`Embedding::eval`] for `ws.lanes` problems in lock-step (the batch engine): boxes, inputs
+    /// and the field are state-major (`lo[j * lanes + l]` is `lo_j` of problem `l`; `u[j * lanes
+    /// + l]`). Each lane gets exactly the bits [`Embedding::eval`] gives that problem alone.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_lanes(
+        &self,
+        lo: &[f64],
+        hi: &[f64],
+        u: &[Interval],
+        t: f64,
+        ws: &mut LaneWorkspace,
+        dlo: &mut [f64],
+        dhi: &mut [f64],
+    ) {
+        let tape = self.tape;
+        let (n, m, l) = (tape.n(), tape.m(), ws.lanes);
+        for (x, (&a, &b)) in ws.x.iter_mut().zip(lo.iter().zip(hi)) {
+            *x = Interval::hull_of(a, b);
+        }
+        // one problem's box and inputs, for the bound providers (which query one box)
+        let gather = |ws: &mut LaneWorkspace, s: usize| {
+            for j in 0..n {
+                ws.xl[j] = ws.x[j * l + s];
+            }
+            for j in 0..m {
+                ws.ul[j] = u[j * l + s];
+            }
+        };
+        if !self.table_w.is_empty() {
+            for s in 0..l {
+                gather(ws, s);
+                for &k in &self.table_w {
+                    ws.w[k as usize * l + s] = self.bounds.eval(k as usize, &ws.xl, &ws.ul);
+                }
+            }
+        }
+        tape.eval_lanes(self.box_ops.as_ref(), l, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v);
+        for (i, &o) in tape.outputs().iter().enumerate() {
+            // states with faces are overwritten below
+            let row = &ws.v[o as usize * l..o as usize * l + l];
+            for s in 0..l {
+                dlo[i * l + s] = row[s].lo;
+                dhi[i * l + s] = row[s].hi;
+            }
+        }
+        // groups are a single-problem device; in lanes every face program runs lane by lane
+        let grouped = self.face_groups.iter().flat_map(|g| g.states().iter());
+        for &i in self.face_states.iter().chain(grouped) {
+            let i = i as usize;
+            let face_w = &self.face_w[i];
+            let r = i * l..i * l + l;
+            if !face_w.is_empty() {
+                ws.w_lo.copy_from_slice(&ws.w);
+                ws.w_hi.copy_from_slice(&ws.w);
+                for s in 0..l {
+                    gather(ws, s);
+                    for lower in [true, false] {
+                        ws.xl[i] = Interval::point(if lower { lo[i * l + s] } else { hi[i * l + s] });
+                        for &k in face_w {
+                            let b = self.bounds.eval(k as usize, &ws.xl, &ws.ul);
+                            let dst = if lower { &mut ws.w_lo } else { &mut ws.w_hi };
+                            dst[k as usize * l + s] = b;
+                        }
+                    }
+                }
+            }
+            let (wl, wh): (&[Interval], &[Interval]) =
+                if face_w.is_empty() { (&ws.w, &ws.w) } else { (&ws.w_lo, &ws.w_hi) };
+            tape.eval_face_pair_lanes(
+                &self.face_progs[i],
+                l,
+                &ws.v,
+                (&lo[r.clone()], &hi[r.clone()]),
+                (wl, wh),
+                &mut ws.faces,
+                &mut dlo[r.clone()],
+                &mut dhi[r],
+            );
+        }
+    }
+
     /// The disturbance bounds over the whole box (for reporting and Theorem 3 checks).
     pub fn box_bounds(&self, lo: &[f64], hi: &[f64], u: &[Interval], out: &mut [Interval]) {
         let x: Vec<Interval> = lo.iter().zip(hi).map(|(&a, &b)| Interval::hull_of(a, b)).collect();
@@ -428,5 +548,59 @@ mod tests {
         assert!(grouped >= 60, "the chains should form groups, got {grouped}");
         // both kinds run: single ends (monotone patterns) and full pairs (atan, mixed ends)
         assert!(one_sided >= 20 && grouped - one_sided >= 5, "{one_sided} of {grouped} groups one-sided");
+    }
+
+    #[test]
+    fn lanes_equal_single_problems_bitwise() {
+        // x0' = -w0 (bounds tabulated over x0, re-queried per face), x1' = sin(x0) * x1 - u0:
+        // face programs with face bounds, plus the quadrotor (box sweep only) and grouped chains
+        let ax: Vec<f64> = (0..=40).map(|i| -5.0 + 0.25 * i as f64).collect();
+        let lower: Vec<f64> = ax.iter().map(|v| 0.5 * v - 0.3).collect();
+        let upper: Vec<f64> = ax.iter().map(|v| 0.5 * v + 0.2 * v.sin().abs()).collect();
+        let table = GridTable::new(vec![Coord::X(0)], vec![ax], &lower, &upper, Interval::ENTIRE).unwrap();
+        let tabled = Bounds::new(vec![Component::Table(table)]);
+        let small = Tape::new(
+            vec![X(0), X(1), U(0), W(0), Neg(3), Sin(0), Mul(5, 1), Sub(6, 2)],
+            vec![4, 7], 2, 1, 1, 0,
+        )
+        .unwrap();
+        let constant = Bounds::constant(&[Interval { lo: -0.1, hi: 0.2 }, Interval { lo: -0.3, hi: 0.1 }]);
+        let chain_bounds = Bounds::constant(&[Interval { lo: -0.5, hi: 0.75 }]);
+        let quad = quad_tape();
+        let chains: Vec<Tape> = (0..12).map(|v| random_chain(9, v)).collect();
+        let mut cases: Vec<(&Tape, &Bounds)> = vec![(&small, &tabled), (&quad, &constant)];
+        cases.extend(chains.iter().map(|t| (t, &chain_bounds)));
+        let mut seed = 7u64;
+        let mut unif = move |a: f64, b: f64| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            a + (b - a) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        for (c, &(tape, bounds)) in cases.iter().enumerate() {
+            for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
+                let emb = Embedding::new(tape, bounds, &[], mode).unwrap();
+                let (n, m, lanes) = (tape.n(), tape.m(), 5);
+                let mut one = emb.workspace();
+                let mut many = emb.lane_workspace(lanes);
+                for _ in 0..10 {
+                    // state-major lanes; some coordinates reversed, as inside an RK4 stage
+                    let lo: Vec<f64> = (0..n * lanes).map(|_| unif(-2.0, 2.0)).collect();
+                    let hi: Vec<f64> = lo.iter().map(|&a| a + unif(-0.1, 1.0)).collect();
+                    let u: Vec<Interval> =
+                        (0..m * lanes).map(|_| Interval::hull_of(unif(-1.0, 11.0), unif(-1.0, 11.0))).collect();
+                    let (mut dl, mut dh) = (vec![0.0; n * lanes], vec![0.0; n * lanes]);
+                    emb.eval_lanes(&lo, &hi, &u, 0.25, &mut many, &mut dl, &mut dh);
+                    for q in 0..lanes {
+                        let pick = |a: &[f64]| (0..n).map(|j| a[j * lanes + q]).collect::<Vec<f64>>();
+                        let uq: Vec<Interval> = (0..m).map(|j| u[j * lanes + q]).collect();
+                        let (mut sl, mut sh) = (vec![0.0; n], vec![0.0; n]);
+                        emb.eval(&pick(&lo), &pick(&hi), &uq, 0.25, &mut one, &mut sl, &mut sh);
+                        for j in 0..n {
+                            assert_eq!(sl[j].to_bits(), dl[j * lanes + q].to_bits(), "case {c} {mode:?} lane {q} state {j}");
+                            assert_eq!(sh[j].to_bits(), dh[j * lanes + q].to_bits(), "case {c} {mode:?} lane {q} state {j}");
+                        }
+                    }
+                }
+            }
+        }
     }
 }

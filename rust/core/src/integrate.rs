@@ -5,7 +5,7 @@
 //! carries the integrator's truncation error (O(dt^4) for RK4), which the tests bound by Monte
 //! Carlo against a finer simulation of the true system.
 
-use crate::embed::Embedding;
+use crate::embed::{Embedding, LaneWorkspace, Workspace};
 use crate::interval::Interval;
 use crate::tape::Tape;
 use rayon::prelude::*;
@@ -134,53 +134,178 @@ pub fn reach(
     inputs: &Inputs,
     spec: &ReachSpec,
 ) -> Result<TubeData, ReachError> {
-    check_spec(spec)?;
-    let tape = emb.tape();
+    let problem = Problem { x0_lo, x0_hi, inputs: *inputs };
+    reach_lanes(emb, &[problem], spec).pop().expect("one result per problem")
+}
+
+/// One tube problem: initial box and inputs.
+#[derive(Clone, Copy, Debug)]
+pub struct Problem<'a> {
+    pub x0_lo: &'a [f64],
+    pub x0_hi: &'a [f64],
+    pub inputs: Inputs<'a>,
+}
+
+/// One problem of a batch: which embedding, initial box and inputs.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchItem<'a> {
+    pub embedding: usize,
+    pub problem: Problem<'a>,
+}
+
+/// Problems of one embedding integrated in lock-step per thread: [`Embedding::eval_lanes`]
+/// dispatches each op once for this many problems.
+pub const LANES: usize = 32;
+
+/// Tubes for many problems in parallel (rayon); results in input order. Problems of the same
+/// embedding run [`LANES`] at a time in lock-step; each tube is bit for bit [`reach`]'s.
+pub fn reach_batch(
+    embeddings: &[Embedding],
+    items: &[BatchItem],
+    spec: &ReachSpec,
+) -> Vec<Result<TubeData, ReachError>> {
+    let mut chunks: Vec<(usize, Vec<usize>)> = Vec::new();
+    for (e, _) in embeddings.iter().enumerate() {
+        let mine: Vec<usize> = (0..items.len()).filter(|&i| items[i].embedding == e).collect();
+        chunks.extend(mine.chunks(LANES).map(|c| (e, c.to_vec())));
+    }
+    let done: Vec<(Vec<usize>, Vec<Result<TubeData, ReachError>>)> = chunks
+        .into_par_iter()
+        .map(|(e, ix)| {
+            let problems: Vec<Problem> = ix.iter().map(|&i| items[i].problem).collect();
+            let tubes = reach_lanes(&embeddings[e], &problems, spec);
+            (ix, tubes)
+        })
+        .collect();
+    let mut out: Vec<Result<TubeData, ReachError>> = items
+        .iter()
+        .map(|it| Err(ReachError::Args(format!("no embedding {}", it.embedding))))
+        .collect();
+    for (ix, tubes) in done {
+        for (i, t) in ix.into_iter().zip(tubes) {
+            out[i] = t;
+        }
+    }
+    out
+}
+
+/// The embedding's field on the state `[lo (n x lanes), hi (n x lanes)]`, one problem or many.
+enum Field<'e, 'a> {
+    One(&'e Embedding<'a>, Workspace),
+    Lanes(&'e Embedding<'a>, LaneWorkspace),
+}
+
+impl Field<'_, '_> {
+    fn eval(&mut self, st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
+        let half = st.len() / 2;
+        let (lo, hi) = st.split_at(half);
+        let (dlo, dhi) = ds.split_at_mut(half);
+        match self {
+            Field::One(emb, ws) => emb.eval(lo, hi, u, t, ws, dlo, dhi),
+            Field::Lanes(emb, ws) => emb.eval_lanes(lo, hi, u, t, ws, dlo, dhi),
+        }
+    }
+}
+
+fn check_problem(tape: &crate::tape::Tape, p: &Problem, spec: &ReachSpec) -> Result<(), ReachError> {
     let n = tape.n();
-    if x0_lo.len() != n || x0_hi.len() != n {
+    if p.x0_lo.len() != n || p.x0_hi.len() != n {
         return Err(ReachError::Args(format!("initial box must have {n} entries")));
     }
-    if inputs.m != tape.m() || (inputs.rows != 1 && inputs.rows < spec.steps) {
+    let i = &p.inputs;
+    if i.m != tape.m() || (i.rows != 1 && i.rows < spec.steps) || i.lo.len() < i.rows * i.m || i.hi.len() < i.rows * i.m {
         return Err(ReachError::Args(format!(
             "inputs must have m = {} columns and 1 or {} rows",
             tape.m(),
             spec.steps
         )));
     }
+    Ok(())
+}
+
+/// Tubes of several problems of one embedding, integrated in lock-step (the state is stored
+/// state-major over the problems, so RK4 and the widening below are the single-problem
+/// expressions per element). A problem that fails stops being recorded and is held at its last
+/// box; the others go on.
+pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec) -> Vec<Result<TubeData, ReachError>> {
+    let tape = emb.tape();
+    let mut results: Vec<Option<Result<TubeData, ReachError>>> = problems
+        .iter()
+        .map(|p| check_spec(spec).and_then(|_| check_problem(tape, p, spec)).err().map(Err))
+        .collect();
+    let live: Vec<usize> = (0..problems.len()).filter(|&i| results[i].is_none()).collect();
+    let l = live.len();
+    if l > 0 {
+        let lane_problems: Vec<&Problem> = live.iter().map(|&i| &problems[i]).collect();
+        let tubes = lockstep(emb, &lane_problems, spec);
+        for (i, t) in live.into_iter().zip(tubes) {
+            results[i] = Some(t);
+        }
+    }
+    results.into_iter().map(|r| r.expect("every problem has a result")).collect()
+}
+
+fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec) -> Vec<Result<TubeData, ReachError>> {
+    let tape = emb.tape();
+    let (n, m, l) = (tape.n(), tape.m(), problems.len());
+    let nl = n * l;
     let micro = spec.substeps + 1;
     let h = spec.dt / micro as f64;
-    let mut ws = emb.workspace();
-    let mut u = vec![Interval::point(0.0); tape.m()];
-    let mut s = vec![0.0; 2 * n];
-    s[..n].copy_from_slice(x0_lo);
-    s[n..].copy_from_slice(x0_hi);
-    let mut out = TubeData {
-        lower: Vec::with_capacity((spec.steps + 1) * n),
-        upper: Vec::with_capacity((spec.steps + 1) * n),
-        inner_lower: Vec::with_capacity(spec.steps * spec.substeps * n),
-        inner_upper: Vec::with_capacity(spec.steps * spec.substeps * n),
+    let mut field = if l == 1 { Field::One(emb, emb.workspace()) } else { Field::Lanes(emb, emb.lane_workspace(l)) };
+    let mut u = vec![Interval::point(0.0); m * l];
+    let mut row = vec![Interval::point(0.0); m];
+    let mut s = vec![0.0; 2 * nl];
+    for (q, p) in problems.iter().enumerate() {
+        for j in 0..n {
+            s[j * l + q] = p.x0_lo[j];
+            s[nl + j * l + q] = p.x0_hi[j];
+        }
+    }
+    let mut out: Vec<Result<TubeData, ReachError>> = (0..l)
+        .map(|_| {
+            Ok(TubeData {
+                lower: Vec::with_capacity((spec.steps + 1) * n),
+                upper: Vec::with_capacity((spec.steps + 1) * n),
+                inner_lower: Vec::with_capacity(spec.steps * spec.substeps * n),
+                inner_upper: Vec::with_capacity(spec.steps * spec.substeps * n),
+            })
+        })
+        .collect();
+    let record = |out: &mut [Result<TubeData, ReachError>], s: &[f64], inner: bool| {
+        for (q, r) in out.iter_mut().enumerate() {
+            if let Ok(t) = r {
+                let (lo, hi) = if inner { (&mut t.inner_lower, &mut t.inner_upper) } else { (&mut t.lower, &mut t.upper) };
+                lo.extend((0..n).map(|j| s[j * l + q]));
+                hi.extend((0..n).map(|j| s[nl + j * l + q]));
+            }
+        }
     };
-    out.lower.extend_from_slice(&s[..n]);
-    out.upper.extend_from_slice(&s[n..]);
-    let mut scratch = Rk4Scratch::new(2 * n);
+    record(&mut out, &s, false);
+    let mut alive = l;
+    let mut scratch = Rk4Scratch::new(2 * nl);
     let mut prev = s.clone();
-    let mut field = |st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| {
-        let (lo, hi) = st.split_at(n);
-        let (dlo, dhi) = ds.split_at_mut(n);
-        emb.eval(lo, hi, u, t, &mut ws, dlo, dhi);
-    };
+    let mut finite = vec![true; l];
+    let mut f = |st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| field.eval(st, t, u, ds);
     for k in 0..spec.steps {
-        inputs.row(k, &mut u);
+        for (q, p) in problems.iter().enumerate() {
+            p.inputs.row(k, &mut row);
+            for j in 0..m {
+                u[j * l + q] = row[j];
+            }
+        }
         let tk = spec.t0 + k as f64 * spec.dt;
-        for j in 0..micro {
-            let t = tk + j as f64 * h;
+        for jm in 0..micro {
+            let t = tk + jm as f64 * h;
             prev.copy_from_slice(&s);
             match spec.method {
-                Method::Euler => euler_step(&mut field, &mut s, t, h, &u, &mut scratch),
-                Method::Rk4 => rk4_step(&mut field, &mut s, t, h, &u, &mut scratch),
+                Method::Euler => euler_step(&mut f, &mut s, t, h, &u, &mut scratch),
+                Method::Rk4 => rk4_step(&mut f, &mut s, t, h, &u, &mut scratch),
             }
-            if spec.inflate && s.iter().all(|v| v.is_finite()) {
-                field(&s, t + h, &u, &mut scratch.tmp);
+            for (q, fin) in finite.iter_mut().enumerate() {
+                *fin = (0..2 * n).all(|j| s[j * l + q].is_finite());
+            }
+            if spec.inflate && finite.iter().any(|&x| x) {
+                f(&s, t + h, &u, &mut scratch.tmp);
                 let sc = &scratch;
                 let err = |i: usize| match spec.method {
                     Method::Euler => (h * (sc.k1[i] - sc.tmp[i])).abs(),
@@ -189,59 +314,65 @@ pub fn reach(
                             + (h / 12.0 * (sc.k1[i] - sc.k2[i] - sc.k3[i] + sc.tmp[i])).abs()
                     }
                 };
-                for i in 0..n {
-                    let (el, eh) = (err(i), err(n + i));
-                    s[i] -= el;
-                    s[n + i] += eh;
-                }
-            }
-            for i in 0..n {
-                let (lo, hi) = (s[i], s[n + i]);
-                if !(lo.is_finite() && hi.is_finite()) {
-                    let mut wb = vec![Interval::point(0.0); tape.p()];
-                    emb.box_bounds(&prev[..n], &prev[n..], &u, &mut wb);
-                    if let Some(d) = wb.iter().position(|b| !b.is_finite()) {
-                        return Err(ReachError::DisturbanceUnbounded { step: k + 1, disturbance: d });
+                for (q, _) in finite.iter().enumerate().filter(|(_, &x)| x) {
+                    for j in 0..n {
+                        let i = j * l + q;
+                        let (el, eh) = (err(i), err(nl + i));
+                        s[i] -= el;
+                        s[nl + i] += eh;
                     }
-                    return Err(ReachError::Unbounded { step: k + 1, state: i });
-                }
-                if lo > hi {
-                    return Err(ReachError::Inverted { step: k + 1, state: i, lo, hi });
                 }
             }
-            if j + 1 < micro {
-                out.inner_lower.extend_from_slice(&s[..n]);
-                out.inner_upper.extend_from_slice(&s[n..]);
+            for q in 0..l {
+                if out[q].is_err() {
+                    continue;
+                }
+                if let Some(e) = check_box(emb, &s, &prev, &u, k, q, l) {
+                    out[q] = Err(e);
+                    alive -= 1;
+                }
+            }
+            for q in (0..l).filter(|&q| out[q].is_err()) {
+                // hold a failed problem at a finite box so that it cannot disturb the others
+                for j in 0..2 * n {
+                    s[j * l + q] = prev[j * l + q];
+                }
+            }
+            if jm + 1 < micro {
+                record(&mut out, &s, true);
             }
         }
-        out.lower.extend_from_slice(&s[..n]);
-        out.upper.extend_from_slice(&s[n..]);
+        record(&mut out, &s, false);
+        if alive == 0 {
+            break;
+        }
     }
-    Ok(out)
+    out
 }
 
-/// One problem of a batch: which embedding, initial box and inputs.
-#[derive(Clone, Copy, Debug)]
-pub struct BatchItem<'a> {
-    pub embedding: usize,
-    pub x0_lo: &'a [f64],
-    pub x0_hi: &'a [f64],
-    pub inputs: Inputs<'a>,
-}
-
-/// Tubes for many problems in parallel (rayon); results in input order.
-pub fn reach_batch(
-    embeddings: &[Embedding],
-    items: &[BatchItem],
-    spec: &ReachSpec,
-) -> Vec<Result<TubeData, ReachError>> {
-    items
-        .par_iter()
-        .map(|it| match embeddings.get(it.embedding) {
-            Some(e) => reach(e, it.x0_lo, it.x0_hi, &it.inputs, spec),
-            None => Err(ReachError::Args(format!("no embedding {}", it.embedding))),
-        })
-        .collect()
+/// Why the box of problem `q` after step `k` is no tube box (unbounded or inverted), if it is not.
+fn check_box(emb: &Embedding, s: &[f64], prev: &[f64], u: &[Interval], k: usize, q: usize, l: usize) -> Option<ReachError> {
+    let tape = emb.tape();
+    let (n, m) = (tape.n(), tape.m());
+    let nl = n * l;
+    for i in 0..n {
+        let (lo, hi) = (s[i * l + q], s[nl + i * l + q]);
+        if !(lo.is_finite() && hi.is_finite()) {
+            let plo: Vec<f64> = (0..n).map(|j| prev[j * l + q]).collect();
+            let phi: Vec<f64> = (0..n).map(|j| prev[nl + j * l + q]).collect();
+            let uq: Vec<Interval> = (0..m).map(|j| u[j * l + q]).collect();
+            let mut wb = vec![Interval::point(0.0); tape.p()];
+            emb.box_bounds(&plo, &phi, &uq, &mut wb);
+            if let Some(d) = wb.iter().position(|b| !b.is_finite()) {
+                return Some(ReachError::DisturbanceUnbounded { step: k + 1, disturbance: d });
+            }
+            return Some(ReachError::Unbounded { step: k + 1, state: i });
+        }
+        if lo > hi {
+            return Some(ReachError::Inverted { step: k + 1, state: i, lo, hi });
+        }
+    }
+    None
 }
 
 struct Rk4Scratch {
@@ -391,7 +522,8 @@ mod tests {
         let inflated = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &ReachSpec { inflate: true, ..spec }).unwrap();
         assert!(inflated.lower[100] <= tube.lower[100] && inflated.upper[100] >= tube.upper[100]);
         assert!(inflated.upper[100] - tube.upper[100] < 1e-5);
-        let tb = reach_batch(&[emb], &[BatchItem { embedding: 0, x0_lo: &[1.0], x0_hi: &[2.0], inputs: Inputs::constant(&[], &[]) }], &spec);
+        let problem = Problem { x0_lo: &[1.0], x0_hi: &[2.0], inputs: Inputs::constant(&[], &[]) };
+        let tb = reach_batch(&[emb], &[BatchItem { embedding: 0, problem }], &spec);
         assert_eq!(tb[0].as_ref().unwrap(), &tube);
     }
 
@@ -415,5 +547,79 @@ mod tests {
         let tr = simulate(&tape, &[], &[1.0, 0.0], &[], 1, &[], 1, 0.01, 100, 4, 0.0).unwrap();
         assert!((tr[200] - 1.0f64.cos()).abs() < 1e-12);
         assert!((tr[201] + 1.0f64.sin()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn batch_tubes_equal_single_tubes_including_failures() {
+        use crate::bounds::{Component, Coord, GridTable};
+        // x0' = x1 + w0, x1' = -4 sin(x0) - c x1 + u0 with w0 tabulated over x0 on [-3, 3]
+        // (unbounded outside): problems that leave the grid fail, the others must not notice
+        let tape = Tape::new(
+            vec![X(0), X(1), U(0), W(0), Add(1, 3), Sin(0), Const(-4.0), Mul(6, 5), Param(0), Mul(8, 1), Sub(7, 9), Add(10, 2)],
+            vec![4, 11], 2, 1, 1, 1,
+        )
+        .unwrap();
+        let ax: Vec<f64> = (0..=60).map(|i| -3.0 + 0.1 * i as f64).collect();
+        let lower: Vec<f64> = ax.iter().map(|v| -0.1 - 0.05 * v.abs()).collect();
+        let upper: Vec<f64> = ax.iter().map(|v| 0.1 + 0.02 * v).collect();
+        let table = GridTable::new(vec![Coord::X(0)], vec![ax], &lower, &upper, Interval::ENTIRE).unwrap();
+        let bounds = Bounds::new(vec![Component::Table(table)]);
+        let params = [0.5];
+        let steps = 60;
+        let u_lo: Vec<f64> = (0..steps).map(|k| 0.1 * (k as f64 * 0.3).sin()).collect();
+        let u_hi: Vec<f64> = u_lo.iter().map(|v| v + 0.05).collect();
+        let x0: Vec<([f64; 2], [f64; 2])> = (0..71)
+            .map(|i| {
+                let a = -2.4 + 0.07 * i as f64;
+                // every 10th problem starts near the grid edge with a large velocity and leaves it
+                if i % 10 == 3 { ([2.5, 3.0], [2.6, 3.5]) } else { ([a, -0.2], [a + 0.1, 0.1 + 0.01 * i as f64]) }
+            })
+            .collect();
+        for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
+            let emb = Embedding::new(&tape, &bounds, &params, mode).unwrap();
+            for (method, substeps, inflate) in [(Method::Rk4, 0, true), (Method::Rk4, 2, false), (Method::Euler, 1, true)] {
+                let spec = ReachSpec { dt: 0.02, steps, substeps, method, t0: 0.5, inflate };
+                let items: Vec<BatchItem> = x0
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (lo, hi))| {
+                        // alternate per-step inputs and a constant input
+                        let inputs = if i % 2 == 0 {
+                            Inputs { lo: &u_lo, hi: &u_hi, rows: steps, m: 1 }
+                        } else {
+                            Inputs::constant(&u_lo[..1], &u_hi[..1])
+                        };
+                        BatchItem { embedding: 0, problem: Problem { x0_lo: lo, x0_hi: hi, inputs } }
+                    })
+                    .collect();
+                let batch = reach_batch(std::slice::from_ref(&emb), &items, &spec);
+                let mut failed = 0;
+                for (i, it) in items.iter().enumerate() {
+                    let p = &it.problem;
+                    let single = reach(&emb, p.x0_lo, p.x0_hi, &p.inputs, &spec);
+                    failed += single.is_err() as usize;
+                    assert_eq!(batch[i], single, "problem {i} {mode:?} {method:?}");
+                    if let Ok(t) = &single {
+                        assert_eq!(t.lower.len(), (steps + 1) * 2);
+                        assert!(t.lower.iter().zip(&t.upper).all(|(a, b)| a <= b));
+                    }
+                }
+                assert_eq!(failed, 7, "the problems started at the grid edge fail, the others do not");
+                let unbounded = |r: &Result<TubeData, ReachError>| {
+                    matches!(r, Err(ReachError::Unbounded { .. } | ReachError::DisturbanceUnbounded { .. }))
+                };
+                assert_eq!(batch.iter().filter(|r| unbounded(r)).count(), 7);
+            }
+        }
+        // bad problems get their own errors without stopping the others
+        let emb = Embedding::new(&tape, &bounds, &params, DisturbanceMode::Face).unwrap();
+        let spec = ReachSpec { dt: 0.02, steps: 5, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true };
+        let good = Problem { x0_lo: &[0.0, 0.0], x0_hi: &[0.1, 0.1], inputs: Inputs::constant(&[0.0], &[0.0]) };
+        let short = Problem { x0_lo: &[0.0], x0_hi: &[0.1], ..good };
+        let items: Vec<BatchItem> = [good, short, good].iter().map(|&problem| BatchItem { embedding: 0, problem }).collect();
+        let r = reach_batch(std::slice::from_ref(&emb), &items, &spec);
+        assert!(r[0].is_ok() && r[2].is_ok() && matches!(r[1], Err(ReachError::Args(_))));
+        let stray = [BatchItem { embedding: 3, problem: good }];
+        assert!(matches!(reach_batch(std::slice::from_ref(&emb), &stray, &spec)[0], Err(ReachError::Args(_))));
     }
 }

@@ -16,6 +16,6 @@ pub mod tape;
 
 pub use bounds::{Bounds, Component, Coord, GridTable};
 pub use embed::{DisturbanceMode, Embedding};
-pub use integrate::{reach, reach_batch, simulate, BatchItem, Inputs, Method, ReachSpec, TubeData};
+pub use integrate::{reach, reach_batch, reach_lanes, simulate, BatchItem, Inputs, Method, Problem, ReachSpec, TubeData};
 pub use interval::Interval;
 pub use tape::{Op, Tape};

@@ -1047,6 +1047,185 @@ impl Tape {
         (last.0, last.1)
     }
 
+    /// [`Tape::eval`] (or [`Tape::eval_subset`] with `list`) for `lanes` problems in lock-step.
+    /// Arrays are op-major: `x[j * lanes + l]` is `x_j` of problem `l`, likewise `u`, `w` and `v`
+    /// (length `self.len() * lanes`). Every op is dispatched once for all lanes and each lane
+    /// computes exactly what the single sweep computes (same bits).
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_lanes<V: TapeValue>(
+        &self,
+        list: Option<&OpList>,
+        lanes: usize,
+        x: &[V],
+        u: &[V],
+        w: &[V],
+        t: V,
+        params: &[f64],
+        v: &mut [V],
+    ) {
+        let l = lanes;
+        assert!(
+            x.len() >= self.n * l && u.len() >= self.m * l && w.len() >= self.p * l
+                && params.len() >= self.n_params && v.len() >= self.ops.len() * l,
+            "lane sweep with arrays shorter than (n, m, p, tape) x lanes or n_params"
+        );
+        let all: Vec<u32>;
+        let ops: &[u32] = match list {
+            Some(list) => {
+                assert_eq!(list.tape_len, self.ops.len(), "op list of another tape");
+                &list.ops
+            }
+            None => {
+                all = (0..self.ops.len() as u32).collect();
+                &all
+            }
+        };
+        #[inline(always)]
+        fn un<V: Copy>(out: &mut [V], a: &[V], f: impl Fn(V) -> V) {
+            for (o, &a) in out.iter_mut().zip(a) {
+                *o = f(a);
+            }
+        }
+        #[inline(always)]
+        fn bin<V: Copy>(out: &mut [V], a: &[V], b: &[V], f: impl Fn(V, V) -> V) {
+            for ((o, &a), &b) in out.iter_mut().zip(a).zip(b) {
+                *o = f(a, b);
+            }
+        }
+        for &i in ops {
+            let i = i as usize;
+            let (done, rest) = v.split_at_mut(i * l);
+            let out = &mut rest[..l];
+            // operands precede their op (checked by `Tape::new`), so they lie in `done`
+            let row = |k: u32| &done[k as usize * l..k as usize * l + l];
+            fn leaf<V>(src: &[V], j: u32, l: usize) -> &[V] {
+                &src[j as usize * l..j as usize * l + l]
+            }
+            use Op::*;
+            match self.ops[i] {
+                Const(c) => out.fill(V::constant(c)),
+                Param(j) => out.fill(V::constant(params[j as usize])),
+                X(j) => out.copy_from_slice(leaf(x, j, l)),
+                U(j) => out.copy_from_slice(leaf(u, j, l)),
+                W(j) => out.copy_from_slice(leaf(w, j, l)),
+                T => out.fill(t),
+                Add(a, b) => bin(out, row(a), row(b), V::add),
+                Sub(a, b) => bin(out, row(a), row(b), V::sub),
+                Mul(a, b) => bin(out, row(a), row(b), V::mul),
+                Div(a, b) => bin(out, row(a), row(b), V::div),
+                Min(a, b) => bin(out, row(a), row(b), V::min),
+                Max(a, b) => bin(out, row(a), row(b), V::max),
+                Neg(a) => un(out, row(a), V::neg),
+                Sqr(a) => un(out, row(a), V::sqr),
+                PowI(a, e) => un(out, row(a), |x| x.powi(e)),
+                PowF(a, e) => un(out, row(a), |x| x.powf(e)),
+                Sqrt(a) => un(out, row(a), V::sqrt),
+                Exp(a) => un(out, row(a), V::exp),
+                Log(a) => un(out, row(a), V::log),
+                Sin(a) => un(out, row(a), V::sin),
+                Cos(a) => un(out, row(a), V::cos),
+                Tan(a) => un(out, row(a), V::tan),
+                Atan(a) => un(out, row(a), V::atan),
+                Tanh(a) => un(out, row(a), V::tanh),
+                Abs(a) => un(out, row(a), V::abs),
+            }
+        }
+    }
+
+    /// [`Tape::eval_face_pair`] for `lanes` problems in lock-step: `v`, `w_face` op-major as in
+    /// [`Tape::eval_lanes`], `pin` the lower and upper ends of the pinned coordinate per lane.
+    /// Writes the lower end on the lower face and the upper end on the upper face per lane.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_face_pair_lanes(
+        &self,
+        prog: &FaceProgram,
+        lanes: usize,
+        v: &[Interval],
+        pin: (&[f64], &[f64]),
+        w_face: (&[Interval], &[Interval]),
+        scratch: &mut Vec<FacePair>,
+        out_lo: &mut [f64],
+        out_hi: &mut [f64],
+    ) {
+        let l = lanes;
+        let len = prog.instrs.len();
+        let z = Interval::point(0.0);
+        scratch.resize(len * l, FacePair(z, z));
+        assert!(v.len() >= self.ops.len() * l, "box sweep shorter than the tape x lanes");
+        assert!(pin.0.len() >= l && pin.1.len() >= l && out_lo.len() >= l && out_hi.len() >= l);
+        enum Src<'a> {
+            Local(&'a [FacePair]),
+            Box(&'a [Interval]),
+        }
+        for k in 0..len {
+            let (op, a, b) = prog.instrs[k];
+            let (done, rest) = scratch.split_at_mut(k * l);
+            let out = &mut rest[..l];
+            let box_row = |s: u32| &v[s as usize * l..s as usize * l + l];
+            let src = |s: u32| -> Src {
+                if s & LOCAL != 0 {
+                    let q = (s & !LOCAL) as usize;
+                    Src::Local(&done[q * l..q * l + l])
+                } else {
+                    Src::Box(box_row(s))
+                }
+            };
+            match op {
+                Op::X(_) => {
+                    for (o, (&p, &q)) in out.iter_mut().zip(pin.0.iter().zip(pin.1)) {
+                        *o = FacePair(Interval::point(p), Interval::point(q));
+                    }
+                }
+                Op::W(j) => {
+                    let r = j as usize * l..j as usize * l + l;
+                    for (o, (&p, &q)) in out.iter_mut().zip(w_face.0[r.clone()].iter().zip(&w_face.1[r])) {
+                        *o = FacePair(p, q);
+                    }
+                }
+                Op::Const(_) | Op::Param(_) | Op::U(_) | Op::T => {
+                    for (o, &b) in out.iter_mut().zip(box_row(a)) {
+                        *o = FacePair(b, b);
+                    }
+                }
+                _ => {
+                    // one loop per operand-source combination and common op kind
+                    macro_rules! each {
+                        ($ga:expr, $gb:expr, $f:expr) => {
+                            for s in 0..l {
+                                out[s] = $f($ga(s), $gb(s));
+                            }
+                        };
+                    }
+                    macro_rules! kinds {
+                        ($ga:expr, $gb:expr) => {
+                            match op {
+                                Op::Add(..) => each!($ga, $gb, |a: FacePair, b| a.add(b)),
+                                Op::Sub(..) => each!($ga, $gb, |a: FacePair, b| a.sub(b)),
+                                Op::Mul(..) => each!($ga, $gb, |a: FacePair, b| a.mul(b)),
+                                Op::Min(..) => each!($ga, $gb, |a: FacePair, b| a.min(b)),
+                                Op::Max(..) => each!($ga, $gb, |a: FacePair, b| a.max(b)),
+                                _ => each!($ga, $gb, |a, b| apply(op, a, b)),
+                            }
+                        };
+                    }
+                    match (src(a), src(b)) {
+                        (Src::Local(x), Src::Local(y)) => kinds!(|s: usize| x[s], |s: usize| y[s]),
+                        (Src::Local(x), Src::Box(y)) => kinds!(|s: usize| x[s], |s: usize| FacePair(y[s], y[s])),
+                        (Src::Box(x), Src::Local(y)) => kinds!(|s: usize| FacePair(x[s], x[s]), |s: usize| y[s]),
+                        (Src::Box(x), Src::Box(y)) => {
+                            kinds!(|s: usize| FacePair(x[s], x[s]), |s: usize| FacePair(y[s], y[s]))
+                        }
+                    }
+                }
+            }
+        }
+        let last = &scratch[(len - 1) * l..len * l];
+        for (s, p) in last.iter().enumerate() {
+            out_lo[s] = p.0.lo;
+            out_hi[s] = p.1.hi;
+        }
+    }
+
     /// Outputs of a point evaluation, written to `out` (length n). `v` is scratch of `self.len()`.
     pub fn eval_point_outputs(
         &self,

@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
 use reachbox_core::embed::{DisturbanceMode, Embedding};
-use reachbox_core::integrate::{self, BatchItem, Inputs, Method, ReachSpec, TubeData};
+use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeData};
 use reachbox_core::interval::Interval;
 use reachbox_core::tape::{Tape, OPCODES};
 use reachbox_core::decomp;
@@ -427,14 +427,17 @@ impl PyTape {
                     let ui = if ush[0] == 1 { 0 } else { i };
                     BatchItem {
                         embedding: if embs.len() == 1 { 0 } else { i },
-                        x0_lo: &xl[i * n..i * n + n],
-                        x0_hi: &xh[i * n..i * n + n],
-                        inputs: Inputs { lo: &ul[ui * per..ui * per + per], hi: &uh[ui * per..ui * per + per], rows: ush[1], m: ush[2] },
+                        problem: Problem {
+                            x0_lo: &xl[i * n..i * n + n],
+                            x0_hi: &xh[i * n..i * n + n],
+                            inputs: Inputs { lo: &ul[ui * per..ui * per + per], hi: &uh[ui * per..ui * per + per], rows: ush[1], m: ush[2] },
+                        },
                     }
                 })
                 .collect();
             let res = if b == 1 {
-                vec![integrate::reach(&embs[0], items[0].x0_lo, items[0].x0_hi, &items[0].inputs, &spec)]
+                let p = &items[0].problem;
+                vec![integrate::reach(&embs[0], p.x0_lo, p.x0_hi, &p.inputs, &spec)]
             } else {
                 integrate::reach_batch(&embs, &items, &spec)
             };

@@ -171,7 +171,10 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--json", default=None)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
+    ap.add_argument("--only", default="", help="comma-separated sections to run: W1,W2,W3,W4,floor,scale")
     args = ap.parse_args()
+    only = {x.strip() for x in args.only.split(",") if x.strip()}
+    want = lambda section: not only or section in only
     reps = 5 if args.quick else args.reps
     rows = []
     results: dict[str, object] = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or ''}".strip(", ")}
@@ -218,44 +221,48 @@ def main() -> None:
         return tube
 
     box, u = bike_problem(100)
-    compare("W1 bicycle, 100 steps", bk, ImmBike() if have_immrax else None, box, u, wb,
+    if want("W1"):
+        compare("W1 bicycle, 100 steps", bk, ImmBike() if have_immrax else None, box, u, wb,
             const_w([-1.0], [1.0]) if have_immrax else None, 100)
-    for steps in (100, 1000):
+    for steps in (100, 1000) if want("W2") else ():
         box, u = quad_problem(steps)
         compare(f"W2 quadrotor, {steps} steps", q, ImmQuad() if have_immrax else None, box, u, wq,
                 const_w([-0.5, -0.5], [0.5, 0.5]) if have_immrax else None, steps)
 
     # W3: batch of 4096 boxes
-    box, u = quad_problem(100)
-    lo, hi = box.partition([4, 4, 4, 4, 4, 4])
-    ours = lambda: q.reach_batch(lo, hi, u=u, w=wq, dt=0.01, steps=100, inflate=False)
-    tb = ours()
-    theirs = agree = None
-    if have_immrax:
-        emb = immrax.natemb(ImmQuad())
-        roll = rk4_rollout(emb, 0.01, const_w([-0.5, -0.5], [0.5, 0.5]))
-        vroll = jax.jit(jax.vmap(roll, in_axes=(0, None)))
-        X0 = jnp.concatenate([jnp.asarray(lo), jnp.asarray(hi)], axis=1)
-        U = jnp.asarray(u)
-        fi = lambda: vroll(X0, U).block_until_ready()
-        out = np.asarray(fi())
-        agree = float(max(np.abs(out[:, :, :6] - tb.lower).max(), np.abs(out[:, :, 6:] - tb.upper).max()))
-        t_ours, theirs = interleaved(ours, fi, max(3, reps // 5))
-    else:
-        t_ours = median_time(ours, max(3, reps // 5))
-    row("W3 quadrotor x 4096 boxes, 100 steps", t_ours, theirs, agree,
-        f"throughput {4096 / t_ours:,.0f} tubes/s (reachbox)")
+    if want("W3"):
+        box, u = quad_problem(100)
+        lo, hi = box.partition([4, 4, 4, 4, 4, 4])
+        ours = lambda: q.reach_batch(lo, hi, u=u, w=wq, dt=0.01, steps=100, inflate=False)
+        tb = ours()
+        theirs = agree = None
+        if have_immrax:
+            emb = immrax.natemb(ImmQuad())
+            roll = rk4_rollout(emb, 0.01, const_w([-0.5, -0.5], [0.5, 0.5]))
+            vroll = jax.jit(jax.vmap(roll, in_axes=(0, None)))
+            X0 = jnp.concatenate([jnp.asarray(lo), jnp.asarray(hi)], axis=1)
+            U = jnp.asarray(u)
+            fi = lambda: vroll(X0, U).block_until_ready()
+            out = np.asarray(fi())
+            agree = float(max(np.abs(out[:, :, :6] - tb.lower).max(), np.abs(out[:, :, 6:] - tb.upper).max()))
+            t_ours, theirs = interleaved(ours, fi, max(3, reps // 5))
+        else:
+            t_ours = median_time(ours, max(3, reps // 5))
+        row("W3 quadrotor x 4096 boxes, 100 steps", t_ours, theirs, agree,
+            f"throughput {4096 / t_ours:,.0f} tubes/s (reachbox)")
 
     # W4: gridded wind depending on z
-    z, glo, ghi = wind_grid()
-    grid = rb.GridBounds([rb.GridTable("x2", z, glo[0], ghi[0]), rb.GridTable("x2", z, glo[1], ghi[1])])
-    box, u = quad_problem(100)
-    compare("W4 quadrotor, z-dependent grid wind, 100 steps", q, ImmQuad() if have_immrax else None, box, u, grid,
-            grid_w(z, glo, ghi, 6, 2) if have_immrax else None, 100, disturbance="box",
-            note="Theorem 1 bounds on both sides")
+    if want("W4"):
+        z, glo, ghi = wind_grid()
+        grid = rb.GridBounds([rb.GridTable("x2", z, glo[0], ghi[0]), rb.GridTable("x2", z, glo[1], ghi[1])])
+        box, u = quad_problem(100)
+        compare("W4 quadrotor, z-dependent grid wind, 100 steps", q, ImmQuad() if have_immrax else None, box, u, grid,
+                grid_w(z, glo, ghi, 6, 2) if have_immrax else None, 100, disturbance="box",
+                note="Theorem 1 bounds on both sides")
 
     # Floor: tube vs two point rollouts of the same tape (same steps, one RK4 step per dt)
-    for name, sysm, (box, u), w_pt in (("bicycle", bk, bike_problem(100), [0.0]), ("quadrotor", q, quad_problem(100), [0.0, 0.0])):
+    floors = (("bicycle", bk, bike_problem(100), [0.0]), ("quadrotor", q, quad_problem(100), [0.0, 0.0]))
+    for name, sysm, (box, u), w_pt in floors if want("floor") else ():
         x2 = np.stack([box.lower, box.upper])
         t_tube, t_pts = interleaved(lambda: sysm.reach(box, u=u, w=wq if sysm is q else wb, dt=0.01, steps=100, inflate=False),
                                     lambda: sysm.simulate(x2, u=u, w=w_pt, dt=0.01, steps=100, substeps=1), reps)
@@ -267,7 +274,7 @@ def main() -> None:
 
     # Scale: traffic chain, 1000 RK4 steps
     scale = {}
-    for n in (10, 30, 100, 300):
+    for n in (10, 30, 100, 300) if want("scale") else ():
         s = traffic_chain(n)
         lo0 = 50.0 + (np.arange(n) % 7)
         b = rb.Box(lo0, lo0 + 5.0)

@@ -85,9 +85,11 @@ pub struct Embedding<'a> {
 /// state-major over the lanes, and one problem's box and inputs for the bound providers.
 pub struct LaneWorkspace {
     lanes: usize,
-    x: Vec<Interval>,
+    x_lo: Vec<f64>,
+    x_hi: Vec<f64>,
     w: Vec<Interval>,
-    v: Vec<Interval>,
+    v_lo: Vec<f64>,
+    v_hi: Vec<f64>,
     faces: Vec<FacePair>,
     w_lo: Vec<Interval>,
     w_hi: Vec<Interval>,
@@ -286,10 +288,12 @@ impl<'a> Embedding<'a> {
         let (n, p) = (self.tape.n(), self.tape.p());
         LaneWorkspace {
             lanes,
-            x: vec![z; n * lanes],
+            x_lo: vec![0.0; n * lanes],
+            x_hi: vec![0.0; n * lanes],
             // constant bounds are the same in every lane: set them once here
             w: one.w.iter().flat_map(|&b| std::iter::repeat_n(b, lanes)).collect(),
-            v: vec![z; self.tape.len() * lanes],
+            v_lo: vec![0.0; self.tape.len() * lanes],
+            v_hi: vec![0.0; self.tape.len() * lanes],
             faces: Vec::new(),
             w_lo: vec![z; p * lanes],
             w_hi: vec![z; p * lanes],
@@ -301,6 +305,8 @@ impl<'a> Embedding<'a> {
     /// [`Embedding::eval`] for `ws.lanes` problems in lock-step (the batch engine): boxes, inputs
     /// and the field are state-major (`lo[j * lanes + l]` is `lo_j` of problem `l`; `u[j * lanes
     /// + l]`). Each lane gets exactly the bits [`Embedding::eval`] gives that problem alone.
+    /// Inlined into the integrator, which compiles it for the instruction set it runs on.
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn eval_lanes(
         &self,
@@ -314,13 +320,11 @@ impl<'a> Embedding<'a> {
     ) {
         let tape = self.tape;
         let (n, m, l) = (tape.n(), tape.m(), ws.lanes);
-        for (x, (&a, &b)) in ws.x.iter_mut().zip(lo.iter().zip(hi)) {
-            *x = Interval::hull_of(a, b);
-        }
+        crate::interval::rows::hull(lo, hi, crate::interval::rows::RowMut { lo: &mut ws.x_lo, hi: &mut ws.x_hi });
         // one problem's box and inputs, for the bound providers (which query one box)
         let gather = |ws: &mut LaneWorkspace, s: usize| {
             for j in 0..n {
-                ws.xl[j] = ws.x[j * l + s];
+                ws.xl[j] = Interval { lo: ws.x_lo[j * l + s], hi: ws.x_hi[j * l + s] };
             }
             for j in 0..m {
                 ws.ul[j] = u[j * l + s];
@@ -334,14 +338,13 @@ impl<'a> Embedding<'a> {
                 }
             }
         }
-        tape.eval_lanes(self.box_ops.as_ref(), l, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v);
+        let x = (&ws.x_lo[..], &ws.x_hi[..]);
+        tape.eval_lanes_inline(self.box_ops.as_ref(), l, x, u, &ws.w, t, self.params, (&mut ws.v_lo, &mut ws.v_hi));
         for (i, &o) in tape.outputs().iter().enumerate() {
             // states with faces are overwritten below
-            let row = &ws.v[o as usize * l..o as usize * l + l];
-            for s in 0..l {
-                dlo[i * l + s] = row[s].lo;
-                dhi[i * l + s] = row[s].hi;
-            }
+            let r = o as usize * l..o as usize * l + l;
+            dlo[i * l..i * l + l].copy_from_slice(&ws.v_lo[r.clone()]);
+            dhi[i * l..i * l + l].copy_from_slice(&ws.v_hi[r]);
         }
         // groups are a single-problem device; in lanes every face program runs lane by lane
         let grouped = self.face_groups.iter().flat_map(|g| g.states().iter());
@@ -369,7 +372,7 @@ impl<'a> Embedding<'a> {
             tape.eval_face_pair_lanes(
                 &self.face_progs[i],
                 l,
-                &ws.v,
+                (&ws.v_lo, &ws.v_hi),
                 (&lo[r.clone()], &hi[r.clone()]),
                 (wl, wh),
                 &mut ws.faces,

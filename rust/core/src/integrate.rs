@@ -135,7 +135,30 @@ pub fn reach(
     spec: &ReachSpec,
 ) -> Result<TubeData, ReachError> {
     let problem = Problem { x0_lo, x0_hi, inputs: *inputs };
-    reach_lanes(emb, &[problem], spec).pop().expect("one result per problem")
+    let mut tube = TubeData::zeros(emb.tape().n(), spec);
+    let out = tube.as_out();
+    reach_lanes(emb, &[problem], spec, vec![out]).pop().expect("one result per problem")?;
+    Ok(tube)
+}
+
+/// Where one problem's tube is written, row-major: `(steps + 1) * n` sample ends and
+/// `steps * substeps * n` inner ends (see [`TubeData`]).
+pub struct TubeOut<'a> {
+    pub lower: &'a mut [f64],
+    pub upper: &'a mut [f64],
+    pub inner_lower: &'a mut [f64],
+    pub inner_upper: &'a mut [f64],
+}
+
+impl TubeData {
+    /// A tube of zeros of the size `spec` gives for `n` states.
+    pub fn zeros(n: usize, spec: &ReachSpec) -> TubeData {
+        let (rows, inner) = ((spec.steps + 1) * n, spec.steps * spec.substeps * n);
+        TubeData { lower: vec![0.0; rows], upper: vec![0.0; rows], inner_lower: vec![0.0; inner], inner_upper: vec![0.0; inner] }
+    }
+    pub fn as_out(&mut self) -> TubeOut<'_> {
+        TubeOut { lower: &mut self.lower, upper: &mut self.upper, inner_lower: &mut self.inner_lower, inner_upper: &mut self.inner_upper }
+    }
 }
 
 /// One tube problem: initial box and inputs.
@@ -164,29 +187,50 @@ pub fn reach_batch(
     items: &[BatchItem],
     spec: &ReachSpec,
 ) -> Vec<Result<TubeData, ReachError>> {
-    let mut chunks: Vec<(usize, Vec<usize>)> = Vec::new();
-    for (e, _) in embeddings.iter().enumerate() {
+    let mut tubes: Vec<TubeData> = items
+        .iter()
+        .map(|it| TubeData::zeros(embeddings.get(it.embedding).map_or(0, |e| e.tape().n()), spec))
+        .collect();
+    let outs = tubes.iter_mut().map(|t| t.as_out()).collect();
+    let res = reach_batch_into(embeddings, items, spec, outs);
+    res.into_iter().zip(tubes).map(|(r, t)| r.map(|_| t)).collect()
+}
+
+/// [`reach_batch`] writing each tube into `outs[i]` (sized for its embedding's n and `spec`).
+pub fn reach_batch_into(
+    embeddings: &[Embedding],
+    items: &[BatchItem],
+    spec: &ReachSpec,
+    outs: Vec<TubeOut>,
+) -> Vec<Result<(), ReachError>> {
+    assert_eq!(outs.len(), items.len(), "one output per problem");
+    let mut outs: Vec<Option<TubeOut>> = outs.into_iter().map(Some).collect();
+    let mut chunks = Vec::new();
+    for e in 0..embeddings.len() {
         let mine: Vec<usize> = (0..items.len()).filter(|&i| items[i].embedding == e).collect();
-        chunks.extend(mine.chunks(LANES).map(|c| (e, c.to_vec())));
+        for c in mine.chunks(LANES) {
+            let o: Vec<TubeOut> = c.iter().map(|&i| outs[i].take().expect("each output once")).collect();
+            chunks.push((e, c.to_vec(), o));
+        }
     }
-    let done: Vec<(Vec<usize>, Vec<Result<TubeData, ReachError>>)> = chunks
+    let done: Vec<(Vec<usize>, Vec<Result<(), ReachError>>)> = chunks
         .into_par_iter()
-        .map(|(e, ix)| {
+        .map(|(e, ix, o)| {
             let problems: Vec<Problem> = ix.iter().map(|&i| items[i].problem).collect();
-            let tubes = reach_lanes(&embeddings[e], &problems, spec);
-            (ix, tubes)
+            let res = reach_lanes(&embeddings[e], &problems, spec, o);
+            (ix, res)
         })
         .collect();
-    let mut out: Vec<Result<TubeData, ReachError>> = items
+    let mut res: Vec<Result<(), ReachError>> = items
         .iter()
         .map(|it| Err(ReachError::Args(format!("no embedding {}", it.embedding))))
         .collect();
-    for (ix, tubes) in done {
-        for (i, t) in ix.into_iter().zip(tubes) {
-            out[i] = t;
+    for (ix, r) in done {
+        for (i, r) in ix.into_iter().zip(r) {
+            res[i] = r;
         }
     }
-    out
+    res
 }
 
 /// The embedding's field on the state `[lo (n x lanes), hi (n x lanes)]`, one problem or many.
@@ -196,6 +240,7 @@ enum Field<'e, 'a> {
 }
 
 impl Field<'_, '_> {
+    #[inline(always)]
     fn eval(&mut self, st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
         let half = st.len() / 2;
         let (lo, hi) = st.split_at(half);
@@ -225,27 +270,61 @@ fn check_problem(tape: &crate::tape::Tape, p: &Problem, spec: &ReachSpec) -> Res
 
 /// Tubes of several problems of one embedding, integrated in lock-step (the state is stored
 /// state-major over the problems, so RK4 and the widening below are the single-problem
-/// expressions per element). A problem that fails stops being recorded and is held at its last
-/// box; the others go on.
-pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec) -> Vec<Result<TubeData, ReachError>> {
+/// expressions per element), written to `outs`. A problem that fails stops being recorded and is
+/// held at its last box; the others go on.
+pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>) -> Vec<Result<(), ReachError>> {
+    assert_eq!(outs.len(), problems.len(), "one output per problem");
     let tape = emb.tape();
-    let mut results: Vec<Option<Result<TubeData, ReachError>>> = problems
+    let n = tape.n();
+    let mut results: Vec<Option<Result<(), ReachError>>> = problems
         .iter()
-        .map(|p| check_spec(spec).and_then(|_| check_problem(tape, p, spec)).err().map(Err))
+        .zip(&outs)
+        .map(|(p, o)| {
+            let sized = o.lower.len() == (spec.steps + 1) * n
+                && o.upper.len() == o.lower.len()
+                && o.inner_lower.len() == spec.steps * spec.substeps * n
+                && o.inner_upper.len() == o.inner_lower.len();
+            assert!(sized, "tube output not sized for n = {n} and the spec");
+            check_spec(spec).and_then(|_| check_problem(tape, p, spec)).err().map(Err)
+        })
         .collect();
-    let live: Vec<usize> = (0..problems.len()).filter(|&i| results[i].is_none()).collect();
-    let l = live.len();
-    if l > 0 {
-        let lane_problems: Vec<&Problem> = live.iter().map(|&i| &problems[i]).collect();
-        let tubes = lockstep(emb, &lane_problems, spec);
-        for (i, t) in live.into_iter().zip(tubes) {
-            results[i] = Some(t);
+    let mut lane_problems = Vec::new();
+    let mut lane_outs = Vec::new();
+    let mut live = Vec::new();
+    for (i, o) in outs.into_iter().enumerate() {
+        if results[i].is_none() {
+            live.push(i);
+            lane_problems.push(&problems[i]);
+            lane_outs.push(o);
+        }
+    }
+    if !live.is_empty() {
+        for (i, r) in live.into_iter().zip(lockstep(emb, &lane_problems, spec, &mut lane_outs)) {
+            results[i] = Some(r);
         }
     }
     results.into_iter().map(|r| r.expect("every problem has a result")).collect()
 }
 
-fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec) -> Vec<Result<TubeData, ReachError>> {
+fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
+    #[cfg(target_arch = "x86_64")]
+    if problems.len() > 1 && crate::simd::has_avx2() {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { lockstep_avx2(emb, problems, spec, outs) };
+    }
+    lockstep_inline(emb, problems, spec, outs)
+}
+
+/// [`lockstep`] with the lane loops (RK4 stages, the embedding) compiled for AVX2 (see
+/// [`crate::simd`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lockstep_avx2(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
+    lockstep_inline(emb, problems, spec, outs)
+}
+
+#[inline(always)]
+fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
     let tape = emb.tape();
     let (n, m, l) = (tape.n(), tape.m(), problems.len());
     let nl = n * l;
@@ -261,26 +340,21 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec) -> Vec<Res
             s[nl + j * l + q] = p.x0_hi[j];
         }
     }
-    let mut out: Vec<Result<TubeData, ReachError>> = (0..l)
-        .map(|_| {
-            Ok(TubeData {
-                lower: Vec::with_capacity((spec.steps + 1) * n),
-                upper: Vec::with_capacity((spec.steps + 1) * n),
-                inner_lower: Vec::with_capacity(spec.steps * spec.substeps * n),
-                inner_upper: Vec::with_capacity(spec.steps * spec.substeps * n),
-            })
-        })
-        .collect();
-    let record = |out: &mut [Result<TubeData, ReachError>], s: &[f64], inner: bool| {
-        for (q, r) in out.iter_mut().enumerate() {
-            if let Ok(t) = r {
-                let (lo, hi) = if inner { (&mut t.inner_lower, &mut t.inner_upper) } else { (&mut t.lower, &mut t.upper) };
-                lo.extend((0..n).map(|j| s[j * l + q]));
-                hi.extend((0..n).map(|j| s[nl + j * l + q]));
+    let mut res: Vec<Result<(), ReachError>> = vec![Ok(()); l];
+    // box `at` of every live problem's samples (or inner boxes) from the state-major state
+    let record = |outs: &mut [TubeOut], res: &[Result<(), ReachError>], s: &[f64], at: usize, inner: bool| {
+        for (q, o) in outs.iter_mut().enumerate() {
+            if res[q].is_ok() {
+                let (lo, hi) = if inner { (&mut o.inner_lower, &mut o.inner_upper) } else { (&mut o.lower, &mut o.upper) };
+                let (lo, hi) = (&mut lo[at * n..at * n + n], &mut hi[at * n..at * n + n]);
+                for j in 0..n {
+                    lo[j] = s[j * l + q];
+                    hi[j] = s[nl + j * l + q];
+                }
             }
         }
     };
-    record(&mut out, &s, false);
+    record(outs, &res, &s, 0, false);
     let mut alive = l;
     let mut scratch = Rk4Scratch::new(2 * nl);
     let mut prev = s.clone();
@@ -301,8 +375,14 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec) -> Vec<Res
                 Method::Euler => euler_step(&mut f, &mut s, t, h, &u, &mut scratch),
                 Method::Rk4 => rk4_step(&mut f, &mut s, t, h, &u, &mut scratch),
             }
-            for (q, fin) in finite.iter_mut().enumerate() {
-                *fin = (0..2 * n).all(|j| s[j * l + q].is_finite());
+            // the common case, every end finite, checked in one pass
+            let all_finite = s.iter().fold(true, |ok, v| ok & v.is_finite());
+            if all_finite {
+                finite.fill(true);
+            } else {
+                for (q, fin) in finite.iter_mut().enumerate() {
+                    *fin = (0..2 * n).all(|j| s[j * l + q].is_finite());
+                }
             }
             if spec.inflate && finite.iter().any(|&x| x) {
                 f(&s, t + h, &u, &mut scratch.tmp);
@@ -314,40 +394,51 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec) -> Vec<Res
                             + (h / 12.0 * (sc.k1[i] - sc.k2[i] - sc.k3[i] + sc.tmp[i])).abs()
                     }
                 };
-                for (q, _) in finite.iter().enumerate().filter(|(_, &x)| x) {
-                    for j in 0..n {
-                        let i = j * l + q;
+                if all_finite {
+                    for i in 0..nl {
                         let (el, eh) = (err(i), err(nl + i));
                         s[i] -= el;
                         s[nl + i] += eh;
                     }
+                } else {
+                    for (q, _) in finite.iter().enumerate().filter(|(_, &x)| x) {
+                        for j in 0..n {
+                            let i = j * l + q;
+                            let (el, eh) = (err(i), err(nl + i));
+                            s[i] -= el;
+                            s[nl + i] += eh;
+                        }
+                    }
                 }
             }
-            for q in 0..l {
-                if out[q].is_err() {
-                    continue;
+            let ordered = (0..nl).fold(true, |ok, i| ok & (s[i] <= s[nl + i]));
+            if !(alive == l && ordered && s.iter().fold(true, |ok, v| ok & v.is_finite())) {
+                for q in 0..l {
+                    if res[q].is_err() {
+                        continue;
+                    }
+                    if let Some(e) = check_box(emb, &s, &prev, &u, k, q, l) {
+                        res[q] = Err(e);
+                        alive -= 1;
+                    }
                 }
-                if let Some(e) = check_box(emb, &s, &prev, &u, k, q, l) {
-                    out[q] = Err(e);
-                    alive -= 1;
-                }
-            }
-            for q in (0..l).filter(|&q| out[q].is_err()) {
-                // hold a failed problem at a finite box so that it cannot disturb the others
-                for j in 0..2 * n {
-                    s[j * l + q] = prev[j * l + q];
+                for q in (0..l).filter(|&q| res[q].is_err()) {
+                    // hold a failed problem at a finite box so that it cannot disturb the others
+                    for j in 0..2 * n {
+                        s[j * l + q] = prev[j * l + q];
+                    }
                 }
             }
             if jm + 1 < micro {
-                record(&mut out, &s, true);
+                record(outs, &res, &s, k * spec.substeps + jm, true);
             }
         }
-        record(&mut out, &s, false);
+        record(outs, &res, &s, k + 1, false);
         if alive == 0 {
             break;
         }
     }
-    out
+    res
 }
 
 /// Why the box of problem `q` after step `k` is no tube box (unbounded or inverted), if it is not.

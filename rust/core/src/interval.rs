@@ -197,6 +197,188 @@ fn may_contain_critical(a: f64, b: f64, phase: f64, period: f64) -> bool {
     false
 }
 
+/// Interval ops on rows of lanes (one problem per lane, the lower and the upper ends in separate
+/// slices): bit for bit the [`Interval`] methods lane by lane, written without branches so that
+/// the compiler vectorizes the loops. The lock-step batch engine ([`crate::tape::Tape::eval_lanes`])
+/// runs on these; ops without a row form go through [`rows::map1`] / [`rows::map2`].
+pub(crate) mod rows {
+    use super::{dn, dn_k, fmax, fmin, mul0, up, Interval, ELEM_ULPS, TAU, TRIG_MAX_ARG};
+
+    /// Lower and upper ends of one row.
+    #[derive(Clone, Copy)]
+    pub struct Row<'a> {
+        pub lo: &'a [f64],
+        pub hi: &'a [f64],
+    }
+    pub struct RowMut<'a> {
+        pub lo: &'a mut [f64],
+        pub hi: &'a mut [f64],
+    }
+
+    #[inline(always)]
+    pub fn hull(a: &[f64], b: &[f64], o: RowMut) {
+        for (((l, h), &x), &y) in o.lo.iter_mut().zip(o.hi.iter_mut()).zip(a).zip(b) {
+            // Interval::hull_of
+            let le = x <= y;
+            *l = if le { x } else { y };
+            *h = if le { y } else { x };
+        }
+    }
+    #[inline(always)]
+    pub fn add(a: Row, b: Row, o: RowMut) {
+        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.lo)) {
+            *l = dn(x + y);
+        }
+        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.hi)) {
+            *h = up(x + y);
+        }
+    }
+    #[inline(always)]
+    pub fn sub(a: Row, b: Row, o: RowMut) {
+        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.hi)) {
+            *l = dn(x - y);
+        }
+        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.lo)) {
+            *h = up(x - y);
+        }
+    }
+    #[inline(always)]
+    pub fn neg(a: Row, o: RowMut) {
+        for (l, &y) in o.lo.iter_mut().zip(a.hi) {
+            *l = -y;
+        }
+        for (h, &x) in o.hi.iter_mut().zip(a.lo) {
+            *h = -x;
+        }
+    }
+    #[inline(always)]
+    pub fn min(a: Row, b: Row, o: RowMut) {
+        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.lo)) {
+            *l = fmin(x, y);
+        }
+        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.hi)) {
+            *h = fmin(x, y);
+        }
+    }
+    #[inline(always)]
+    pub fn max(a: Row, b: Row, o: RowMut) {
+        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.lo)) {
+            *l = fmax(x, y);
+        }
+        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.hi)) {
+            *h = fmax(x, y);
+        }
+    }
+    /// [`Interval::mul`] without its sign-case branches: the four products always, which give
+    /// the same bits (in its point cases two of them coincide; when both factors are >= 0 the
+    /// least product is `lo * lo` and its rounded-down value is clamped at 0 as there).
+    #[inline(always)]
+    pub fn mul(x: Row, y: Row, o: RowMut) {
+        let n = o.lo.len();
+        let (xl, xh, yl, yh) = (&x.lo[..n], &x.hi[..n], &y.lo[..n], &y.hi[..n]);
+        for s in 0..n {
+            let (a, b, c, d) = (xl[s], xh[s], yl[s], yh[s]);
+            let (p1, p2, p3, p4) = (mul0(a, c), mul0(a, d), mul0(b, c), mul0(b, d));
+            let lo = dn(fmin(fmin(p1, p2), fmin(p3, p4)));
+            o.lo[s] = if a >= 0.0 && c >= 0.0 { lo.max(0.0) } else { lo };
+            o.hi[s] = up(fmax(fmax(p1, p2), fmax(p3, p4)));
+        }
+    }
+    /// Any op, lane by lane through its [`Interval`] method.
+    #[inline(always)]
+    pub fn map1(a: Row, o: RowMut, f: impl Fn(Interval) -> Interval) {
+        for s in 0..o.lo.len() {
+            let r = f(Interval { lo: a.lo[s], hi: a.hi[s] });
+            o.lo[s] = r.lo;
+            o.hi[s] = r.hi;
+        }
+    }
+    #[inline(always)]
+    pub fn map2(a: Row, b: Row, o: RowMut, f: impl Fn(Interval, Interval) -> Interval) {
+        for s in 0..o.lo.len() {
+            let r = f(Interval { lo: a.lo[s], hi: a.hi[s] }, Interval { lo: b.lo[s], hi: b.hi[s] });
+            o.lo[s] = r.lo;
+            o.hi[s] = r.hi;
+        }
+    }
+
+    /// Lanes handled per block of the trigonometric rows (stack scratch).
+    const BLOCK: usize = 64;
+
+    /// [`super::periodic_range`] on a row: the libm calls lane by lane, the critical-point tests
+    /// and the outward widening vectorized, the rare widening outside the bit-arithmetic range of
+    /// `dn_k` redone by `dn_k` itself.
+    #[inline(always)]
+    pub fn periodic(a: Row, o: RowMut, f: fn(f64) -> f64, pmax: f64, pmin: f64) {
+        let n = o.lo.len();
+        let mut start = 0;
+        while start < n {
+            let m = BLOCK.min(n - start);
+            let (al, ah) = (&a.lo[start..start + m], &a.hi[start..start + m]);
+            let (ol, oh) = (&mut o.lo[start..start + m], &mut o.hi[start..start + m]);
+            let regular = |x: f64, y: f64| x.is_finite() && y.is_finite() && y - x < TAU && x.abs().max(y.abs()) <= TRIG_MAX_ARG;
+            let (mut fa, mut fb) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
+            for s in 0..m {
+                if regular(al[s], ah[s]) {
+                    fa[s] = f(al[s]);
+                    fb[s] = f(ah[s]);
+                }
+            }
+            let mut slow = false;
+            for s in 0..m {
+                let (x, y) = (al[s], ah[s]);
+                let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
+                let lo = if critical(x, y, pmin) { -1.0 } else { dn_bits(mn) };
+                let hi = if critical(x, y, pmax) { 1.0 } else { -dn_bits(-mx) };
+                let ok = regular(x, y);
+                ol[s] = if ok { lo.max(-1.0) } else { -1.0 };
+                oh[s] = if ok { hi.min(1.0) } else { 1.0 };
+                slow |= !(in_bits_range(mn) && in_bits_range(mx));
+            }
+            if slow {
+                for s in 0..m {
+                    let (x, y) = (al[s], ah[s]);
+                    if regular(x, y) {
+                        let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
+                        if !in_bits_range(mn) && !critical(x, y, pmin) {
+                            ol[s] = dn_k(mn, ELEM_ULPS).max(-1.0);
+                        }
+                        if !in_bits_range(mx) && !critical(x, y, pmax) {
+                            oh[s] = (-dn_k(-mx, ELEM_ULPS)).min(1.0);
+                        }
+                    }
+                }
+            }
+            start += m;
+        }
+    }
+    #[inline(always)]
+    fn in_bits_range(x: f64) -> bool {
+        let a = x.abs();
+        a > 1e-300 && a < 1e300
+    }
+    /// `dn_k(x, ELEM_ULPS)` where [`in_bits_range`] holds (garbage elsewhere, fixed up after).
+    #[inline(always)]
+    fn dn_bits(x: f64) -> f64 {
+        let b = x.to_bits();
+        let k = ELEM_ULPS as u64;
+        f64::from_bits(if x > 0.0 { b.wrapping_sub(k) } else { b.wrapping_add(k) })
+    }
+    /// [`super::may_contain_critical`] with period 2 pi, unrolled; `ceil` (one instruction where
+    /// the lanes run) gives the candidates `fast_ceil` gives (they differ only in the sign of a
+    /// zero, which `k0 + dk` drops).
+    #[inline(always)]
+    fn critical(a: f64, b: f64, phase: f64) -> bool {
+        let k0 = ((a - phase) * (1.0 / TAU)).ceil();
+        let hit = |dk: f64| {
+            let c = phase + (k0 + dk) * TAU;
+            let tol = 1e-14 * c.abs().max(1.0);
+            c >= a - tol && c <= b + tol
+        };
+        hit(-1.0) | hit(0.0) | hit(1.0)
+    }
+}
+
 impl Interval {
     /// The whole real line: "no information".
     pub const ENTIRE: Interval = Interval { lo: f64::NEG_INFINITY, hi: f64::INFINITY };

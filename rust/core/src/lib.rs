@@ -5,13 +5,15 @@
 //! * [`tape`]: compiled models (SSA op lists) evaluated on points and intervals.
 //! * [`bounds`]: disturbance-bound providers, constant or gridded with range-min/max queries.
 //! * [`embed`]: the face-based embedding vector field (Theorems 1 and 5).
-//! * [`integrate`]: Euler / RK4 tubes, point simulation and rayon batches.
+//! * [`integrate`]: Euler / RK4 tubes, point simulation and rayon batches (lock-step lanes).
+//! * [`simd`]: run-time choice of the instruction set for the lane loops.
 
 pub mod bounds;
 pub mod decomp;
 pub mod embed;
 pub mod integrate;
 pub mod interval;
+pub mod simd;
 pub mod tape;
 
 pub use bounds::{Bounds, Component, Coord, GridTable};

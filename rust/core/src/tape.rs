@@ -1047,87 +1047,119 @@ impl Tape {
         (last.0, last.1)
     }
 
-    /// [`Tape::eval`] (or [`Tape::eval_subset`] with `list`) for `lanes` problems in lock-step.
-    /// Arrays are op-major: `x[j * lanes + l]` is `x_j` of problem `l`, likewise `u`, `w` and `v`
-    /// (length `self.len() * lanes`). Every op is dispatched once for all lanes and each lane
-    /// computes exactly what the single sweep computes (same bits).
+    /// [`Tape::eval`] (or [`Tape::eval_subset`] with `list`) on intervals for `lanes` problems in
+    /// lock-step. Arrays are op-major, ends apart: `x_lo[j * lanes + l]` is the lower end of `x_j`
+    /// in problem `l`; `u` and `w` are intervals `[j * lanes + l]`; `v_lo`, `v_hi` hold
+    /// `self.len() * lanes` ends. Every op is dispatched once for all lanes, its loop over the lanes
+    /// vectorizes ([`crate::interval`]'s row ops), and each lane gets exactly the single sweep's
+    /// bits.
     #[allow(clippy::too_many_arguments)]
-    pub fn eval_lanes<V: TapeValue>(
+    pub fn eval_lanes(
         &self,
         list: Option<&OpList>,
         lanes: usize,
-        x: &[V],
-        u: &[V],
-        w: &[V],
-        t: V,
+        x: (&[f64], &[f64]),
+        u: &[Interval],
+        w: &[Interval],
+        t: f64,
         params: &[f64],
-        v: &mut [V],
+        v: (&mut [f64], &mut [f64]),
     ) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::simd::has_avx2() {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.eval_lanes_avx2(list, lanes, x, u, w, t, params, v) };
+        }
+        self.eval_lanes_inline(list, lanes, x, u, w, t, params, v)
+    }
+
+    /// The lane sweep compiled for AVX2 (see [`crate::simd`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn eval_lanes_avx2(
+        &self,
+        list: Option<&OpList>,
+        lanes: usize,
+        x: (&[f64], &[f64]),
+        u: &[Interval],
+        w: &[Interval],
+        t: f64,
+        params: &[f64],
+        v: (&mut [f64], &mut [f64]),
+    ) {
+        self.eval_lanes_inline(list, lanes, x, u, w, t, params, v)
+    }
+
+    /// [`Tape::eval_lanes`] inlined into its caller (which picks the instruction set).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn eval_lanes_inline(
+        &self,
+        list: Option<&OpList>,
+        lanes: usize,
+        x: (&[f64], &[f64]),
+        u: &[Interval],
+        w: &[Interval],
+        t: f64,
+        params: &[f64],
+        v: (&mut [f64], &mut [f64]),
+    ) {
+        use crate::interval::rows::{self, Row, RowMut};
         let l = lanes;
+        let len = self.ops.len();
+        let (v_lo, v_hi) = v;
         assert!(
-            x.len() >= self.n * l && u.len() >= self.m * l && w.len() >= self.p * l
-                && params.len() >= self.n_params && v.len() >= self.ops.len() * l,
+            x.0.len() >= self.n * l && x.1.len() >= self.n * l && u.len() >= self.m * l && w.len() >= self.p * l
+                && params.len() >= self.n_params && v_lo.len() >= len * l && v_hi.len() >= len * l,
             "lane sweep with arrays shorter than (n, m, p, tape) x lanes or n_params"
         );
-        let all: Vec<u32>;
-        let ops: &[u32] = match list {
-            Some(list) => {
-                assert_eq!(list.tape_len, self.ops.len(), "op list of another tape");
-                &list.ops
-            }
-            None => {
-                all = (0..self.ops.len() as u32).collect();
-                &all
-            }
-        };
-        #[inline(always)]
-        fn un<V: Copy>(out: &mut [V], a: &[V], f: impl Fn(V) -> V) {
-            for (o, &a) in out.iter_mut().zip(a) {
-                *o = f(a);
-            }
+        if let Some(list) = list {
+            assert_eq!(list.tape_len, len, "op list of another tape");
         }
-        #[inline(always)]
-        fn bin<V: Copy>(out: &mut [V], a: &[V], b: &[V], f: impl Fn(V, V) -> V) {
-            for ((o, &a), &b) in out.iter_mut().zip(a).zip(b) {
-                *o = f(a, b);
-            }
-        }
-        for &i in ops {
-            let i = i as usize;
-            let (done, rest) = v.split_at_mut(i * l);
-            let out = &mut rest[..l];
+        let count = list.map_or(len, |list| list.ops.len());
+        for q in 0..count {
+            let i = list.map_or(q, |list| list.ops[q] as usize);
+            let (done_lo, rest_lo) = v_lo.split_at_mut(i * l);
+            let (done_hi, rest_hi) = v_hi.split_at_mut(i * l);
+            let out = RowMut { lo: &mut rest_lo[..l], hi: &mut rest_hi[..l] };
             // operands precede their op (checked by `Tape::new`), so they lie in `done`
-            let row = |k: u32| &done[k as usize * l..k as usize * l + l];
-            fn leaf<V>(src: &[V], j: u32, l: usize) -> &[V] {
-                &src[j as usize * l..j as usize * l + l]
-            }
+            let row = |k: u32| {
+                let r = k as usize * l..k as usize * l + l;
+                Row { lo: &done_lo[r.clone()], hi: &done_hi[r] }
+            };
+            let fill = |out: RowMut, c: Interval| {
+                out.lo.fill(c.lo);
+                out.hi.fill(c.hi);
+            };
+            let copy = |out: RowMut, src: &[Interval], j: u32| {
+                for (s, b) in src[j as usize * l..j as usize * l + l].iter().enumerate() {
+                    out.lo[s] = b.lo;
+                    out.hi[s] = b.hi;
+                }
+            };
             use Op::*;
             match self.ops[i] {
-                Const(c) => out.fill(V::constant(c)),
-                Param(j) => out.fill(V::constant(params[j as usize])),
-                X(j) => out.copy_from_slice(leaf(x, j, l)),
-                U(j) => out.copy_from_slice(leaf(u, j, l)),
-                W(j) => out.copy_from_slice(leaf(w, j, l)),
-                T => out.fill(t),
-                Add(a, b) => bin(out, row(a), row(b), V::add),
-                Sub(a, b) => bin(out, row(a), row(b), V::sub),
-                Mul(a, b) => bin(out, row(a), row(b), V::mul),
-                Div(a, b) => bin(out, row(a), row(b), V::div),
-                Min(a, b) => bin(out, row(a), row(b), V::min),
-                Max(a, b) => bin(out, row(a), row(b), V::max),
-                Neg(a) => un(out, row(a), V::neg),
-                Sqr(a) => un(out, row(a), V::sqr),
-                PowI(a, e) => un(out, row(a), |x| x.powi(e)),
-                PowF(a, e) => un(out, row(a), |x| x.powf(e)),
-                Sqrt(a) => un(out, row(a), V::sqrt),
-                Exp(a) => un(out, row(a), V::exp),
-                Log(a) => un(out, row(a), V::log),
-                Sin(a) => un(out, row(a), V::sin),
-                Cos(a) => un(out, row(a), V::cos),
-                Tan(a) => un(out, row(a), V::tan),
-                Atan(a) => un(out, row(a), V::atan),
-                Tanh(a) => un(out, row(a), V::tanh),
-                Abs(a) => un(out, row(a), V::abs),
+                Const(c) => fill(out, Interval::point(c)),
+                Param(j) => fill(out, Interval::point(params[j as usize])),
+                X(j) => {
+                    let r = j as usize * l..j as usize * l + l;
+                    out.lo.copy_from_slice(&x.0[r.clone()]);
+                    out.hi.copy_from_slice(&x.1[r]);
+                }
+                U(j) => copy(out, u, j),
+                W(j) => copy(out, w, j),
+                T => fill(out, Interval::point(t)),
+                Add(a, b) => rows::add(row(a), row(b), out),
+                Sub(a, b) => rows::sub(row(a), row(b), out),
+                Mul(a, b) => rows::mul(row(a), row(b), out),
+                Min(a, b) => rows::min(row(a), row(b), out),
+                Max(a, b) => rows::max(row(a), row(b), out),
+                Neg(a) => rows::neg(row(a), out),
+                Sin(a) => rows::periodic(row(a), out, f64::sin, std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2),
+                Cos(a) => rows::periodic(row(a), out, f64::cos, 0.0, std::f64::consts::PI),
+                Div(a, b) => rows::map2(row(a), row(b), out, Interval::div),
+                op => rows::map1(row(op.args().0[0]), out, |a| apply(op, a, a)),
             }
         }
     }
@@ -1135,12 +1167,13 @@ impl Tape {
     /// [`Tape::eval_face_pair`] for `lanes` problems in lock-step: `v`, `w_face` op-major as in
     /// [`Tape::eval_lanes`], `pin` the lower and upper ends of the pinned coordinate per lane.
     /// Writes the lower end on the lower face and the upper end on the upper face per lane.
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn eval_face_pair_lanes(
         &self,
         prog: &FaceProgram,
         lanes: usize,
-        v: &[Interval],
+        v: (&[f64], &[f64]),
         pin: (&[f64], &[f64]),
         w_face: (&[Interval], &[Interval]),
         scratch: &mut Vec<FacePair>,
@@ -1151,23 +1184,24 @@ impl Tape {
         let len = prog.instrs.len();
         let z = Interval::point(0.0);
         scratch.resize(len * l, FacePair(z, z));
-        assert!(v.len() >= self.ops.len() * l, "box sweep shorter than the tape x lanes");
+        assert!(v.0.len() >= self.ops.len() * l && v.1.len() >= self.ops.len() * l, "box sweep shorter than the tape x lanes");
         assert!(pin.0.len() >= l && pin.1.len() >= l && out_lo.len() >= l && out_hi.len() >= l);
         enum Src<'a> {
             Local(&'a [FacePair]),
-            Box(&'a [Interval]),
+            Box(&'a [f64], &'a [f64]),
         }
         for k in 0..len {
             let (op, a, b) = prog.instrs[k];
             let (done, rest) = scratch.split_at_mut(k * l);
             let out = &mut rest[..l];
-            let box_row = |s: u32| &v[s as usize * l..s as usize * l + l];
+            let box_row = |s: u32| (&v.0[s as usize * l..s as usize * l + l], &v.1[s as usize * l..s as usize * l + l]);
             let src = |s: u32| -> Src {
                 if s & LOCAL != 0 {
                     let q = (s & !LOCAL) as usize;
                     Src::Local(&done[q * l..q * l + l])
                 } else {
-                    Src::Box(box_row(s))
+                    let (lo, hi) = box_row(s);
+                    Src::Box(lo, hi)
                 }
             };
             match op {
@@ -1183,7 +1217,9 @@ impl Tape {
                     }
                 }
                 Op::Const(_) | Op::Param(_) | Op::U(_) | Op::T => {
-                    for (o, &b) in out.iter_mut().zip(box_row(a)) {
+                    let (lo, hi) = box_row(a);
+                    for (o, (&p, &q)) in out.iter_mut().zip(lo.iter().zip(hi)) {
+                        let b = Interval { lo: p, hi: q };
                         *o = FacePair(b, b);
                     }
                 }
@@ -1208,12 +1244,16 @@ impl Tape {
                             }
                         };
                     }
+                    let both = |lo: &[f64], hi: &[f64], s: usize| {
+                        let b = Interval { lo: lo[s], hi: hi[s] };
+                        FacePair(b, b)
+                    };
                     match (src(a), src(b)) {
                         (Src::Local(x), Src::Local(y)) => kinds!(|s: usize| x[s], |s: usize| y[s]),
-                        (Src::Local(x), Src::Box(y)) => kinds!(|s: usize| x[s], |s: usize| FacePair(y[s], y[s])),
-                        (Src::Box(x), Src::Local(y)) => kinds!(|s: usize| FacePair(x[s], x[s]), |s: usize| y[s]),
-                        (Src::Box(x), Src::Box(y)) => {
-                            kinds!(|s: usize| FacePair(x[s], x[s]), |s: usize| FacePair(y[s], y[s]))
+                        (Src::Local(x), Src::Box(yl, yh)) => kinds!(|s: usize| x[s], |s: usize| both(yl, yh, s)),
+                        (Src::Box(xl, xh), Src::Local(y)) => kinds!(|s: usize| both(xl, xh, s), |s: usize| y[s]),
+                        (Src::Box(xl, xh), Src::Box(yl, yh)) => {
+                            kinds!(|s: usize| both(xl, xh, s), |s: usize| both(yl, yh, s))
                         }
                     }
                 }

@@ -4,13 +4,13 @@
 //! so that nothing can index out of bounds.
 
 use numpy::ndarray::{Array2, Array3, ArrayD, IxDyn};
-use numpy::{IntoPyArray, PyArray2, PyArray3, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn};
+use numpy::{IntoPyArray, PyArray2, PyArray3, PyArrayMethods, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
 use reachbox_core::embed::{DisturbanceMode, Embedding};
-use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeData};
+use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeOut};
 use reachbox_core::interval::Interval;
 use reachbox_core::tape::{Tape, OPCODES};
 use reachbox_core::decomp;
@@ -415,7 +415,17 @@ impl PyTape {
         check_params(&tape, &params)?;
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
         let bounds: Vec<Arc<Bounds>> = bounds.iter().map(|bd| bd.bounds.clone()).collect();
-        let result = py.detach(move || -> Result<Vec<TubeData>, String> {
+        // the tubes are written straight into the result arrays (no per-tube copies)
+        let k = steps * substeps;
+        let arrays = [steps + 1, steps + 1, k, k].map(|rows| PyArray3::<f64>::zeros(py, [b, rows, n], false));
+        let [lower, upper, inner_lower, inner_upper] = &arrays;
+        // SAFETY: the arrays were just created here, are C-contiguous and nothing else sees them
+        // until they are returned.
+        let slices = unsafe {
+            [lower.as_slice_mut(), upper.as_slice_mut(), inner_lower.as_slice_mut(), inner_upper.as_slice_mut()]
+        };
+        let [lo_all, hi_all, ilo_all, ihi_all] = slices.map(|r| r.expect("fresh arrays are contiguous"));
+        let result = py.detach(move || -> Result<(), String> {
             let embs = bounds
                 .iter()
                 .map(|bd| Embedding::new(&tape, bd, &params, mode))
@@ -435,32 +445,33 @@ impl PyTape {
                     }
                 })
                 .collect();
-            let res = if b == 1 {
-                let p = &items[0].problem;
-                vec![integrate::reach(&embs[0], p.x0_lo, p.x0_hi, &p.inputs, &spec)]
-            } else {
-                integrate::reach_batch(&embs, &items, &spec)
-            };
-            res.into_iter()
-                .enumerate()
-                .map(|(i, r)| r.map_err(|e| if b == 1 { e.to_string() } else { format!("problem {i}: {e}") }))
-                .collect()
-        });
-        let tubes = result.map_err(PyValueError::new_err)?;
-        let k = steps * substeps;
-        let stack = |get: &dyn Fn(&TubeData) -> &Vec<f64>, rows: usize| {
-            let mut all = Vec::with_capacity(b * rows * n);
-            for t in &tubes {
-                all.extend_from_slice(get(t));
+            fn per_problem(all: &mut [f64], b: usize, len: usize) -> Vec<&mut [f64]> {
+                if len == 0 {
+                    (0..b).map(|_| <&mut [f64]>::default()).collect()
+                } else {
+                    all.chunks_mut(len).collect()
+                }
             }
-            Array3::from_shape_vec((b, rows, n), all).unwrap().into_pyarray(py)
-        };
-        Ok((
-            stack(&|t| &t.lower, steps + 1),
-            stack(&|t| &t.upper, steps + 1),
-            stack(&|t| &t.inner_lower, k),
-            stack(&|t| &t.inner_upper, k),
-        ))
+            let (rows, inner) = ((steps + 1) * n, k * n);
+            let outs: Vec<TubeOut> = per_problem(lo_all, b, rows)
+                .into_iter()
+                .zip(per_problem(hi_all, b, rows))
+                .zip(per_problem(ilo_all, b, inner).into_iter().zip(per_problem(ihi_all, b, inner)))
+                .map(|((lower, upper), (inner_lower, inner_upper))| TubeOut { lower, upper, inner_lower, inner_upper })
+                .collect();
+            let res = if b == 1 {
+                integrate::reach_lanes(&embs[0], &[items[0].problem], &spec, outs)
+            } else {
+                integrate::reach_batch_into(&embs, &items, &spec, outs)
+            };
+            for (i, r) in res.into_iter().enumerate() {
+                r.map_err(|e| if b == 1 { e.to_string() } else { format!("problem {i}: {e}") })?;
+            }
+            Ok(())
+        });
+        result.map_err(PyValueError::new_err)?;
+        let [lower, upper, inner_lower, inner_upper] = arrays;
+        Ok((lower, upper, inner_lower, inner_upper))
     }
 
     /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, steps+1, n).

@@ -59,6 +59,24 @@ def test_cos(iv):
     check_range(*op("cos", a, b), cos_range(a, b), E, f"cos[{a!r}, {b!r}]")
 
 
+def test_sin_cos_kernel_points_against_mpmath():
+    """sin / cos of points run through our own reduction and polynomial kernel (libm only within
+    2^-20 of a nonzero multiple of pi/2 and beyond 1e6): every result holds the 200-bit value and
+    is within E ulps of it. The points stress the kernel: quadrant counts up to 6e5, arguments just
+    outside the libm band around k pi/2, tiny and mid-size magnitudes."""
+    rng = np.random.default_rng(11)
+    k = rng.integers(-600000, 600000, 1500).astype(float)
+    near = k * (math.pi / 2) + rng.choice([-1, 1], 1500) * 2.0 ** rng.uniform(-19.9, -2, 1500)
+    xs = np.concatenate([rng.uniform(-1e6, 1e6, 1500), near,
+                         rng.choice([-1, 1], 1500) * 10.0 ** rng.uniform(-12, 6, 1500),
+                         rng.uniform(-7, 7, 1500)])
+    for name, f in (("sin", mp.sin), ("cos", mp.cos)):
+        lo, hi = _core.interval_op(name, xs, xs)
+        for x, a, b in zip(xs, lo, hi):
+            x = float(x)
+            check_range(float(a), float(b), (f(mp.mpf(x)), f(mp.mpf(x))), E, f"{name}({x!r})")
+
+
 @SETTINGS
 @given(trig_interval)
 def test_tan(iv):

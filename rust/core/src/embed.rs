@@ -305,10 +305,45 @@ impl<'a> Embedding<'a> {
     /// [`Embedding::eval`] for `ws.lanes` problems in lock-step (the batch engine): boxes, inputs
     /// and the field are state-major (`lo[j * lanes + l]` is `lo_j` of problem `l`; `u[j * lanes
     /// + l]`). Each lane gets exactly the bits [`Embedding::eval`] gives that problem alone.
-    /// Inlined into the integrator, which compiles it for the instruction set it runs on.
-    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn eval_lanes(
+        &self,
+        lo: &[f64],
+        hi: &[f64],
+        u: &[Interval],
+        t: f64,
+        ws: &mut LaneWorkspace,
+        dlo: &mut [f64],
+        dhi: &mut [f64],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::simd::has_avx2() {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.eval_lanes_avx2(lo, hi, u, t, ws, dlo, dhi) };
+        }
+        self.eval_lanes_inline(lo, hi, u, t, ws, dlo, dhi)
+    }
+
+    /// [`Embedding::eval_lanes`] compiled for AVX2 (see [`crate::simd`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn eval_lanes_avx2(
+        &self,
+        lo: &[f64],
+        hi: &[f64],
+        u: &[Interval],
+        t: f64,
+        ws: &mut LaneWorkspace,
+        dlo: &mut [f64],
+        dhi: &mut [f64],
+    ) {
+        self.eval_lanes_inline(lo, hi, u, t, ws, dlo, dhi)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn eval_lanes_inline(
         &self,
         lo: &[f64],
         hi: &[f64],

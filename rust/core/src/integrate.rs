@@ -307,24 +307,6 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
 }
 
 fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
-    #[cfg(target_arch = "x86_64")]
-    if problems.len() > 1 && crate::simd::has_avx2() {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { lockstep_avx2(emb, problems, spec, outs) };
-    }
-    lockstep_inline(emb, problems, spec, outs)
-}
-
-/// [`lockstep`] with the lane loops (RK4 stages, the embedding) compiled for AVX2 (see
-/// [`crate::simd`]).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn lockstep_avx2(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
-    lockstep_inline(emb, problems, spec, outs)
-}
-
-#[inline(always)]
-fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
     let tape = emb.tape();
     let (n, m, l) = (tape.n(), tape.m(), problems.len());
     let nl = n * l;

@@ -202,7 +202,7 @@ fn may_contain_critical(a: f64, b: f64, phase: f64, period: f64) -> bool {
 /// the compiler vectorizes the loops. The lock-step batch engine ([`crate::tape::Tape::eval_lanes`])
 /// runs on these; ops without a row form go through [`rows::map1`] / [`rows::map2`].
 pub(crate) mod rows {
-    use super::{dn, dn_k, fmax, fmin, mul0, up, Interval, ELEM_ULPS, TAU, TRIG_MAX_ARG};
+    use super::{dn, dn_k, fmax, sin_cos, sin_cos_kernel, Trig, fmin, mul0, up, Interval, ELEM_ULPS, TAU, TRIG_MAX_ARG};
 
     /// Lower and upper ends of one row.
     #[derive(Clone, Copy)]
@@ -309,7 +309,7 @@ pub(crate) mod rows {
     /// and the outward widening vectorized, the rare widening outside the bit-arithmetic range of
     /// `dn_k` redone by `dn_k` itself.
     #[inline(always)]
-    pub fn periodic(a: Row, o: RowMut, f: fn(f64) -> f64, pmax: f64, pmin: f64) {
+    pub fn periodic(a: Row, o: RowMut, f: fn(f64) -> f64, which: Trig, pmax: f64, pmin: f64) {
         let n = o.lo.len();
         let mut start = 0;
         while start < n {
@@ -318,10 +318,21 @@ pub(crate) mod rows {
             let (ol, oh) = (&mut o.lo[start..start + m], &mut o.hi[start..start + m]);
             let regular = |x: f64, y: f64| x.is_finite() && y.is_finite() && y - x < TAU && x.abs().max(y.abs()) <= TRIG_MAX_ARG;
             let (mut fa, mut fb) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
+            let mut libm = false;
             for s in 0..m {
-                if regular(al[s], ah[s]) {
-                    fa[s] = f(al[s]);
-                    fb[s] = f(ah[s]);
+                let (ya, oka) = sin_cos_kernel(al[s], which);
+                let (yb, okb) = sin_cos_kernel(ah[s], which);
+                fa[s] = ya;
+                fb[s] = yb;
+                libm |= !(oka & okb);
+            }
+            if libm {
+                // the ends the kernel does not take, as in `periodic_range`
+                for s in 0..m {
+                    if regular(al[s], ah[s]) {
+                        fa[s] = sin_cos(al[s], which).unwrap_or_else(|| f(al[s]));
+                        fb[s] = sin_cos(ah[s], which).unwrap_or_else(|| f(ah[s]));
+                    }
                 }
             }
             let mut slow = false;
@@ -628,13 +639,13 @@ impl Interval {
     /// (-pi/2 + 2k pi) may lie inside the argument.
     #[inline]
     pub fn sin(self) -> Interval {
-        periodic_range(self, f64::sin, FRAC_PI_2, -FRAC_PI_2)
+        periodic_range(self, f64::sin, Trig::Sin, FRAC_PI_2, -FRAC_PI_2)
     }
 
     /// Cosine: as [`Interval::sin`] with maxima at 2k pi and minima at pi + 2k pi.
     #[inline]
     pub fn cos(self) -> Interval {
-        periodic_range(self, f64::cos, 0.0, PI)
+        periodic_range(self, f64::cos, Trig::Cos, 0.0, PI)
     }
 
     /// Tangent; an argument that may contain a pole (pi/2 + k pi) gives [`Interval::ENTIRE`].
@@ -690,16 +701,105 @@ impl Interval {
     }
 }
 
+/// Which of the two functions [`sin_cos`] serves.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(crate) enum Trig {
+    Sin,
+    Cos,
+}
+
+/// Largest |x| the [`sin_cos`] kernel takes (its quadrant count k stays below 2^20).
+const KERNEL_MAX_ARG: f64 = 1.0e6;
+
+/// pi / 2 in three parts: `C1` and `C2` with at most 32 significant bits, so `k * C1` and
+/// `k * C2` are exact for |k| < 2^20; `C3` the rest rounded to 53 bits (|pi/2 - C1 - C2 - C3|
+/// < 2^-122).
+const PIO2_1: f64 = f64::from_bits(0x3FF9_21FB_5440_0000); // 0x1.921fb544p+0
+const PIO2_2: f64 = f64::from_bits(0x3DD0_B461_1A60_0000); // 0x1.0b4611a6p-34
+const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E03_7073); // 0x1.3198a2e037073p-69
+
+/// `sin(x)` or `cos(x)` from our own branch-free kernel, with `None` where the kernel does not
+/// apply (|x| > 1e6, or x within 2^-20 of a nonzero multiple of pi/2); there the caller uses libm.
+///
+/// Error bound (the reason it can replace libm under the same [`ELEM_ULPS`] widening): x = k pi/2
+/// + r with k = nearest integer to x 2/pi and |r| <= pi/4 + 2^-30. `x - k C1` is exact (both are
+/// multiples of 2^-52 when |x| >= 1, of 2^-53 when k = +-1 and |x| < 1; k = 0 leaves x), the
+/// next part is an exact two-sum, and the reduced argument `rh + rl` is within 2^-96 of r
+/// (roundings of `k C3` and of the tail, plus k 2^-122), i.e. within 2^-76 |rh| since |rh| >=
+/// 2^-20 when k != 0 (exact when k = 0). Taylor polynomials to r^17 (sin) and r^16 (cos)
+/// truncate below 2^-62 relative on |r| <= 0.79; their coefficients are 1/n! correctly rounded.
+/// Evaluation: sin = rh + (rh z P(z) + rl (1 - z/2)), whose tail is <= 0.103 |rh| with relative
+/// error <= 7 2^-53, plus the final rounding: |error| <= (1 + 0.92 / 0.899) 2^-53 |y| < 2.1 2^-53 |y|
+/// (sin r / r >= 0.899 there); cos = 1 + ((-z/2 + z^2 Q(z)) - rl rh): <= 1.2 2^-53 absolute with
+/// y >= 0.707, so < 1.7 2^-53 |y|. Both are below 2.1 ulps' worth of 2^-53 |y|, while widening by
+/// ELEM_ULPS = 4 ulps moves at least 4 2^-53 |y| (subnormal results: 4 ulps of the subnormal
+/// spacing, well above the error of the exact k = 0 path there).
+#[inline(always)]
+pub(crate) fn sin_cos(x: f64, which: Trig) -> Option<f64> {
+    let (y, ok) = sin_cos_kernel(x, which);
+    ok.then_some(y)
+}
+
+/// The kernel of [`sin_cos`] without the branch: the value and whether it is valid.
+#[inline(always)]
+pub(crate) fn sin_cos_kernel(x: f64, which: Trig) -> (f64, bool) {
+    // k = round-to-nearest-even(x 2/pi) by the 1.5 2^52 shift, which also leaves k mod 4 in the
+    // low bits (no float-to-int conversion, no libm call: the same bits on every target)
+    const SHIFT: f64 = 6755399441055744.0;
+    let kk = x * std::f64::consts::FRAC_2_PI + SHIFT;
+    let quadrant = kk.to_bits() & 3;
+    let k = kk - SHIFT;
+    let r1 = x - k * PIO2_1;
+    let w = k * PIO2_2;
+    // two-sum: r1 - w == r2 + e2 exactly
+    let r2 = r1 - w;
+    let bb = r2 - r1;
+    let e2 = (r1 - (r2 - bb)) - (w + bb);
+    let tail = e2 - k * PIO2_3;
+    let rh = r2 + tail;
+    let rl = (r2 - rh) + tail;
+    let z = rh * rh;
+    const S: [f64; 8] = [
+        -1.0 / 6.0,
+        1.0 / 120.0,
+        -1.0 / 5040.0,
+        1.0 / 362880.0,
+        -1.0 / 39916800.0,
+        1.0 / 6227020800.0,
+        -1.0 / 1307674368000.0,
+        1.0 / 355687428096000.0,
+    ];
+    const C: [f64; 7] = [
+        1.0 / 24.0,
+        -1.0 / 720.0,
+        1.0 / 40320.0,
+        -1.0 / 3628800.0,
+        1.0 / 479001600.0,
+        -1.0 / 87178291200.0,
+        1.0 / 20922789888000.0,
+    ];
+    let ps = S[0] + z * (S[1] + z * (S[2] + z * (S[3] + z * (S[4] + z * (S[5] + z * (S[6] + z * S[7]))))));
+    let pc = C[0] + z * (C[1] + z * (C[2] + z * (C[3] + z * (C[4] + z * (C[5] + z * C[6])))));
+    let s = rh + (rh * z * ps + rl * (1.0 - 0.5 * z));
+    let c = 1.0 + ((-0.5 * z + z * z * pc) - rl * rh);
+    // sin x by quadrant: s, c, -s, -c; cos x: c, -s, -c, s
+    let q = if which == Trig::Cos { (quadrant + 1) & 3 } else { quadrant };
+    let v = if q & 1 == 0 { s } else { c };
+    let y = if q & 2 == 0 { v } else { -v };
+    let ok = x.abs() <= KERNEL_MAX_ARG && (k == 0.0 || rh.abs() >= 1.0 / 1048576.0);
+    (y, ok)
+}
+
 /// Range of a 2 pi-periodic function with maxima at `pmax + 2k pi`, minima at `pmin + 2k pi`
 /// and monotone between them, valued in [-1, 1].
 #[inline]
-fn periodic_range(x: Interval, f: fn(f64) -> f64, pmax: f64, pmin: f64) -> Interval {
+fn periodic_range(x: Interval, f: fn(f64) -> f64, which: Trig, pmax: f64, pmin: f64) -> Interval {
     let (a, b) = (x.lo, x.hi);
     if !(a.is_finite() && b.is_finite()) || b - a >= TAU || a.abs().max(b.abs()) > TRIG_MAX_ARG {
         return Interval { lo: -1.0, hi: 1.0 };
     }
-    let fa = f(a);
-    let fb = f(b);
+    let fa = sin_cos(a, which).unwrap_or_else(|| f(a));
+    let fb = sin_cos(b, which).unwrap_or_else(|| f(b));
     let lo = if may_contain_critical(a, b, pmin, TAU) { -1.0 } else { dn_k(fa.min(fb), ELEM_ULPS) };
     let hi = if may_contain_critical(a, b, pmax, TAU) { 1.0 } else { up_k(fa.max(fb), ELEM_ULPS) };
     Interval { lo: lo.max(-1.0), hi: hi.min(1.0) }
@@ -835,5 +935,51 @@ mod tests {
         let s = Interval::point(0.1).add(Interval::point(0.2));
         assert!(s.lo < s.hi);
         assert!(s.lo <= 0.30000000000000004 && s.hi >= 0.3);
+    }
+
+    #[test]
+    fn sin_cos_kernel_is_within_its_error_bound_of_libm() {
+        // libm is within 1 ulp; the kernel claims < 2.1 2^-53 |y|: together < 3.1 2^-53 |y|
+        let mut seed = 0x1234_5678u64;
+        let mut unif = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut checked, mut fallback) = (0, 0);
+        for i in 0..200_000 {
+            let x = match i % 4 {
+                0 => (unif() - 0.5) * 2e6,
+                1 => (unif() - 0.5) * 10f64.powf(unif() * 12.0 - 8.0),
+                // just outside the fallback band around k pi/2, where the reduction is hardest
+                2 => (unif() * 2e5).round() * FRAC_PI_2 + (unif() - 0.5) * 2f64.powi(-(unif() * 24.0) as i32),
+                _ => (unif() - 0.5) * 8.0,
+            };
+            for (which, f) in [(Trig::Sin, f64::sin as fn(f64) -> f64), (Trig::Cos, f64::cos)] {
+                match sin_cos(x, which) {
+                    Some(y) => {
+                        let exact = f(x);
+                        assert!((y - exact).abs() <= 3.1 * f64::EPSILON / 2.0 * exact.abs() + 1e-300, "{which:?}({x:e}) = {y:e}, libm {exact:e}");
+                        checked += 1;
+                    }
+                    None => fallback += 1,
+                }
+            }
+        }
+        assert!(checked > 350_000 && fallback > 100, "{checked} checked, {fallback} fell back to libm");
+        assert_eq!(sin_cos(2e6, Trig::Sin), None);
+        assert_eq!(sin_cos(0.0, Trig::Cos), Some(1.0));
+        assert_eq!(sin_cos(1e-300, Trig::Sin), Some(1e-300));
+    }
+
+    #[test]
+    fn pi_over_2_parts() {
+        // C1 and C2 have at most 32 significant bits; the three parts sum to pi/2 (double-double
+        // check against FRAC_PI_2 and its known correction 6.123233995736766e-17)
+        for c in [PIO2_1, PIO2_2] {
+            assert!(c.to_bits() & ((1u64 << 21) - 1) == 0, "{c:e} has more than 32 significant bits");
+        }
+        assert_eq!(PIO2_1 + PIO2_2 + PIO2_3, FRAC_PI_2);
+        let rest = ((PIO2_1 - FRAC_PI_2) + PIO2_2) + PIO2_3;
+        assert!((rest - 6.123233995736766e-17).abs() < 1e-32, "{rest:e}");
     }
 }

@@ -1106,6 +1106,8 @@ impl Tape {
         v: (&mut [f64], &mut [f64]),
     ) {
         use crate::interval::rows::{self, Row, RowMut};
+        use crate::interval::Trig;
+        use std::f64::consts::{FRAC_PI_2, PI};
         let l = lanes;
         let len = self.ops.len();
         let (v_lo, v_hi) = v;
@@ -1156,8 +1158,8 @@ impl Tape {
                 Min(a, b) => rows::min(row(a), row(b), out),
                 Max(a, b) => rows::max(row(a), row(b), out),
                 Neg(a) => rows::neg(row(a), out),
-                Sin(a) => rows::periodic(row(a), out, f64::sin, std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2),
-                Cos(a) => rows::periodic(row(a), out, f64::cos, 0.0, std::f64::consts::PI),
+                Sin(a) => rows::periodic(row(a), out, f64::sin, Trig::Sin, FRAC_PI_2, -FRAC_PI_2),
+                Cos(a) => rows::periodic(row(a), out, f64::cos, Trig::Cos, 0.0, PI),
                 Div(a, b) => rows::map2(row(a), row(b), out, Interval::div),
                 op => rows::map1(row(op.args().0[0]), out, |a| apply(op, a, a)),
             }

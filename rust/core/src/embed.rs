@@ -302,43 +302,20 @@ impl<'a> Embedding<'a> {
         }
     }
 
-    /// [`Embedding::eval`] for `ws.lanes` problems in lock-step (the batch engine): boxes, inputs
-    /// and the field are state-major (`lo[j * lanes + l]` is `lo_j` of problem `l`; `u[j * lanes
-    /// + l]`). Each lane gets exactly the bits [`Embedding::eval`] gives that problem alone.
-    #[allow(clippy::too_many_arguments)]
-    pub fn eval_lanes(
-        &self,
-        lo: &[f64],
-        hi: &[f64],
-        u: &[Interval],
-        t: f64,
-        ws: &mut LaneWorkspace,
-        dlo: &mut [f64],
-        dhi: &mut [f64],
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if crate::simd::has_avx2() {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { self.eval_lanes_avx2(lo, hi, u, t, ws, dlo, dhi) };
-        }
-        self.eval_lanes_inline(lo, hi, u, t, ws, dlo, dhi)
-    }
-
-    /// [`Embedding::eval_lanes`] compiled for AVX2 (see [`crate::simd`]).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn eval_lanes_avx2(
-        &self,
-        lo: &[f64],
-        hi: &[f64],
-        u: &[Interval],
-        t: f64,
-        ws: &mut LaneWorkspace,
-        dlo: &mut [f64],
-        dhi: &mut [f64],
-    ) {
-        self.eval_lanes_inline(lo, hi, u, t, ws, dlo, dhi)
+    crate::simd::multiversion! {
+        /// [`Embedding::eval`] for `ws.lanes` problems in lock-step (the batch engine): boxes, inputs
+        /// and the field are state-major (`lo[j * lanes + l]` is `lo_j` of problem `l`; `u[j * lanes
+        /// + l]`). Each lane gets exactly the bits [`Embedding::eval`] gives that problem alone.
+        pub fn eval_lanes(
+            &self,
+            lo: &[f64],
+            hi: &[f64],
+            u: &[Interval],
+            t: f64,
+            ws: &mut LaneWorkspace,
+            dlo: &mut [f64],
+            dhi: &mut [f64],
+        ) => eval_lanes_inline, eval_lanes_avx2, eval_lanes_avx512
     }
 
     #[inline(always)]
@@ -626,7 +603,25 @@ mod tests {
                     let u: Vec<Interval> =
                         (0..m * lanes).map(|_| Interval::hull_of(unif(-1.0, 11.0), unif(-1.0, 11.0))).collect();
                     let (mut dl, mut dh) = (vec![0.0; n * lanes], vec![0.0; n * lanes]);
-                    emb.eval_lanes(&lo, &hi, &u, 0.25, &mut many, &mut dl, &mut dh);
+                    emb.eval_lanes_inline(&lo, &hi, &u, 0.25, &mut many, &mut dl, &mut dh);
+                    // every instruction-set build this CPU runs gives the baseline build's bits
+                    #[cfg(target_arch = "x86_64")]
+                    for level in [crate::simd::Level::Avx2, crate::simd::Level::Avx512] {
+                        let (mut vl, mut vh) = (vec![0.0; n * lanes], vec![0.0; n * lanes]);
+                        let have = crate::simd::level();
+                        // SAFETY: each build runs only where `level` reports its instruction set
+                        match level {
+                            crate::simd::Level::Avx2 if have != crate::simd::Level::Baseline => unsafe {
+                                emb.eval_lanes_avx2(&lo, &hi, &u, 0.25, &mut many, &mut vl, &mut vh)
+                            },
+                            crate::simd::Level::Avx512 if have == crate::simd::Level::Avx512 => unsafe {
+                                emb.eval_lanes_avx512(&lo, &hi, &u, 0.25, &mut many, &mut vl, &mut vh)
+                            },
+                            _ => continue,
+                        }
+                        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert!(bits(&vl) == bits(&dl) && bits(&vh) == bits(&dh), "case {c} {mode:?} {level:?}");
+                    }
                     for q in 0..lanes {
                         let pick = |a: &[f64]| (0..n).map(|j| a[j * lanes + q]).collect::<Vec<f64>>();
                         let uq: Vec<Interval> = (0..m).map(|j| u[j * lanes + q]).collect();

@@ -324,19 +324,17 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut
     }
     let mut res: Vec<Result<(), ReachError>> = vec![Ok(()); l];
     // box `at` of every live problem's samples (or inner boxes) from the state-major state
-    let record = |outs: &mut [TubeOut], res: &[Result<(), ReachError>], s: &[f64], at: usize, inner: bool| {
-        for (q, o) in outs.iter_mut().enumerate() {
-            if res[q].is_ok() {
-                let (lo, hi) = if inner { (&mut o.inner_lower, &mut o.inner_upper) } else { (&mut o.lower, &mut o.upper) };
-                let (lo, hi) = (&mut lo[at * n..at * n + n], &mut hi[at * n..at * n + n]);
-                for j in 0..n {
-                    lo[j] = s[j * l + q];
-                    hi[j] = s[nl + j * l + q];
-                }
-            }
+    // boxes are collected state-major for a block of steps, then written problem by problem:
+    // one output stream at a time instead of 2 x lanes interleaved ones
+    let mut samples = Recorder::new(2 * nl, false);
+    let mut inner = Recorder::new(2 * nl, true);
+    let record = |rec: &mut Recorder, outs: &mut [TubeOut], res: &[Result<(), ReachError>], s: &[f64], at: usize| {
+        rec.push(s, at);
+        if rec.full() {
+            rec.flush(outs, res, n, l);
         }
     };
-    record(outs, &res, &s, 0, false);
+    record(&mut samples, outs, &res, &s, 0);
     let mut alive = l;
     let mut scratch = Rk4Scratch::new(2 * nl);
     let mut prev = s.clone();
@@ -412,15 +410,61 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut
                 }
             }
             if jm + 1 < micro {
-                record(outs, &res, &s, k * spec.substeps + jm, true);
+                record(&mut inner, outs, &res, &s, k * spec.substeps + jm);
             }
         }
-        record(outs, &res, &s, k + 1, false);
+        record(&mut samples, outs, &res, &s, k + 1);
         if alive == 0 {
             break;
         }
     }
+    samples.flush(outs, &res, n, l);
+    inner.flush(outs, &res, n, l);
     res
+}
+
+/// Boxes of a block of steps, state-major as the lock-step state holds them, waiting to be
+/// written to the tubes.
+struct Recorder {
+    rows: Vec<f64>,
+    at: Vec<usize>,
+    width: usize,
+    inner: bool,
+}
+
+impl Recorder {
+    /// Steps per block: 2 n lanes x 64 doubles stay in the core's cache.
+    const BLOCK: usize = 64;
+
+    fn new(width: usize, inner: bool) -> Recorder {
+        Recorder { rows: Vec::with_capacity(width * Self::BLOCK), at: Vec::with_capacity(Self::BLOCK), width, inner }
+    }
+    fn push(&mut self, s: &[f64], at: usize) {
+        self.rows.extend_from_slice(s);
+        self.at.push(at);
+    }
+    fn full(&self) -> bool {
+        self.at.len() == Self::BLOCK
+    }
+    /// Write every held box of the problems still running to row `at` of its tube.
+    fn flush(&mut self, outs: &mut [TubeOut], res: &[Result<(), ReachError>], n: usize, l: usize) {
+        let nl = n * l;
+        for (q, o) in outs.iter_mut().enumerate() {
+            if res[q].is_err() {
+                continue;
+            }
+            let (lo, hi) = if self.inner { (&mut o.inner_lower, &mut o.inner_upper) } else { (&mut o.lower, &mut o.upper) };
+            for (row, &at) in self.rows.chunks_exact(self.width).zip(&self.at) {
+                let (lo, hi) = (&mut lo[at * n..at * n + n], &mut hi[at * n..at * n + n]);
+                for j in 0..n {
+                    lo[j] = row[j * l + q];
+                    hi[j] = row[nl + j * l + q];
+                }
+            }
+        }
+        self.rows.clear();
+        self.at.clear();
+    }
 }
 
 /// Why the box of problem `q` after step `k` is no tube box (unbounded or inverted), if it is not.

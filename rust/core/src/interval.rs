@@ -202,7 +202,7 @@ fn may_contain_critical(a: f64, b: f64, phase: f64, period: f64) -> bool {
 /// the compiler vectorizes the loops. The lock-step batch engine ([`crate::tape::Tape::eval_lanes`])
 /// runs on these; ops without a row form go through [`rows::map1`] / [`rows::map2`].
 pub(crate) mod rows {
-    use super::{dn, dn_k, fmax, sin_cos, sin_cos_kernel, Trig, fmin, mul0, up, Interval, ELEM_ULPS, TAU, TRIG_MAX_ARG};
+    use super::{dn, dn_k, fmax, sin_and_cos_kernel, sin_cos_point, Trig, FRAC_PI_2, PI, fmin, mul0, up, Interval, ELEM_ULPS, TAU, TRIG_MAX_ARG};
 
     /// Lower and upper ends of one row.
     #[derive(Clone, Copy)]
@@ -305,62 +305,80 @@ pub(crate) mod rows {
     /// Lanes handled per block of the trigonometric rows (stack scratch).
     const BLOCK: usize = 64;
 
-    /// [`super::periodic_range`] on a row: the libm calls lane by lane, the critical-point tests
-    /// and the outward widening vectorized, the rare widening outside the bit-arithmetic range of
-    /// `dn_k` redone by `dn_k` itself.
+    /// [`Interval::sin`] and / or [`Interval::cos`] of a row (the outputs wanted), from one
+    /// argument reduction per end: the kernel vectorized ([`super::sin_cos_kernel`]), libm lane by
+    /// lane where the kernel does not apply, the critical-point tests and the outward widening
+    /// vectorized, the rare widening outside the bit-arithmetic range of `dn_k` redone by `dn_k`.
     #[inline(always)]
-    pub fn periodic(a: Row, o: RowMut, f: fn(f64) -> f64, which: Trig, pmax: f64, pmin: f64) {
-        let n = o.lo.len();
+    pub fn sin_cos(a: Row, mut sin: Option<RowMut>, mut cos: Option<RowMut>) {
+        let n = a.lo.len();
         let mut start = 0;
         while start < n {
             let m = BLOCK.min(n - start);
             let (al, ah) = (&a.lo[start..start + m], &a.hi[start..start + m]);
-            let (ol, oh) = (&mut o.lo[start..start + m], &mut o.hi[start..start + m]);
-            let regular = |x: f64, y: f64| x.is_finite() && y.is_finite() && y - x < TAU && x.abs().max(y.abs()) <= TRIG_MAX_ARG;
-            let (mut fa, mut fb) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
+            let mut f = [[0.0f64; BLOCK]; 4]; // sin a, sin b, cos a, cos b
             let mut libm = false;
             for s in 0..m {
-                let (ya, oka) = sin_cos_kernel(al[s], which);
-                let (yb, okb) = sin_cos_kernel(ah[s], which);
-                fa[s] = ya;
-                fb[s] = yb;
+                let (sa, ca, oka) = sin_and_cos_kernel(al[s]);
+                let (sb, cb, okb) = sin_and_cos_kernel(ah[s]);
+                (f[0][s], f[1][s], f[2][s], f[3][s]) = (sa, sb, ca, cb);
                 libm |= !(oka & okb);
             }
             if libm {
                 // the ends the kernel does not take, as in `periodic_range`
                 for s in 0..m {
                     if regular(al[s], ah[s]) {
-                        fa[s] = sin_cos(al[s], which).unwrap_or_else(|| f(al[s]));
-                        fb[s] = sin_cos(ah[s], which).unwrap_or_else(|| f(ah[s]));
+                        let end = |x: f64, which: Trig, g: fn(f64) -> f64| sin_cos_point(x, which).unwrap_or_else(|| g(x));
+                        f[0][s] = end(al[s], Trig::Sin, f64::sin);
+                        f[1][s] = end(ah[s], Trig::Sin, f64::sin);
+                        f[2][s] = end(al[s], Trig::Cos, f64::cos);
+                        f[3][s] = end(ah[s], Trig::Cos, f64::cos);
                     }
                 }
             }
-            let mut slow = false;
-            for s in 0..m {
-                let (x, y) = (al[s], ah[s]);
-                let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
-                let lo = if critical(x, y, pmin) { -1.0 } else { dn_bits(mn) };
-                let hi = if critical(x, y, pmax) { 1.0 } else { -dn_bits(-mx) };
-                let ok = regular(x, y);
-                ol[s] = if ok { lo.max(-1.0) } else { -1.0 };
-                oh[s] = if ok { hi.min(1.0) } else { 1.0 };
-                slow |= !(in_bits_range(mn) && in_bits_range(mx));
+            let [fsa, fsb, fca, fcb] = &f;
+            if let Some(o) = sin.as_mut() {
+                finish(al, ah, fsa, fsb, &mut o.lo[start..start + m], &mut o.hi[start..start + m], FRAC_PI_2, -FRAC_PI_2);
             }
-            if slow {
-                for s in 0..m {
-                    let (x, y) = (al[s], ah[s]);
-                    if regular(x, y) {
-                        let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
-                        if !in_bits_range(mn) && !critical(x, y, pmin) {
-                            ol[s] = dn_k(mn, ELEM_ULPS).max(-1.0);
-                        }
-                        if !in_bits_range(mx) && !critical(x, y, pmax) {
-                            oh[s] = (-dn_k(-mx, ELEM_ULPS)).min(1.0);
-                        }
-                    }
-                }
+            if let Some(o) = cos.as_mut() {
+                finish(al, ah, fca, fcb, &mut o.lo[start..start + m], &mut o.hi[start..start + m], 0.0, PI);
             }
             start += m;
+        }
+    }
+    #[inline(always)]
+    fn regular(x: f64, y: f64) -> bool {
+        x.is_finite() && y.is_finite() && y - x < TAU && x.abs().max(y.abs()) <= TRIG_MAX_ARG
+    }
+    /// The end of [`super::periodic_range`] from the function values `fa`, `fb` at the ends.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn finish(al: &[f64], ah: &[f64], fa: &[f64], fb: &[f64], ol: &mut [f64], oh: &mut [f64], pmax: f64, pmin: f64) {
+        let m = ol.len();
+        let mut slow = false;
+        for s in 0..m {
+            let (x, y) = (al[s], ah[s]);
+            let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
+            let lo = if critical(x, y, pmin) { -1.0 } else { dn_bits(mn) };
+            let hi = if critical(x, y, pmax) { 1.0 } else { -dn_bits(-mx) };
+            let ok = regular(x, y);
+            ol[s] = if ok { lo.max(-1.0) } else { -1.0 };
+            oh[s] = if ok { hi.min(1.0) } else { 1.0 };
+            slow |= !(in_bits_range(mn) && in_bits_range(mx));
+        }
+        if slow {
+            for s in 0..m {
+                let (x, y) = (al[s], ah[s]);
+                if regular(x, y) {
+                    let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
+                    if !in_bits_range(mn) && !critical(x, y, pmin) {
+                        ol[s] = dn_k(mn, ELEM_ULPS).max(-1.0);
+                    }
+                    if !in_bits_range(mx) && !critical(x, y, pmax) {
+                        oh[s] = (-dn_k(-mx, ELEM_ULPS)).min(1.0);
+                    }
+                }
+            }
         }
     }
     #[inline(always)]
@@ -701,14 +719,14 @@ impl Interval {
     }
 }
 
-/// Which of the two functions [`sin_cos`] serves.
+/// Which of the two functions [`sin_cos_point`] serves.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 pub(crate) enum Trig {
     Sin,
     Cos,
 }
 
-/// Largest |x| the [`sin_cos`] kernel takes (its quadrant count k stays below 2^20).
+/// Largest |x| the [`sin_cos_point`] kernel takes (its quadrant count k stays below 2^20).
 const KERNEL_MAX_ARG: f64 = 1.0e6;
 
 /// pi / 2 in three parts: `C1` and `C2` with at most 32 significant bits, so `k * C1` and
@@ -735,14 +753,21 @@ const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E03_7073); // 0x1.3198a2e037073p
 /// ELEM_ULPS = 4 ulps moves at least 4 2^-53 |y| (subnormal results: 4 ulps of the subnormal
 /// spacing, well above the error of the exact k = 0 path there).
 #[inline(always)]
-pub(crate) fn sin_cos(x: f64, which: Trig) -> Option<f64> {
+pub(crate) fn sin_cos_point(x: f64, which: Trig) -> Option<f64> {
     let (y, ok) = sin_cos_kernel(x, which);
     ok.then_some(y)
 }
 
-/// The kernel of [`sin_cos`] without the branch: the value and whether it is valid.
+/// The kernel of [`sin_cos_point`] without the branch: the value and whether it is valid.
 #[inline(always)]
 pub(crate) fn sin_cos_kernel(x: f64, which: Trig) -> (f64, bool) {
+    let (s, c, ok) = sin_and_cos_kernel(x);
+    (if which == Trig::Sin { s } else { c }, ok)
+}
+
+/// `(sin x, cos x, valid)` from one reduction (see [`sin_cos_point`]).
+#[inline(always)]
+pub(crate) fn sin_and_cos_kernel(x: f64) -> (f64, f64, bool) {
     // k = round-to-nearest-even(x 2/pi) by the 1.5 2^52 shift, which also leaves k mod 4 in the
     // low bits (no float-to-int conversion, no libm call: the same bits on every target)
     const SHIFT: f64 = 6755399441055744.0;
@@ -783,11 +808,12 @@ pub(crate) fn sin_cos_kernel(x: f64, which: Trig) -> (f64, bool) {
     let s = rh + (rh * z * ps + rl * (1.0 - 0.5 * z));
     let c = 1.0 + ((-0.5 * z + z * z * pc) - rl * rh);
     // sin x by quadrant: s, c, -s, -c; cos x: c, -s, -c, s
-    let q = if which == Trig::Cos { (quadrant + 1) & 3 } else { quadrant };
-    let v = if q & 1 == 0 { s } else { c };
-    let y = if q & 2 == 0 { v } else { -v };
+    let by_quadrant = |q: u64| {
+        let v = if q & 1 == 0 { s } else { c };
+        if q & 2 == 0 { v } else { -v }
+    };
     let ok = x.abs() <= KERNEL_MAX_ARG && (k == 0.0 || rh.abs() >= 1.0 / 1048576.0);
-    (y, ok)
+    (by_quadrant(quadrant), by_quadrant((quadrant + 1) & 3), ok)
 }
 
 /// Range of a 2 pi-periodic function with maxima at `pmax + 2k pi`, minima at `pmin + 2k pi`
@@ -798,8 +824,8 @@ fn periodic_range(x: Interval, f: fn(f64) -> f64, which: Trig, pmax: f64, pmin: 
     if !(a.is_finite() && b.is_finite()) || b - a >= TAU || a.abs().max(b.abs()) > TRIG_MAX_ARG {
         return Interval { lo: -1.0, hi: 1.0 };
     }
-    let fa = sin_cos(a, which).unwrap_or_else(|| f(a));
-    let fb = sin_cos(b, which).unwrap_or_else(|| f(b));
+    let fa = sin_cos_point(a, which).unwrap_or_else(|| f(a));
+    let fb = sin_cos_point(b, which).unwrap_or_else(|| f(b));
     let lo = if may_contain_critical(a, b, pmin, TAU) { -1.0 } else { dn_k(fa.min(fb), ELEM_ULPS) };
     let hi = if may_contain_critical(a, b, pmax, TAU) { 1.0 } else { up_k(fa.max(fb), ELEM_ULPS) };
     Interval { lo: lo.max(-1.0), hi: hi.min(1.0) }
@@ -955,7 +981,7 @@ mod tests {
                 _ => (unif() - 0.5) * 8.0,
             };
             for (which, f) in [(Trig::Sin, f64::sin as fn(f64) -> f64), (Trig::Cos, f64::cos)] {
-                match sin_cos(x, which) {
+                match sin_cos_point(x, which) {
                     Some(y) => {
                         let exact = f(x);
                         assert!((y - exact).abs() <= 3.1 * f64::EPSILON / 2.0 * exact.abs() + 1e-300, "{which:?}({x:e}) = {y:e}, libm {exact:e}");
@@ -966,9 +992,9 @@ mod tests {
             }
         }
         assert!(checked > 350_000 && fallback > 100, "{checked} checked, {fallback} fell back to libm");
-        assert_eq!(sin_cos(2e6, Trig::Sin), None);
-        assert_eq!(sin_cos(0.0, Trig::Cos), Some(1.0));
-        assert_eq!(sin_cos(1e-300, Trig::Sin), Some(1e-300));
+        assert_eq!(sin_cos_point(2e6, Trig::Sin), None);
+        assert_eq!(sin_cos_point(0.0, Trig::Cos), Some(1.0));
+        assert_eq!(sin_cos_point(1e-300, Trig::Sin), Some(1e-300));
     }
 
     #[test]

@@ -756,6 +756,9 @@ pub struct Tape {
     words: usize,
     /// For each output, the ops it is computed from (itself included), ascending.
     ancestors: Vec<Vec<u32>>,
+    /// For each op of a `Sin(a)` / `Cos(a)` pair on the same operand, the other one (the lane
+    /// sweep computes both from one argument reduction); `u32::MAX` elsewhere.
+    trig_twin: Vec<u32>,
 }
 
 impl Tape {
@@ -839,7 +842,17 @@ impl Tape {
             ancestors.push((0..=out).filter(|&i| mark[i as usize]).collect());
         }
 
-        Ok(Tape { ops, outputs, n, m, p, n_params, deps, words, ancestors })
+        let mut trig_twin = vec![u32::MAX; ops.len()];
+        for i in 0..ops.len() {
+            if let Op::Sin(a) = ops[i] {
+                let cos = (0..ops.len()).find(|&j| matches!(ops[j], Op::Cos(b) if b == a) && trig_twin[j] == u32::MAX);
+                if let Some(j) = cos {
+                    trig_twin[i] = j as u32;
+                    trig_twin[j] = i as u32;
+                }
+            }
+        }
+        Ok(Tape { ops, outputs, n, m, p, n_params, deps, words, ancestors, trig_twin })
     }
 
     /// Build from the wire format (parallel arrays, see [`OPCODES`]).
@@ -1047,48 +1060,24 @@ impl Tape {
         (last.0, last.1)
     }
 
-    /// [`Tape::eval`] (or [`Tape::eval_subset`] with `list`) on intervals for `lanes` problems in
-    /// lock-step. Arrays are op-major, ends apart: `x_lo[j * lanes + l]` is the lower end of `x_j`
-    /// in problem `l`; `u` and `w` are intervals `[j * lanes + l]`; `v_lo`, `v_hi` hold
-    /// `self.len() * lanes` ends. Every op is dispatched once for all lanes, its loop over the lanes
-    /// vectorizes ([`crate::interval`]'s row ops), and each lane gets exactly the single sweep's
-    /// bits.
-    #[allow(clippy::too_many_arguments)]
-    pub fn eval_lanes(
-        &self,
-        list: Option<&OpList>,
-        lanes: usize,
-        x: (&[f64], &[f64]),
-        u: &[Interval],
-        w: &[Interval],
-        t: f64,
-        params: &[f64],
-        v: (&mut [f64], &mut [f64]),
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if crate::simd::has_avx2() {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { self.eval_lanes_avx2(list, lanes, x, u, w, t, params, v) };
-        }
-        self.eval_lanes_inline(list, lanes, x, u, w, t, params, v)
-    }
-
-    /// The lane sweep compiled for AVX2 (see [`crate::simd`]).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn eval_lanes_avx2(
-        &self,
-        list: Option<&OpList>,
-        lanes: usize,
-        x: (&[f64], &[f64]),
-        u: &[Interval],
-        w: &[Interval],
-        t: f64,
-        params: &[f64],
-        v: (&mut [f64], &mut [f64]),
-    ) {
-        self.eval_lanes_inline(list, lanes, x, u, w, t, params, v)
+    crate::simd::multiversion! {
+        /// [`Tape::eval`] (or [`Tape::eval_subset`] with `list`) on intervals for `lanes` problems in
+        /// lock-step. Arrays are op-major, ends apart: `x_lo[j * lanes + l]` is the lower end of `x_j`
+        /// in problem `l`; `u` and `w` are intervals `[j * lanes + l]`; `v_lo`, `v_hi` hold
+        /// `self.len() * lanes` ends. Every op is dispatched once for all lanes, its loop over the lanes
+        /// vectorizes ([`crate::interval`]'s row ops), and each lane gets exactly the single sweep's
+        /// bits.
+        pub fn eval_lanes(
+            &self,
+            list: Option<&OpList>,
+            lanes: usize,
+            x: (&[f64], &[f64]),
+            u: &[Interval],
+            w: &[Interval],
+            t: f64,
+            params: &[f64],
+            v: (&mut [f64], &mut [f64]),
+        ) => eval_lanes_inline, eval_lanes_avx2, eval_lanes_avx512
     }
 
     /// [`Tape::eval_lanes`] inlined into its caller (which picks the instruction set).
@@ -1106,8 +1095,6 @@ impl Tape {
         v: (&mut [f64], &mut [f64]),
     ) {
         use crate::interval::rows::{self, Row, RowMut};
-        use crate::interval::Trig;
-        use std::f64::consts::{FRAC_PI_2, PI};
         let l = lanes;
         let len = self.ops.len();
         let (v_lo, v_hi) = v;
@@ -1124,7 +1111,9 @@ impl Tape {
             let i = list.map_or(q, |list| list.ops[q] as usize);
             let (done_lo, rest_lo) = v_lo.split_at_mut(i * l);
             let (done_hi, rest_hi) = v_hi.split_at_mut(i * l);
-            let out = RowMut { lo: &mut rest_lo[..l], hi: &mut rest_hi[..l] };
+            let (cur_lo, after_lo) = rest_lo.split_at_mut(l);
+            let (cur_hi, after_hi) = rest_hi.split_at_mut(l);
+            let out = RowMut { lo: cur_lo, hi: cur_hi };
             // operands precede their op (checked by `Tape::new`), so they lie in `done`
             let row = |k: u32| {
                 let r = k as usize * l..k as usize * l + l;
@@ -1158,8 +1147,23 @@ impl Tape {
                 Min(a, b) => rows::min(row(a), row(b), out),
                 Max(a, b) => rows::max(row(a), row(b), out),
                 Neg(a) => rows::neg(row(a), out),
-                Sin(a) => rows::periodic(row(a), out, f64::sin, Trig::Sin, FRAC_PI_2, -FRAC_PI_2),
-                Cos(a) => rows::periodic(row(a), out, f64::cos, Trig::Cos, 0.0, PI),
+                Sin(a) | Cos(a) => {
+                    let twin = self.trig_twin[i];
+                    let swept = twin != u32::MAX && list.is_none_or(|list| list.ops.binary_search(&twin).is_ok());
+                    let is_sin = matches!(self.ops[i], Sin(_));
+                    match (swept, (twin as usize) > i) {
+                        // the earlier of a pair writes both rows from the same reductions
+                        (true, true) => {
+                            let r = (twin as usize - i - 1) * l..(twin as usize - i) * l;
+                            let other = RowMut { lo: &mut after_lo[r.clone()], hi: &mut after_hi[r] };
+                            let (sin, cos) = if is_sin { (out, other) } else { (other, out) };
+                            rows::sin_cos(row(a), Some(sin), Some(cos))
+                        }
+                        (true, false) => {} // written with its twin
+                        _ if is_sin => rows::sin_cos(row(a), Some(out), None),
+                        _ => rows::sin_cos(row(a), None, Some(out)),
+                    }
+                }
                 Div(a, b) => rows::map2(row(a), row(b), out, Interval::div),
                 op => rows::map1(row(op.args().0[0]), out, |a| apply(op, a, a)),
             }

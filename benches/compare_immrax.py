@@ -54,12 +54,17 @@ def median_time(fn, reps: int, inner: int = 1) -> float:
     return statistics.median(ts)
 
 
-def interleaved(fa, fb, reps: int, inner: int = 1) -> tuple[float, float]:
-    """Median times of fa and fb measured alternately (the machine is shared and noisy)."""
+def interleaved(fa, fb, reps: int, inner: int = 1, settle: float = 0.0) -> tuple[float, float]:
+    """Median times of fa and fb measured alternately (the machine is shared and noisy).
+    ``settle`` seconds of idling before each timing let the other side's worker threads (XLA's
+    pool, rayon's) go to sleep, so that a multi-threaded call does not share the two cores with
+    threads still spinning from the previous call."""
     fa(), fb()
     ta, tb = [], []
     for _ in range(reps):
         for f, acc in ((fa, ta), (fb, tb)):
+            if settle:
+                time.sleep(settle)
             t0 = time.perf_counter()
             for _ in range(inner):
                 f()

@@ -240,7 +240,7 @@ enum Field<'e, 'a> {
 }
 
 impl Field<'_, '_> {
-    #[inline(always)]
+    #[inline]
     fn eval(&mut self, st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
         let half = st.len() / 2;
         let (lo, hi) = st.split_at(half);
@@ -307,6 +307,33 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
 }
 
 fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
+    // the RK4 stages over 2 n lanes elements vectorize too: the widest build for batches
+    #[cfg(target_arch = "x86_64")]
+    if problems.len() > 1 {
+        match crate::simd::level() {
+            // SAFETY: the CPU has the instruction set (checked by `level`).
+            crate::simd::Level::Avx512 => return unsafe { lockstep_avx512(emb, problems, spec, outs) },
+            crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs) },
+            crate::simd::Level::Baseline => {}
+        }
+    }
+    lockstep_inline(emb, problems, spec, outs)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lockstep_avx2(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
+    lockstep_inline(emb, problems, spec, outs)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512dq,avx512vl")]
+unsafe fn lockstep_avx512(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
+    lockstep_inline(emb, problems, spec, outs)
+}
+
+#[inline(always)]
+fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
     let tape = emb.tape();
     let (n, m, l) = (tape.n(), tape.m(), problems.len());
     let nl = n * l;
@@ -339,7 +366,6 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut
     let mut scratch = Rk4Scratch::new(2 * nl);
     let mut prev = s.clone();
     let mut finite = vec![true; l];
-    let mut f = |st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| field.eval(st, t, u, ds);
     for k in 0..spec.steps {
         for (q, p) in problems.iter().enumerate() {
             p.inputs.row(k, &mut row);
@@ -352,8 +378,8 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut
             let t = tk + jm as f64 * h;
             prev.copy_from_slice(&s);
             match spec.method {
-                Method::Euler => euler_step(&mut f, &mut s, t, h, &u, &mut scratch),
-                Method::Rk4 => rk4_step(&mut f, &mut s, t, h, &u, &mut scratch),
+                Method::Euler => euler_step(&mut field, &mut s, t, h, &u, &mut scratch),
+                Method::Rk4 => rk4_step(&mut field, &mut s, t, h, &u, &mut scratch),
             }
             // the common case, every end finite, checked in one pass
             let all_finite = s.iter().fold(true, |ok, v| ok & v.is_finite());
@@ -365,7 +391,7 @@ fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut
                 }
             }
             if spec.inflate && finite.iter().any(|&x| x) {
-                f(&s, t + h, &u, &mut scratch.tmp);
+                field.eval(&s, t + h, &u, &mut scratch.tmp);
                 let sc = &scratch;
                 let err = |i: usize| match spec.method {
                     Method::Euler => (h * (sc.k1[i] - sc.tmp[i])).abs(),
@@ -506,36 +532,49 @@ impl Rk4Scratch {
     }
 }
 
-#[inline]
-fn euler_step<F, U: ?Sized>(f: &mut F, s: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch)
-where
-    F: FnMut(&[f64], f64, &U, &mut [f64]),
-{
-    f(s, t, u, &mut sc.k1);
+/// A right-hand side `ds = f(s, t, u)` for the steppers.
+trait VectorField<U: ?Sized> {
+    fn eval(&mut self, s: &[f64], t: f64, u: &U, ds: &mut [f64]);
+}
+
+impl<U: ?Sized, F: FnMut(&[f64], f64, &U, &mut [f64])> VectorField<U> for F {
+    #[inline(always)]
+    fn eval(&mut self, s: &[f64], t: f64, u: &U, ds: &mut [f64]) {
+        self(s, t, u, ds)
+    }
+}
+
+impl VectorField<[Interval]> for Field<'_, '_> {
+    #[inline(always)]
+    fn eval(&mut self, s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
+        Field::eval(self, s, t, u, ds)
+    }
+}
+
+#[inline(always)]
+fn euler_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
+    f.eval(s, t, u, &mut sc.k1);
     for (x, d) in s.iter_mut().zip(&sc.k1) {
         *x += h * d;
     }
 }
 
-#[inline]
-fn rk4_step<F, U: ?Sized>(f: &mut F, s: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch)
-where
-    F: FnMut(&[f64], f64, &U, &mut [f64]),
-{
+#[inline(always)]
+fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
     let len = s.len();
-    f(s, t, u, &mut sc.k1);
+    f.eval(s, t, u, &mut sc.k1);
     for i in 0..len {
         sc.tmp[i] = s[i] + 0.5 * h * sc.k1[i];
     }
-    f(&sc.tmp, t + 0.5 * h, u, &mut sc.k2);
+    f.eval(&sc.tmp, t + 0.5 * h, u, &mut sc.k2);
     for i in 0..len {
         sc.tmp[i] = s[i] + 0.5 * h * sc.k2[i];
     }
-    f(&sc.tmp, t + 0.5 * h, u, &mut sc.k3);
+    f.eval(&sc.tmp, t + 0.5 * h, u, &mut sc.k3);
     for i in 0..len {
         sc.tmp[i] = s[i] + h * sc.k3[i];
     }
-    f(&sc.tmp, t + h, u, &mut sc.k4);
+    f.eval(&sc.tmp, t + h, u, &mut sc.k4);
     for i in 0..len {
         s[i] += h / 6.0 * (sc.k1[i] + 2.0 * sc.k2[i] + 2.0 * sc.k3[i] + sc.k4[i]);
     }

@@ -240,13 +240,13 @@ enum Field<'e, 'a> {
 }
 
 impl Field<'_, '_> {
-    #[inline]
+    #[inline(always)]
     fn eval(&mut self, st: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
         let half = st.len() / 2;
         let (lo, hi) = st.split_at(half);
         let (dlo, dhi) = ds.split_at_mut(half);
         match self {
-            Field::One(emb, ws) => emb.eval(lo, hi, u, t, ws, dlo, dhi),
+            Field::One(emb, ws) => emb.eval_inline(lo, hi, u, t, ws, dlo, dhi),
             Field::Lanes(emb, ws) => emb.eval_lanes(lo, hi, u, t, ws, dlo, dhi),
         }
     }
@@ -307,15 +307,14 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
 }
 
 fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
-    // the RK4 stages over 2 n lanes elements vectorize too: the widest build for batches
+    // the widest build: the RK4 stages over 2 n lanes elements vectorize, and a single problem's
+    // embedding gets the shorter VEX encodings
     #[cfg(target_arch = "x86_64")]
-    if problems.len() > 1 {
-        match crate::simd::level() {
-            // SAFETY: the CPU has the instruction set (checked by `level`).
-            crate::simd::Level::Avx512 => return unsafe { lockstep_avx512(emb, problems, spec, outs) },
-            crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs) },
-            crate::simd::Level::Baseline => {}
-        }
+    match crate::simd::level() {
+        // SAFETY: the CPU has the instruction set (checked by `level`).
+        crate::simd::Level::Avx512 => return unsafe { lockstep_avx512(emb, problems, spec, outs) },
+        crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs) },
+        crate::simd::Level::Baseline => {}
     }
     lockstep_inline(emb, problems, spec, outs)
 }
@@ -418,7 +417,9 @@ fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, out
                 }
             }
             let ordered = (0..nl).fold(true, |ok, i| ok & (s[i] <= s[nl + i]));
-            if !(alive == l && ordered && s.iter().fold(true, |ok, v| ok & v.is_finite())) {
+            // (the widening can overflow an end: then finiteness is checked again)
+            let still_finite = all_finite && (!spec.inflate || s.iter().fold(true, |ok, v| ok & v.is_finite()));
+            if !(alive == l && ordered && still_finite) {
                 for q in 0..l {
                     if res[q].is_err() {
                         continue;

@@ -754,20 +754,32 @@ const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E03_7073); // 0x1.3198a2e037073p
 /// spacing, well above the error of the exact k = 0 path there).
 #[inline(always)]
 pub(crate) fn sin_cos_point(x: f64, which: Trig) -> Option<f64> {
-    let (y, ok) = sin_cos_kernel(x, which);
-    ok.then_some(y)
+    // one point: only the polynomial its quadrant needs
+    let (rh, rl, quadrant, ok) = reduce_pio2(x);
+    if !ok {
+        return None;
+    }
+    let q = if which == Trig::Cos { (quadrant + 1) & 3 } else { quadrant };
+    let v = if q & 1 == 0 { sin_poly(rh, rl) } else { cos_poly(rh, rl) };
+    Some(if q & 2 == 0 { v } else { -v })
 }
 
-/// The kernel of [`sin_cos_point`] without the branch: the value and whether it is valid.
-#[inline(always)]
-pub(crate) fn sin_cos_kernel(x: f64, which: Trig) -> (f64, bool) {
-    let (s, c, ok) = sin_and_cos_kernel(x);
-    (if which == Trig::Sin { s } else { c }, ok)
-}
-
-/// `(sin x, cos x, valid)` from one reduction (see [`sin_cos_point`]).
+/// `(sin x, cos x, valid)` from one reduction, branch-free (for the lanes; see [`sin_cos_point`]).
 #[inline(always)]
 pub(crate) fn sin_and_cos_kernel(x: f64) -> (f64, f64, bool) {
+    let (rh, rl, quadrant, ok) = reduce_pio2(x);
+    let (s, c) = (sin_poly(rh, rl), cos_poly(rh, rl));
+    // sin x by quadrant: s, c, -s, -c; cos x: c, -s, -c, s
+    let by_quadrant = |q: u64| {
+        let v = if q & 1 == 0 { s } else { c };
+        if q & 2 == 0 { v } else { -v }
+    };
+    (by_quadrant(quadrant), by_quadrant((quadrant + 1) & 3), ok)
+}
+
+/// `x = k pi/2 + rh + rl` (to 2^-96): `(rh, rl, k mod 4, whether the kernel applies)`.
+#[inline(always)]
+fn reduce_pio2(x: f64) -> (f64, f64, u64, bool) {
     // k = round-to-nearest-even(x 2/pi) by the 1.5 2^52 shift, which also leaves k mod 4 in the
     // low bits (no float-to-int conversion, no libm call: the same bits on every target)
     const SHIFT: f64 = 6755399441055744.0;
@@ -783,7 +795,13 @@ pub(crate) fn sin_and_cos_kernel(x: f64) -> (f64, f64, bool) {
     let tail = e2 - k * PIO2_3;
     let rh = r2 + tail;
     let rl = (r2 - rh) + tail;
-    let z = rh * rh;
+    let ok = x.abs() <= KERNEL_MAX_ARG && (k == 0.0 || rh.abs() >= 1.0 / 1048576.0);
+    (rh, rl, quadrant, ok)
+}
+
+/// sin(rh + rl) for |rh| <= 0.79: Taylor to r^17, coefficients 1/n! correctly rounded.
+#[inline(always)]
+fn sin_poly(rh: f64, rl: f64) -> f64 {
     const S: [f64; 8] = [
         -1.0 / 6.0,
         1.0 / 120.0,
@@ -794,6 +812,14 @@ pub(crate) fn sin_and_cos_kernel(x: f64) -> (f64, f64, bool) {
         -1.0 / 1307674368000.0,
         1.0 / 355687428096000.0,
     ];
+    let z = rh * rh;
+    let ps = S[0] + z * (S[1] + z * (S[2] + z * (S[3] + z * (S[4] + z * (S[5] + z * (S[6] + z * S[7]))))));
+    rh + (rh * z * ps + rl * (1.0 - 0.5 * z))
+}
+
+/// cos(rh + rl) for |rh| <= 0.79: Taylor to r^16.
+#[inline(always)]
+fn cos_poly(rh: f64, rl: f64) -> f64 {
     const C: [f64; 7] = [
         1.0 / 24.0,
         -1.0 / 720.0,
@@ -803,22 +829,14 @@ pub(crate) fn sin_and_cos_kernel(x: f64) -> (f64, f64, bool) {
         -1.0 / 87178291200.0,
         1.0 / 20922789888000.0,
     ];
-    let ps = S[0] + z * (S[1] + z * (S[2] + z * (S[3] + z * (S[4] + z * (S[5] + z * (S[6] + z * S[7]))))));
+    let z = rh * rh;
     let pc = C[0] + z * (C[1] + z * (C[2] + z * (C[3] + z * (C[4] + z * (C[5] + z * C[6])))));
-    let s = rh + (rh * z * ps + rl * (1.0 - 0.5 * z));
-    let c = 1.0 + ((-0.5 * z + z * z * pc) - rl * rh);
-    // sin x by quadrant: s, c, -s, -c; cos x: c, -s, -c, s
-    let by_quadrant = |q: u64| {
-        let v = if q & 1 == 0 { s } else { c };
-        if q & 2 == 0 { v } else { -v }
-    };
-    let ok = x.abs() <= KERNEL_MAX_ARG && (k == 0.0 || rh.abs() >= 1.0 / 1048576.0);
-    (by_quadrant(quadrant), by_quadrant((quadrant + 1) & 3), ok)
+    1.0 + ((-0.5 * z + z * z * pc) - rl * rh)
 }
 
 /// Range of a 2 pi-periodic function with maxima at `pmax + 2k pi`, minima at `pmin + 2k pi`
 /// and monotone between them, valued in [-1, 1].
-#[inline]
+#[inline(always)]
 fn periodic_range(x: Interval, f: fn(f64) -> f64, which: Trig, pmax: f64, pmin: f64) -> Interval {
     let (a, b) = (x.lo, x.hi);
     if !(a.is_finite() && b.is_finite()) || b - a >= TAU || a.abs().max(b.abs()) > TRIG_MAX_ARG {

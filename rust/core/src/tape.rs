@@ -978,6 +978,7 @@ impl Tape {
     }
 
     /// One sweep over the whole tape into `v` (length `self.len()`); outputs are `v[outputs[i]]`.
+    #[inline(always)]
     pub fn eval<V: TapeValue>(&self, x: &[V], u: &[V], w: &[V], t: V, params: &[f64], v: &mut [V]) {
         self.check_lengths(x, u, w, params, v);
         for i in 0..self.ops.len() {
@@ -995,6 +996,7 @@ impl Tape {
 
     /// Sweep only the listed ops, leaving the rest of `v` as it is: the embedding sweeps just the
     /// ops whose box value something reads.
+    #[inline(always)]
     pub fn eval_subset<V: TapeValue>(&self, list: &OpList, x: &[V], u: &[V], w: &[V], t: V, params: &[f64], v: &mut [V]) {
         self.check_lengths(x, u, w, params, v);
         assert_eq!(list.tape_len, self.ops.len(), "op list of another tape");

@@ -59,15 +59,32 @@ def test_batch_equals_single_calls():
     w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])
     tb = q.reach_batch(lo, hi, u=u, w=w, dt=0.01, steps=100, substeps=2)
     assert tb.lower.shape == (64, 101, 6) and tb.inner_lower.shape == (64, 100, 2, 6)
-    for i in [0, 17, 63]:
+    # the batch runs 32 problems in lock-step lanes (vector instructions): every tube is bit for
+    # bit the single call's, samples and inner boxes
+    for i in range(64):
         single = q.reach(rb.Box(lo[i], hi[i]), u=u, w=w, dt=0.01, steps=100, substeps=2)
-        np.testing.assert_array_equal(tb[i].lower, single.lower)
-        np.testing.assert_array_equal(tb[i].inner_upper, single.inner_upper)
+        for a, b in zip((tb[i].lower, tb[i].upper, tb[i].inner_lower, tb[i].inner_upper),
+                        (single.lower, single.upper, single.inner_lower, single.inner_upper)):
+            np.testing.assert_array_equal(a, b)
     # per-problem bounds and inputs
     ws = [rb.ConstantBounds([-0.01 * k] * 2, [0.01 * k] * 2) for k in range(64)]
     tb2 = q.reach_batch(lo, hi, u=np.repeat(u[None], 64, 0), w=ws, dt=0.01, steps=100)
     single = q.reach(rb.Box(lo[5], hi[5]), u=u, w=ws[5], dt=0.01, steps=100)
     np.testing.assert_array_equal(tb2[5].upper, single.upper)
+
+
+def test_tube_times_are_shared_and_read_only():
+    q, lo, hi, u = batch_problem(1)
+    w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])
+    a = q.reach(rb.Box(lo[0], hi[0]), u=u[:50], w=w, dt=0.01, steps=50, substeps=1, t0=2.0)
+    b = q.reach(rb.Box(lo[0], hi[0]), u=u[:50], w=w, dt=0.01, steps=50, substeps=1, t0=2.0)
+    np.testing.assert_allclose(a.times, 2.0 + 0.01 * np.arange(51))
+    np.testing.assert_allclose(a.inner_times, 2.0 + 0.01 * np.arange(50)[:, None] + 0.005)
+    assert a.times is b.times and not a.times.flags.writeable
+    with pytest.raises(ValueError):
+        a.times[0] = 1.0
+    c = q.reach(rb.Box(lo[0], hi[0]), u=u[:50], w=w, dt=0.02, steps=50, t0=2.0)
+    assert c.times[-1] == pytest.approx(3.0) and c.inner_times.shape == (50, 0)
 
 
 def test_two_threads_match_serial():

@@ -3,9 +3,10 @@ true-system simulation, all on one Rust tape."""
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
@@ -100,6 +101,10 @@ def _schedule(v: Any, k: int, steps: int, name: str, batch: bool) -> F64:
 
 def _input_intervals(u: Any, m: int, steps: int, batch: bool = False) -> tuple[F64, F64]:
     """Inputs as (lo, hi) schedules: a point / sequence, a Box, or a tuple (lo, hi) of arrays."""
+    if type(u) is np.ndarray and u.shape == (m,) and u.dtype == np.float64 and all(map(math.isfinite, u.tolist())):
+        # the control-loop case, a constant point input, without the general checks' numpy calls
+        a = u.reshape(1, 1, m)
+        return a, a
     if u is None:
         if m:
             raise ValueError(f"u is required: the model has m = {m} inputs")
@@ -163,6 +168,25 @@ class _TubeFields:
     inner_times: F64
     method: str
     disturbance: str
+
+
+@functools.lru_cache(maxsize=128)
+def _sample_times(t0: float, dt: float, steps: int, substeps: int) -> tuple[F64, F64]:
+    """Sample and inner-box times, shared (read-only) by the tubes of the same schedule."""
+    times = t0 + dt * np.arange(steps + 1)
+    if substeps:
+        inner = t0 + dt * np.arange(steps)[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :]
+    else:
+        inner = np.empty((steps, 0))
+    times.setflags(write=False)
+    inner.setflags(write=False)
+    return times, inner
+
+
+def _tube_times(t0: float, dt: float, steps: int, substeps: int) -> tuple[F64, F64]:
+    if steps * (substeps + 1) <= 100_000:
+        return _sample_times(t0, dt, steps, substeps)
+    return _sample_times.__wrapped__(t0, dt, steps, substeps)
 
 
 @dataclass(frozen=True)
@@ -230,6 +254,17 @@ class TubeBatch(_TubeFields):
     def __iter__(self) -> Iterator[Tube]:
         for i in range(len(self)):
             yield self[i]
+
+
+_TUBE_FIELDS = tuple(f.name for f in fields(_TubeFields))
+
+
+def _built(cls: type, *values: Any) -> Any:
+    """A Tube / TubeBatch from already validated arrays, without the frozen dataclass's
+    field-by-field __init__ (a tenth of a short tube's call)."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(zip(_TUBE_FIELDS, values))
+    return obj
 
 
 def _bounds_list(w: Any, p: int, count: int) -> list["_core.Bounds"]:
@@ -408,16 +443,12 @@ class System:
         L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
                                         np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
                                         dt, steps, substeps, method, mode, t0, bool(inflate))
-        times = t0 + dt * np.arange(steps + 1)
-        if substeps:
-            inner_t = t0 + dt * np.arange(steps)[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :]
-        else:
-            inner_t = np.empty((steps, 0))
+        times, inner_t = _tube_times(t0, dt, steps, substeps)
         IL = IL.reshape(b, steps, substeps, self.n)
         IU = IU.reshape(b, steps, substeps, self.n)
         if batch:
-            return TubeBatch(L, U, times, IL, IU, inner_t, method, mode)
-        return Tube(L[0], U[0], times, IL[0], IU[0], inner_t, method, mode)
+            return _built(TubeBatch, L, U, times, IL, IU, inner_t, method, mode)
+        return _built(Tube, L[0], U[0], times, IL[0], IU[0], inner_t, method, mode)
 
     # ------------------------------------------------------------------ simulation
 

@@ -307,13 +307,14 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
 }
 
 fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
-    // the widest build: the RK4 stages over 2 n lanes elements vectorize, and a single problem's
-    // embedding gets the shorter VEX encodings
+    // the widest build for batches (the RK4 stages over 2 n lanes elements vectorize); a single
+    // problem's scalar code gains from AVX2's shorter encodings but nothing from AVX-512 (measured),
+    // so it keeps to AVX2, which never lowers the clock
     #[cfg(target_arch = "x86_64")]
     match crate::simd::level() {
         // SAFETY: the CPU has the instruction set (checked by `level`).
-        crate::simd::Level::Avx512 => return unsafe { lockstep_avx512(emb, problems, spec, outs) },
-        crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs) },
+        crate::simd::Level::Avx512 if problems.len() > 1 => return unsafe { lockstep_avx512(emb, problems, spec, outs) },
+        crate::simd::Level::Avx512 | crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs) },
         crate::simd::Level::Baseline => {}
     }
     lockstep_inline(emb, problems, spec, outs)
@@ -367,18 +368,22 @@ fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, out
     let mut finite = vec![true; l];
     for k in 0..spec.steps {
         for (q, p) in problems.iter().enumerate() {
-            p.inputs.row(k, &mut row);
-            for j in 0..m {
-                u[j * l + q] = row[j];
+            // (constant inputs are gathered once)
+            if k == 0 || p.inputs.rows > 1 {
+                p.inputs.row(k, &mut row);
+                for j in 0..m {
+                    u[j * l + q] = row[j];
+                }
             }
         }
         let tk = spec.t0 + k as f64 * spec.dt;
         for jm in 0..micro {
             let t = tk + jm as f64 * h;
-            prev.copy_from_slice(&s);
+            // the step writes the new state beside the old one, which stays as `prev`
+            std::mem::swap(&mut prev, &mut s);
             match spec.method {
-                Method::Euler => euler_step(&mut field, &mut s, t, h, &u, &mut scratch),
-                Method::Rk4 => rk4_step(&mut field, &mut s, t, h, &u, &mut scratch),
+                Method::Euler => euler_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
+                Method::Rk4 => rk4_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
             }
             // the common case, every end finite, checked in one pass
             let all_finite = s.iter().fold(true, |ok, v| ok & v.is_finite());
@@ -552,16 +557,18 @@ impl VectorField<[Interval]> for Field<'_, '_> {
     }
 }
 
+/// One Euler step from `s` into `out`.
 #[inline(always)]
-fn euler_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
+fn euler_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
     f.eval(s, t, u, &mut sc.k1);
-    for (x, d) in s.iter_mut().zip(&sc.k1) {
-        *x += h * d;
+    for ((o, x), d) in out.iter_mut().zip(s).zip(&sc.k1) {
+        *o = x + h * d;
     }
 }
 
+/// One classic RK4 step from `s` into `out`.
 #[inline(always)]
-fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
+fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
     let len = s.len();
     f.eval(s, t, u, &mut sc.k1);
     for i in 0..len {
@@ -577,7 +584,7 @@ fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &mut [f64], t: f64, h: f
     }
     f.eval(&sc.tmp, t + h, u, &mut sc.k4);
     for i in 0..len {
-        s[i] += h / 6.0 * (sc.k1[i] + 2.0 * sc.k2[i] + 2.0 * sc.k3[i] + sc.k4[i]);
+        out[i] = s[i] + h / 6.0 * (sc.k1[i] + 2.0 * sc.k2[i] + 2.0 * sc.k3[i] + sc.k4[i]);
     }
 }
 
@@ -632,6 +639,7 @@ pub fn simulate(
     let h = dt / substeps as f64;
     let mut v = vec![0.0; tape.len()];
     let mut s = x0.to_vec();
+    let mut next = s.clone();
     let mut out = Vec::with_capacity((steps + 1) * n);
     out.extend_from_slice(&s);
     let mut sc = Rk4Scratch::new(n);
@@ -644,7 +652,8 @@ pub fn simulate(
             tape.eval_point_outputs(st, uk, wk, t, params, &mut v, ds);
         };
         for j in 0..substeps {
-            rk4_step(&mut field, &mut s, t0 + k as f64 * dt + j as f64 * h, h, &(), &mut sc);
+            std::mem::swap(&mut s, &mut next);
+            rk4_step(&mut field, &next, &mut s, t0 + k as f64 * dt + j as f64 * h, h, &(), &mut sc);
         }
         if let Some(i) = s.iter().position(|x| !x.is_finite()) {
             return Err(SimError::NotFinite { step: k + 1, state: i });

@@ -746,8 +746,9 @@ const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E03_7073); // 0x1.3198a2e037073p
 /// (roundings of `k C3` and of the tail, plus k 2^-122), i.e. within 2^-76 |rh| since |rh| >=
 /// 2^-20 when k != 0 (exact when k = 0). Taylor polynomials to r^17 (sin) and r^16 (cos)
 /// truncate below 2^-62 relative on |r| <= 0.79; their coefficients are 1/n! correctly rounded.
-/// Evaluation: sin = rh + (rh z P(z) + rl (1 - z/2)), whose tail is <= 0.103 |rh| with relative
-/// error <= 7 2^-53, plus the final rounding: |error| <= (1 + 0.92 / 0.899) 2^-53 |y| < 2.1 2^-53 |y|
+/// Evaluation (P, Q by Estrin's scheme): sin = rh + (rh z P(z) + rl (1 - z/2)), whose tail is
+/// <= 0.103 |rh| with relative error <= 7 2^-53 (P is dominated by its constant term -1/6, each
+/// of its terms carries at most five roundings), plus the final rounding: |error| <= (1 + 0.92 / 0.899) 2^-53 |y| < 2.1 2^-53 |y|
 /// (sin r / r >= 0.899 there); cos = 1 + ((-z/2 + z^2 Q(z)) - rl rh): <= 1.2 2^-53 absolute with
 /// y >= 0.707, so < 1.7 2^-53 |y|. Both are below 2.1 ulps' worth of 2^-53 |y|, while widening by
 /// ELEM_ULPS = 4 ulps moves at least 4 2^-53 |y| (subnormal results: 4 ulps of the subnormal
@@ -812,8 +813,10 @@ fn sin_poly(rh: f64, rl: f64) -> f64 {
         -1.0 / 1307674368000.0,
         1.0 / 355687428096000.0,
     ];
+    // Estrin's scheme: a third of Horner's dependency chain (the kernel is latency-bound)
     let z = rh * rh;
-    let ps = S[0] + z * (S[1] + z * (S[2] + z * (S[3] + z * (S[4] + z * (S[5] + z * (S[6] + z * S[7]))))));
+    let (z2, z4) = (z * z, z * z * (z * z));
+    let ps = (S[0] + z * S[1]) + z2 * (S[2] + z * S[3]) + z4 * ((S[4] + z * S[5]) + z2 * (S[6] + z * S[7]));
     rh + (rh * z * ps + rl * (1.0 - 0.5 * z))
 }
 
@@ -830,8 +833,9 @@ fn cos_poly(rh: f64, rl: f64) -> f64 {
         1.0 / 20922789888000.0,
     ];
     let z = rh * rh;
-    let pc = C[0] + z * (C[1] + z * (C[2] + z * (C[3] + z * (C[4] + z * (C[5] + z * C[6])))));
-    1.0 + ((-0.5 * z + z * z * pc) - rl * rh)
+    let (z2, z4) = (z * z, z * z * (z * z));
+    let pc = (C[0] + z * C[1]) + z2 * (C[2] + z * C[3]) + z4 * ((C[4] + z * C[5]) + z2 * C[6]);
+    1.0 + ((-0.5 * z + z2 * pc) - rl * rh)
 }
 
 /// Range of a 2 pi-periodic function with maxima at `pmax + 2k pi`, minima at `pmin + 2k pi`

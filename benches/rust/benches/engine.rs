@@ -1,12 +1,13 @@
 //! Criterion benches of the engine: decompositions, one embedding evaluation, RK4 rollouts, the
-//! floor (two point rollouts of the same tape), scaling with the number of states, grid queries.
+//! floor (two point rollouts of the same tape), batches (lock-step lanes against one problem at a
+//! time, one thread), scaling with the number of states, grid queries.
 //! Run: `cargo bench -p reachbox-bench` (see BENCHMARKS.md).
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use reachbox_bench::{bicycle, quadrotor, traffic};
 use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
 use reachbox_core::decomp::{d_cos, d_mul, d_sin};
-use reachbox_core::integrate::{reach, simulate, Inputs, Method, ReachSpec};
+use reachbox_core::integrate::{reach, reach_lanes, simulate, Inputs, Method, Problem, ReachSpec, TubeData, LANES};
 use reachbox_core::{DisturbanceMode, Embedding, Interval};
 
 fn lcg(seed: &mut u64) -> f64 {
@@ -84,6 +85,42 @@ fn embedding_and_rollouts(c: &mut Criterion) {
     g.finish();
 }
 
+fn batches(c: &mut Criterion) {
+    // 256 quadrotor tubes from a partition of one box, 100 RK4 steps, on one thread
+    let quad = quadrotor();
+    let qb = Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }, Interval { lo: -0.5, hi: 0.5 }]);
+    let emb = Embedding::new(&quad, &qb, &[], DisturbanceMode::Face).unwrap();
+    let boxes: Vec<(Vec<f64>, Vec<f64>)> = (0..256)
+        .map(|i| {
+            let lo: Vec<f64> = (0..6).map(|j| -0.1 + 0.05 * ((i >> j) & 3) as f64 * if j < 4 { 1.0 } else { 0.5 }).collect();
+            let hi: Vec<f64> = lo.iter().enumerate().map(|(j, v)| v + if j < 4 { 0.05 } else { 0.025 }).collect();
+            (lo, hi)
+        })
+        .collect();
+    let u = [9.81, 0.0];
+    let inputs = Inputs::constant(&u, &u);
+    let problems: Vec<Problem> = boxes.iter().map(|(lo, hi)| Problem { x0_lo: lo, x0_hi: hi, inputs }).collect();
+    let sp = spec(100, false);
+    let mut g = c.benchmark_group("256 quadrotor tubes, RK4 100 steps, one thread");
+    g.sample_size(20);
+    g.bench_function("one problem at a time", |b| {
+        b.iter(|| problems.iter().map(|p| reach(&emb, p.x0_lo, p.x0_hi, &p.inputs, &sp).unwrap().upper[600]).sum::<f64>())
+    });
+    g.bench_function(format!("lock-step lanes of {LANES}"), |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for chunk in problems.chunks(LANES) {
+                let mut tubes: Vec<TubeData> = chunk.iter().map(|_| TubeData::zeros(6, &sp)).collect();
+                let outs = tubes.iter_mut().map(|t| t.as_out()).collect();
+                reach_lanes(&emb, chunk, &sp, outs).into_iter().for_each(|r| r.unwrap());
+                acc += tubes[0].upper[600];
+            }
+            acc
+        })
+    });
+    g.finish();
+}
+
 fn scaling(c: &mut Criterion) {
     let mut g = c.benchmark_group("traffic chain, RK4 1000 steps");
     g.sample_size(20);
@@ -132,5 +169,5 @@ fn grid_queries(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, decompositions, embedding_and_rollouts, scaling, grid_queries);
+criterion_group!(benches, decompositions, embedding_and_rollouts, batches, scaling, grid_queries);
 criterion_main!(benches);

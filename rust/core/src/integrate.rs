@@ -461,22 +461,25 @@ struct Recorder {
     rows: Vec<f64>,
     at: Vec<usize>,
     width: usize,
+    block: usize,
     inner: bool,
 }
 
 impl Recorder {
-    /// Steps per block: 2 n lanes x 64 doubles stay in the core's cache.
-    const BLOCK: usize = 64;
+    /// Bytes held per block: in the core's cache, and below malloc's mmap threshold (128 KiB), so
+    /// that the buffer of every chunk comes from reused heap memory instead of fresh zeroed pages.
+    const BYTES: usize = 64 * 1024;
 
     fn new(width: usize, inner: bool) -> Recorder {
-        Recorder { rows: Vec::with_capacity(width * Self::BLOCK), at: Vec::with_capacity(Self::BLOCK), width, inner }
+        let block = (Self::BYTES / (8 * width.max(1))).max(1);
+        Recorder { rows: Vec::with_capacity(width * block), at: Vec::with_capacity(block), width, block, inner }
     }
     fn push(&mut self, s: &[f64], at: usize) {
         self.rows.extend_from_slice(s);
         self.at.push(at);
     }
     fn full(&self) -> bool {
-        self.at.len() == Self::BLOCK
+        self.at.len() == self.block
     }
     /// Write every held box of the problems still running to row `at` of its tube.
     fn flush(&mut self, outs: &mut [TubeOut], res: &[Result<(), ReachError>], n: usize, l: usize) {

@@ -151,6 +151,13 @@ fn fast_ceil(x: f64) -> f64 {
         t
     }
 }
+/// `f` at both ends, once for a point (an input held over a step is one; -0 == +0 is harmless
+/// here: the outward widening maps both zeros to the same ends).
+#[inline(always)]
+fn at_ends(a: f64, b: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
+    let fa = f(a);
+    (fa, if b == a { fa } else { f(b) })
+}
 /// Minimum / maximum by compare-and-select: intervals hold no NaN, so the NaN rules of
 /// `f64::min` (several instructions) are not needed.
 #[inline(always)]
@@ -618,10 +625,11 @@ impl Interval {
         }
         let a = self.lo.max(0.0);
         let b = self.hi;
+        let (fa, fb) = at_ends(a, b, |x| x.powf(p));
         if p > 0.0 {
-            Interval { lo: dn_k(a.powf(p), ELEM_ULPS).max(0.0), hi: up_k(b.powf(p), ELEM_ULPS) }
+            Interval { lo: dn_k(fa, ELEM_ULPS).max(0.0), hi: up_k(fb, ELEM_ULPS) }
         } else {
-            Interval { lo: dn_k(b.powf(p), ELEM_ULPS).max(0.0), hi: up_k(a.powf(p), ELEM_ULPS) }
+            Interval { lo: dn_k(fb, ELEM_ULPS).max(0.0), hi: up_k(fa, ELEM_ULPS) }
         }
     }
 
@@ -638,7 +646,8 @@ impl Interval {
 
     #[inline]
     pub fn exp(self) -> Interval {
-        Interval { lo: dn_k(self.lo.exp(), ELEM_ULPS).max(0.0), hi: up_k(self.hi.exp(), ELEM_ULPS) }
+        let (fa, fb) = at_ends(self.lo, self.hi, f64::exp);
+        Interval { lo: dn_k(fa, ELEM_ULPS).max(0.0), hi: up_k(fb, ELEM_ULPS) }
     }
 
     /// Natural logarithm; an argument reaching 0 or below has lower end `-inf`
@@ -677,24 +686,21 @@ impl Interval {
         {
             return Interval::ENTIRE;
         }
-        Interval { lo: dn_k(a.tan(), ELEM_ULPS), hi: up_k(b.tan(), ELEM_ULPS) }
+        let (fa, fb) = at_ends(a, b, f64::tan);
+        Interval { lo: dn_k(fa, ELEM_ULPS), hi: up_k(fb, ELEM_ULPS) }
     }
 
     #[inline]
     pub fn atan(self) -> Interval {
         let bound = up(FRAC_PI_2); // the float FRAC_PI_2 is just below pi/2
-        Interval {
-            lo: dn_k(self.lo.atan(), ELEM_ULPS).max(-bound),
-            hi: up_k(self.hi.atan(), ELEM_ULPS).min(bound),
-        }
+        let (fa, fb) = at_ends(self.lo, self.hi, f64::atan);
+        Interval { lo: dn_k(fa, ELEM_ULPS).max(-bound), hi: up_k(fb, ELEM_ULPS).min(bound) }
     }
 
     #[inline]
     pub fn tanh(self) -> Interval {
-        Interval {
-            lo: dn_k(self.lo.tanh(), ELEM_ULPS).max(-1.0),
-            hi: up_k(self.hi.tanh(), ELEM_ULPS).min(1.0),
-        }
+        let (fa, fb) = at_ends(self.lo, self.hi, f64::tanh);
+        Interval { lo: dn_k(fa, ELEM_ULPS).max(-1.0), hi: up_k(fb, ELEM_ULPS).min(1.0) }
     }
 
     #[inline]
@@ -846,8 +852,7 @@ fn periodic_range(x: Interval, f: fn(f64) -> f64, which: Trig, pmax: f64, pmin: 
     if !(a.is_finite() && b.is_finite()) || b - a >= TAU || a.abs().max(b.abs()) > TRIG_MAX_ARG {
         return Interval { lo: -1.0, hi: 1.0 };
     }
-    let fa = sin_cos_point(a, which).unwrap_or_else(|| f(a));
-    let fb = sin_cos_point(b, which).unwrap_or_else(|| f(b));
+    let (fa, fb) = at_ends(a, b, |x| sin_cos_point(x, which).unwrap_or_else(|| f(x)));
     let lo = if may_contain_critical(a, b, pmin, TAU) { -1.0 } else { dn_k(fa.min(fb), ELEM_ULPS) };
     let hi = if may_contain_critical(a, b, pmax, TAU) { 1.0 } else { up_k(fa.max(fb), ELEM_ULPS) };
     Interval { lo: lo.max(-1.0), hi: hi.min(1.0) }

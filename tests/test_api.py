@@ -87,6 +87,29 @@ def test_tube_times_are_shared_and_read_only():
     assert c.times[-1] == pytest.approx(3.0) and c.inner_times.shape == (50, 0)
 
 
+def test_cached_embedding_plans_follow_the_bounds():
+    """A system keeps the embedding plans of recent calls (they depend on the bounds' structure,
+    the parameter values and the mode): calls that alternate bounds of one structure, of another
+    structure and modes give exactly what a fresh system gives for each call alone."""
+    q, lo, hi, u = batch_problem(1)
+    box = rb.Box(lo[0], hi[0])
+    z = np.linspace(-1, 1, 41)
+
+    def grid(shift, on="x2"):
+        return rb.GridBounds([rb.GridTable(on, z, -0.3 + shift + 0.1 * z, 0.3 + shift + 0.1 * z,
+                                           outside=(-5.0, 5.0)),
+                              rb.GridTable(on, z, -0.2 - shift + 0 * z, 0.2 + 0 * z, outside=(-5.0, 5.0))])
+
+    calls = [(grid(0.0), "face"), (grid(0.1), "face"), (rb.ConstantBounds([-0.3, -0.2], [0.3, 0.2]), "face"),
+             (grid(0.05, "x4"), "face"), (grid(0.1), "box"), (grid(0.2), "face")]
+    shared = planar_quadrotor()
+    for w, mode in calls:
+        got = shared.reach(box, u=u, w=w, dt=0.01, steps=100, disturbance=mode)
+        alone = planar_quadrotor().reach(box, u=u, w=w, dt=0.01, steps=100, disturbance=mode)
+        np.testing.assert_array_equal(got.lower, alone.lower)
+        np.testing.assert_array_equal(got.upper, alone.upper)
+
+
 def test_two_threads_match_serial():
     q, lo, hi, u = batch_problem(256)
     w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])

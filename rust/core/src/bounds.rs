@@ -354,6 +354,26 @@ impl Bounds {
     pub fn components(&self) -> &[Component] {
         &self.comps
     }
+    /// Per component: `None` if constant, the coordinates of its table otherwise (what an
+    /// embedding's [`crate::embed::Plan`] depends on).
+    pub fn structure(&self) -> Vec<Option<Vec<Coord>>> {
+        self.comps
+            .iter()
+            .map(|c| match c {
+                Component::Constant(_) => None,
+                Component::Table(t) => Some(t.coords.clone()),
+            })
+            .collect()
+    }
+    /// Whether these bounds have `structure` (see [`Bounds::structure`]).
+    pub fn has_structure(&self, structure: &[Option<Vec<Coord>>]) -> bool {
+        self.comps.len() == structure.len()
+            && self.comps.iter().zip(structure).all(|(c, s)| match (c, s) {
+                (Component::Constant(_), None) => true,
+                (Component::Table(t), Some(coords)) => &t.coords == coords,
+                _ => false,
+            })
+    }
     /// Does component k depend on state coordinate j?
     pub fn depends_on_state(&self, k: usize, j: usize) -> bool {
         match &self.comps[k] {

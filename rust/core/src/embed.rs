@@ -21,6 +21,7 @@ use crate::bounds::Bounds;
 use crate::interval::Interval;
 use crate::tape::{FaceGroup, FacePair, FaceProgram, OpList, Tape};
 use std::fmt;
+use std::sync::Arc;
 
 /// Face programs sharing a pattern run as a group from this many members on (below it the
 /// per-state loop is as fast).
@@ -64,6 +65,19 @@ pub struct Embedding<'a> {
     bounds: &'a Bounds,
     params: &'a [f64],
     mode: DisturbanceMode,
+    plan: Arc<Plan>,
+}
+
+/// What an embedding works out before its first evaluation (which ops each face changes, the
+/// groups, the pruned box sweep): a function of the tape, the structure of the bounds, the
+/// parameter values and the mode, so embeddings of the same four can share it
+/// ([`Embedding::with_plan`]; the Python bindings keep the plans of recent calls).
+#[derive(Debug)]
+pub struct Plan {
+    mode: DisturbanceMode,
+    params: Vec<f64>,
+    tape_len: usize,
+    bounds: Vec<Option<Vec<crate::bounds::Coord>>>,
     /// Per state i: the program re-evaluating the ops its faces change (empty: none).
     face_progs: Vec<FaceProgram>,
     /// Per state i: disturbance components whose bounds change on the faces of i.
@@ -114,20 +128,8 @@ pub struct Workspace {
     w_hi: Vec<Interval>,
 }
 
-impl<'a> Embedding<'a> {
-    pub fn new(
-        tape: &'a Tape,
-        bounds: &'a Bounds,
-        params: &'a [f64],
-        mode: DisturbanceMode,
-    ) -> Result<Embedding<'a>, EmbedError> {
-        if bounds.p() != tape.p() {
-            return Err(EmbedError::BoundsCount { expected: tape.p(), got: bounds.p() });
-        }
-        if params.len() != tape.n_params() {
-            return Err(EmbedError::Params { expected: tape.n_params(), got: params.len() });
-        }
-        bounds.check_coords(tape.n(), tape.m()).map_err(|e| EmbedError::Bounds(e.to_string()))?;
+impl Plan {
+    fn build(tape: &Tape, bounds: &Bounds, params: &[f64], mode: DisturbanceMode) -> Plan {
         let n = tape.n();
         let mut face_ops = Vec::with_capacity(n);
         let mut face_w = Vec::with_capacity(n);
@@ -184,7 +186,58 @@ impl<'a> Embedding<'a> {
         let table_w = (0..tape.p() as u32)
             .filter(|&k| matches!(bounds.components()[k as usize], crate::bounds::Component::Table(_)))
             .collect();
-        Ok(Embedding { tape, bounds, params, mode, face_progs, face_w, face_states, face_groups, table_w, box_ops })
+        let structure = bounds.structure();
+        Plan { mode, params: params.to_vec(), tape_len: tape.len(), bounds: structure, face_progs, face_w, face_states, face_groups, table_w, box_ops }
+    }
+}
+
+impl<'a> Embedding<'a> {
+    pub fn new(
+        tape: &'a Tape,
+        bounds: &'a Bounds,
+        params: &'a [f64],
+        mode: DisturbanceMode,
+    ) -> Result<Embedding<'a>, EmbedError> {
+        Self::check(tape, bounds, params)?;
+        let plan = Arc::new(Plan::build(tape, bounds, params, mode));
+        Ok(Embedding { tape, bounds, params, mode, plan })
+    }
+
+    /// [`Embedding::new`] with the plan of an earlier embedding, if it was made for this mode,
+    /// these parameter values and bounds of this structure (constant and table components in the
+    /// same places, tables over the same coordinates) on a tape of this size; `None` otherwise.
+    /// A plan belongs to one tape: the caller keeps plans per tape.
+    pub fn with_plan(
+        tape: &'a Tape,
+        bounds: &'a Bounds,
+        params: &'a [f64],
+        mode: DisturbanceMode,
+        plan: Arc<Plan>,
+    ) -> Result<Option<Embedding<'a>>, EmbedError> {
+        Self::check(tape, bounds, params)?;
+        let same = plan.mode == mode
+            && plan.tape_len == tape.len()
+            && plan.face_progs.len() == tape.n()
+            && plan.params.len() == params.len()
+            && plan.params.iter().zip(params).all(|(a, b)| a.to_bits() == b.to_bits())
+            && bounds.has_structure(&plan.bounds);
+        Ok(same.then_some(Embedding { tape, bounds, params, mode, plan }))
+    }
+
+    /// The plan, to build later embeddings of the same tape, bounds, parameters and mode with.
+    pub fn plan(&self) -> Arc<Plan> {
+        self.plan.clone()
+    }
+
+    fn check(tape: &Tape, bounds: &Bounds, params: &[f64]) -> Result<(), EmbedError> {
+        if bounds.p() != tape.p() {
+            return Err(EmbedError::BoundsCount { expected: tape.p(), got: bounds.p() });
+        }
+        if params.len() != tape.n_params() {
+            return Err(EmbedError::Params { expected: tape.n_params(), got: params.len() });
+        }
+        bounds.check_coords(tape.n(), tape.m()).map_err(|e| EmbedError::Bounds(e.to_string()))?;
+        Ok(())
     }
 
     pub fn tape(&self) -> &Tape {
@@ -250,11 +303,11 @@ impl<'a> Embedding<'a> {
         for j in 0..n {
             ws.x[j] = Interval::hull_of(lo[j], hi[j]);
         }
-        for &k in &self.table_w {
+        for &k in &self.plan.table_w {
             ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
         }
         let ti = Interval::point(t);
-        match &self.box_ops {
+        match &self.plan.box_ops {
             Some(list) => tape.eval_subset(list, &ws.x, u, &ws.w, ti, self.params, &mut ws.v),
             None => tape.eval(&ws.x, u, &ws.w, ti, self.params, &mut ws.v),
         }
@@ -265,9 +318,9 @@ impl<'a> Embedding<'a> {
             dlo[i] = o.lo;
             dhi[i] = o.hi;
         }
-        for &i in &self.face_states {
+        for &i in &self.plan.face_states {
             let i = i as usize;
-            let face_w = &self.face_w[i];
+            let face_w = &self.plan.face_w[i];
             if !face_w.is_empty() {
                 // bounds over the two faces of x_i, for the components that read x_i
                 ws.w_lo.copy_from_slice(&ws.w);
@@ -284,7 +337,7 @@ impl<'a> Embedding<'a> {
             let (wl, wh): (&[Interval], &[Interval]) =
                 if face_w.is_empty() { (&ws.w, &ws.w) } else { (&ws.w_lo, &ws.w_hi) };
             let (fl, fh) = tape.eval_face_pair(
-                &self.face_progs[i],
+                &self.plan.face_progs[i],
                 &ws.v,
                 (Interval::point(lo[i]), Interval::point(hi[i])),
                 (wl, wh),
@@ -293,7 +346,7 @@ impl<'a> Embedding<'a> {
             dlo[i] = fl.lo;
             dhi[i] = fh.hi;
         }
-        for g in &self.face_groups {
+        for g in &self.plan.face_groups {
             g.eval(&ws.v, lo, hi, &mut ws.faces, &mut ws.ends, dlo, dhi);
         }
     }
@@ -359,16 +412,16 @@ impl<'a> Embedding<'a> {
                 ws.ul[j] = u[j * l + s];
             }
         };
-        if !self.table_w.is_empty() {
+        if !self.plan.table_w.is_empty() {
             for s in 0..l {
                 gather(ws, s);
-                for &k in &self.table_w {
+                for &k in &self.plan.table_w {
                     ws.w[k as usize * l + s] = self.bounds.eval(k as usize, &ws.xl, &ws.ul);
                 }
             }
         }
         let x = (&ws.x_lo[..], &ws.x_hi[..]);
-        tape.eval_lanes_inline(self.box_ops.as_ref(), l, x, u, &ws.w, t, self.params, (&mut ws.v_lo, &mut ws.v_hi));
+        tape.eval_lanes_inline(self.plan.box_ops.as_ref(), l, x, u, &ws.w, t, self.params, (&mut ws.v_lo, &mut ws.v_hi));
         for (i, &o) in tape.outputs().iter().enumerate() {
             // states with faces are overwritten below
             let r = o as usize * l..o as usize * l + l;
@@ -376,10 +429,10 @@ impl<'a> Embedding<'a> {
             dhi[i * l..i * l + l].copy_from_slice(&ws.v_hi[r]);
         }
         // groups are a single-problem device; in lanes every face program runs lane by lane
-        let grouped = self.face_groups.iter().flat_map(|g| g.states().iter());
-        for &i in self.face_states.iter().chain(grouped) {
+        let grouped = self.plan.face_groups.iter().flat_map(|g| g.states().iter());
+        for &i in self.plan.face_states.iter().chain(grouped) {
             let i = i as usize;
-            let face_w = &self.face_w[i];
+            let face_w = &self.plan.face_w[i];
             let r = i * l..i * l + l;
             if !face_w.is_empty() {
                 ws.w_lo.copy_from_slice(&ws.w);
@@ -399,7 +452,7 @@ impl<'a> Embedding<'a> {
             let (wl, wh): (&[Interval], &[Interval]) =
                 if face_w.is_empty() { (&ws.w, &ws.w) } else { (&ws.w_lo, &ws.w_hi) };
             tape.eval_face_pair_lanes(
-                &self.face_progs[i],
+                &self.plan.face_progs[i],
                 l,
                 (&ws.v_lo, &ws.v_hi),
                 (&lo[r.clone()], &hi[r.clone()]),
@@ -562,8 +615,8 @@ mod tests {
             let n = 12;
             let tape = random_chain(n, variant);
             let emb = Embedding::new(&tape, &bounds, &[], DisturbanceMode::Face).unwrap();
-            grouped += emb.face_groups.len();
-            one_sided += emb.face_groups.iter().filter(|g| g.is_one_sided()).count();
+            grouped += emb.plan.face_groups.len();
+            one_sided += emb.plan.face_groups.iter().filter(|g| g.is_one_sided()).count();
             let mut ws = emb.workspace();
             for _ in 0..20 {
                 let lo: Vec<f64> = (0..n).map(|_| unif(-2.0, 2.0)).collect();
@@ -652,5 +705,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn plans_are_reused_only_where_they_fit() {
+        // a tabled bound over x0 (face re-queries) and a parameter: the plan fits another table of
+        // the same coordinates and the same parameter value, nothing else
+        let tape = Tape::new(vec![X(0), X(1), W(0), Param(0), Mul(3, 0), Add(4, 2), Sub(1, 0)], vec![5, 6], 2, 0, 1, 1).unwrap();
+        let table = |shift: f64, coord: Coord| {
+            let ax: Vec<f64> = (0..=8).map(|i| -2.0 + 0.5 * i as f64).collect();
+            let lo: Vec<f64> = ax.iter().map(|v| v - 1.0 + shift).collect();
+            let hi: Vec<f64> = ax.iter().map(|v| v + 1.0 + shift).collect();
+            Bounds::new(vec![Component::Table(GridTable::new(vec![coord], vec![ax], &lo, &hi, Interval::ENTIRE).unwrap())])
+        };
+        let (b1, b2, other) = (table(0.0, Coord::X(0)), table(0.25, Coord::X(0)), table(0.0, Coord::X(1)));
+        let constant = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);
+        let first = Embedding::new(&tape, &b1, &[-0.5], DisturbanceMode::Face).unwrap();
+        let plan = first.plan();
+        let reused = Embedding::with_plan(&tape, &b2, &[-0.5], DisturbanceMode::Face, plan.clone()).unwrap().unwrap();
+        let fresh = Embedding::new(&tape, &b2, &[-0.5], DisturbanceMode::Face).unwrap();
+        let (lo, hi) = ([-0.7, 0.1], [0.4, 0.9]);
+        let (mut a, mut b, mut c, mut d) = ([0.0; 2], [0.0; 2], [0.0; 2], [0.0; 2]);
+        reused.eval(&lo, &hi, &[], 0.0, &mut reused.workspace(), &mut a, &mut b);
+        fresh.eval(&lo, &hi, &[], 0.0, &mut fresh.workspace(), &mut c, &mut d);
+        assert_eq!((a, b), (c, d));
+        for (bounds, params, mode) in [
+            (&b2, -0.25, DisturbanceMode::Face),
+            (&b2, -0.5, DisturbanceMode::Box),
+            (&other, -0.5, DisturbanceMode::Face),
+            (&constant, -0.5, DisturbanceMode::Face),
+        ] {
+            let p = [params];
+            assert!(Embedding::with_plan(&tape, bounds, &p, mode, plan.clone()).unwrap().is_none());
+        }
+        // the checks of `new` still apply
+        assert!(Embedding::with_plan(&tape, &b1, &[], DisturbanceMode::Face, plan).is_err());
     }
 }

@@ -745,20 +745,24 @@ const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E03_7073); // 0x1.3198a2e037073p
 /// `sin(x)` or `cos(x)` from our own branch-free kernel, with `None` where the kernel does not
 /// apply (|x| > 1e6, or x within 2^-20 of a nonzero multiple of pi/2); there the caller uses libm.
 ///
-/// Error bound (the reason it can replace libm under the same [`ELEM_ULPS`] widening): x = k pi/2
-/// + r with k = nearest integer to x 2/pi and |r| <= pi/4 + 2^-30. `x - k C1` is exact (both are
-/// multiples of 2^-52 when |x| >= 1, of 2^-53 when k = +-1 and |x| < 1; k = 0 leaves x), the
-/// next part is an exact two-sum, and the reduced argument `rh + rl` is within 2^-96 of r
-/// (roundings of `k C3` and of the tail, plus k 2^-122), i.e. within 2^-76 |rh| since |rh| >=
-/// 2^-20 when k != 0 (exact when k = 0). Taylor polynomials to r^17 (sin) and r^16 (cos)
-/// truncate below 2^-62 relative on |r| <= 0.79; their coefficients are 1/n! correctly rounded.
-/// Evaluation (P, Q by Estrin's scheme): sin = rh + (rh z P(z) + rl (1 - z/2)), whose tail is
-/// <= 0.103 |rh| with relative error <= 7 2^-53 (P is dominated by its constant term -1/6, each
-/// of its terms carries at most five roundings), plus the final rounding: |error| <= (1 + 0.92 / 0.899) 2^-53 |y| < 2.1 2^-53 |y|
-/// (sin r / r >= 0.899 there); cos = 1 + ((-z/2 + z^2 Q(z)) - rl rh): <= 1.2 2^-53 absolute with
-/// y >= 0.707, so < 1.7 2^-53 |y|. Both are below 2.1 ulps' worth of 2^-53 |y|, while widening by
-/// ELEM_ULPS = 4 ulps moves at least 4 2^-53 |y| (subnormal results: 4 ulps of the subnormal
-/// spacing, well above the error of the exact k = 0 path there).
+/// Error bound (the reason it can replace libm under the same [`ELEM_ULPS`] widening):
+///
+/// * Reduction: `x = k pi/2 + r`, k the nearest integer to `x 2/pi`, `|r| <= pi/4 + 2^-30`.
+///   `x - k C1` is exact (both are multiples of 2^-52 when |x| >= 1, of 2^-53 when k = +-1 and
+///   |x| < 1; k = 0 leaves x), the next part is an exact two-sum, and `rh + rl` is within 2^-96
+///   of r (roundings of `k C3` and of the tail, plus `k 2^-122`): within 2^-76 |rh|, since
+///   |rh| >= 2^-20 when k != 0 (exact when k = 0).
+/// * Polynomials: Taylor to r^17 (sin) and r^16 (cos) truncate below 2^-62 relative on
+///   |r| <= 0.79; their coefficients are 1/n! correctly rounded; P and Q by Estrin's scheme.
+/// * sin = `rh + (rh z P(z) + rl (1 - z/2))`: the tail is at most 0.103 |rh| with relative error
+///   at most 7 2^-53 (P is dominated by its constant term -1/6, each of its terms carries at most
+///   five roundings), plus the final rounding: |error| <= (1 + 0.92 / 0.899) 2^-53 |y|, under
+///   2.1 2^-53 |y| (sin r / r >= 0.899 there).
+/// * cos = `1 + ((-z/2 + z^2 Q(z)) - rl rh)`: at most 1.2 2^-53 absolute with y >= 0.707, so
+///   under 1.7 2^-53 |y|.
+///
+/// Widening by ELEM_ULPS = 4 ulps moves at least 4 2^-53 |y| (subnormal results: 4 ulps of the
+/// subnormal spacing, well above the error of the exact k = 0 path there).
 #[inline(always)]
 pub(crate) fn sin_cos_point(x: f64, which: Trig) -> Option<f64> {
     // one point: only the polynomial its quadrant needs

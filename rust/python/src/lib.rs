@@ -9,13 +9,13 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
-use reachbox_core::embed::{DisturbanceMode, Embedding};
+use reachbox_core::embed::{DisturbanceMode, Embedding, Plan};
 use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeOut};
 use reachbox_core::interval::Interval;
 use reachbox_core::tape::{Tape, OPCODES};
 use reachbox_core::decomp;
 use rayon::prelude::*;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 fn verr(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -61,6 +61,41 @@ fn parse_mode(s: &str) -> PyResult<DisturbanceMode> {
 #[pyclass(name = "Tape", module = "reachbox._core", frozen)]
 struct PyTape {
     tape: Arc<Tape>,
+    /// Embedding plans of recent calls (most recent first): a plan depends only on the bounds'
+    /// structure, the parameter values and the mode, so a control loop that calls reach with
+    /// updated tables of the same shape skips the per-call analysis (~90 us for 100 states).
+    plans: Mutex<Vec<Arc<Plan>>>,
+}
+
+/// Plans kept per tape.
+const PLAN_CACHE: usize = 8;
+
+impl PyTape {
+    fn from_tape(tape: Tape) -> PyTape {
+        PyTape { tape: Arc::new(tape), plans: Mutex::new(Vec::new()) }
+    }
+
+    /// The embedding of this tape with `bounds`, reusing a recent plan that fits.
+    fn embedding_for<'a>(
+        &self,
+        tape: &'a Tape,
+        bounds: &'a Bounds,
+        params: &'a [f64],
+        mode: DisturbanceMode,
+    ) -> Result<Embedding<'a>, String> {
+        let recent: Vec<Arc<Plan>> = self.plans.lock().map(|p| p.clone()).unwrap_or_default();
+        for plan in recent {
+            if let Some(e) = Embedding::with_plan(tape, bounds, params, mode, plan).map_err(|e| e.to_string())? {
+                return Ok(e);
+            }
+        }
+        let e = Embedding::new(tape, bounds, params, mode).map_err(|e| e.to_string())?;
+        if let Ok(mut plans) = self.plans.lock() {
+            plans.insert(0, e.plan());
+            plans.truncate(PLAN_CACHE);
+        }
+        Ok(e)
+    }
 }
 
 /// Disturbance bounds for all components.
@@ -214,7 +249,7 @@ impl PyTape {
     #[allow(clippy::too_many_arguments)]
     fn new(codes: Vec<u8>, a: Vec<u32>, b: Vec<u32>, c: Vec<f64>, outputs: Vec<u32>, n: usize, m: usize, p: usize, n_params: usize) -> PyResult<Self> {
         let tape = Tape::from_codes(&codes, &a, &b, &c, outputs, n, m, p, n_params).map_err(verr)?;
-        Ok(PyTape { tape: Arc::new(tape) })
+        Ok(PyTape::from_tape(tape))
     }
 
     #[getter]
@@ -353,7 +388,7 @@ impl PyTape {
         let u = input_row(slice(&ulo, "ulo")?, slice(&uhi, "uhi")?, tape.m())?;
         let params = slice(&params, "params")?.to_vec();
         check_params(tape, &params)?;
-        let emb = Embedding::new(tape, &bounds.bounds, &params, parse_mode(mode)?).map_err(verr)?;
+        let emb = self.embedding_for(tape, &bounds.bounds, &params, parse_mode(mode)?).map_err(PyValueError::new_err)?;
         let mut ws = emb.workspace();
         let (mut dl, mut dh) = (vec![0.0; rows * n], vec![0.0; rows * n]);
         for r in 0..rows {
@@ -428,9 +463,8 @@ impl PyTape {
         let result = py.detach(move || -> Result<(), String> {
             let embs = bounds
                 .iter()
-                .map(|bd| Embedding::new(&tape, bd, &params, mode))
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| e.to_string())?;
+                .map(|bd| self.embedding_for(&tape, bd, &params, mode))
+                .collect::<Result<Vec<_>, _>>()?;
             let per = ush[1] * ush[2];
             let items: Vec<BatchItem> = (0..b)
                 .map(|i| {

@@ -66,6 +66,15 @@ def test_batch_equals_single_calls():
         for a, b in zip((tb[i].lower, tb[i].upper, tb[i].inner_lower, tb[i].inner_upper),
                         (single.lower, single.upper, single.inner_lower, single.inner_upper)):
             np.testing.assert_array_equal(a, b)
+    # gridded bounds re-queried on every face, in the lanes too
+    z = np.linspace(-1, 1, 41)
+    grid = rb.GridBounds([rb.GridTable("x2", z, -0.3 + 0.1 * np.sin(3 * z), 0.3 + 0.1 * z),
+                          rb.GridTable("x4", z, -0.2 + 0 * z, 0.2 + 0.05 * z * z)])
+    tg = q.reach_batch(lo[:40], hi[:40], u=u, w=grid, dt=0.01, steps=100, method="euler")
+    for i in range(40):
+        single = q.reach(rb.Box(lo[i], hi[i]), u=u, w=grid, dt=0.01, steps=100, method="euler")
+        np.testing.assert_array_equal(tg[i].lower, single.lower)
+        np.testing.assert_array_equal(tg[i].upper, single.upper)
     # per-problem bounds and inputs
     ws = [rb.ConstantBounds([-0.01 * k] * 2, [0.01 * k] * 2) for k in range(64)]
     tb2 = q.reach_batch(lo, hi, u=np.repeat(u[None], 64, 0), w=ws, dt=0.01, steps=100)

@@ -82,6 +82,25 @@ def test_batch_equals_single_calls():
     np.testing.assert_array_equal(tb2[5].upper, single.upper)
 
 
+def test_batch_out_reuses_the_arrays():
+    q, lo, hi, u = batch_problem(40)
+    w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])
+    first = q.reach_batch(lo, hi, u=u, w=w, dt=0.01, steps=100, substeps=2)
+    keep = [a.copy() for a in (first.lower, first.upper, first.inner_lower, first.inner_upper)]
+    w2 = rb.ConstantBounds([-0.3, -0.1], [0.1, 0.3])
+    again = q.reach_batch(lo, hi, u=u, w=w2, dt=0.01, steps=100, substeps=2, out=first)
+    fresh = q.reach_batch(lo, hi, u=u, w=w2, dt=0.01, steps=100, substeps=2)
+    for name in ("lower", "upper", "inner_lower", "inner_upper"):
+        got = getattr(again, name)
+        assert np.shares_memory(got, getattr(first, name)), name
+        np.testing.assert_array_equal(got, getattr(fresh, name))
+    assert not np.array_equal(keep[1], again.upper)  # overwritten, not merely returned
+    # a single problem and no substeps through the same path
+    one = q.reach_batch(lo[:1], hi[:1], u=u, w=w, dt=0.01, steps=100)
+    np.testing.assert_array_equal(q.reach_batch(lo[:1], hi[:1], u=u, w=w, dt=0.01, steps=100, out=one).upper,
+                                  q.reach(rb.Box(lo[0], hi[0]), u=u, w=w, dt=0.01, steps=100).upper[None])
+
+
 def test_tube_times_are_shared_and_read_only():
     q, lo, hi, u = batch_problem(1)
     w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import numpy as np
@@ -141,6 +143,29 @@ def test_batch_arguments():
         Q.reach_batch(lo, lo + 0.1, u=U, w=[W, W], dt=0.01, steps=2)
     with pytest.raises(ValueError, match="u has 2 problems"):
         Q.reach_batch(lo, lo + 0.1, u=np.zeros((2, 2, 2)), w=W, dt=0.01, steps=2)
+
+
+def test_batch_out_arguments():
+    lo = np.zeros((3, 6))
+    call = lambda out, steps=2, b=3: Q.reach_batch(lo[:b], lo[:b] + 0.1, u=U, w=W, dt=0.01, steps=steps, out=out)
+    good = call(None)
+    with pytest.raises(TypeError, match="out must be a TubeBatch"):
+        call((good.lower, good.upper))
+    with pytest.raises(ValueError, match=r"out.lower must be a float64 array of shape \(3, 4, 6\)"):
+        call(good, steps=3)
+    with pytest.raises(ValueError, match=r"out.lower must be a float64 array of shape \(2, 3, 6\)"):
+        call(good, b=2)
+    frozen = call(None)
+    frozen.upper.setflags(write=False)
+    with pytest.raises(ValueError, match="out.upper must be C-contiguous and writeable"):
+        call(frozen)
+    strided = dataclasses.replace(call(None), lower=np.zeros((3, 3, 12))[:, :, ::2])
+    with pytest.raises(ValueError, match="out.lower must be C-contiguous"):
+        call(strided)
+    aliased = dataclasses.replace(call(None), upper=good.lower)
+    aliased = dataclasses.replace(aliased, lower=good.lower)
+    with pytest.raises(ValueError, match="out:"):
+        call(aliased)
 
 
 # ------------------------------------------------------------------ no panic crosses the boundary

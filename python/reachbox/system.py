@@ -411,18 +411,44 @@ class System:
 
     def reach_batch(self, lower0: ArrayLike, upper0: ArrayLike, u: Any = None, w: Any = None, *, dt: float,
                     steps: int, method: str = "rk4", disturbance: str = "face", substeps: int = 0,
-                    t0: float = 0.0, inflate: bool = True, params: Mapping[str, float] | None = None) -> TubeBatch:
+                    t0: float = 0.0, inflate: bool = True, params: Mapping[str, float] | None = None,
+                    out: TubeBatch | None = None) -> TubeBatch:
         """B tubes in parallel (Rust threads, GIL released). ``lower0``, ``upper0``: (B, n).
         ``u``: shared as in :meth:`reach`, or per problem (B, steps or 1, m) (also as a (lo, hi)
-        tuple). ``w``: one bounds object, or a list of B."""
+        tuple). ``w``: one bounds object, or a list of B.
+
+        ``out``: a :class:`TubeBatch` of an earlier call with the same B, steps and substeps; its
+        arrays are overwritten with the new tubes and returned in the new batch (a control loop
+        then reuses its memory instead of having fresh pages faulted in and zeroed every call:
+        ~30 % of a 4096-tube call). If the call raises, their contents are unspecified."""
         lo = _float_array(lower0, "lower0")
         hi = _float_array(upper0, "upper0")
         if lo.ndim != 2 or lo.shape != hi.shape or lo.shape[1] != self.n:
             raise ValueError(f"lower0 and upper0 must have shape (B, {self.n}), got {lo.shape} and {hi.shape}")
-        return self._reach(lo, hi, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params, batch=True)
+        return self._reach(lo, hi, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params, batch=True,
+                           out=out)
+
+    def _out_arrays(self, out: Any, b: int, steps: int, substeps: int) -> tuple[F64, F64, F64, F64]:
+        """The arrays of ``out`` as the engine writes them: (B, rows, n), float64, C-contiguous."""
+        if not isinstance(out, TubeBatch):
+            raise TypeError(f"out must be a TubeBatch of an earlier reach_batch call, got {type(out).__name__}")
+        n = self.n
+        want = {"lower": (b, steps + 1, n), "upper": (b, steps + 1, n),
+                "inner_lower": (b, steps, substeps, n), "inner_upper": (b, steps, substeps, n)}
+        arrays = []
+        for name, shape in want.items():
+            a = getattr(out, name)
+            if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != shape:
+                got = a.shape if isinstance(a, np.ndarray) else type(a).__name__
+                raise ValueError(f"out.{name} must be a float64 array of shape {shape} for this call, got {got}")
+            if not (a.flags.c_contiguous and a.flags.writeable):
+                raise ValueError(f"out.{name} must be C-contiguous and writeable")
+            arrays.append(a.reshape(b, -1, n) if a.ndim == 4 else a)
+        return arrays[0], arrays[1], arrays[2], arrays[3]
 
     def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: str, disturbance: str,
-               substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool) -> Any:
+               substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool,
+               out: Any = None) -> Any:
         if not isinstance(inflate, (bool, np.bool_)):
             raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
         dt = _positive(dt, "dt")
@@ -440,9 +466,10 @@ class System:
             raise ValueError(f"u has {ul.shape[0]} problems, expected {b}")
         bounds = _bounds_list(w, self.p, b) if batch else [as_bounds(w, self.p)._core]
         pv = self._params.vector(params)
+        arrays = None if out is None else self._out_arrays(out, b, steps, substeps)
         L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
                                         np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
-                                        dt, steps, substeps, method, mode, t0, bool(inflate))
+                                        dt, steps, substeps, method, mode, t0, bool(inflate), arrays)
         times, inner_t = _tube_times(t0, dt, steps, substeps)
         IL = IL.reshape(b, steps, substeps, self.n)
         IU = IU.reshape(b, steps, substeps, self.n)

@@ -4,7 +4,7 @@
 //! so that nothing can index out of bounds.
 
 use numpy::ndarray::{Array2, Array3, ArrayD, IxDyn};
-use numpy::{IntoPyArray, PyArray2, PyArray3, PyArrayMethods, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn};
+use numpy::{IntoPyArray, PyArray2, PyArray3, PyArrayMethods, PyUntypedArrayMethods, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -404,7 +404,7 @@ impl PyTape {
     /// Box tubes for B problems: x0 (B, n); inputs (B, rows, m) lower / upper; one Bounds per
     /// problem or one shared. Returns (lower, upper) of shape (B, steps + 1, n) and inner boxes
     /// (B, steps * substeps, n). The GIL is released; problems run in parallel.
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, mode, t0, inflate))]
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, mode, t0, inflate, out=None))]
     #[allow(clippy::too_many_arguments)]
     fn reach<'py>(
         &self,
@@ -422,6 +422,7 @@ impl PyTape {
         mode: &str,
         t0: f64,
         inflate: bool,
+        out: Option<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)>,
     ) -> PyResult<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)> {
         let tape = self.tape.clone();
         let n = tape.n();
@@ -450,16 +451,34 @@ impl PyTape {
         check_params(&tape, &params)?;
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
         let bounds: Vec<Arc<Bounds>> = bounds.iter().map(|bd| bd.bounds.clone()).collect();
-        // the tubes are written straight into the result arrays (no per-tube copies)
+        // the tubes are written straight into the result arrays (no per-tube copies): fresh ones,
+        // or the caller's `out` (reused buffers skip the page faults of fresh memory)
         let k = steps * substeps;
-        let arrays = [steps + 1, steps + 1, k, k].map(|rows| PyArray3::<f64>::zeros(py, [b, rows, n], false));
-        let [lower, upper, inner_lower, inner_upper] = &arrays;
-        // SAFETY: the arrays were just created here, are C-contiguous and nothing else sees them
-        // until they are returned.
-        let slices = unsafe {
-            [lower.as_slice_mut(), upper.as_slice_mut(), inner_lower.as_slice_mut(), inner_upper.as_slice_mut()]
+        let rows = [steps + 1, steps + 1, k, k];
+        let arrays: [Arr3<'py>; 4] = match out {
+            None => rows.map(|r| PyArray3::<f64>::zeros(py, [b, r, n], false)),
+            Some((a, b_, c, d)) => {
+                let given = [a, b_, c, d];
+                for (arr, (&r, name)) in given.iter().zip(rows.iter().zip(["lower", "upper", "inner lower", "inner upper"])) {
+                    if arr.shape() != [b, r, n] || !arr.is_c_contiguous() {
+                        return Err(PyValueError::new_err(format!(
+                            "out: the {name} array must be a writeable C-contiguous float64 array of shape ({b}, {r}, {n}), got shape {:?}",
+                            arr.shape()
+                        )));
+                    }
+                }
+                given
+            }
         };
-        let [lo_all, hi_all, ilo_all, ihi_all] = slices.map(|r| r.expect("fresh arrays are contiguous"));
+        // one exclusive borrow per array for the whole call: rust-numpy refuses a read-only array
+        // and arrays that overlap (the same array twice, views of one buffer)
+        let mut borrows = Vec::with_capacity(4);
+        for arr in &arrays {
+            borrows.push(arr.try_readwrite().map_err(|e| PyValueError::new_err(format!("out: {e}")))?);
+        }
+        let mut slices = borrows.iter_mut().map(|w| w.as_slice_mut().expect("checked contiguous"));
+        let (lo_all, hi_all, ilo_all, ihi_all) =
+            (slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap());
         let result = py.detach(move || -> Result<(), String> {
             let embs = bounds
                 .iter()
@@ -504,6 +523,7 @@ impl PyTape {
             Ok(())
         });
         result.map_err(PyValueError::new_err)?;
+        drop(borrows);
         let [lower, upper, inner_lower, inner_upper] = arrays;
         Ok((lower, upper, inner_lower, inner_upper))
     }

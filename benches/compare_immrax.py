@@ -255,6 +255,14 @@ def main() -> None:
             t_ours = median_time(ours, max(3, reps // 5))
         row("W3 quadrotor x 4096 boxes, 100 steps", t_ours, theirs, agree,
             f"throughput {4096 / t_ours:,.0f} tubes/s (reachbox)")
+        # a control loop reusing its result arrays (XLA reuses its buffers on the other side)
+        ours_out = lambda: q.reach_batch(lo, hi, u=u, w=wq, dt=0.01, steps=100, inflate=False, out=tb)
+        if have_immrax:
+            t_out, theirs_out = interleaved(ours_out, fi, max(3, reps // 5))
+        else:
+            t_out, theirs_out = median_time(ours_out, max(3, reps // 5)), None
+        row("W3, reachbox out= (result arrays reused)", t_out, theirs_out, None,
+            f"throughput {4096 / t_out:,.0f} tubes/s (reachbox)")
 
     # W4: gridded wind depending on z
     if want("W4"):

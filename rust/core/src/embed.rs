@@ -16,6 +16,11 @@
 //! instruction by instruction across the states; when the pattern is endpoint-separable
 //! (+, -, neg, min, max, products with constants) each face computes only the one end it needs.
 //! Every path gives the same bits as the definition (tested).
+//!
+//! [`Embedding::eval_lanes`] evaluates the same field for many problems in lock-step (the batch
+//! engine), bit for bit [`Embedding::eval`] per problem. What the constructor works out (face
+//! programs, groups, the pruned sweep) is a [`Plan`], shareable by embeddings of bounds of the
+//! same structure ([`Embedding::with_plan`]).
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;

@@ -1,5 +1,6 @@
 //! Fixed-step Euler / RK4 on the 2n-dimensional embedding (box tubes) and on the tape itself
-//! (point trajectories of the true system), single and batched (rayon).
+//! (point trajectories of the true system), single and batched: a batch runs its problems
+//! [`LANES`] at a time in lock-step per rayon task ([`reach_lanes`]), a single tube is one lane.
 //!
 //! The tube is the numerical solution of the embedding ODE; like every fixed-step method it
 //! carries the integrator's truncation error (O(dt^4) for RK4), which the tests bound by Monte

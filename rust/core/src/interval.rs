@@ -313,7 +313,7 @@ pub(crate) mod rows {
     const BLOCK: usize = 64;
 
     /// [`Interval::sin`] and / or [`Interval::cos`] of a row (the outputs wanted), from one
-    /// argument reduction per end: the kernel vectorized ([`super::sin_cos_kernel`]), libm lane by
+    /// argument reduction per end: the kernel vectorized ([`super::sin_and_cos_kernel`]), libm lane by
     /// lane where the kernel does not apply, the critical-point tests and the outward widening
     /// vectorized, the rare widening outside the bit-arithmetic range of `dn_k` redone by `dn_k`.
     #[inline(always)]

@@ -98,6 +98,11 @@ pub struct Plan {
     /// program), with everything they are computed from, ascending; the box sweep does only these.
     /// `None` when that is every op (then the plain sweep is cheaper).
     box_ops: Option<OpList>,
+    /// The box sweep's ops in the lanes, without [`Plan::lane_fixed`].
+    lane_ops: OpList,
+    /// Ops of the box sweep whose rows never change (constants, parameters, constant bounds):
+    /// written once per lane workspace.
+    lane_fixed: OpList,
 }
 
 /// Scratch memory for one thread of [`Embedding::eval_lanes`]: the arrays of [`Workspace`],
@@ -187,12 +192,35 @@ impl Plan {
             }
         }
         let list: Vec<u32> = (0..tape.len() as u32).filter(|&i| needed[i as usize]).collect();
-        let box_ops = if list.len() == tape.len() { None } else { tape.op_list(list) };
-        let table_w = (0..tape.p() as u32)
+        let table_w: Vec<u32> = (0..tape.p() as u32)
             .filter(|&k| matches!(bounds.components()[k as usize], crate::bounds::Component::Table(_)))
             .collect();
+        // in the lanes, rows that never change (constants, parameters, constant bounds) are
+        // written once per workspace and left out of every sweep
+        let fixed = |i: u32| match tape.ops()[i as usize] {
+            crate::tape::Op::Const(_) | crate::tape::Op::Param(_) => true,
+            crate::tape::Op::W(k) => !table_w.contains(&k),
+            _ => false,
+        };
+        let (lane_fixed, lane_ops): (Vec<u32>, Vec<u32>) = list.iter().partition(|&&i| fixed(i));
+        let lane_ops = tape.op_list(lane_ops).expect("a subset of an ascending op list");
+        let lane_fixed = tape.op_list(lane_fixed).expect("a subset of an ascending op list");
+        let box_ops = if list.len() == tape.len() { None } else { tape.op_list(list) };
         let structure = bounds.structure();
-        Plan { mode, params: params.to_vec(), tape_len: tape.len(), bounds: structure, face_progs, face_w, face_states, face_groups, table_w, box_ops }
+        Plan {
+            mode,
+            params: params.to_vec(),
+            tape_len: tape.len(),
+            bounds: structure,
+            face_progs,
+            face_w,
+            face_states,
+            face_groups,
+            table_w,
+            box_ops,
+            lane_ops,
+            lane_fixed,
+        }
     }
 }
 
@@ -361,7 +389,7 @@ impl<'a> Embedding<'a> {
         let one = self.workspace();
         let z = Interval::point(0.0);
         let (n, p) = (self.tape.n(), self.tape.p());
-        LaneWorkspace {
+        let mut ws = LaneWorkspace {
             lanes,
             x_lo: vec![0.0; n * lanes],
             x_hi: vec![0.0; n * lanes],
@@ -374,7 +402,11 @@ impl<'a> Embedding<'a> {
             w_hi: vec![z; p * lanes],
             xl: vec![z; n],
             ul: vec![z; self.tape.m()],
-        }
+        };
+        let us = vec![z; self.tape.m() * lanes];
+        let x = (&ws.x_lo[..], &ws.x_hi[..]);
+        self.tape.eval_lanes(Some(&self.plan.lane_fixed), lanes, x, &us, &ws.w, 0.0, self.params, (&mut ws.v_lo, &mut ws.v_hi));
+        ws
     }
 
     crate::simd::multiversion! {
@@ -426,7 +458,7 @@ impl<'a> Embedding<'a> {
             }
         }
         let x = (&ws.x_lo[..], &ws.x_hi[..]);
-        tape.eval_lanes_inline(self.plan.box_ops.as_ref(), l, x, u, &ws.w, t, self.params, (&mut ws.v_lo, &mut ws.v_hi));
+        tape.eval_lanes_inline(Some(&self.plan.lane_ops), l, x, u, &ws.w, t, self.params, (&mut ws.v_lo, &mut ws.v_hi));
         for (i, &o) in tape.outputs().iter().enumerate() {
             // states with faces are overwritten below
             let r = o as usize * l..o as usize * l + l;

@@ -351,7 +351,6 @@ fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, out
         }
     }
     let mut res: Vec<Result<(), ReachError>> = vec![Ok(()); l];
-    // box `at` of every live problem's samples (or inner boxes) from the state-major state
     // boxes are collected state-major for a block of steps, then written problem by problem:
     // one output stream at a time instead of 2 x lanes interleaved ones
     let mut samples = Recorder::new(2 * nl, false);

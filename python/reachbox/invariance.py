@@ -29,6 +29,7 @@ __all__ = ["InvarianceCheck", "is_forward_invariant", "EquilibriumSequence", "eq
            "largest_invariant_box", "project_box"]
 
 F64 = NDArray[np.float64]
+_EPS = float(np.finfo(np.float64).eps)  # (np.finfo is slow to construct: once, not per box)
 Gamma = Callable[[F64, F64], tuple[ArrayLike, ArrayLike]]
 
 
@@ -158,7 +159,7 @@ def project_box(box: Box, output: ArrayLike) -> Box:
     if C.shape[1] != box.n:
         raise ValueError(f"output must have {box.n} columns (one per state), got shape {C.shape}")
     c, r = C @ box.center, np.abs(C) @ (0.5 * box.width)
-    slack = 8 * np.finfo(np.float64).eps * (np.abs(C) @ np.maximum(np.abs(box.lower), np.abs(box.upper)))
+    slack = 8 * _EPS * (np.abs(C) @ np.maximum(np.abs(box.lower), np.abs(box.upper)))
     return Box(c - r - slack, c + r + slack)
 
 
@@ -177,18 +178,44 @@ def largest_invariant_box(sys: System, center: ArrayLike, shape: ArrayLike, w: A
         raise ValueError("give dims or output, not both")
     idx = list(range(c.size)) if dims is None else list(dims)
 
-    def ok(s: float) -> bool:
-        b = Box(c - s * r, c + s * r)
+    def box_at(s: float) -> Box | None:
+        try:
+            return Box(c - s * r, c + s * r)
+        except ValueError:
+            return None
+
+    def free(b: Box) -> bool:
         proj = project_box(b, output) if output is not None else Box(b.lower[idx], b.upper[idx])
-        if any(proj.intersects(o) for o in obstacles):
+        return not any(proj.intersects(o) for o in obstacles)
+
+    def ok(s: float) -> bool:
+        b = box_at(s)
+        if b is None or not free(b):
             return False
         try:
             return bool(is_forward_invariant(sys, b, w, u, disturbance=disturbance))
         except ValueError:
             return False
 
+    def scan(ss: F64) -> list[bool]:
+        """``ok`` at every scale, the obstacle-free boxes through one embedding call."""
+        boxes = [box_at(s) for s in ss]
+        cand = [i for i, b in enumerate(boxes) if b is not None and free(b)]
+        res = [False] * len(ss)
+        if cand:
+            lo = np.stack([boxes[i].lower for i in cand])
+            hi = np.stack([boxes[i].upper for i in cand])
+            try:
+                dl, dh = sys.embedding(lo, hi, u=u, w=w, disturbance=disturbance)
+            except ValueError:
+                return [ok(s) for s in ss]
+            inv = ~(dl < 0).any(axis=1) & ~(dh > 0).any(axis=1)  # is_forward_invariant's test
+            for i, v in zip(cand, inv):
+                res[i] = bool(v)
+        return res
+
     scales = np.geomspace(scale_max * 1e-4, scale_max, samples)
-    good = [s for s in scales if ok(s)]
+    good = [s for s, v in zip(scales, scan(scales)) if v]
     if not good:
         return None, 0.0
     best = max(good)

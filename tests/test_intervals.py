@@ -67,9 +67,10 @@ def test_sin_cos_kernel_points_against_mpmath():
     rng = np.random.default_rng(11)
     k = rng.integers(-600000, 600000, 1500).astype(float)
     near = k * (math.pi / 2) + rng.choice([-1, 1], 1500) * 2.0 ** rng.uniform(-19.9, -2, 1500)
+    tiny = np.array([5e-324, -5e-324, 1e-310, -2.2250738585072014e-308, 1e-200, -3e-150, 0.0, -0.0])
     xs = np.concatenate([rng.uniform(-1e6, 1e6, 1500), near,
                          rng.choice([-1, 1], 1500) * 10.0 ** rng.uniform(-12, 6, 1500),
-                         rng.uniform(-7, 7, 1500)])
+                         rng.uniform(-7, 7, 1500), tiny, 1e6 * (1 - 2.0 ** -52) * np.array([1.0, -1.0])])
     for name, f in (("sin", mp.sin), ("cos", mp.cos)):
         lo, hi = _core.interval_op(name, xs, xs)
         for x, a, b in zip(xs, lo, hi):

@@ -304,24 +304,11 @@ impl<'a> Embedding<'a> {
 
     /// The embedding vector field at the box `[lo, hi]` with input intervals `u` at time `t`.
     /// A coordinate with `lo > hi` (possible inside an integrator stage) is read as its hull.
-    #[allow(clippy::too_many_arguments)]
-    pub fn eval(
-        &self,
-        lo: &[f64],
-        hi: &[f64],
-        u: &[Interval],
-        t: f64,
-        ws: &mut Workspace,
-        dlo: &mut [f64],
-        dhi: &mut [f64],
-    ) {
-        self.eval_inline(lo, hi, u, t, ws, dlo, dhi)
-    }
-
-    /// [`Embedding::eval`] inlined into the integrator's build for this CPU (see [`crate::simd`]).
+    /// Inlined into its caller, so the integrator's build for this CPU (see [`crate::simd`])
+    /// compiles it too.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn eval_inline(
+    pub fn eval(
         &self,
         lo: &[f64],
         hi: &[f64],

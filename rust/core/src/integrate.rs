@@ -247,7 +247,7 @@ impl Field<'_, '_> {
         let (lo, hi) = st.split_at(half);
         let (dlo, dhi) = ds.split_at_mut(half);
         match self {
-            Field::One(emb, ws) => emb.eval_inline(lo, hi, u, t, ws, dlo, dhi),
+            Field::One(emb, ws) => emb.eval(lo, hi, u, t, ws, dlo, dhi),
             Field::Lanes(emb, ws) => emb.eval_lanes(lo, hi, u, t, ws, dlo, dhi),
         }
     }

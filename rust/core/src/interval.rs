@@ -231,50 +231,37 @@ pub(crate) mod rows {
             *h = if le { y } else { x };
         }
     }
+    /// `o[s] = f(a[s], b[s])`: one end of a row from one end of each operand row.
+    #[inline(always)]
+    fn each(o: &mut [f64], a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) {
+        for (o, (&x, &y)) in o.iter_mut().zip(a.iter().zip(b)) {
+            *o = f(x, y);
+        }
+    }
     #[inline(always)]
     pub fn add(a: Row, b: Row, o: RowMut) {
-        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.lo)) {
-            *l = dn(x + y);
-        }
-        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.hi)) {
-            *h = up(x + y);
-        }
+        each(o.lo, a.lo, b.lo, |x, y| dn(x + y));
+        each(o.hi, a.hi, b.hi, |x, y| up(x + y));
     }
     #[inline(always)]
     pub fn sub(a: Row, b: Row, o: RowMut) {
-        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.hi)) {
-            *l = dn(x - y);
-        }
-        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.lo)) {
-            *h = up(x - y);
-        }
+        each(o.lo, a.lo, b.hi, |x, y| dn(x - y));
+        each(o.hi, a.hi, b.lo, |x, y| up(x - y));
     }
     #[inline(always)]
     pub fn neg(a: Row, o: RowMut) {
-        for (l, &y) in o.lo.iter_mut().zip(a.hi) {
-            *l = -y;
-        }
-        for (h, &x) in o.hi.iter_mut().zip(a.lo) {
-            *h = -x;
-        }
+        each(o.lo, a.hi, a.hi, |y, _| -y);
+        each(o.hi, a.lo, a.lo, |x, _| -x);
     }
     #[inline(always)]
     pub fn min(a: Row, b: Row, o: RowMut) {
-        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.lo)) {
-            *l = fmin(x, y);
-        }
-        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.hi)) {
-            *h = fmin(x, y);
-        }
+        each(o.lo, a.lo, b.lo, fmin);
+        each(o.hi, a.hi, b.hi, fmin);
     }
     #[inline(always)]
     pub fn max(a: Row, b: Row, o: RowMut) {
-        for (l, (&x, &y)) in o.lo.iter_mut().zip(a.lo.iter().zip(b.lo)) {
-            *l = fmax(x, y);
-        }
-        for (h, (&x, &y)) in o.hi.iter_mut().zip(a.hi.iter().zip(b.hi)) {
-            *h = fmax(x, y);
-        }
+        each(o.lo, a.lo, b.lo, fmax);
+        each(o.hi, a.hi, b.hi, fmax);
     }
     /// [`Interval::mul`] without its sign-case branches: the four products always, which give
     /// the same bits (in its point cases two of them coincide; when both factors are >= 0 the

@@ -24,7 +24,7 @@
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;
-use crate::tape::{FaceGroup, FacePair, FaceProgram, OpList, Tape};
+use crate::tape::{FaceGroup, FacePair, FaceProgram, OpList, Sweep, Tape};
 use std::fmt;
 use std::sync::Arc;
 
@@ -94,10 +94,9 @@ pub struct Plan {
     face_groups: Vec<FaceGroup>,
     /// Disturbance components given by tables (constant ones are set once per workspace).
     table_w: Vec<u32>,
-    /// Ops whose value over the whole box is read (by an output without faces or by a face
-    /// program), with everything they are computed from, ascending; the box sweep does only these.
-    /// `None` when that is every op (then the plain sweep is cheaper).
-    box_ops: Option<OpList>,
+    /// The box sweep: the ops whose value over the whole box is read (by an output without faces
+    /// or by a face program), with everything they are computed from.
+    sweep: Sweep,
     /// The box sweep's ops in the lanes, without [`Plan::lane_fixed`].
     lane_ops: OpList,
     /// Ops of the box sweep whose rows never change (constants, parameters, constant bounds):
@@ -129,6 +128,8 @@ impl LaneWorkspace {
 
 /// Scratch memory for one thread.
 pub struct Workspace {
+    /// The plan this workspace was made for (its constants are written into `v`), by address.
+    plan: usize,
     x: Vec<Interval>,
     w: Vec<Interval>,
     v: Vec<Interval>,
@@ -205,7 +206,7 @@ impl Plan {
         let (lane_fixed, lane_ops): (Vec<u32>, Vec<u32>) = list.iter().partition(|&&i| fixed(i));
         let lane_ops = tape.op_list(lane_ops).expect("a subset of an ascending op list");
         let lane_fixed = tape.op_list(lane_fixed).expect("a subset of an ascending op list");
-        let box_ops = if list.len() == tape.len() { None } else { tape.op_list(list) };
+        let sweep = tape.sweep(Some(&tape.op_list(list).expect("ascending op indices of the tape")));
         let structure = bounds.structure();
         Plan {
             mode,
@@ -217,7 +218,7 @@ impl Plan {
             face_states,
             face_groups,
             table_w,
-            box_ops,
+            sweep,
             lane_ops,
             lane_fixed,
         }
@@ -282,7 +283,8 @@ impl<'a> Embedding<'a> {
 
     pub fn workspace(&self) -> Workspace {
         let z = Interval::point(0.0);
-        Workspace {
+        let mut ws = Workspace {
+            plan: Arc::as_ptr(&self.plan) as usize,
             x: vec![z; self.tape.n()],
             // constant bounds do not depend on the box: set them once here
             w: self
@@ -299,7 +301,9 @@ impl<'a> Embedding<'a> {
             ends: Vec::new(),
             w_lo: vec![z; self.tape.p()],
             w_hi: vec![z; self.tape.p()],
-        }
+        };
+        self.tape.init_sweep(&self.plan.sweep, self.params, &mut ws.v);
+        ws
     }
 
     /// The embedding vector field at the box `[lo, hi]` with input intervals `u` at time `t`.
@@ -326,11 +330,8 @@ impl<'a> Embedding<'a> {
         for &k in &self.plan.table_w {
             ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
         }
-        let ti = Interval::point(t);
-        match &self.plan.box_ops {
-            Some(list) => tape.eval_subset(list, &ws.x, u, &ws.w, ti, self.params, &mut ws.v),
-            None => tape.eval(&ws.x, u, &ws.w, ti, self.params, &mut ws.v),
-        }
+        assert_eq!(ws.plan, Arc::as_ptr(&self.plan) as usize, "workspace of another embedding's plan");
+        tape.eval_sweep(&self.plan.sweep, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v);
         let outs = tape.outputs();
         for i in 0..n {
             // states with faces are overwritten below

@@ -662,6 +662,26 @@ impl Interval {
         periodic_range(self, f64::cos, Trig::Cos, 0.0, PI)
     }
 
+    /// `(self.sin(), self.cos())`, bit for bit, from one argument reduction per end (a model's
+    /// `sin(a)` and `cos(a)` are paired by the tape). Inlined, so that it is compiled for the
+    /// integrator's instruction set (see [`crate::simd`]).
+    #[inline(always)]
+    pub fn sin_cos(self) -> (Interval, Interval) {
+        let (a, b) = (self.lo, self.hi);
+        if !periodic_regular(a, b) {
+            let whole = Interval { lo: -1.0, hi: 1.0 };
+            return (whole, whole);
+        }
+        // where the kernel does not apply, `sin_cos_point` gives way to libm (as in `sin`, `cos`)
+        let ends = |x: f64| match sin_and_cos_kernel(x) {
+            (s, c, true) => (s, c),
+            _ => (x.sin(), x.cos()),
+        };
+        let (sa, ca) = ends(a);
+        let (sb, cb) = if b == a { (sa, ca) } else { ends(b) };
+        (periodic_finish(a, b, sa, sb, FRAC_PI_2, -FRAC_PI_2), periodic_finish(a, b, ca, cb, 0.0, PI))
+    }
+
     /// Tangent; an argument that may contain a pole (pi/2 + k pi) gives [`Interval::ENTIRE`].
     #[inline]
     pub fn tan(self) -> Interval {
@@ -840,10 +860,23 @@ fn cos_poly(rh: f64, rl: f64) -> f64 {
 #[inline(always)]
 fn periodic_range(x: Interval, f: fn(f64) -> f64, which: Trig, pmax: f64, pmin: f64) -> Interval {
     let (a, b) = (x.lo, x.hi);
-    if !(a.is_finite() && b.is_finite()) || b - a >= TAU || a.abs().max(b.abs()) > TRIG_MAX_ARG {
+    if !periodic_regular(a, b) {
         return Interval { lo: -1.0, hi: 1.0 };
     }
     let (fa, fb) = at_ends(a, b, |x| sin_cos_point(x, which).unwrap_or_else(|| f(x)));
+    periodic_finish(a, b, fa, fb, pmax, pmin)
+}
+
+/// Whether [`periodic_range`] bounds `[a, b]` from its end values (else it gives `[-1, 1]`).
+#[inline(always)]
+fn periodic_regular(a: f64, b: f64) -> bool {
+    a.is_finite() && b.is_finite() && b - a < TAU && a.abs().max(b.abs()) <= TRIG_MAX_ARG
+}
+
+/// The range of sin / cos on `[a, b]` from the values `fa`, `fb` at its ends: widened outward,
+/// or +-1 where an extremum (phase `pmax` / `pmin`) may lie inside.
+#[inline(always)]
+fn periodic_finish(a: f64, b: f64, fa: f64, fb: f64, pmax: f64, pmin: f64) -> Interval {
     let lo = if may_contain_critical(a, b, pmin, TAU) { -1.0 } else { dn_k(fa.min(fb), ELEM_ULPS) };
     let hi = if may_contain_critical(a, b, pmax, TAU) { 1.0 } else { up_k(fa.max(fb), ELEM_ULPS) };
     Interval { lo: lo.max(-1.0), hi: hi.min(1.0) }
@@ -979,6 +1012,37 @@ mod tests {
         let s = Interval::point(0.1).add(Interval::point(0.2));
         assert!(s.lo < s.hi);
         assert!(s.lo <= 0.30000000000000004 && s.hi >= 0.3);
+    }
+
+    #[test]
+    fn sin_cos_pair_is_sin_and_cos() {
+        // bit for bit the separate functions: wide and narrow arguments, points, extrema inside,
+        // the libm bands around k pi/2, beyond the kernel's range, unbounded and subnormal ends
+        let mut seed = 0x9e37_79b9u64;
+        let mut unif = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut cases = vec![
+            Interval::point(0.0), Interval::point(-0.0), Interval { lo: -1e-310, hi: 5e-324 },
+            Interval { lo: FRAC_PI_2, hi: FRAC_PI_2 }, Interval { lo: -PI, hi: PI }, Interval { lo: 1e6, hi: 1e6 + 1.0 },
+            Interval { lo: 2e7, hi: 2e7 + 0.5 }, Interval::ENTIRE, Interval { lo: 0.0, hi: f64::INFINITY }, Interval { lo: 0.0, hi: TAU },
+        ];
+        for i in 0..50_000 {
+            let a = match i % 3 {
+                0 => (unif() - 0.5) * 40.0,
+                1 => (unif() * 2e3).round() * FRAC_PI_2 + (unif() - 0.5) * 2f64.powi(-18),
+                _ => (unif() - 0.5) * 2e6,
+            };
+            let w = if i % 5 == 0 { 0.0 } else { unif() * 10f64.powf(unif() * 8.0 - 7.0) };
+            cases.push(Interval { lo: a, hi: a + w });
+        }
+        for x in cases {
+            let (s, c) = x.sin_cos();
+            let (s1, c1) = (x.sin(), x.cos());
+            assert!(s.lo.to_bits() == s1.lo.to_bits() && s.hi.to_bits() == s1.hi.to_bits(), "sin {x:?}: {s:?} vs {s1:?}");
+            assert!(c.lo.to_bits() == c1.lo.to_bits() && c.hi.to_bits() == c1.hi.to_bits(), "cos {x:?}: {c:?} vs {c1:?}");
+        }
     }
 
     #[test]

@@ -288,6 +288,25 @@ impl OpList {
     }
 }
 
+/// A box sweep made ready for repeated evaluation ([`Tape::sweep`], [`Tape::eval_sweep`]): leaves
+/// are copied in without dispatch, constants and parameters are written once
+/// ([`Tape::init_sweep`]), and a `sin(a)` / `cos(a)` pair is computed from one argument reduction.
+/// For a small model most of a tape is leaves, so this halves the dispatches of a sweep.
+#[derive(Clone, Debug)]
+pub struct Sweep {
+    /// `Const` / `Param` ops.
+    fixed: Vec<u32>,
+    /// `(op, j)` of the leaves `X(j)`, `U(j)`, `W(j)`, and the ops `T`.
+    x: Vec<(u32, u32)>,
+    u: Vec<(u32, u32)>,
+    w: Vec<(u32, u32)>,
+    t: Vec<u32>,
+    /// The other ops, ascending, each with its trig twin when the pair is computed here together
+    /// (`u32::MAX` otherwise; the later op of a pair is left out).
+    ops: Vec<(u32, u32)>,
+    tape_len: usize,
+}
+
 /// Where a face-program operand comes from.
 const LOCAL: u32 = 1 << 31;
 
@@ -1007,6 +1026,96 @@ impl Tape {
         }
     }
 
+    /// The sweep of the listed ops (every op with `None`) as a [`Sweep`].
+    pub fn sweep(&self, list: Option<&OpList>) -> Sweep {
+        let all: Vec<u32>;
+        let ops: &[u32] = match list {
+            Some(l) => {
+                assert_eq!(l.tape_len, self.ops.len(), "op list of another tape");
+                &l.ops
+            }
+            None => {
+                all = (0..self.ops.len() as u32).collect();
+                &all
+            }
+        };
+        let listed = |i: u32| ops.binary_search(&i).is_ok();
+        let mut sw = Sweep { fixed: vec![], x: vec![], u: vec![], w: vec![], t: vec![], ops: vec![], tape_len: self.ops.len() };
+        for &i in ops {
+            match self.ops[i as usize] {
+                Op::Const(_) | Op::Param(_) => sw.fixed.push(i),
+                Op::X(j) => sw.x.push((i, j)),
+                Op::U(j) => sw.u.push((i, j)),
+                Op::W(j) => sw.w.push((i, j)),
+                Op::T => sw.t.push(i),
+                Op::Sin(_) | Op::Cos(_) => {
+                    let twin = self.trig_twin[i as usize];
+                    if twin == u32::MAX || !listed(twin) {
+                        sw.ops.push((i, u32::MAX));
+                    } else if twin > i {
+                        sw.ops.push((i, twin));
+                    } // else: written with its twin
+                }
+                _ => sw.ops.push((i, u32::MAX)),
+            }
+        }
+        sw
+    }
+
+    /// Write the constants and parameters of `sweep` into `v` (once per workspace).
+    pub fn init_sweep(&self, sweep: &Sweep, params: &[f64], v: &mut [Interval]) {
+        assert_eq!(sweep.tape_len, self.ops.len(), "sweep of another tape");
+        for &i in &sweep.fixed {
+            v[i as usize] = match self.ops[i as usize] {
+                Op::Const(c) => Interval::point(c),
+                Op::Param(j) => Interval::point(params[j as usize]),
+                _ => unreachable!("only constants and parameters are fixed"),
+            };
+        }
+    }
+
+    /// [`Tape::eval_subset`] of the sweep's ops on intervals, bit for bit, with `v` holding the
+    /// constants and parameters [`Tape::init_sweep`] wrote.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_sweep(&self, sweep: &Sweep, x: &[Interval], u: &[Interval], w: &[Interval], t: Interval, params: &[f64], v: &mut [Interval]) {
+        self.check_lengths(x, u, w, params, v);
+        assert_eq!(sweep.tape_len, self.ops.len(), "sweep of another tape");
+        // SAFETY (all unchecked indexing below): the sweep's ops and leaf indices were taken from
+        // this tape (checked by `Tape::new` against n, m, p and the tape length), and the lengths
+        // were checked above.
+        unsafe {
+            for &(i, j) in &sweep.x {
+                *v.get_unchecked_mut(i as usize) = *x.get_unchecked(j as usize);
+            }
+            for &(i, j) in &sweep.u {
+                *v.get_unchecked_mut(i as usize) = *u.get_unchecked(j as usize);
+            }
+            for &(i, j) in &sweep.w {
+                *v.get_unchecked_mut(i as usize) = *w.get_unchecked(j as usize);
+            }
+            for &i in &sweep.t {
+                *v.get_unchecked_mut(i as usize) = t;
+            }
+            for &(i, twin) in &sweep.ops {
+                if twin == u32::MAX {
+                    let val = self.op_value(i as usize, v, x, u, w, t, params);
+                    *v.get_unchecked_mut(i as usize) = val;
+                } else {
+                    let (a, is_sin) = match *self.ops.get_unchecked(i as usize) {
+                        Op::Sin(a) => (a, true),
+                        Op::Cos(a) => (a, false),
+                        _ => unreachable!("trig twins are sin / cos ops"),
+                    };
+                    let (sn, cs) = v.get_unchecked(a as usize).sin_cos();
+                    let (si, ci) = if is_sin { (i, twin) } else { (twin, i) };
+                    *v.get_unchecked_mut(si as usize) = sn;
+                    *v.get_unchecked_mut(ci as usize) = cs;
+                }
+            }
+        }
+    }
+
     /// The face program of the ascending op list `ops`, which must end with the output it serves.
     pub fn face_program(&self, ops: &[u32]) -> FaceProgram {
         let mut slot = vec![u32::MAX; self.ops.len()];
@@ -1345,6 +1454,40 @@ mod tests {
             let ([a, b], n) = op.args();
             let want = apply(op, v[a as usize], v[if n == 2 { b } else { a } as usize]);
             assert_eq!(v[i], want, "op {i} {op:?}");
+        }
+    }
+
+    #[test]
+    fn prepared_sweep_is_the_plain_sweep() {
+        use Op::*;
+        // leaves of every kind, a parameter, sin / cos pairs (one with the cos first, one whose
+        // twin is not listed), and ops reading them
+        let ops = vec![
+            X(0), X(1), U(0), W(0), T, Const(2.5), Param(0), Cos(0), Sin(0), Mul(7, 8), Sin(1), Add(9, 10),
+            Mul(2, 3), Sub(11, 12), Mul(5, 6), Add(13, 14), Add(15, 4), Cos(1), Sin(9), Cos(9), Add(18, 19),
+        ];
+        let k = ops.len();
+        let t = Tape::new(ops, vec![16, 20], 2, 1, 1, 1).unwrap();
+        let all: Vec<u32> = (0..k as u32).collect();
+        let some: Vec<u32> = all.iter().copied().filter(|&i| i != 17 && i != 20 && i != 19).collect();
+        let params = [0.75];
+        for list in [None, Some(t.op_list(some).unwrap())] {
+            let sweep = t.sweep(list.as_ref());
+            let z = Interval::point(0.0);
+            let mut v = vec![z; k];
+            t.init_sweep(&sweep, &params, &mut v);
+            for (x0, x1) in [((-0.3, 0.2), (0.5, 1.5)), ((1.0, 1.0), (-4.0, 3.0)), ((1e5, 1e5 + 2.0), (-1e-9, 0.0))] {
+                let x = [Interval { lo: x0.0, hi: x0.1 }, Interval { lo: x1.0, hi: x1.1 }];
+                let (u, w, tt) = ([Interval { lo: 1.0, hi: 2.0 }], [Interval { lo: -0.5, hi: 0.5 }], Interval::point(0.25));
+                let mut want = vec![z; k];
+                match &list {
+                    Some(l) => t.eval_subset(l, &x, &u, &w, tt, &params, &mut want),
+                    None => t.eval(&x, &u, &w, tt, &params, &mut want),
+                }
+                t.eval_sweep(&sweep, &x, &u, &w, tt, &params, &mut v);
+                let bits = |v: &[Interval]| v.iter().map(|i| (i.lo.to_bits(), i.hi.to_bits())).collect::<Vec<_>>();
+                assert_eq!(bits(&v), bits(&want), "list {list:?}, x {x:?}");
+            }
         }
     }
 

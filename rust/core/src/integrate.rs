@@ -214,11 +214,13 @@ pub fn reach_batch_into(
             chunks.push((e, c.to_vec(), o));
         }
     }
+    let bytes: usize = chunks.iter().flat_map(|c| &c.2).map(|o| 8 * (o.lower.len() + o.upper.len() + o.inner_lower.len() + o.inner_upper.len())).sum();
+    let stream = bytes >= STREAM_BYTES;
     let done: Vec<(Vec<usize>, Vec<Result<(), ReachError>>)> = chunks
         .into_par_iter()
         .map(|(e, ix, o)| {
             let problems: Vec<Problem> = ix.iter().map(|&i| items[i].problem).collect();
-            let res = reach_lanes(&embeddings[e], &problems, spec, o);
+            let res = lanes(&embeddings[e], &problems, spec, o, stream);
             (ix, res)
         })
         .collect();
@@ -274,6 +276,16 @@ fn check_problem(tape: &crate::tape::Tape, p: &Problem, spec: &ReachSpec) -> Res
 /// expressions per element), written to `outs`. A problem that fails stops being recorded and is
 /// held at its last box; the others go on.
 pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>) -> Vec<Result<(), ReachError>> {
+    lanes(emb, problems, spec, outs, false)
+}
+
+/// Batches whose tubes take at least this many bytes are written with non-temporal stores: they
+/// would not stay in the caches anyway, and streaming skips reading every line before it is
+/// overwritten (4096 quadrotor tubes, 40 MB: 8-10 % of the call, one thread).
+const STREAM_BYTES: usize = 16 << 20;
+
+/// [`reach_lanes`], writing the tubes with non-temporal stores if `stream`.
+fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>, stream: bool) -> Vec<Result<(), ReachError>> {
     assert_eq!(outs.len(), problems.len(), "one output per problem");
     let tape = emb.tape();
     let n = tape.n();
@@ -300,41 +312,41 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
         }
     }
     if !live.is_empty() {
-        for (i, r) in live.into_iter().zip(lockstep(emb, &lane_problems, spec, &mut lane_outs)) {
+        for (i, r) in live.into_iter().zip(lockstep(emb, &lane_problems, spec, &mut lane_outs, stream)) {
             results[i] = Some(r);
         }
     }
     results.into_iter().map(|r| r.expect("every problem has a result")).collect()
 }
 
-fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
+fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
     // the widest build for batches (the RK4 stages over 2 n lanes elements vectorize); a single
     // problem's scalar code gains from AVX2's shorter encodings but nothing from AVX-512 (measured),
     // so it keeps to AVX2, which never lowers the clock
     #[cfg(target_arch = "x86_64")]
     match crate::simd::level() {
         // SAFETY: the CPU has the instruction set (checked by `level`).
-        crate::simd::Level::Avx512 if problems.len() > 1 => return unsafe { lockstep_avx512(emb, problems, spec, outs) },
-        crate::simd::Level::Avx512 | crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs) },
+        crate::simd::Level::Avx512 if problems.len() > 1 => return unsafe { lockstep_avx512(emb, problems, spec, outs, stream) },
+        crate::simd::Level::Avx512 | crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs, stream) },
         crate::simd::Level::Baseline => {}
     }
-    lockstep_inline(emb, problems, spec, outs)
+    lockstep_inline(emb, problems, spec, outs, stream)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn lockstep_avx2(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
-    lockstep_inline(emb, problems, spec, outs)
+unsafe fn lockstep_avx2(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
+    lockstep_inline(emb, problems, spec, outs, stream)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,avx512f,avx512dq,avx512vl")]
-unsafe fn lockstep_avx512(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
-    lockstep_inline(emb, problems, spec, outs)
+unsafe fn lockstep_avx512(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
+    lockstep_inline(emb, problems, spec, outs, stream)
 }
 
 #[inline(always)]
-fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut]) -> Vec<Result<(), ReachError>> {
+fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
     let tape = emb.tape();
     let (n, m, l) = (tape.n(), tape.m(), problems.len());
     let nl = n * l;
@@ -353,8 +365,8 @@ fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, out
     let mut res: Vec<Result<(), ReachError>> = vec![Ok(()); l];
     // boxes are collected state-major for a block of steps, then written problem by problem:
     // one output stream at a time instead of 2 x lanes interleaved ones
-    let mut samples = Recorder::new(2 * nl, false);
-    let mut inner = Recorder::new(2 * nl, true);
+    let mut samples = Recorder::new(2 * nl, false, stream);
+    let mut inner = Recorder::new(2 * nl, true, stream);
     let record = |rec: &mut Recorder, outs: &mut [TubeOut], res: &[Result<(), ReachError>], s: &[f64], at: usize| {
         rec.push(s, at);
         if rec.full() {
@@ -463,6 +475,9 @@ struct Recorder {
     width: usize,
     block: usize,
     inner: bool,
+    /// Write with non-temporal stores, through `chunk` (one problem's boxes of the block).
+    stream: bool,
+    chunk: Vec<f64>,
 }
 
 impl Recorder {
@@ -470,9 +485,10 @@ impl Recorder {
     /// that the buffer of every chunk comes from reused heap memory instead of fresh zeroed pages.
     const BYTES: usize = 64 * 1024;
 
-    fn new(width: usize, inner: bool) -> Recorder {
+    fn new(width: usize, inner: bool, stream: bool) -> Recorder {
         let block = (Self::BYTES / (8 * width.max(1))).max(1);
-        Recorder { rows: Vec::with_capacity(width * block), at: Vec::with_capacity(block), width, block, inner }
+        let chunk = if stream { Vec::with_capacity(width / 2 * block) } else { Vec::new() };
+        Recorder { rows: Vec::with_capacity(width * block), at: Vec::with_capacity(block), width, block, inner, stream, chunk }
     }
     fn push(&mut self, s: &[f64], at: usize) {
         self.rows.extend_from_slice(s);
@@ -484,6 +500,29 @@ impl Recorder {
     /// Write every held box of the problems still running to row `at` of its tube.
     fn flush(&mut self, outs: &mut [TubeOut], res: &[Result<(), ReachError>], n: usize, l: usize) {
         let nl = n * l;
+        if self.stream && !self.at.is_empty() {
+            // the held rows are consecutive rows of every tube: gather each problem's into one
+            // run and stream it out
+            let (first, count) = (self.at[0], self.at.len());
+            debug_assert!(self.at.windows(2).all(|w| w[1] == w[0] + 1), "rows of a block are consecutive");
+            for (q, o) in outs.iter_mut().enumerate() {
+                if res[q].is_err() {
+                    continue;
+                }
+                let (lo, hi) = if self.inner { (&mut o.inner_lower, &mut o.inner_upper) } else { (&mut o.lower, &mut o.upper) };
+                for (dst, end) in [(lo, 0), (hi, nl)] {
+                    self.chunk.clear();
+                    for row in self.rows.chunks_exact(self.width) {
+                        self.chunk.extend((0..n).map(|j| row[end + j * l + q]));
+                    }
+                    stream_copy(&self.chunk, &mut dst[first * n..(first + count) * n]);
+                }
+            }
+            stream_fence();
+            self.rows.clear();
+            self.at.clear();
+            return;
+        }
         for (q, o) in outs.iter_mut().enumerate() {
             if res[q].is_err() {
                 continue;
@@ -500,6 +539,43 @@ impl Recorder {
         self.rows.clear();
         self.at.clear();
     }
+}
+
+/// `dst.copy_from_slice(src)`, by non-temporal stores where the target allows (ordered for other
+/// threads by [`stream_fence`]).
+fn stream_copy(src: &[f64], dst: &mut [f64]) {
+    assert_eq!(src.len(), dst.len(), "stream_copy of slices of different lengths");
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_loadu_pd, _mm_stream_pd};
+        let (len, p) = (dst.len(), dst.as_mut_ptr());
+        // f64 slices are 8-byte aligned: one plain store brings the rest to 16 bytes
+        let mut i = ((p as usize) % 16 != 0 && len > 0) as usize;
+        if i == 1 {
+            dst[0] = src[0];
+        }
+        while i + 2 <= len {
+            // SAFETY: i + 1 < len for both slices, and p + i is 16-byte aligned (SSE2 is part of
+            // x86-64).
+            unsafe { _mm_stream_pd(p.add(i), _mm_loadu_pd(src.as_ptr().add(i))) };
+            i += 2;
+        }
+        if i < len {
+            dst[i] = src[i];
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    dst.copy_from_slice(src);
+}
+
+/// Order the non-temporal stores of [`stream_copy`] before later stores (the thread's signal that
+/// its tubes are done).
+fn stream_fence() {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is part of x86-64.
+    unsafe {
+        std::arch::x86_64::_mm_sfence()
+    };
 }
 
 /// Why the box of problem `q` after step `k` is no tube box (unbounded or inverted), if it is not.
@@ -719,6 +795,20 @@ mod tests {
     }
 
     #[test]
+    fn stream_copy_copies_at_every_alignment() {
+        let src: Vec<f64> = (0..40).map(|i| i as f64 + 0.5).collect();
+        for off in 0..4 {
+            for len in 0..12 {
+                let mut dst = vec![-1.0; 40];
+                stream_copy(&src[..len], &mut dst[off..off + len]);
+                stream_fence();
+                assert!(dst[..off].iter().chain(&dst[off + len..]).all(|&v| v == -1.0), "wrote outside ({off}, {len})");
+                assert_eq!(&dst[off..off + len], &src[..len], "offset {off}, length {len}");
+            }
+        }
+    }
+
+    #[test]
     fn batch_tubes_equal_single_tubes_including_failures() {
         use crate::bounds::{Component, Coord, GridTable};
         // x0' = x1 + w0, x1' = -4 sin(x0) - c x1 + u0 with w0 tabulated over x0 on [-3, 3]
@@ -762,6 +852,18 @@ mod tests {
                     })
                     .collect();
                 let batch = reach_batch(std::slice::from_ref(&emb), &items, &spec);
+                // the non-temporal writes of big batches give the same tubes
+                let problems: Vec<Problem> = items.iter().map(|it| it.problem).collect();
+                let mut streamed: Vec<TubeData> = items.iter().map(|_| TubeData::zeros(2, &spec)).collect();
+                for (ci, (c, t)) in problems.chunks(LANES).zip(streamed.chunks_mut(LANES)).enumerate() {
+                    let res = lanes(&emb, c, &spec, t.iter_mut().map(|t| t.as_out()).collect(), true);
+                    for (r, (tube, b)) in res.iter().zip(t.iter().zip(&batch[ci * LANES..])) {
+                        assert_eq!(r.is_ok(), b.is_ok());
+                        if let Ok(b) = b {
+                            assert_eq!(tube, b, "streamed tube differs ({mode:?} {method:?})");
+                        }
+                    }
+                }
                 let mut failed = 0;
                 for (i, it) in items.iter().enumerate() {
                     let p = &it.problem;

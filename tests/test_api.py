@@ -101,6 +101,37 @@ def test_batch_out_reuses_the_arrays():
                                   q.reach(rb.Box(lo[0], hi[0]), u=u, w=w, dt=0.01, steps=100).upper[None])
 
 
+def test_big_batches_recycle_dropped_results_only():
+    # results of >= 1 MiB per array get memory of dropped results of the same size (no fresh
+    # pages to fault in); a result still referenced, or a view of it, must never be overwritten
+    q, lo, hi, _ = batch_problem()
+    u = np.array([9.81, 0.0])
+    w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])
+    w2 = rb.ConstantBounds([-0.3, -0.1], [0.1, 0.3])
+    reach = lambda w: q.reach_batch(lo, hi, u=u, w=w, dt=0.01, steps=250)  # 128 x 251 x 6: 1.5 MiB
+    addr = lambda a: a.__array_interface__["data"][0]
+    first = reach(w)
+    assert first.upper.nbytes >= 2**20 and first.upper.base is not None  # on recycled memory
+    assert first.upper.flags.writeable and first.upper.flags.c_contiguous
+    want = first.upper.copy()
+    view = first.upper[3:7]
+    held = addr(first.upper)
+    del first
+    other = reach(w2)
+    assert held not in {addr(other.lower), addr(other.upper)}  # the view keeps the buffer alive
+    np.testing.assert_array_equal(view, want[3:7])
+    del view
+    expect = other.upper.copy()
+    mine = {addr(other.lower), addr(other.upper)}
+    del other
+    again = reach(w)
+    assert {addr(again.lower), addr(again.upper)} <= mine | {held}  # dropped buffers reused
+    np.testing.assert_array_equal(again.upper, want)  # every element rewritten
+    third = reach(w2)
+    np.testing.assert_array_equal(third.upper, expect)
+    np.testing.assert_array_equal(again.upper, want)  # untouched by the later call
+
+
 def test_tube_times_are_shared_and_read_only():
     q, lo, hi, u = batch_problem(1)
     w = rb.ConstantBounds([-0.2, -0.2], [0.2, 0.2])

@@ -13,6 +13,8 @@ use reachbox_core::embed::{DisturbanceMode, Embedding, Plan};
 use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeOut};
 use reachbox_core::interval::Interval;
 use reachbox_core::tape::{Tape, OPCODES};
+
+mod pool;
 use reachbox_core::decomp;
 use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
@@ -451,12 +453,15 @@ impl PyTape {
         check_params(&tape, &params)?;
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
         let bounds: Vec<Arc<Bounds>> = bounds.iter().map(|bd| bd.bounds.clone()).collect();
-        // the tubes are written straight into the result arrays (no per-tube copies): fresh ones,
-        // or the caller's `out` (reused buffers skip the page faults of fresh memory)
+        // the tubes are written straight into the result arrays (no per-tube copies): recycled
+        // ones (`pool`), or the caller's `out`
         let k = steps * substeps;
         let rows = [steps + 1, steps + 1, k, k];
         let arrays: [Arr3<'py>; 4] = match out {
-            None => rows.map(|r| PyArray3::<f64>::zeros(py, [b, r, n], false)),
+            None => {
+                let made: Vec<Arr3<'py>> = rows.iter().map(|&r| pool::array3(py, [b, r, n])).collect::<PyResult<_>>()?;
+                made.try_into().expect("four arrays")
+            }
             Some((a, b_, c, d)) => {
                 let given = [a, b_, c, d];
                 for (arr, (&r, name)) in given.iter().zip(rows.iter().zip(["lower", "upper", "inner lower", "inner upper"])) {

@@ -324,20 +324,20 @@ impl<'a> Embedding<'a> {
     ) {
         let tape = self.tape;
         let n = tape.n();
-        for j in 0..n {
-            ws.x[j] = Interval::hull_of(lo[j], hi[j]);
+        assert!(lo.len() == n && hi.len() == n && dlo.len() == n && dhi.len() == n, "embedding evaluated on arrays not of length n");
+        for ((x, &a), &b) in ws.x.iter_mut().zip(lo).zip(hi) {
+            *x = Interval::hull_of(a, b);
         }
         for &k in &self.plan.table_w {
             ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
         }
         assert_eq!(ws.plan, Arc::as_ptr(&self.plan) as usize, "workspace of another embedding's plan");
         tape.eval_sweep(&self.plan.sweep, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v);
-        let outs = tape.outputs();
-        for i in 0..n {
-            // states with faces are overwritten below
-            let o = ws.v[outs[i] as usize];
-            dlo[i] = o.lo;
-            dhi[i] = o.hi;
+        // (states with faces are overwritten below)
+        for ((dl, dh), &o) in dlo.iter_mut().zip(dhi.iter_mut()).zip(tape.outputs()) {
+            let o = ws.v[o as usize];
+            *dl = o.lo;
+            *dh = o.hi;
         }
         for &i in &self.plan.face_states {
             let i = i as usize;

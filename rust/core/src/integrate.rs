@@ -648,22 +648,24 @@ fn euler_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: &mut [f64
 /// One classic RK4 step from `s` into `out`.
 #[inline(always)]
 fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
-    let len = s.len();
+    // `s + c k` elementwise (zipped: no bounds checks, vectorized); `c` is the product the
+    // expression `s + 0.5 * h * k` forms first, so the bits are the same
+    fn stage(tmp: &mut [f64], s: &[f64], c: f64, k: &[f64]) {
+        for ((o, &x), &d) in tmp.iter_mut().zip(s).zip(k) {
+            *o = x + c * d;
+        }
+    }
     f.eval(s, t, u, &mut sc.k1);
-    for i in 0..len {
-        sc.tmp[i] = s[i] + 0.5 * h * sc.k1[i];
-    }
+    stage(&mut sc.tmp, s, 0.5 * h, &sc.k1);
     f.eval(&sc.tmp, t + 0.5 * h, u, &mut sc.k2);
-    for i in 0..len {
-        sc.tmp[i] = s[i] + 0.5 * h * sc.k2[i];
-    }
+    stage(&mut sc.tmp, s, 0.5 * h, &sc.k2);
     f.eval(&sc.tmp, t + 0.5 * h, u, &mut sc.k3);
-    for i in 0..len {
-        sc.tmp[i] = s[i] + h * sc.k3[i];
-    }
+    stage(&mut sc.tmp, s, h, &sc.k3);
     f.eval(&sc.tmp, t + h, u, &mut sc.k4);
-    for i in 0..len {
-        out[i] = s[i] + h / 6.0 * (sc.k1[i] + 2.0 * sc.k2[i] + 2.0 * sc.k3[i] + sc.k4[i]);
+    let c = h / 6.0;
+    for (i, (o, &x)) in out.iter_mut().zip(s).enumerate() {
+        let (k1, k2, k3, k4) = (sc.k1[i], sc.k2[i], sc.k3[i], sc.k4[i]);
+        *o = x + c * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
     }
 }
 

@@ -130,6 +130,9 @@ impl LaneWorkspace {
 pub struct Workspace {
     /// The plan this workspace was made for (its constants are written into `v`), by address.
     plan: usize,
+    /// The inputs of the last evaluation, if there was one (then `v` holds what they give).
+    u_seen: Vec<Interval>,
+    u_valid: bool,
     x: Vec<Interval>,
     w: Vec<Interval>,
     v: Vec<Interval>,
@@ -285,6 +288,8 @@ impl<'a> Embedding<'a> {
         let z = Interval::point(0.0);
         let mut ws = Workspace {
             plan: Arc::as_ptr(&self.plan) as usize,
+            u_seen: Vec::new(),
+            u_valid: false,
             x: vec![z; self.tape.n()],
             // constant bounds do not depend on the box: set them once here
             w: self
@@ -332,7 +337,17 @@ impl<'a> Embedding<'a> {
             ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
         }
         assert_eq!(ws.plan, Arc::as_ptr(&self.plan) as usize, "workspace of another embedding's plan");
-        tape.eval_sweep(&self.plan.sweep, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v);
+        // the stages of an integrator step share their inputs: what is computed from inputs only
+        // is left from the previous call then
+        let same = ws.u_valid
+            && ws.u_seen.len() == u.len()
+            && ws.u_seen.iter().zip(u).all(|(a, b)| a.lo.to_bits() == b.lo.to_bits() && a.hi.to_bits() == b.hi.to_bits());
+        if !same {
+            ws.u_seen.clear();
+            ws.u_seen.extend_from_slice(u);
+            ws.u_valid = true;
+        }
+        tape.eval_sweep(&self.plan.sweep, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v, same);
         // (states with faces are overwritten below)
         for ((dl, dh), &o) in dlo.iter_mut().zip(dhi.iter_mut()).zip(tape.outputs()) {
             let o = ws.v[o as usize];
@@ -537,6 +552,41 @@ mod tests {
         let c = 9.81 * 0.1f64.cos() - 9.81;
         assert!(dlo[3] <= c - 0.2 && dlo[3] > c - 0.2 - 1e-12);
         assert!(dhi[3] >= 0.3 && dhi[3] < 0.3 + 1e-12);
+    }
+
+    #[test]
+    fn ops_of_inputs_only_follow_the_inputs() {
+        // bicycle-like x' = x1 * atan(2 tan(u0)) + 3 * 0.5, y' = -x0: the atan / tan / constant
+        // products are kept between calls with the same inputs, recomputed when they change, and
+        // computed on the first call also when there are no inputs at all
+        let tape = Tape::new(
+            vec![X(0), X(1), U(0), Tan(2), Const(2.0), Mul(4, 3), Atan(5), Mul(1, 6), Const(3.0), Const(0.5), Mul(8, 9), Add(7, 10), Neg(0)],
+            vec![11, 12], 2, 1, 0, 0,
+        )
+        .unwrap();
+        let b = Bounds::constant(&[]);
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
+        let mut kept = emb.workspace();
+        let boxes = [([0.0, 1.0], [0.5, 2.0]), ([-1.0, 0.5], [0.0, 0.7])];
+        for u in [[0.3], [0.3], [-0.2], [-0.2], [0.3]] {
+            let ui = [Interval { lo: u[0], hi: u[0] + 0.01 }];
+            for (lo, hi) in boxes {
+                let (mut a, mut b_) = ([0.0; 2], [0.0; 2]);
+                let (mut c, mut d) = ([0.0; 2], [0.0; 2]);
+                emb.eval(&lo, &hi, &ui, 0.0, &mut kept, &mut a, &mut b_);
+                emb.eval(&lo, &hi, &ui, 0.0, &mut emb.workspace(), &mut c, &mut d);
+                assert_eq!((a, b_), (c, d), "u {u:?}, box {lo:?} {hi:?}");
+                let p = Interval::point;
+                let want = Interval { lo: lo[1], hi: hi[1] }.mul(p(2.0).mul(ui[0].tan()).atan()).add(p(3.0).mul(p(0.5)));
+                assert_eq!((a[0], b_[0]), (want.lo, want.hi));
+            }
+        }
+        // m = 0: the constant product on the first call
+        let t0 = Tape::new(vec![X(0), Const(3.0), Const(0.5), Mul(1, 2), Add(0, 3)], vec![4], 1, 0, 0, 0).unwrap();
+        let e0 = Embedding::new(&t0, &b, &[], DisturbanceMode::Face).unwrap();
+        let (mut a, mut b_) = ([0.0], [0.0]);
+        e0.eval(&[1.0], &[2.0], &[], 0.0, &mut e0.workspace(), &mut a, &mut b_);
+        assert!(a[0] <= 2.5 && a[0] > 2.5 - 1e-12 && b_[0] >= 3.5 && b_[0] < 3.5 + 1e-12, "{a:?} {b_:?}");
     }
 
     #[test]

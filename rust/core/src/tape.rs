@@ -302,7 +302,10 @@ pub struct Sweep {
     w: Vec<(u32, u32)>,
     t: Vec<u32>,
     /// The other ops, ascending, each with its trig twin when the pair is computed here together
-    /// (`u32::MAX` otherwise; the later op of a pair is left out).
+    /// (`u32::MAX` otherwise; the later op of a pair is left out): those computed from inputs,
+    /// constants and parameters only (the same in every stage of an integrator step) in
+    /// `input_ops`, the rest in `ops`.
+    input_ops: Vec<(u32, u32)>,
     ops: Vec<(u32, u32)>,
     tape_len: usize,
 }
@@ -1040,8 +1043,23 @@ impl Tape {
             }
         };
         let listed = |i: u32| ops.binary_search(&i).is_ok();
-        let mut sw = Sweep { fixed: vec![], x: vec![], u: vec![], w: vec![], t: vec![], ops: vec![], tape_len: self.ops.len() };
+        // ops whose value depends on the inputs, constants and parameters only
+        let mut input_only = vec![false; self.ops.len()];
+        for (i, op) in self.ops.iter().enumerate() {
+            input_only[i] = match op {
+                Op::U(_) | Op::Const(_) | Op::Param(_) => true,
+                Op::X(_) | Op::W(_) | Op::T => false,
+                _ => {
+                    let (args, k) = op.args();
+                    args[..k].iter().all(|&a| input_only[a as usize])
+                }
+            };
+        }
+        let mut sw = Sweep {
+            fixed: vec![], x: vec![], u: vec![], w: vec![], t: vec![], input_ops: vec![], ops: vec![], tape_len: self.ops.len(),
+        };
         for &i in ops {
+            let dst = if input_only[i as usize] { &mut sw.input_ops } else { &mut sw.ops };
             match self.ops[i as usize] {
                 Op::Const(_) | Op::Param(_) => sw.fixed.push(i),
                 Op::X(j) => sw.x.push((i, j)),
@@ -1051,12 +1069,12 @@ impl Tape {
                 Op::Sin(_) | Op::Cos(_) => {
                     let twin = self.trig_twin[i as usize];
                     if twin == u32::MAX || !listed(twin) {
-                        sw.ops.push((i, u32::MAX));
+                        dst.push((i, u32::MAX));
                     } else if twin > i {
-                        sw.ops.push((i, twin));
+                        dst.push((i, twin));
                     } // else: written with its twin
                 }
-                _ => sw.ops.push((i, u32::MAX)),
+                _ => dst.push((i, u32::MAX)),
             }
         }
         sw
@@ -1075,21 +1093,35 @@ impl Tape {
     }
 
     /// [`Tape::eval_subset`] of the sweep's ops on intervals, bit for bit, with `v` holding the
-    /// constants and parameters [`Tape::init_sweep`] wrote.
+    /// constants and parameters [`Tape::init_sweep`] wrote. With `same_inputs`, `u` is the `u` of
+    /// the previous call on this `v`, and the ops computed from inputs only are left as they are.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    pub fn eval_sweep(&self, sweep: &Sweep, x: &[Interval], u: &[Interval], w: &[Interval], t: Interval, params: &[f64], v: &mut [Interval]) {
+    pub fn eval_sweep(
+        &self,
+        sweep: &Sweep,
+        x: &[Interval],
+        u: &[Interval],
+        w: &[Interval],
+        t: Interval,
+        params: &[f64],
+        v: &mut [Interval],
+        same_inputs: bool,
+    ) {
         self.check_lengths(x, u, w, params, v);
         assert_eq!(sweep.tape_len, self.ops.len(), "sweep of another tape");
         // SAFETY (all unchecked indexing below): the sweep's ops and leaf indices were taken from
         // this tape (checked by `Tape::new` against n, m, p and the tape length), and the lengths
         // were checked above.
         unsafe {
+            if !same_inputs {
+                for &(i, j) in &sweep.u {
+                    *v.get_unchecked_mut(i as usize) = *u.get_unchecked(j as usize);
+                }
+                self.sweep_ops(&sweep.input_ops, x, u, w, t, params, v);
+            }
             for &(i, j) in &sweep.x {
                 *v.get_unchecked_mut(i as usize) = *x.get_unchecked(j as usize);
-            }
-            for &(i, j) in &sweep.u {
-                *v.get_unchecked_mut(i as usize) = *u.get_unchecked(j as usize);
             }
             for &(i, j) in &sweep.w {
                 *v.get_unchecked_mut(i as usize) = *w.get_unchecked(j as usize);
@@ -1097,21 +1129,29 @@ impl Tape {
             for &i in &sweep.t {
                 *v.get_unchecked_mut(i as usize) = t;
             }
-            for &(i, twin) in &sweep.ops {
-                if twin == u32::MAX {
-                    let val = self.op_value(i as usize, v, x, u, w, t, params);
-                    *v.get_unchecked_mut(i as usize) = val;
-                } else {
-                    let (a, is_sin) = match *self.ops.get_unchecked(i as usize) {
-                        Op::Sin(a) => (a, true),
-                        Op::Cos(a) => (a, false),
-                        _ => unreachable!("trig twins are sin / cos ops"),
-                    };
-                    let (sn, cs) = v.get_unchecked(a as usize).sin_cos();
-                    let (si, ci) = if is_sin { (i, twin) } else { (twin, i) };
-                    *v.get_unchecked_mut(si as usize) = sn;
-                    *v.get_unchecked_mut(ci as usize) = cs;
-                }
+            self.sweep_ops(&sweep.ops, x, u, w, t, params, v);
+        }
+    }
+
+    /// # Safety
+    /// As [`Tape::op_value`] for every op of `ops` (taken from this tape by [`Tape::sweep`]).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn sweep_ops(&self, ops: &[(u32, u32)], x: &[Interval], u: &[Interval], w: &[Interval], t: Interval, params: &[f64], v: &mut [Interval]) {
+        for &(i, twin) in ops {
+            if twin == u32::MAX {
+                let val = self.op_value(i as usize, v, x, u, w, t, params);
+                *v.get_unchecked_mut(i as usize) = val;
+            } else {
+                let (a, is_sin) = match *self.ops.get_unchecked(i as usize) {
+                    Op::Sin(a) => (a, true),
+                    Op::Cos(a) => (a, false),
+                    _ => unreachable!("trig twins are sin / cos ops"),
+                };
+                let (sn, cs) = v.get_unchecked(a as usize).sin_cos();
+                let (si, ci) = if is_sin { (i, twin) } else { (twin, i) };
+                *v.get_unchecked_mut(si as usize) = sn;
+                *v.get_unchecked_mut(ci as usize) = cs;
             }
         }
     }
@@ -1461,13 +1501,16 @@ mod tests {
     fn prepared_sweep_is_the_plain_sweep() {
         use Op::*;
         // leaves of every kind, a parameter, sin / cos pairs (one with the cos first, one whose
-        // twin is not listed), and ops reading them
+        // twin is not listed, one of an input), ops of inputs and constants only, and ops reading
+        // them
         let ops = vec![
             X(0), X(1), U(0), W(0), T, Const(2.5), Param(0), Cos(0), Sin(0), Mul(7, 8), Sin(1), Add(9, 10),
             Mul(2, 3), Sub(11, 12), Mul(5, 6), Add(13, 14), Add(15, 4), Cos(1), Sin(9), Cos(9), Add(18, 19),
+            Sin(2), Cos(2), Mul(21, 22), Mul(23, 14), Add(24, 16),
         ];
         let k = ops.len();
-        let t = Tape::new(ops, vec![16, 20], 2, 1, 1, 1).unwrap();
+        let t = Tape::new(ops, vec![25, 20], 2, 1, 1, 1).unwrap();
+        assert_eq!(t.sweep(None).input_ops.len(), 4, "Mul(5, 6), the Sin(2) / Cos(2) pair, Mul(21, 22), Mul(23, 14)");
         let all: Vec<u32> = (0..k as u32).collect();
         let some: Vec<u32> = all.iter().copied().filter(|&i| i != 17 && i != 20 && i != 19).collect();
         let params = [0.75];
@@ -1484,9 +1527,19 @@ mod tests {
                     Some(l) => t.eval_subset(l, &x, &u, &w, tt, &params, &mut want),
                     None => t.eval(&x, &u, &w, tt, &params, &mut want),
                 }
-                t.eval_sweep(&sweep, &x, &u, &w, tt, &params, &mut v);
+                // the inputs are those of the previous box from the second box on
+                t.eval_sweep(&sweep, &x, &u, &w, tt, &params, &mut v, x0.0 != -0.3);
                 let bits = |v: &[Interval]| v.iter().map(|i| (i.lo.to_bits(), i.hi.to_bits())).collect::<Vec<_>>();
                 assert_eq!(bits(&v), bits(&want), "list {list:?}, x {x:?}");
+                // and new inputs are taken up
+                let u2 = [Interval { lo: -3.0, hi: 0.5 }];
+                t.eval_sweep(&sweep, &x, &u2, &w, tt, &params, &mut v, false);
+                match &list {
+                    Some(l) => t.eval_subset(l, &x, &u2, &w, tt, &params, &mut want),
+                    None => t.eval(&x, &u2, &w, tt, &params, &mut want),
+                }
+                assert_eq!(bits(&v), bits(&want), "new inputs, list {list:?}, x {x:?}");
+                t.eval_sweep(&sweep, &x, &u, &w, tt, &params, &mut v, false);
             }
         }
     }

@@ -417,10 +417,16 @@ class System:
         ``u``: shared as in :meth:`reach`, or per problem (B, steps or 1, m) (also as a (lo, hi)
         tuple). ``w``: one bounds object, or a list of B.
 
+        Memory: result arrays of 1 MiB or more are placed on recycled memory. When the last
+        reference to such an array goes, its buffer is held (up to 256 MiB in all, oldest first
+        out) for the next call of the same size, so a loop that drops each result does not have
+        fresh pages faulted in and zeroed every call (that was ~40 % of a 4096-tube call); an
+        array still referenced, or a view of it, is never reused. Batches of 16 MiB of tubes or
+        more are written with non-temporal stores (they would not stay in the caches anyway).
+
         ``out``: a :class:`TubeBatch` of an earlier call with the same B, steps and substeps; its
-        arrays are overwritten with the new tubes and returned in the new batch (a control loop
-        then reuses its memory instead of having fresh pages faulted in and zeroed every call:
-        ~30 % of a 4096-tube call). If the call raises, their contents are unspecified."""
+        arrays are overwritten with the new tubes and returned in the new batch (for a loop that
+        keeps its previous result alive). If the call raises, their contents are unspecified."""
         lo = _float_array(lower0, "lower0")
         hi = _float_array(upper0, "upper0")
         if lo.ndim != 2 or lo.shape != hi.shape or lo.shape[1] != self.n:

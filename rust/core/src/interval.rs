@@ -673,13 +673,16 @@ impl Interval {
             return (whole, whole);
         }
         // where the kernel does not apply, `sin_cos_point` gives way to libm (as in `sin`, `cos`)
-        let ends = |x: f64| match sin_and_cos_kernel(x) {
-            (s, c, true) => (s, c),
-            _ => (x.sin(), x.cos()),
+        let ends = |x: f64| match sin_and_cos_reduced(x) {
+            (s, c, red) if red.ok => (s, c, red),
+            (_, _, red) => (x.sin(), x.cos(), red),
         };
-        let (sa, ca) = ends(a);
-        let (sb, cb) = if b == a { (sa, ca) } else { ends(b) };
-        (periodic_finish(a, b, sa, sb, FRAC_PI_2, -FRAC_PI_2), periodic_finish(a, b, ca, cb, 0.0, PI))
+        let (sa, ca, ra) = ends(a);
+        let (sb, cb, rb) = if b == a { (sa, ca, ra) } else { ends(b) };
+        match extrema_from_reductions(a, b, ra, rb) {
+            Some([smin, smax, cmin, cmax]) => (finish_with(sa, sb, smin, smax), finish_with(ca, cb, cmin, cmax)),
+            None => (periodic_finish(a, b, sa, sb, FRAC_PI_2, -FRAC_PI_2), periodic_finish(a, b, ca, cb, 0.0, PI)),
+        }
     }
 
     /// Tangent; an argument that may contain a pole (pi/2 + k pi) gives [`Interval::ENTIRE`].
@@ -785,19 +788,70 @@ pub(crate) fn sin_cos_point(x: f64, which: Trig) -> Option<f64> {
 /// `(sin x, cos x, valid)` from one reduction, branch-free (for the lanes; see [`sin_cos_point`]).
 #[inline(always)]
 pub(crate) fn sin_and_cos_kernel(x: f64) -> (f64, f64, bool) {
-    let (rh, rl, quadrant, ok) = reduce_pio2(x);
+    let (s, c, red) = sin_and_cos_reduced(x);
+    (s, c, red.ok)
+}
+
+/// Where `x` lies between the multiples of pi/2: `x = k pi/2 + r` (r to 2^-96).
+#[derive(Clone, Copy)]
+struct Reduction {
+    r: f64,
+    k: f64,
+    quadrant: u64,
+    ok: bool,
+}
+
+/// [`sin_and_cos_kernel`] with its reduction.
+#[inline(always)]
+fn sin_and_cos_reduced(x: f64) -> (f64, f64, Reduction) {
+    let (rh, rl, quadrant, k, ok) = reduce_pio2_k(x);
     let (s, c) = (sin_poly(rh, rl), cos_poly(rh, rl));
     // sin x by quadrant: s, c, -s, -c; cos x: c, -s, -c, s
     let by_quadrant = |q: u64| {
         let v = if q & 1 == 0 { s } else { c };
         if q & 2 == 0 { v } else { -v }
     };
-    (by_quadrant(quadrant), by_quadrant((quadrant + 1) & 3), ok)
+    (by_quadrant(quadrant), by_quadrant((quadrant + 1) & 3), Reduction { r: rh, k, quadrant, ok })
+}
+
+/// The extrema of sin and cos inside `[a, b]` from the reductions of its ends, exactly the
+/// answers of [`may_contain_critical`] (`[sin min, sin max, cos min, cos max]`), or `None` where
+/// an end is too close to a multiple of pi/2 to tell without it.
+///
+/// Why they agree: the extrema of sin and cos are the multiples j pi/2 (sin: max at j = 1 mod 4,
+/// min at 3; cos: max at 0, min at 2). `may_contain_critical` tests the float candidates
+/// `phase + j 2pi`, within 1e-15 max(|c|, 1) of the true ones, against `[a - tol, b + tol]` with
+/// `tol = 1e-14 max(|c|, 1)`, and its three candidates include the first extremum of the phase at
+/// or above a (the argument is narrower than 2 pi). When both ends are more than
+/// `delta = 1e-13 max(|a|, |b|, 1)` from every multiple of pi/2 (their r, exact to 2^-96, say so),
+/// a true extremum is either inside `[a + delta, b - delta]`, and its candidate hits, or farther
+/// than `delta` outside, and no candidate hits. The multiples inside are then
+/// `k_a + [r_a > 0] ..= k_b - [r_b < 0]`.
+#[inline(always)]
+fn extrema_from_reductions(a: f64, b: f64, ra: Reduction, rb: Reduction) -> Option<[bool; 4]> {
+    let delta = 1e-13 * a.abs().max(b.abs()).max(1.0);
+    if !(ra.ok && rb.ok && ra.r.abs() > delta && rb.r.abs() > delta) {
+        return None;
+    }
+    let up = (ra.r > 0.0) as u64;
+    let first = ra.k + up as f64;
+    let last = rb.k - (rb.r < 0.0) as u64 as f64;
+    let count = last - first + 1.0;
+    let first_mod4 = (ra.quadrant + up) & 3;
+    let has = |j_mod4: u64| count >= 4.0 || (((j_mod4 + 4 - first_mod4) & 3) as f64) < count;
+    Some([has(3), has(1), has(2), has(0)])
 }
 
 /// `x = k pi/2 + rh + rl` (to 2^-96): `(rh, rl, k mod 4, whether the kernel applies)`.
 #[inline(always)]
 fn reduce_pio2(x: f64) -> (f64, f64, u64, bool) {
+    let (rh, rl, quadrant, _, ok) = reduce_pio2_k(x);
+    (rh, rl, quadrant, ok)
+}
+/// [`reduce_pio2`] with k itself (an integer below 2^20 in magnitude where the kernel applies):
+/// `(rh, rl, k mod 4, k, whether the kernel applies)`.
+#[inline(always)]
+fn reduce_pio2_k(x: f64) -> (f64, f64, u64, f64, bool) {
     // k = round-to-nearest-even(x 2/pi) by the 1.5 2^52 shift, which also leaves k mod 4 in the
     // low bits (no float-to-int conversion, no libm call: the same bits on every target)
     const SHIFT: f64 = 6755399441055744.0;
@@ -814,7 +868,7 @@ fn reduce_pio2(x: f64) -> (f64, f64, u64, bool) {
     let rh = r2 + tail;
     let rl = (r2 - rh) + tail;
     let ok = x.abs() <= KERNEL_MAX_ARG && (k == 0.0 || rh.abs() >= 1.0 / 1048576.0);
-    (rh, rl, quadrant, ok)
+    (rh, rl, quadrant, k, ok)
 }
 
 /// sin(rh + rl) for |rh| <= 0.79: Taylor to r^17, coefficients 1/n! correctly rounded.
@@ -877,8 +931,14 @@ fn periodic_regular(a: f64, b: f64) -> bool {
 /// or +-1 where an extremum (phase `pmax` / `pmin`) may lie inside.
 #[inline(always)]
 fn periodic_finish(a: f64, b: f64, fa: f64, fb: f64, pmax: f64, pmin: f64) -> Interval {
-    let lo = if may_contain_critical(a, b, pmin, TAU) { -1.0 } else { dn_k(fa.min(fb), ELEM_ULPS) };
-    let hi = if may_contain_critical(a, b, pmax, TAU) { 1.0 } else { up_k(fa.max(fb), ELEM_ULPS) };
+    finish_with(fa, fb, may_contain_critical(a, b, pmin, TAU), may_contain_critical(a, b, pmax, TAU))
+}
+
+/// [`periodic_finish`] with the answers of its extremum tests.
+#[inline(always)]
+fn finish_with(fa: f64, fb: f64, has_min: bool, has_max: bool) -> Interval {
+    let lo = if has_min { -1.0 } else { dn_k(fa.min(fb), ELEM_ULPS) };
+    let hi = if has_max { 1.0 } else { up_k(fa.max(fb), ELEM_ULPS) };
     Interval { lo: lo.max(-1.0), hi: hi.min(1.0) }
 }
 
@@ -1036,6 +1096,36 @@ mod tests {
             };
             let w = if i % 5 == 0 { 0.0 } else { unif() * 10f64.powf(unif() * 8.0 - 7.0) };
             cases.push(Interval { lo: a, hi: a + w });
+        }
+        // ends at and around the margin where the extremum tests come from the reductions
+        // (1e-13 max(|x|, 1) from a multiple of pi/2), on both sides, both ends, near 0 and far
+        // out, and widths that end near the next multiples
+        let mults = [0.0, 1.0, -1.0, 2.0, 3.0, -4.0, 7.0, 1e3, -1e3, 6.3e5, -6.3e5];
+        let offs = [0.0, 0.001, 0.05, 0.11, 0.3, 0.9, 0.99, 1.0, 1.01, 1.1, 2.0, 10.0, 100.0, 1e4, 1e6, 1e8];
+        for &j in &mults {
+            let m = j * FRAC_PI_2;
+            let d = 1e-13 * m.abs().max(1.0);
+            for &o in &offs {
+                for sgn in [-1.0, 1.0] {
+                    let x = m + sgn * o * d;
+                    for &w in &[0.0, d, 0.5 * d, 2.0 * d, 1e-3, 1.0, FRAC_PI_2, FRAC_PI_2 - d, FRAC_PI_2 + d, PI, PI - o * d, 4.71238898038469, TAU - 1e-9] {
+                        cases.push(Interval { lo: x, hi: x + w });
+                        cases.push(Interval { lo: x - w, hi: x });
+                    }
+                }
+            }
+        }
+        for _ in 0..100_000 {
+            let j = ((unif() - 0.5) * 4e5).round();
+            let m = j * FRAC_PI_2;
+            let d = 1e-13 * m.abs().max(1.0);
+            let x = m + (unif() - 0.5) * d * 10f64.powf(unif() * 4.0);
+            let w = match (unif() * 4.0) as u32 {
+                0 => unif() * d * 4.0,
+                1 => FRAC_PI_2 * (unif() * 4.0).floor() + (unif() - 0.5) * d * 4.0,
+                _ => unif() * 6.0,
+            };
+            cases.push(Interval { lo: x, hi: x + w.max(0.0) });
         }
         for x in cases {
             let (s, c) = x.sin_cos();

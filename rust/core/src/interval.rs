@@ -209,7 +209,7 @@ fn may_contain_critical(a: f64, b: f64, phase: f64, period: f64) -> bool {
 /// the compiler vectorizes the loops. The lock-step batch engine ([`crate::tape::Tape::eval_lanes`])
 /// runs on these; ops without a row form go through [`rows::map1`] / [`rows::map2`].
 pub(crate) mod rows {
-    use super::{dn, dn_k, fmax, sin_and_cos_kernel, sin_cos_point, Trig, FRAC_PI_2, PI, fmin, mul0, up, Interval, ELEM_ULPS, TAU, TRIG_MAX_ARG};
+    use super::{dn, dn_k, extrema_branch_free, fmax, sin_and_cos_reduced, sin_cos_point, Trig, FRAC_PI_2, PI, fmin, mul0, up, Interval, ELEM_ULPS, TAU, TRIG_MAX_ARG};
 
     /// Lower and upper ends of one row.
     #[derive(Clone, Copy)]
@@ -300,7 +300,7 @@ pub(crate) mod rows {
     const BLOCK: usize = 64;
 
     /// [`Interval::sin`] and / or [`Interval::cos`] of a row (the outputs wanted), from one
-    /// argument reduction per end: the kernel vectorized ([`super::sin_and_cos_kernel`]), libm lane by
+    /// argument reduction per end: the kernel vectorized ([`super::sin_and_cos_reduced`]), libm lane by
     /// lane where the kernel does not apply, the critical-point tests and the outward widening
     /// vectorized, the rare widening outside the bit-arithmetic range of `dn_k` redone by `dn_k`.
     #[inline(always)]
@@ -311,12 +311,18 @@ pub(crate) mod rows {
             let m = BLOCK.min(n - start);
             let (al, ah) = (&a.lo[start..start + m], &a.hi[start..start + m]);
             let mut f = [[0.0f64; BLOCK]; 4]; // sin a, sin b, cos a, cos b
-            let mut libm = false;
+            // the extremum tests from the reductions (sin min, sin max, cos min, cos max), for
+            // the whole block unless a lane is too near a multiple of pi/2 (then `critical`)
+            let mut ext = [[false; BLOCK]; 4];
+            let (mut libm, mut near) = (false, false);
             for s in 0..m {
-                let (sa, ca, oka) = sin_and_cos_kernel(al[s]);
-                let (sb, cb, okb) = sin_and_cos_kernel(ah[s]);
+                let (sa, ca, ra) = sin_and_cos_reduced(al[s]);
+                let (sb, cb, rb) = sin_and_cos_reduced(ah[s]);
                 (f[0][s], f[1][s], f[2][s], f[3][s]) = (sa, sb, ca, cb);
-                libm |= !(oka & okb);
+                libm |= !(ra.ok & rb.ok);
+                let (e, known) = extrema_branch_free(al[s], ah[s], ra, rb);
+                (ext[0][s], ext[1][s], ext[2][s], ext[3][s]) = (e[0], e[1], e[2], e[3]);
+                near |= !known;
             }
             if libm {
                 // the ends the kernel does not take, as in `periodic_range`
@@ -331,11 +337,12 @@ pub(crate) mod rows {
                 }
             }
             let [fsa, fsb, fca, fcb] = &f;
+            let known = |i: usize, j: usize| (!near).then_some((&ext[i][..m], &ext[j][..m]));
             if let Some(o) = sin.as_mut() {
-                finish(al, ah, fsa, fsb, &mut o.lo[start..start + m], &mut o.hi[start..start + m], FRAC_PI_2, -FRAC_PI_2);
+                finish(al, ah, fsa, fsb, &mut o.lo[start..start + m], &mut o.hi[start..start + m], FRAC_PI_2, -FRAC_PI_2, known(0, 1));
             }
             if let Some(o) = cos.as_mut() {
-                finish(al, ah, fca, fcb, &mut o.lo[start..start + m], &mut o.hi[start..start + m], 0.0, PI);
+                finish(al, ah, fca, fcb, &mut o.lo[start..start + m], &mut o.hi[start..start + m], 0.0, PI, known(2, 3));
             }
             start += m;
         }
@@ -347,19 +354,39 @@ pub(crate) mod rows {
     /// The end of [`super::periodic_range`] from the function values `fa`, `fb` at the ends.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn finish(al: &[f64], ah: &[f64], fa: &[f64], fb: &[f64], ol: &mut [f64], oh: &mut [f64], pmax: f64, pmin: f64) {
+    fn finish(
+        al: &[f64],
+        ah: &[f64],
+        fa: &[f64],
+        fb: &[f64],
+        ol: &mut [f64],
+        oh: &mut [f64],
+        pmax: f64,
+        pmin: f64,
+        known: Option<(&[bool], &[bool])>,
+    ) {
         let m = ol.len();
-        let mut slow = false;
-        for s in 0..m {
-            let (x, y) = (al[s], ah[s]);
-            let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
-            let lo = if critical(x, y, pmin) { -1.0 } else { dn_bits(mn) };
-            let hi = if critical(x, y, pmax) { 1.0 } else { -dn_bits(-mx) };
-            let ok = regular(x, y);
-            ol[s] = if ok { lo.max(-1.0) } else { -1.0 };
-            oh[s] = if ok { hi.min(1.0) } else { 1.0 };
-            slow |= !(in_bits_range(mn) && in_bits_range(mx));
+        // one vectorized pass, with the extremum answers given or from `critical`
+        #[inline(always)]
+        #[allow(clippy::too_many_arguments)]
+        fn pass(al: &[f64], ah: &[f64], fa: &[f64], fb: &[f64], ol: &mut [f64], oh: &mut [f64], has_min: impl Fn(usize) -> bool, has_max: impl Fn(usize) -> bool) -> bool {
+            let mut slow = false;
+            for s in 0..ol.len() {
+                let (x, y) = (al[s], ah[s]);
+                let (mn, mx) = (fa[s].min(fb[s]), fa[s].max(fb[s]));
+                let lo = if has_min(s) { -1.0 } else { dn_bits(mn) };
+                let hi = if has_max(s) { 1.0 } else { -dn_bits(-mx) };
+                let ok = regular(x, y);
+                ol[s] = if ok { lo.max(-1.0) } else { -1.0 };
+                oh[s] = if ok { hi.min(1.0) } else { 1.0 };
+                slow |= !(in_bits_range(mn) && in_bits_range(mx));
+            }
+            slow
         }
+        let slow = match known {
+            Some((emin, emax)) => pass(al, ah, fa, fb, ol, oh, |s| emin[s], |s| emax[s]),
+            None => pass(al, ah, fa, fb, ol, oh, |s| critical(al[s], ah[s], pmin), |s| critical(al[s], ah[s], pmax)),
+        };
         if slow {
             for s in 0..m {
                 let (x, y) = (al[s], ah[s]);
@@ -785,13 +812,6 @@ pub(crate) fn sin_cos_point(x: f64, which: Trig) -> Option<f64> {
     Some(if q & 2 == 0 { v } else { -v })
 }
 
-/// `(sin x, cos x, valid)` from one reduction, branch-free (for the lanes; see [`sin_cos_point`]).
-#[inline(always)]
-pub(crate) fn sin_and_cos_kernel(x: f64) -> (f64, f64, bool) {
-    let (s, c, red) = sin_and_cos_reduced(x);
-    (s, c, red.ok)
-}
-
 /// Where `x` lies between the multiples of pi/2: `x = k pi/2 + r` (r to 2^-96).
 #[derive(Clone, Copy)]
 struct Reduction {
@@ -801,7 +821,8 @@ struct Reduction {
     ok: bool,
 }
 
-/// [`sin_and_cos_kernel`] with its reduction.
+/// `(sin x, cos x)` from one reduction, branch-free, with the reduction (valid where `ok`; see
+/// [`sin_cos_point`]).
 #[inline(always)]
 fn sin_and_cos_reduced(x: f64) -> (f64, f64, Reduction) {
     let (rh, rl, quadrant, k, ok) = reduce_pio2_k(x);
@@ -829,17 +850,23 @@ fn sin_and_cos_reduced(x: f64) -> (f64, f64, Reduction) {
 /// `k_a + [r_a > 0] ..= k_b - [r_b < 0]`.
 #[inline(always)]
 fn extrema_from_reductions(a: f64, b: f64, ra: Reduction, rb: Reduction) -> Option<[bool; 4]> {
+    let (e, known) = extrema_branch_free(a, b, ra, rb);
+    known.then_some(e)
+}
+
+/// [`extrema_from_reductions`] without branches (for the lanes): the answers, and whether they
+/// hold (garbage where not).
+#[inline(always)]
+fn extrema_branch_free(a: f64, b: f64, ra: Reduction, rb: Reduction) -> ([bool; 4], bool) {
     let delta = 1e-13 * a.abs().max(b.abs()).max(1.0);
-    if !(ra.ok && rb.ok && ra.r.abs() > delta && rb.r.abs() > delta) {
-        return None;
-    }
+    let known = ra.ok & rb.ok & (ra.r.abs() > delta) & (rb.r.abs() > delta);
     let up = (ra.r > 0.0) as u64;
     let first = ra.k + up as f64;
     let last = rb.k - (rb.r < 0.0) as u64 as f64;
     let count = last - first + 1.0;
     let first_mod4 = (ra.quadrant + up) & 3;
-    let has = |j_mod4: u64| count >= 4.0 || (((j_mod4 + 4 - first_mod4) & 3) as f64) < count;
-    Some([has(3), has(1), has(2), has(0)])
+    let has = |j_mod4: u64| (count >= 4.0) | ((((j_mod4 + 4 - first_mod4) & 3) as f64) < count);
+    ([has(3), has(1), has(2), has(0)], known)
 }
 
 /// `x = k pi/2 + rh + rl` (to 2^-96): `(rh, rl, k mod 4, whether the kernel applies)`.

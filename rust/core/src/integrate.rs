@@ -504,7 +504,8 @@ impl Recorder {
             // the held rows are consecutive rows of every tube: gather each problem's into one
             // run and stream it out
             let (first, count) = (self.at[0], self.at.len());
-            debug_assert!(self.at.windows(2).all(|w| w[1] == w[0] + 1), "rows of a block are consecutive");
+            // (rows are pushed in increasing order, so first and last tell)
+            assert_eq!(self.at[count - 1], first + count - 1, "rows of a block are consecutive");
             for (q, o) in outs.iter_mut().enumerate() {
                 if res[q].is_err() {
                     continue;

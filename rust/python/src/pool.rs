@@ -61,11 +61,13 @@ pub fn array3<'py>(py: Python<'py>, shape: [usize; 3]) -> PyResult<Bound<'py, Py
     if len * 8 < MIN_BYTES {
         return Ok(PyArray3::zeros(py, shape, false));
     }
-    let data = take(len);
-    let ptr = data.as_ptr();
+    let mut data = take(len);
+    // (a pointer with write provenance: numpy and the engine write through the array)
+    let ptr = data.as_mut_ptr();
     let owner = Bound::new(py, PooledBuffer { data: Mutex::new(data) })?;
     // SAFETY: `ptr` points to `len` initialised f64 owned by `owner`'s vector, which is never
-    // resized or moved out while `owner` lives, and the array keeps `owner` alive as its base.
+    // resized, read or moved out while `owner` lives (only its drop takes it), and the array keeps
+    // `owner` alive as its base.
     let view = unsafe { ArrayView3::from_shape_ptr(shape, ptr) };
     Ok(unsafe { PyArray3::borrow_from_array(&view, owner.into_any()) })
 }

@@ -704,8 +704,15 @@ impl Interval {
             (s, c, red) if red.ok => (s, c, red),
             (_, _, red) => (x.sin(), x.cos(), red),
         };
-        let (sa, ca, ra) = ends(a);
-        let (sb, cb, rb) = if b == a { (sa, ca, ra) } else { ends(b) };
+        let ((sa, ca, ra), (sb, cb, rb)) = if b == a {
+            let e = ends(a);
+            (e, e)
+        } else {
+            // both ends in one pass
+            let (s, c, r) = sin_and_cos_reduced2(a, b);
+            let end = |i: usize, x: f64| if r[i].ok { (s[i], c[i], r[i]) } else { (x.sin(), x.cos(), r[i]) };
+            (end(0, a), end(1, b))
+        };
         match extrema_from_reductions(a, b, ra, rb) {
             Some([smin, smax, cmin, cmax]) => (finish_with(sa, sb, smin, smax), finish_with(ca, cb, cmin, cmax)),
             None => (periodic_finish(a, b, sa, sb, FRAC_PI_2, -FRAC_PI_2), periodic_finish(a, b, ca, cb, 0.0, PI)),
@@ -898,19 +905,114 @@ fn reduce_pio2_k(x: f64) -> (f64, f64, u64, f64, bool) {
     (rh, rl, quadrant, k, ok)
 }
 
+/// Taylor coefficients of [`sin_poly`] (r^3 .. r^17) and [`cos_poly`] (r^4 .. r^16): 1/n!
+/// correctly rounded.
+const SIN_COEFFS: [f64; 8] = [
+    -1.0 / 6.0,
+    1.0 / 120.0,
+    -1.0 / 5040.0,
+    1.0 / 362880.0,
+    -1.0 / 39916800.0,
+    1.0 / 6227020800.0,
+    -1.0 / 1307674368000.0,
+    1.0 / 355687428096000.0,
+];
+const COS_COEFFS: [f64; 7] = [
+    1.0 / 24.0,
+    -1.0 / 720.0,
+    1.0 / 40320.0,
+    -1.0 / 3628800.0,
+    1.0 / 479001600.0,
+    -1.0 / 87178291200.0,
+    1.0 / 20922789888000.0,
+];
+
+/// [`sin_and_cos_reduced`] of two arguments in one pass, bit for bit: the same operations in the
+/// same order, lane by lane, in SSE2 (every x86-64 has it) where available. A single interval's
+/// [`Interval::sin_cos`] takes its two ends here: half the instructions of two scalar passes.
+#[inline(always)]
+fn sin_and_cos_reduced2(a: f64, b: f64) -> ([f64; 2], [f64; 2], [Reduction; 2]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        two_lanes::sin_and_cos_reduced2(a, b)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let ((sa, ca, ra), (sb, cb, rb)) = (sin_and_cos_reduced(a), sin_and_cos_reduced(b));
+        ([sa, sb], [ca, cb], [ra, rb])
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod two_lanes {
+    use super::{Reduction, COS_COEFFS, KERNEL_MAX_ARG, PIO2_1, PIO2_2, PIO2_3, SIN_COEFFS};
+    use std::arch::x86_64::*;
+
+    /// See [`super::sin_and_cos_reduced2`]; every line mirrors [`super::reduce_pio2_k`],
+    /// [`super::sin_poly`], [`super::cos_poly`] and the quadrant choice of
+    /// [`super::sin_and_cos_reduced`] (no fused multiply-add: the same roundings).
+    #[inline(always)]
+    pub(super) fn sin_and_cos_reduced2(a: f64, b: f64) -> ([f64; 2], [f64; 2], [Reduction; 2]) {
+        const SHIFT: f64 = 6755399441055744.0;
+        // SAFETY: SSE2 is part of x86-64; the intrinsics only compute on registers and the
+        // stores write local arrays of the right size.
+        #[allow(unused_unsafe)]
+        unsafe {
+            let c = |v: f64| _mm_set1_pd(v);
+            let (add, sub, mul) = (|x, y| _mm_add_pd(x, y), |x, y| _mm_sub_pd(x, y), |x, y| _mm_mul_pd(x, y));
+            let x = _mm_set_pd(b, a);
+            // the reduction
+            let kk = add(mul(x, c(std::f64::consts::FRAC_2_PI)), c(SHIFT));
+            let quadrant = _mm_and_si128(_mm_castpd_si128(kk), _mm_set1_epi64x(3));
+            let k = sub(kk, c(SHIFT));
+            let r1 = sub(x, mul(k, c(PIO2_1)));
+            let w = mul(k, c(PIO2_2));
+            let r2 = sub(r1, w);
+            let bb = sub(r2, r1);
+            let e2 = sub(sub(r1, sub(r2, bb)), add(w, bb));
+            let tail = sub(e2, mul(k, c(PIO2_3)));
+            let rh = add(r2, tail);
+            let rl = add(sub(r2, rh), tail);
+            let abs = |v| _mm_andnot_pd(c(-0.0), v);
+            let ok = _mm_and_pd(
+                _mm_cmple_pd(abs(x), c(KERNEL_MAX_ARG)),
+                _mm_or_pd(_mm_cmpeq_pd(k, c(0.0)), _mm_cmpge_pd(abs(rh), c(1.0 / 1048576.0))),
+            );
+            // the polynomials (Estrin), sin and cos of both ends
+            let (s, cc) = (SIN_COEFFS, COS_COEFFS);
+            let z = mul(rh, rh);
+            let z2 = mul(z, z);
+            let z4 = mul(mul(z, z), mul(z, z));
+            let pair = |c0: f64, c1: f64| add(c(c0), mul(z, c(c1))); // c0 + z c1
+            let ps = add(add(pair(s[0], s[1]), mul(z2, pair(s[2], s[3]))), mul(z4, add(pair(s[4], s[5]), mul(z2, pair(s[6], s[7])))));
+            let sn = add(rh, add(mul(mul(rh, z), ps), mul(rl, sub(c(1.0), mul(c(0.5), z)))));
+            let pc = add(add(pair(cc[0], cc[1]), mul(z2, pair(cc[2], cc[3]))), mul(z4, add(pair(cc[4], cc[5]), mul(z2, c(cc[6])))));
+            let cs = add(c(1.0), sub(add(mul(c(-0.5), z), mul(z2, pc)), mul(rl, rh)));
+            // by quadrant q: sin x is s, c, -s, -c; cos x the same at q + 1
+            let pick = |q: __m128i| {
+                let odd = _mm_castsi128_pd(_mm_sub_epi64(_mm_setzero_si128(), _mm_and_si128(q, _mm_set1_epi64x(1))));
+                let v = _mm_or_pd(_mm_and_pd(odd, cs), _mm_andnot_pd(odd, sn));
+                let sign = _mm_castsi128_pd(_mm_slli_epi64::<62>(_mm_and_si128(q, _mm_set1_epi64x(2))));
+                _mm_xor_pd(v, sign)
+            };
+            let q1 = _mm_and_si128(_mm_add_epi64(quadrant, _mm_set1_epi64x(1)), _mm_set1_epi64x(3));
+            let (mut so, mut co, mut ro, mut ko, mut qo) = ([0.0; 2], [0.0; 2], [0.0; 2], [0.0; 2], [0u64; 2]);
+            _mm_storeu_pd(so.as_mut_ptr(), pick(quadrant));
+            _mm_storeu_pd(co.as_mut_ptr(), pick(q1));
+            _mm_storeu_pd(ro.as_mut_ptr(), rh);
+            _mm_storeu_pd(ko.as_mut_ptr(), k);
+            _mm_storeu_si128(qo.as_mut_ptr().cast(), quadrant);
+            let okm = _mm_movemask_pd(ok);
+            let red = |i: usize| Reduction { r: ro[i], k: ko[i], quadrant: qo[i], ok: okm >> i & 1 == 1 };
+            (so, co, [red(0), red(1)])
+        }
+    }
+}
+
 /// sin(rh + rl) for |rh| <= 0.79: Taylor to r^17, coefficients 1/n! correctly rounded.
 #[inline(always)]
 fn sin_poly(rh: f64, rl: f64) -> f64 {
-    const S: [f64; 8] = [
-        -1.0 / 6.0,
-        1.0 / 120.0,
-        -1.0 / 5040.0,
-        1.0 / 362880.0,
-        -1.0 / 39916800.0,
-        1.0 / 6227020800.0,
-        -1.0 / 1307674368000.0,
-        1.0 / 355687428096000.0,
-    ];
+    const S: [f64; 8] = SIN_COEFFS;
     // Estrin's scheme: a third of Horner's dependency chain (the kernel is latency-bound)
     let z = rh * rh;
     let (z2, z4) = (z * z, z * z * (z * z));
@@ -921,15 +1023,7 @@ fn sin_poly(rh: f64, rl: f64) -> f64 {
 /// cos(rh + rl) for |rh| <= 0.79: Taylor to r^16.
 #[inline(always)]
 fn cos_poly(rh: f64, rl: f64) -> f64 {
-    const C: [f64; 7] = [
-        1.0 / 24.0,
-        -1.0 / 720.0,
-        1.0 / 40320.0,
-        -1.0 / 3628800.0,
-        1.0 / 479001600.0,
-        -1.0 / 87178291200.0,
-        1.0 / 20922789888000.0,
-    ];
+    const C: [f64; 7] = COS_COEFFS;
     let z = rh * rh;
     let (z2, z4) = (z * z, z * z * (z * z));
     let pc = (C[0] + z * C[1]) + z2 * (C[2] + z * C[3]) + z4 * ((C[4] + z * C[5]) + z2 * C[6]);

@@ -1257,6 +1257,37 @@ mod tests {
     }
 
     #[test]
+    fn two_lane_kernel_is_the_scalar_kernel() {
+        // every output bit of both lanes, including the reductions where the kernel does not
+        // apply (near k pi/2, beyond 1e6, infinite, NaN, subnormal, signed zeros)
+        let mut seed = 0x5eed_1234u64;
+        let mut unif = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut xs = vec![0.0, -0.0, 5e-324, -1e-310, 1e6, -1e6, 1e6 + 1.0, 2e9, f64::INFINITY, f64::NEG_INFINITY, f64::NAN, FRAC_PI_2, -PI];
+        for i in 0..40_000 {
+            xs.push(match i % 4 {
+                0 => (unif() - 0.5) * 20.0,
+                1 => (unif() * 4e5).round() * FRAC_PI_2 + (unif() - 0.5) * 2f64.powi(-(unif() * 30.0) as i32),
+                2 => (unif() - 0.5) * 2.2e6,
+                _ => (unif() - 0.5) * 10f64.powf(unif() * 16.0 - 12.0),
+            });
+        }
+        let bits = |r: Reduction| (r.r.to_bits(), r.k.to_bits(), r.quadrant, r.ok);
+        for w in xs.windows(2) {
+            let (s2, c2, r2) = sin_and_cos_reduced2(w[0], w[1]);
+            for i in 0..2 {
+                let (s, c, r) = sin_and_cos_reduced(w[i]);
+                assert_eq!(bits(r2[i]), bits(r), "reduction of {:e}", w[i]);
+                if r.ok {
+                    assert_eq!((s2[i].to_bits(), c2[i].to_bits()), (s.to_bits(), c.to_bits()), "sin, cos of {:e}", w[i]);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn sin_cos_kernel_is_within_its_error_bound_of_libm() {
         // libm is within 1 ulp; the kernel claims < 2.1 2^-53 |y|: together < 3.1 2^-53 |y|
         let mut seed = 0x1234_5678u64;

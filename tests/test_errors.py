@@ -32,6 +32,11 @@ def reach(**kw):
     (dict(u=np.zeros((7, 2))), ValueError, r"u has shape \(7, 2\)"),
     (dict(u=[math.nan, 0.0]), ValueError, "u contains NaN"),
     (dict(u=[math.inf, 0.0]), ValueError, "u must be finite"),
+    # float64 arrays take the fast path: the engine checks them, with the same messages
+    (dict(u=np.array([math.nan, 0.0])), ValueError, r"u contains NaN \(at step 0, input 0\)"),
+    (dict(u=np.array([0.0, -math.inf])), ValueError, r"u must be finite \(at step 0, input 1"),
+    (dict(u=np.where(np.arange(20).reshape(10, 2) == 13, math.nan, 1.0)), ValueError, r"u contains NaN \(at step 6, input 1\)"),
+    (dict(u=np.full((10, 2), math.inf)[::-1]), ValueError, "u must be finite"),
     (dict(u=(np.array([1.0, 1.0]), np.array([0.0, 0.0]))), ValueError, "lower end above upper"),
     (dict(u=None), ValueError, "u is required"),
     (dict(w=None), ValueError, "p = 2 disturbances"),
@@ -143,6 +148,10 @@ def test_batch_arguments():
         Q.reach_batch(lo, lo + 0.1, u=U, w=[W, W], dt=0.01, steps=2)
     with pytest.raises(ValueError, match="u has 2 problems"):
         Q.reach_batch(lo, lo + 0.1, u=np.zeros((2, 2, 2)), w=W, dt=0.01, steps=2)
+    per_problem = np.ones((3, 2, 2))
+    per_problem[2, 1, 0] = math.nan
+    with pytest.raises(ValueError, match=r"u contains NaN \(at problem 2, step 1, input 0\)"):
+        Q.reach_batch(lo, lo + 0.1, u=per_problem, w=W, dt=0.01, steps=2)
 
 
 def test_batch_out_arguments():

@@ -101,9 +101,11 @@ def _schedule(v: Any, k: int, steps: int, name: str, batch: bool) -> F64:
 
 def _input_intervals(u: Any, m: int, steps: int, batch: bool = False) -> tuple[F64, F64]:
     """Inputs as (lo, hi) schedules: a point / sequence, a Box, or a tuple (lo, hi) of arrays."""
-    if type(u) is np.ndarray and u.shape == (m,) and u.dtype == np.float64 and all(map(math.isfinite, u.tolist())):
-        # the control-loop case, a constant point input, without the general checks' numpy calls
-        a = u.reshape(1, 1, m)
+    if type(u) is np.ndarray and u.dtype == np.float64 and (
+            u.shape == (m,) or u.shape == (steps, m) or (batch and u.ndim == 3 and u.shape[2] == m and u.shape[1] in (1, steps))):
+        # the control-loop cases, a float64 point or schedule, without the general checks' numpy
+        # calls: the engine checks finiteness in one pass and names u as these checks do
+        a = u.reshape(1, 1, m) if u.ndim == 1 else u.reshape(1, steps, m) if u.ndim == 2 else u
         return a, a
     if u is None:
         if m:

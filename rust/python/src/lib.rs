@@ -242,6 +242,28 @@ fn check_box(lo: &[f64], hi: &[f64], what: &str) -> PyResult<()> {
     Ok(())
 }
 
+/// The input schedules (R, rows, m), lower and upper: finite and ordered. The Python layer leaves
+/// this check of a point schedule to here (one pass, no numpy calls), so the messages are its own.
+fn check_inputs(lo: &[f64], hi: &[f64], shape: [usize; 3]) -> PyResult<()> {
+    let at = |j: usize| {
+        let (r, k, i) = (j / (shape[1] * shape[2]).max(1), j / shape[2].max(1) % shape[1].max(1), j % shape[2].max(1));
+        let problem = if shape[0] > 1 { format!("problem {r}, ") } else { String::new() };
+        format!("{problem}step {k}, input {i}")
+    };
+    for (j, (&a, &b)) in lo.iter().zip(hi).enumerate() {
+        if a.is_nan() || b.is_nan() {
+            return Err(PyValueError::new_err(format!("u contains NaN (at {})", at(j))));
+        }
+        if !(a.is_finite() && b.is_finite()) {
+            return Err(PyValueError::new_err(format!("u must be finite (at {}: {a}, {b})", at(j))));
+        }
+        if a > b {
+            return Err(PyValueError::new_err(format!("u: lower end above upper end (at {}: {a} > {b})", at(j))));
+        }
+    }
+    Ok(())
+}
+
 #[pymethods]
 impl PyTape {
     /// Build a tape from the wire format: parallel arrays `codes` (see `OPCODES`), operands `a`,
@@ -445,7 +467,7 @@ impl PyTape {
                 ush
             )));
         }
-        check_box(&ul, &uh, "input interval")?;
+        check_inputs(&ul, &uh, ush)?;
         if bounds.len() != 1 && bounds.len() != b {
             return Err(PyValueError::new_err(format!("give one Bounds or one per problem ({b}), got {}", bounds.len())));
         }

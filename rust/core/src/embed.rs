@@ -94,6 +94,9 @@ pub struct Plan {
     face_groups: Vec<FaceGroup>,
     /// Disturbance components given by tables (constant ones are set once per workspace).
     table_w: Vec<u32>,
+    /// Whether a bound provider reads the box as intervals (tables, or bounds over faces): else
+    /// [`Embedding::eval`] leaves the workspace's box unwritten.
+    reads_box: bool,
     /// The box sweep: the ops whose value over the whole box is read (by an output without faces
     /// or by a face program), with everything they are computed from.
     sweep: Sweep,
@@ -211,7 +214,9 @@ impl Plan {
         let lane_fixed = tape.op_list(lane_fixed).expect("a subset of an ascending op list");
         let sweep = tape.sweep(Some(&tape.op_list(list).expect("ascending op indices of the tape")));
         let structure = bounds.structure();
+        let reads_box = !table_w.is_empty() || face_states.iter().any(|&i| !face_w[i as usize].is_empty());
         Plan {
+            reads_box,
             mode,
             params: params.to_vec(),
             tape_len: tape.len(),
@@ -330,8 +335,12 @@ impl<'a> Embedding<'a> {
         let tape = self.tape;
         let n = tape.n();
         assert!(lo.len() == n && hi.len() == n && dlo.len() == n && dhi.len() == n, "embedding evaluated on arrays not of length n");
-        for ((x, &a), &b) in ws.x.iter_mut().zip(lo).zip(hi) {
-            *x = Interval::hull_of(a, b);
+        // the box as intervals only for the bound providers that read it; the sweep takes the
+        // ends directly
+        if self.plan.reads_box {
+            for ((x, &a), &b) in ws.x.iter_mut().zip(lo).zip(hi) {
+                *x = Interval::hull_of(a, b);
+            }
         }
         for &k in &self.plan.table_w {
             ws.w[k as usize] = self.bounds.eval(k as usize, &ws.x, u);
@@ -347,12 +356,17 @@ impl<'a> Embedding<'a> {
             ws.u_seen.extend_from_slice(u);
             ws.u_valid = true;
         }
-        tape.eval_sweep(&self.plan.sweep, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v, same);
+        tape.eval_sweep_ends(&self.plan.sweep, lo, hi, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v, same);
         // (states with faces are overwritten below)
-        for ((dl, dh), &o) in dlo.iter_mut().zip(dhi.iter_mut()).zip(tape.outputs()) {
-            let o = ws.v[o as usize];
-            *dl = o.lo;
-            *dh = o.hi;
+        assert!(ws.v.len() >= tape.len(), "workspace shorter than the tape");
+        for (k, &o) in tape.outputs().iter().enumerate() {
+            // SAFETY: outputs are ops of the tape (checked by `Tape::new`), v is as long, and
+            // there are n outputs (the lengths asserted above)
+            unsafe {
+                let o = *ws.v.get_unchecked(o as usize);
+                *dlo.get_unchecked_mut(k) = o.lo;
+                *dhi.get_unchecked_mut(k) = o.hi;
+            }
         }
         for &i in &self.plan.face_states {
             let i = i as usize;

@@ -433,7 +433,7 @@ fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, out
                     }
                 }
             }
-            let ordered = (0..nl).fold(true, |ok, i| ok & (s[i] <= s[nl + i]));
+            let ordered = s[..nl].iter().zip(&s[nl..]).fold(true, |ok, (a, b)| ok & (a <= b));
             // (the widening can overflow an end: then finiteness is checked again)
             let still_finite = all_finite && (!spec.inflate || s.iter().fold(true, |ok, v| ok & v.is_finite()));
             if !(alive == l && ordered && still_finite) {
@@ -664,8 +664,8 @@ fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: &mut [f64],
     stage(&mut sc.tmp, s, h, &sc.k3);
     f.eval(&sc.tmp, t + h, u, &mut sc.k4);
     let c = h / 6.0;
-    for (i, (o, &x)) in out.iter_mut().zip(s).enumerate() {
-        let (k1, k2, k3, k4) = (sc.k1[i], sc.k2[i], sc.k3[i], sc.k4[i]);
+    let ks = sc.k1.iter().zip(&sc.k2).zip(sc.k3.iter().zip(&sc.k4));
+    for ((o, &x), ((&k1, &k2), (&k3, &k4))) in out.iter_mut().zip(s).zip(ks) {
         *o = x + c * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
     }
 }

@@ -1109,10 +1109,55 @@ impl Tape {
         same_inputs: bool,
     ) {
         self.check_lengths(x, u, w, params, v);
+        // SAFETY: x.len() >= n, checked above
+        unsafe { self.sweep_with(sweep, |j| *x.get_unchecked(j), x, u, w, t, params, v, same_inputs) }
+    }
+
+    /// [`Tape::eval_sweep`] on the box `[lo, hi]` given by its ends (either order, as
+    /// [`Interval::hull_of`]), which the leaves `X(j)` take directly. `x` (any contents, length
+    /// at least n) is only there for the ops' leaf arm, which a sweep never takes.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_sweep_ends(
+        &self,
+        sweep: &Sweep,
+        lo: &[f64],
+        hi: &[f64],
+        x: &[Interval],
+        u: &[Interval],
+        w: &[Interval],
+        t: Interval,
+        params: &[f64],
+        v: &mut [Interval],
+        same_inputs: bool,
+    ) {
+        self.check_lengths(x, u, w, params, v);
+        assert!(lo.len() >= self.n && hi.len() >= self.n, "box ends shorter than n");
+        // SAFETY: lo, hi longer than n, checked above
+        let leaf = |j: usize| unsafe { Interval::hull_of(*lo.get_unchecked(j), *hi.get_unchecked(j)) };
+        unsafe { self.sweep_with(sweep, leaf, x, u, w, t, params, v, same_inputs) }
+    }
+
+    /// # Safety
+    /// `check_lengths` passed for these arrays, and `x_leaf(j)` is sound for every j < n.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn sweep_with(
+        &self,
+        sweep: &Sweep,
+        x_leaf: impl Fn(usize) -> Interval,
+        x: &[Interval],
+        u: &[Interval],
+        w: &[Interval],
+        t: Interval,
+        params: &[f64],
+        v: &mut [Interval],
+        same_inputs: bool,
+    ) {
         assert_eq!(sweep.tape_len, self.ops.len(), "sweep of another tape");
         // SAFETY (all unchecked indexing below): the sweep's ops and leaf indices were taken from
-        // this tape (checked by `Tape::new` against n, m, p and the tape length), and the lengths
-        // were checked above.
+        // this tape (checked by `Tape::new` against n, m, p and the tape length), and the caller
+        // checked the lengths.
         unsafe {
             if !same_inputs {
                 for &(i, j) in &sweep.u {
@@ -1121,7 +1166,7 @@ impl Tape {
                 self.sweep_ops(&sweep.input_ops, x, u, w, t, params, v);
             }
             for &(i, j) in &sweep.x {
-                *v.get_unchecked_mut(i as usize) = *x.get_unchecked(j as usize);
+                *v.get_unchecked_mut(i as usize) = x_leaf(j as usize);
             }
             for &(i, j) in &sweep.w {
                 *v.get_unchecked_mut(i as usize) = *w.get_unchecked(j as usize);

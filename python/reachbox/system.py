@@ -475,15 +475,16 @@ class System:
         bounds = _bounds_list(w, self.p, b) if batch else [as_bounds(w, self.p)._core]
         pv = self._params.vector(params)
         arrays = None if out is None else self._out_arrays(out, b, steps, substeps)
+        # the arrays come in their final shapes: (B, steps + 1, n) and (B, steps, substeps, n),
+        # without the leading axis for a single reach
         L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
                                         np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
-                                        dt, steps, substeps, method, mode, t0, bool(inflate), arrays)
+                                        dt, steps, substeps, method, mode, t0, bool(inflate), arrays, not batch)
         times, inner_t = _tube_times(t0, dt, steps, substeps)
-        IL = IL.reshape(b, steps, substeps, self.n)
-        IU = IU.reshape(b, steps, substeps, self.n)
-        if batch:
-            return _built(TubeBatch, L, U, times, IL, IU, inner_t, method, mode)
-        return _built(Tube, L[0], U[0], times, IL[0], IU[0], inner_t, method, mode)
+        if out is not None:
+            # written in place: the batch holds out's own arrays
+            L, U, IL, IU = out.lower, out.upper, out.inner_lower, out.inner_upper
+        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, mode)
 
     # ------------------------------------------------------------------ simulation
 

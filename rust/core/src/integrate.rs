@@ -365,8 +365,8 @@ fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, out
     let mut res: Vec<Result<(), ReachError>> = vec![Ok(()); l];
     // boxes are collected state-major for a block of steps, then written problem by problem:
     // one output stream at a time instead of 2 x lanes interleaved ones
-    let mut samples = Recorder::new(2 * nl, false, stream);
-    let mut inner = Recorder::new(2 * nl, true, stream);
+    let mut samples = Recorder::new(2 * nl, spec.steps + 1, false, stream);
+    let mut inner = Recorder::new(2 * nl, spec.steps * spec.substeps, true, stream);
     let record = |rec: &mut Recorder, outs: &mut [TubeOut], res: &[Result<(), ReachError>], s: &[f64], at: usize| {
         rec.push(s, at);
         if rec.full() {
@@ -485,8 +485,9 @@ impl Recorder {
     /// that the buffer of every chunk comes from reused heap memory instead of fresh zeroed pages.
     const BYTES: usize = 64 * 1024;
 
-    fn new(width: usize, inner: bool, stream: bool) -> Recorder {
-        let block = (Self::BYTES / (8 * width.max(1))).max(1);
+    /// For `rows` boxes of `width` ends in all (a short tube gets a buffer of its size).
+    fn new(width: usize, rows: usize, inner: bool, stream: bool) -> Recorder {
+        let block = (Self::BYTES / (8 * width.max(1))).max(1).min(rows.max(1));
         let chunk = if stream { Vec::with_capacity(width / 2 * block) } else { Vec::new() };
         Recorder { rows: Vec::with_capacity(width * block), at: Vec::with_capacity(block), width, block, inner, stream, chunk }
     }

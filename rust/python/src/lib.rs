@@ -219,6 +219,7 @@ impl PyBounds {
 
 type Arr2<'py> = Bound<'py, PyArray2<f64>>;
 type Arr3<'py> = Bound<'py, PyArray3<f64>>;
+type ArrD<'py> = Bound<'py, PyArrayDyn<f64>>;
 
 fn check_params(tape: &Tape, params: &[f64]) -> PyResult<()> {
     if params.len() != tape.n_params() {
@@ -427,8 +428,10 @@ impl PyTape {
 
     /// Box tubes for B problems: x0 (B, n); inputs (B, rows, m) lower / upper; one Bounds per
     /// problem or one shared. Returns (lower, upper) of shape (B, steps + 1, n) and inner boxes
-    /// (B, steps * substeps, n). The GIL is released; problems run in parallel.
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, mode, t0, inflate, out=None))]
+    /// (B, steps, substeps, n); with `single` (B = 1) without the leading axis. With `out`, the
+    /// tubes are written into its four arrays (B, rows, n), which are returned. The GIL is
+    /// released; problems run in parallel.
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, mode, t0, inflate, out=None, single=false))]
     #[allow(clippy::too_many_arguments)]
     fn reach<'py>(
         &self,
@@ -447,7 +450,8 @@ impl PyTape {
         t0: f64,
         inflate: bool,
         out: Option<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)>,
-    ) -> PyResult<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)> {
+        single: bool,
+    ) -> PyResult<(ArrD<'py>, ArrD<'py>, ArrD<'py>, ArrD<'py>)> {
         let tape = self.tape.clone();
         let n = tape.n();
         let method = parse_method(method)?;
@@ -479,10 +483,16 @@ impl PyTape {
         // ones (`pool`), or the caller's `out`
         let k = steps * substeps;
         let rows = [steps + 1, steps + 1, k, k];
-        let arrays: [Arr3<'py>; 4] = match out {
+        if single && (b != 1 || out.is_some()) {
+            return Err(PyValueError::new_err(format!("single: one problem and no out, got {b} problems")));
+        }
+        let arrays: [ArrD<'py>; 4] = match out {
             None => {
-                let made: Vec<Arr3<'py>> = rows.iter().map(|&r| pool::array3(py, [b, r, n])).collect::<PyResult<_>>()?;
-                made.try_into().expect("four arrays")
+                // the shapes the Python layer hands out (no reshapes, views or copies there)
+                let batch: &[usize] = if single { &[] } else { &[b] };
+                let ends = [batch, &[steps + 1, n]].concat();
+                let inner = [batch, &[steps, substeps, n]].concat();
+                [pool::array(py, &ends)?, pool::array(py, &ends)?, pool::array(py, &inner)?, pool::array(py, &inner)?]
             }
             Some((a, b_, c, d)) => {
                 let given = [a, b_, c, d];
@@ -494,7 +504,7 @@ impl PyTape {
                         )));
                     }
                 }
-                given
+                given.map(|a| a.to_dyn().clone())
             }
         };
         // one exclusive borrow per array for the whole call: rust-numpy refuses a read-only array

@@ -6,8 +6,8 @@
 //! results are kept (up to [`MAX_HELD`] bytes) and handed to the next call of the same size: the
 //! arrays are ordinary numpy arrays whose memory returns here when the last reference goes.
 
-use numpy::ndarray::ArrayView3;
-use numpy::PyArray3;
+use numpy::ndarray::{ArrayViewD, IxDyn};
+use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 use std::sync::Mutex;
 
@@ -56,10 +56,10 @@ fn give_back(data: Vec<f64>) {
 
 /// A C-contiguous float64 array of `shape` on recycled memory (contents unspecified: the caller
 /// overwrites every element).
-pub fn array3<'py>(py: Python<'py>, shape: [usize; 3]) -> PyResult<Bound<'py, PyArray3<f64>>> {
+pub fn array<'py>(py: Python<'py>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let len = shape.iter().product::<usize>();
     if len * 8 < MIN_BYTES {
-        return Ok(PyArray3::zeros(py, shape, false));
+        return Ok(PyArrayDyn::zeros(py, IxDyn(shape), false));
     }
     let mut data = take(len);
     // (a pointer with write provenance: numpy and the engine write through the array)
@@ -68,6 +68,6 @@ pub fn array3<'py>(py: Python<'py>, shape: [usize; 3]) -> PyResult<Bound<'py, Py
     // SAFETY: `ptr` points to `len` initialised f64 owned by `owner`'s vector, which is never
     // resized, read or moved out while `owner` lives (only its drop takes it), and the array keeps
     // `owner` alive as its base.
-    let view = unsafe { ArrayView3::from_shape_ptr(shape, ptr) };
-    Ok(unsafe { PyArray3::borrow_from_array(&view, owner.into_any()) })
+    let view = unsafe { ArrayViewD::from_shape_ptr(IxDyn(shape), ptr) };
+    Ok(unsafe { PyArrayDyn::borrow_from_array(&view, owner.into_any()) })
 }

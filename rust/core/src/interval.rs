@@ -1257,6 +1257,39 @@ mod tests {
     }
 
     #[test]
+    fn row_products_are_interval_products() {
+        // rows of points (either factor, both, signed zeros, infinite ends) and of intervals of
+        // every sign pattern, lane by lane bit for bit `Interval::mul`
+        let mut seed = 0xabcd_ef01u64;
+        let mut unif = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let specials = [0.0, -0.0, 1.0, -2.5, f64::INFINITY, f64::NEG_INFINITY, 1e-310, 3e300];
+        let mut value = |k: usize| if k % 7 == 0 { specials[k / 7 % specials.len()] } else { (unif() - 0.5) * 8.0 };
+        for round in 0..400 {
+            let lanes = 1 + round % 37;
+            let mut row = |point: bool, k0: usize| {
+                let (mut lo, mut hi) = (vec![0.0; lanes], vec![0.0; lanes]);
+                for s in 0..lanes {
+                    let (a, b) = (value(k0 + s), value(k0 + 3 * s + 1));
+                    let iv = if point { Interval::point(a) } else { Interval::hull_of(a, b) };
+                    (lo[s], hi[s]) = (iv.lo, iv.hi);
+                }
+                (lo, hi)
+            };
+            let (xl, xh) = row(round % 3 == 0, round);
+            let (yl, yh) = row(round % 4 == 1, 2 * round + 5);
+            let (mut ol, mut oh) = (vec![0.0; lanes], vec![0.0; lanes]);
+            rows::mul(rows::Row { lo: &xl, hi: &xh }, rows::Row { lo: &yl, hi: &yh }, rows::RowMut { lo: &mut ol, hi: &mut oh });
+            for s in 0..lanes {
+                let want = Interval { lo: xl[s], hi: xh[s] }.mul(Interval { lo: yl[s], hi: yh[s] });
+                assert_eq!((ol[s].to_bits(), oh[s].to_bits()), (want.lo.to_bits(), want.hi.to_bits()), "round {round} lane {s}");
+            }
+        }
+    }
+
+    #[test]
     fn two_lane_kernel_is_the_scalar_kernel() {
         // every output bit of both lanes, including the reductions where the kernel does not
         // apply (near k pi/2, beyond 1e6, infinite, NaN, subnormal, signed zeros)

@@ -33,8 +33,8 @@ def reach(**kw):
     (dict(u=[math.nan, 0.0]), ValueError, "u contains NaN"),
     (dict(u=[math.inf, 0.0]), ValueError, "u must be finite"),
     # float64 arrays take the fast path: the engine checks them, with the same messages
-    (dict(u=np.array([math.nan, 0.0])), ValueError, r"u contains NaN \(at step 0, input 0\)"),
-    (dict(u=np.array([0.0, -math.inf])), ValueError, r"u must be finite \(at step 0, input 1"),
+    (dict(u=np.array([math.nan, 0.0])), ValueError, r"u contains NaN \(at input 0\)"),
+    (dict(u=np.array([0.0, -math.inf])), ValueError, r"u must be finite \(at input 1"),
     (dict(u=np.where(np.arange(20).reshape(10, 2) == 13, math.nan, 1.0)), ValueError, r"u contains NaN \(at step 6, input 1\)"),
     (dict(u=np.full((10, 2), math.inf)[::-1]), ValueError, "u must be finite"),
     (dict(u=(np.array([1.0, 1.0]), np.array([0.0, 0.0]))), ValueError, "lower end above upper"),

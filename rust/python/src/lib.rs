@@ -249,7 +249,9 @@ fn check_inputs(lo: &[f64], hi: &[f64], shape: [usize; 3]) -> PyResult<()> {
     let at = |j: usize| {
         let (r, k, i) = (j / (shape[1] * shape[2]).max(1), j / shape[2].max(1) % shape[1].max(1), j % shape[2].max(1));
         let problem = if shape[0] > 1 { format!("problem {r}, ") } else { String::new() };
-        format!("{problem}step {k}, input {i}")
+        // (a schedule of one row holds for every step)
+        let step = if shape[1] > 1 { format!("step {k}, ") } else { String::new() };
+        format!("{problem}{step}input {i}")
     };
     for (j, (&a, &b)) in lo.iter().zip(hi).enumerate() {
         if a.is_nan() || b.is_nan() {

@@ -241,6 +241,17 @@ def test_core_entry_points_reject_bad_shapes():
         _core.Bounds([("table", [("z", 0)], [[0.0, 1.0]], [0.0, 0.0], [1.0, 1.0], -1.0, 1.0)])
     with pytest.raises(ValueError, match="the model has p = 2 disturbances"):
         tape.reach(z((1, 6)), z((1, 6)), z((1, 1, 2)), z((1, 1, 2)), [_core.Bounds([])], z(0), 0.01, 3, 0, "rk4", "face", 0.0, True)
+    # the result arrays come in their final shapes; `single` is for one problem without `out`
+    args = (z((1, 1, 2)), z((1, 1, 2)), [b], z(0), 0.01, 3, 2, "rk4", "face", 0.0, True)
+    one = tape.reach(z((1, 6)), z((1, 6)), *args, None, True)
+    assert [a.shape for a in one] == [(4, 6), (4, 6), (3, 2, 6), (3, 2, 6)]
+    two = tape.reach(z((2, 6)), z((2, 6)), *args)
+    assert [a.shape for a in two] == [(2, 4, 6), (2, 4, 6), (2, 3, 2, 6), (2, 3, 2, 6)]
+    with pytest.raises(ValueError, match="single needs one problem, got 2"):
+        tape.reach(z((2, 6)), z((2, 6)), *args, None, True)
+    outs = tuple(z(shape) for shape in [(1, 4, 6), (1, 4, 6), (1, 6, 6), (1, 6, 6)])
+    with pytest.raises(ValueError, match="single and out exclude each other"):
+        tape.reach(z((1, 6)), z((1, 6)), *args, outs, True)
 
 
 def test_unknown_method_at_the_core():

@@ -485,8 +485,11 @@ impl PyTape {
         // ones (`pool`), or the caller's `out`
         let k = steps * substeps;
         let rows = [steps + 1, steps + 1, k, k];
-        if single && (b != 1 || out.is_some()) {
-            return Err(PyValueError::new_err(format!("single: one problem and no out, got {b} problems")));
+        if single && out.is_some() {
+            return Err(PyValueError::new_err("single and out exclude each other (out is a batch's arrays)"));
+        }
+        if single && b != 1 {
+            return Err(PyValueError::new_err(format!("single needs one problem, got {b}")));
         }
         let arrays: [ArrD<'py>; 4] = match out {
             None => {

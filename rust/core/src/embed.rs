@@ -456,7 +456,11 @@ impl<'a> Embedding<'a> {
     ) {
         let tape = self.tape;
         let (n, m, l) = (tape.n(), tape.m(), ws.lanes);
-        crate::interval::rows::hull(lo, hi, crate::interval::rows::RowMut { lo: &mut ws.x_lo, hi: &mut ws.x_hi });
+        // the box as interval rows only for the bound providers that read it; the sweep's leaves
+        // take the hull of the ends directly
+        if self.plan.reads_box {
+            crate::interval::rows::hull(lo, hi, crate::interval::rows::RowMut { lo: &mut ws.x_lo, hi: &mut ws.x_hi });
+        }
         // one problem's box and inputs, for the bound providers (which query one box)
         let gather = |ws: &mut LaneWorkspace, s: usize| {
             for j in 0..n {
@@ -474,8 +478,7 @@ impl<'a> Embedding<'a> {
                 }
             }
         }
-        let x = (&ws.x_lo[..], &ws.x_hi[..]);
-        tape.eval_lanes_inline(Some(&self.plan.lane_ops), l, x, u, &ws.w, t, self.params, (&mut ws.v_lo, &mut ws.v_hi));
+        tape.eval_lanes_inline(Some(&self.plan.lane_ops), l, (lo, hi), u, &ws.w, t, self.params, (&mut ws.v_lo, &mut ws.v_hi));
         for (i, &o) in tape.outputs().iter().enumerate() {
             // states with faces are overwritten below
             let r = o as usize * l..o as usize * l + l;

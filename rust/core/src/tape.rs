@@ -1260,7 +1260,8 @@ impl Tape {
         /// [`Tape::eval`] (or [`Tape::eval_subset`] with `list`) on intervals for `lanes` problems in
         /// lock-step. Arrays are op-major, ends apart: `x_lo[j * lanes + l]` is the lower end of `x_j`
         /// in problem `l`; `u` and `w` are intervals `[j * lanes + l]`; `v_lo`, `v_hi` hold
-        /// `self.len() * lanes` ends. Every op is dispatched once for all lanes, its loop over the lanes
+        /// `self.len() * lanes` ends; a leaf `X(j)` takes the hull of `x_lo`, `x_hi` lane by lane
+        /// (the ends of an RK4 stage state, either order). Every op is dispatched once for all lanes, its loop over the lanes
         /// vectorizes ([`crate::interval`]'s row ops), and each lane gets exactly the single sweep's
         /// bits.
         pub fn eval_lanes(
@@ -1331,8 +1332,7 @@ impl Tape {
                 Param(j) => fill(out, Interval::point(params[j as usize])),
                 X(j) => {
                     let r = j as usize * l..j as usize * l + l;
-                    out.lo.copy_from_slice(&x.0[r.clone()]);
-                    out.hi.copy_from_slice(&x.1[r]);
+                    rows::hull(&x.0[r.clone()], &x.1[r], out);
                 }
                 U(j) => copy(out, u, j),
                 W(j) => copy(out, w, j),

@@ -140,6 +140,16 @@ def test_eval_arguments():
         Q.eval(np.zeros(6))
 
 
+@pytest.mark.parametrize("u,match", [
+    (np.array([math.nan, 0.0]), r"u contains NaN \(at input 0\)"),
+    (np.array([0.0, -math.inf]), r"u must be finite \(at input 1"),
+    ([math.nan, 0.0], "u contains NaN"),
+])
+def test_embedding_inputs_are_checked(u, match):
+    with pytest.raises(ValueError, match=match):
+        Q.embedding(np.zeros(6), np.ones(6), u=u, w=W)
+
+
 def test_batch_arguments():
     lo = np.zeros((3, 6))
     with pytest.raises(ValueError, match=r"shape \(B, 6\)"):

@@ -638,6 +638,8 @@ fn input_row(lo: &[f64], hi: &[f64], m: usize) -> PyResult<Vec<Interval>> {
     if lo.len() != m || hi.len() != m {
         return Err(PyValueError::new_err(format!("input interval must have {m} entries")));
     }
+    // (the Python layer leaves a float64 point's finiteness to this check, as for tubes)
+    check_inputs(lo, hi, [1, 1, m])?;
     lo.iter().zip(hi).map(|(&a, &b)| Interval::new(a, b).map_err(|e| PyValueError::new_err(format!("input interval: {e}")))).collect()
 }
 

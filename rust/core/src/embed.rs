@@ -356,7 +356,7 @@ impl<'a> Embedding<'a> {
             ws.u_seen.extend_from_slice(u);
             ws.u_valid = true;
         }
-        tape.eval_sweep_ends(&self.plan.sweep, lo, hi, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v, same);
+        tape.eval_sweep(&self.plan.sweep, lo, hi, &ws.x, u, &ws.w, Interval::point(t), self.params, &mut ws.v, same);
         // (states with faces are overwritten below)
         assert!(ws.v.len() >= tape.len(), "workspace shorter than the tape");
         for (k, &o) in tape.outputs().iter().enumerate() {

@@ -1126,6 +1126,14 @@ impl fmt::Display for Interval {
 mod tests {
     use super::*;
 
+    /// Uniform numbers in [0, 1) from a 64-bit LCG: reproducible test cases without a dependency.
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     fn iv(a: f64, b: f64) -> Interval {
         Interval::new(a, b).unwrap()
     }
@@ -1199,11 +1207,7 @@ mod tests {
     fn sin_cos_pair_is_sin_and_cos() {
         // bit for bit the separate functions: wide and narrow arguments, points, extrema inside,
         // the libm bands around k pi/2, beyond the kernel's range, unbounded and subnormal ends
-        let mut seed = 0x9e37_79b9u64;
-        let mut unif = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unif = uniform(0x9e37_79b9u64);
         let mut cases = vec![
             Interval::point(0.0), Interval::point(-0.0), Interval { lo: -1e-310, hi: 5e-324 },
             Interval { lo: FRAC_PI_2, hi: FRAC_PI_2 }, Interval { lo: -PI, hi: PI }, Interval { lo: 1e6, hi: 1e6 + 1.0 },
@@ -1260,11 +1264,7 @@ mod tests {
     fn row_products_are_interval_products() {
         // rows of points (either factor, both, signed zeros, infinite ends) and of intervals of
         // every sign pattern, lane by lane bit for bit `Interval::mul`
-        let mut seed = 0xabcd_ef01u64;
-        let mut unif = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unif = uniform(0xabcd_ef01u64);
         let specials = [0.0, -0.0, 1.0, -2.5, f64::INFINITY, f64::NEG_INFINITY, 1e-310, 3e300];
         let mut value = |k: usize| if k % 7 == 0 { specials[k / 7 % specials.len()] } else { (unif() - 0.5) * 8.0 };
         for round in 0..400 {
@@ -1293,11 +1293,7 @@ mod tests {
     fn two_lane_kernel_is_the_scalar_kernel() {
         // every output bit of both lanes, including the reductions where the kernel does not
         // apply (near k pi/2, beyond 1e6, infinite, NaN, subnormal, signed zeros)
-        let mut seed = 0x5eed_1234u64;
-        let mut unif = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unif = uniform(0x5eed_1234u64);
         let mut xs = vec![0.0, -0.0, 5e-324, -1e-310, 1e6, -1e6, 1e6 + 1.0, 2e9, f64::INFINITY, f64::NEG_INFINITY, f64::NAN, FRAC_PI_2, -PI];
         for i in 0..40_000 {
             xs.push(match i % 4 {
@@ -1323,11 +1319,7 @@ mod tests {
     #[test]
     fn sin_cos_kernel_is_within_its_error_bound_of_libm() {
         // libm is within 1 ulp; the kernel claims < 2.1 2^-53 |y|: together < 3.1 2^-53 |y|
-        let mut seed = 0x1234_5678u64;
-        let mut unif = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unif = uniform(0x1234_5678u64);
         let (mut checked, mut fallback) = (0, 0);
         for i in 0..200_000 {
             let x = match i % 4 {

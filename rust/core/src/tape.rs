@@ -1092,33 +1092,15 @@ impl Tape {
         }
     }
 
-    /// [`Tape::eval_subset`] of the sweep's ops on intervals, bit for bit, with `v` holding the
-    /// constants and parameters [`Tape::init_sweep`] wrote. With `same_inputs`, `u` is the `u` of
-    /// the previous call on this `v`, and the ops computed from inputs only are left as they are.
+    /// [`Tape::eval_subset`] of the sweep's ops on intervals, bit for bit, on the box `[lo, hi]`
+    /// given by its ends (either order, as [`Interval::hull_of`]; the leaves `X(j)` take the hull
+    /// directly), with `v` holding the constants and parameters [`Tape::init_sweep`] wrote. With
+    /// `same_inputs`, `u` is the `u` of the previous call on this `v`, and the ops computed from
+    /// inputs only are left as they are. `x` (any contents, length at least n) is only there for
+    /// the ops' leaf arm, which a sweep never takes.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn eval_sweep(
-        &self,
-        sweep: &Sweep,
-        x: &[Interval],
-        u: &[Interval],
-        w: &[Interval],
-        t: Interval,
-        params: &[f64],
-        v: &mut [Interval],
-        same_inputs: bool,
-    ) {
-        self.check_lengths(x, u, w, params, v);
-        // SAFETY: x.len() >= n, checked above
-        unsafe { self.sweep_with(sweep, |j| *x.get_unchecked(j), x, u, w, t, params, v, same_inputs) }
-    }
-
-    /// [`Tape::eval_sweep`] on the box `[lo, hi]` given by its ends (either order, as
-    /// [`Interval::hull_of`]), which the leaves `X(j)` take directly. `x` (any contents, length
-    /// at least n) is only there for the ops' leaf arm, which a sweep never takes.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    pub fn eval_sweep_ends(
         &self,
         sweep: &Sweep,
         lo: &[f64],
@@ -1133,31 +1115,10 @@ impl Tape {
     ) {
         self.check_lengths(x, u, w, params, v);
         assert!(lo.len() >= self.n && hi.len() >= self.n, "box ends shorter than n");
-        // SAFETY: lo, hi longer than n, checked above
-        let leaf = |j: usize| unsafe { Interval::hull_of(*lo.get_unchecked(j), *hi.get_unchecked(j)) };
-        unsafe { self.sweep_with(sweep, leaf, x, u, w, t, params, v, same_inputs) }
-    }
-
-    /// # Safety
-    /// `check_lengths` passed for these arrays, and `x_leaf(j)` is sound for every j < n.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn sweep_with(
-        &self,
-        sweep: &Sweep,
-        x_leaf: impl Fn(usize) -> Interval,
-        x: &[Interval],
-        u: &[Interval],
-        w: &[Interval],
-        t: Interval,
-        params: &[f64],
-        v: &mut [Interval],
-        same_inputs: bool,
-    ) {
         assert_eq!(sweep.tape_len, self.ops.len(), "sweep of another tape");
         // SAFETY (all unchecked indexing below): the sweep's ops and leaf indices were taken from
-        // this tape (checked by `Tape::new` against n, m, p and the tape length), and the caller
-        // checked the lengths.
+        // this tape (checked by `Tape::new` against n, m, p and the tape length), and the lengths
+        // were checked above.
         unsafe {
             if !same_inputs {
                 for &(i, j) in &sweep.u {
@@ -1166,7 +1127,8 @@ impl Tape {
                 self.sweep_ops(&sweep.input_ops, x, u, w, t, params, v);
             }
             for &(i, j) in &sweep.x {
-                *v.get_unchecked_mut(i as usize) = x_leaf(j as usize);
+                let (a, b) = (*lo.get_unchecked(j as usize), *hi.get_unchecked(j as usize));
+                *v.get_unchecked_mut(i as usize) = Interval::hull_of(a, b);
             }
             for &(i, j) in &sweep.w {
                 *v.get_unchecked_mut(i as usize) = *w.get_unchecked(j as usize);
@@ -1566,6 +1528,8 @@ mod tests {
             t.init_sweep(&sweep, &params, &mut v);
             for (x0, x1) in [((-0.3, 0.2), (0.5, 1.5)), ((1.0, 1.0), (-4.0, 3.0)), ((1e5, 1e5 + 2.0), (-1e-9, 0.0))] {
                 let x = [Interval { lo: x0.0, hi: x0.1 }, Interval { lo: x1.0, hi: x1.1 }];
+                // the sweep takes the ends, the first pair reversed (as inside an RK4 stage)
+                let (lo, hi) = ([x0.1, x1.0], [x0.0, x1.1]);
                 let (u, w, tt) = ([Interval { lo: 1.0, hi: 2.0 }], [Interval { lo: -0.5, hi: 0.5 }], Interval::point(0.25));
                 let mut want = vec![z; k];
                 match &list {
@@ -1573,18 +1537,18 @@ mod tests {
                     None => t.eval(&x, &u, &w, tt, &params, &mut want),
                 }
                 // the inputs are those of the previous box from the second box on
-                t.eval_sweep(&sweep, &x, &u, &w, tt, &params, &mut v, x0.0 != -0.3);
+                t.eval_sweep(&sweep, &lo, &hi, &x, &u, &w, tt, &params, &mut v, x0.0 != -0.3);
                 let bits = |v: &[Interval]| v.iter().map(|i| (i.lo.to_bits(), i.hi.to_bits())).collect::<Vec<_>>();
                 assert_eq!(bits(&v), bits(&want), "list {list:?}, x {x:?}");
                 // and new inputs are taken up
                 let u2 = [Interval { lo: -3.0, hi: 0.5 }];
-                t.eval_sweep(&sweep, &x, &u2, &w, tt, &params, &mut v, false);
+                t.eval_sweep(&sweep, &lo, &hi, &x, &u2, &w, tt, &params, &mut v, false);
                 match &list {
                     Some(l) => t.eval_subset(l, &x, &u2, &w, tt, &params, &mut want),
                     None => t.eval(&x, &u2, &w, tt, &params, &mut want),
                 }
                 assert_eq!(bits(&v), bits(&want), "new inputs, list {list:?}, x {x:?}");
-                t.eval_sweep(&sweep, &x, &u, &w, tt, &params, &mut v, false);
+                t.eval_sweep(&sweep, &lo, &hi, &x, &u, &w, tt, &params, &mut v, false);
             }
         }
     }

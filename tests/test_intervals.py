@@ -127,6 +127,37 @@ def test_tanh(iv):
 
 
 @SETTINGS
+@given(interval(-720, 720))
+def test_sinh(iv):
+    a, b = iv
+    exact = (mp.sinh(mp.mpf(a)), mp.sinh(mp.mpf(b)))
+    lo, hi = op("sinh", a, b)
+    if hi == math.inf:  # overflow: the upper end is +inf, the lower end stays a true lower bound
+        assert exact[1] > 1e308 and lo <= exact[0]
+        return
+    check_range(lo, hi, exact, E, f"sinh{iv}")
+
+
+@SETTINGS
+@given(st.one_of(interval(-700, 700), interval(-1, 1), interval(-1e-8, 1e-8)))
+def test_cosh(iv):
+    a, b = iv
+    A, B = mp.mpf(a), mp.mpf(b)
+    exact = (mp.mpf(1) if a <= 0 <= b else min(mp.cosh(A), mp.cosh(B)), max(mp.cosh(A), mp.cosh(B)))
+    check_range(*op("cosh", a, b), exact, E, f"cosh{iv}")
+
+
+def test_sinh_cosh_edges():
+    assert op("cosh", -1.0, 2.0)[0] == 1.0 and op("cosh", 0.0, 0.0) == (1.0, op("cosh", 0.0, 0.0)[1])
+    lo, hi = op("sinh", 0.0, 0.0)
+    assert lo <= 0.0 <= hi and hi < 1e-300
+    lo, hi = op("sinh", 800.0, 900.0)
+    assert hi == math.inf and 1e308 < lo < math.inf  # a true lower bound, a few ulps below MAX
+    lo, hi = op("cosh", -900.0, 800.0)
+    assert lo == 1.0 and hi == math.inf
+
+
+@SETTINGS
 @given(interval())
 def test_abs_neg_sqr(iv):
     a, b = iv
@@ -177,8 +208,8 @@ def test_add_sub_mul(x, y):
     check_range(*op("add", a, b, c, d), (A + C, B + D), ARITH, "add")
     check_range(*op("sub", a, b, c, d), (A - D, B - C), ARITH, "sub")
     check_range(*op("mul", a, b, c, d), mul_range(a, b, c, d), ARITH, "mul")
-    check_range(*op("min", a, b, c, d), (min(A, C), min(B, D)), 0, "min")
-    check_range(*op("max", a, b, c, d), (max(A, C), max(B, D)), 0, "max")
+    check_range(*op("minimum", a, b, c, d), (min(A, C), min(B, D)), 0, "min")
+    check_range(*op("maximum", a, b, c, d), (max(A, C), max(B, D)), 0, "max")
 
 
 @SETTINGS

@@ -47,6 +47,36 @@ def test_every_op_matches_numpy():
     assert s.params == {"k": -1.0}
 
 
+@pytest.mark.parametrize("entry", rb._core.OP_INFO, ids=lambda e: e[0])
+def test_every_table_op_traces_like_numpy(entry):
+    """Each op of the engine's table, through rb.<name> (when exported) and every numpy ufunc that
+    traces to it, on scalars and on object arrays: the point values are numpy's, the interval
+    values contain them."""
+    name, _code, arity, ufuncs, _comm, doc = entry
+    if arity == 0 or not ufuncs:
+        return  # leaves and the ops the tracer picks for ** (powi, powf) are tested elsewhere
+    fns = [getattr(np, u) for u in ufuncs] + ([getattr(rb, name)] if doc else [])
+    ref = getattr(np, ufuncs[0])
+    x = np.array([[0.3, 1.7], [-0.8, 0.6], [1.2, -1.1]])
+    want = ref(x[:, 0], x[:, 1]) if arity == 2 else ref(np.abs(x[:, 0]) + 0.1)
+    for fn in fns:
+        # numpy maps a unary ufunc over an object array by element methods; binary ufuncs other
+        # than the operators compare elements, which symbolic values refuse (rb.<name> maps them)
+        for as_array in (False, True) if arity == 1 or not isinstance(fn, np.ufunc) else (False,):
+            def f(xs, u, w, t, fn=fn, as_array=as_array):
+                a = np.abs(xs[0]) + 0.1 if arity == 1 else xs[0]
+                if as_array:  # numpy on object arrays of expressions
+                    args = (np.array([a], dtype=object),) + ((np.array([xs[1]], dtype=object),) if arity == 2 else ())
+                    out = fn(*args)[0]
+                else:
+                    out = fn(a, xs[1]) if arity == 2 else fn(a)
+                return [out, xs[1]]
+            s = rb.System(f, n=2)
+            np.testing.assert_allclose(s.eval(x)[:, 0], want, rtol=1e-14, err_msg=f"{name} via {fn}")
+    lo, hi = s._tape.eval_interval(x.copy(), x.copy(), *([np.zeros((3, 0))] * 4), np.zeros(3), np.zeros(0))
+    assert np.all(lo[:, 0] <= want) and np.all(want <= hi[:, 0])
+
+
 def test_eval_broadcasts_over_leading_axes():
     q = planar_quadrotor()
     x = np.zeros((4, 3, 6))

@@ -6,8 +6,8 @@ traced model. See the README for a tour; the public names are:
 
 * :class:`Box`, :class:`System`, :class:`Tube`, :class:`TubeBatch`
 * :class:`ConstantBounds`, :class:`GridBounds`, :class:`GridTable`, :class:`LinearCoord`
-* the traceable functions ``sin cos tan atan tanh exp log sqrt abs minimum maximum clip`` and
-  :func:`param`
+* the traceable functions of the engine's op table (listed in ``OP_FUNCTIONS``: ``sin``,
+  ``minimum``, ...), :func:`clip` and :func:`param`
 * the oriented decompositions :func:`d_sin`, :func:`d_cos`, :func:`d_mul`
 """
 
@@ -20,13 +20,16 @@ from . import _core
 from .bounds import ConstantBounds, GridBounds, GridTable, LinearCoord
 from .box import Box
 from .system import System, Tube, TubeBatch
-from .trace import abs, atan, clip, cos, exp, log, maximum, minimum, param, sin, sqrt, tan, tanh  # noqa: A004
+from . import trace as _trace
+from .trace import OP_FUNCTIONS, clip, param
+
+globals().update({_name: getattr(_trace, _name) for _name in OP_FUNCTIONS})
 
 __version__ = _core.__version__
 
 __all__ = [
     "Box", "System", "Tube", "TubeBatch", "ConstantBounds", "GridBounds", "GridTable", "LinearCoord",
-    "sin", "cos", "tan", "atan", "tanh", "exp", "log", "sqrt", "abs", "minimum", "maximum", "clip", "param",
+    *OP_FUNCTIONS, "OP_FUNCTIONS", "clip", "param",
     "d_sin", "d_cos", "d_mul", "__version__",
 ]
 

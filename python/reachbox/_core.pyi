@@ -8,6 +8,8 @@ from numpy.typing import NDArray
 F64 = NDArray[np.float64]
 
 OPCODES: dict[str, tuple[int, int]]
+# (name, code, arity, numpy ufuncs, commutative, docstring of rb.<name> or "")
+OP_INFO: list[tuple[str, int, int, list[str], bool, str]]
 ELEM_ULPS: int
 __version__: str
 

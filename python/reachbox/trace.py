@@ -24,28 +24,16 @@ import numpy as np
 
 from . import _core
 
-__all__ = [
-    "Expr",
-    "Param",
-    "param",
-    "sin",
-    "cos",
-    "tan",
-    "atan",
-    "tanh",
-    "exp",
-    "log",
-    "sqrt",
-    "abs",
-    "minimum",
-    "maximum",
-    "clip",
-    "TracedModel",
-    "trace",
-]
+# The op table lives in the engine (rust/core/src/ops.rs): names, codes, arities, the numpy ufuncs
+# that trace to each op, commutativity, and the docstrings of the exported functions.
+_OP_INFO = _core.OP_INFO
+_OPCODES: dict[str, tuple[int, int]] = {name: (code, arity) for name, code, arity, *_ in _OP_INFO}
+_COMMUTATIVE = {name for name, _, _, _, comm, _ in _OP_INFO if comm}
+#: The functions exported as ``rb.<name>`` (traceable, numpy otherwise), read off the op table.
+OP_FUNCTIONS: tuple[str, ...] = tuple(name for name, *_, doc in _OP_INFO if doc)
 
-_OPCODES: dict[str, tuple[int, int]] = dict(_core.OPCODES)
-_COMMUTATIVE = {"add", "mul", "minimum", "maximum"}
+__all__ = ["Expr", "Param", "param", *OP_FUNCTIONS, "clip", "TracedModel", "trace"]
+
 _state = threading.local()
 
 
@@ -231,34 +219,6 @@ class Expr:
 
     __int__ = __index__ = __float__  # type: ignore[assignment]
 
-    # Methods numpy calls on the elements of object arrays (np.sin(x) with x an object array).
-    def sin(self) -> "Expr":
-        return _unary("sin", self)
-
-    def cos(self) -> "Expr":
-        return _unary("cos", self)
-
-    def tan(self) -> "Expr":
-        return _unary("tan", self)
-
-    def arctan(self) -> "Expr":
-        return _unary("atan", self)
-
-    def tanh(self) -> "Expr":
-        return _unary("tanh", self)
-
-    def exp(self) -> "Expr":
-        return _unary("exp", self)
-
-    def log(self) -> "Expr":
-        return _unary("log", self)
-
-    def sqrt(self) -> "Expr":
-        return _unary("sqrt", self)
-
-    def square(self) -> "Expr":
-        return _unary("sqr", self)
-
     def __array_ufunc__(self, ufunc: np.ufunc, method: str, *inputs: Any, **kwargs: Any) -> Any:
         fn = _UFUNCS.get(ufunc)
         if method != "__call__" or kwargs or fn is None:
@@ -317,65 +277,51 @@ def _elementwise(fn: Callable[..., Any], np_fn: Callable[..., Any], *args: Any) 
     return np_fn(*args)
 
 
-def _make_unary(op: str, np_fn: Callable[[Any], Any], doc: str) -> Callable[[Any], Any]:
-    def f(x: Any) -> Any:
-        return _elementwise(lambda v: _unary(op, v), np_fn, x)
-
-    f.__name__ = op if op != "atan" else "atan"
+def _make_function(op: str, arity: int, np_fn: Callable[..., Any], doc: str) -> Callable[..., Any]:
+    if arity == 1:
+        def f(x: Any) -> Any:
+            return _elementwise(lambda v: _unary(op, v), np_fn, x)
+    else:
+        def f(a: Any, b: Any) -> Any:  # type: ignore[misc]
+            return _elementwise(lambda x, y: _binary(op, x, y), np_fn, a, b)
+    f.__name__ = f.__qualname__ = op
     f.__doc__ = doc
     return f
 
 
-sin = _make_unary("sin", np.sin, "Sine (symbolic inside a model, numpy otherwise).")
-cos = _make_unary("cos", np.cos, "Cosine (symbolic inside a model, numpy otherwise).")
-tan = _make_unary("tan", np.tan, "Tangent (symbolic inside a model, numpy otherwise).")
-atan = _make_unary("atan", np.arctan, "Arctangent (symbolic inside a model, numpy otherwise).")
-tanh = _make_unary("tanh", np.tanh, "Hyperbolic tangent (symbolic inside a model, numpy otherwise).")
-exp = _make_unary("exp", np.exp, "Exponential (symbolic inside a model, numpy otherwise).")
-log = _make_unary("log", np.log, "Natural logarithm (symbolic inside a model, numpy otherwise).")
-sqrt = _make_unary("sqrt", np.sqrt, "Square root (symbolic inside a model, numpy otherwise).")
-abs = _make_unary("abs", np.abs, "Absolute value (symbolic inside a model, numpy otherwise).")  # noqa: A001
+def _op_node(op: str, arity: int) -> Callable[..., Any]:
+    return (lambda a: _unary(op, a)) if arity == 1 else (lambda a, b: _binary(op, a, b))
 
 
-def minimum(a: Any, b: Any) -> Any:
-    """Elementwise minimum (symbolic inside a model, numpy otherwise)."""
-    return _elementwise(lambda x, y: _binary("minimum", x, y), np.minimum, a, b)
-
-
-def maximum(a: Any, b: Any) -> Any:
-    """Elementwise maximum (symbolic inside a model, numpy otherwise)."""
-    return _elementwise(lambda x, y: _binary("maximum", x, y), np.maximum, a, b)
+# rb.sin, rb.minimum, ...: one function per exported op of the table
+for _name, _code, _arity, _ufuncs, _comm, _doc in _OP_INFO:
+    if _doc:
+        globals()[_name] = _make_function(_name, _arity, getattr(np, _ufuncs[0]), _doc)
 
 
 def clip(a: Any, lo: Any, hi: Any) -> Any:
     """``minimum(maximum(a, lo), hi)`` (symbolic inside a model, numpy otherwise)."""
-    return minimum(maximum(a, lo), hi)
+    return minimum(maximum(a, lo), hi)  # noqa: F821 (defined from the op table above)
 
 
-_UFUNCS: dict[np.ufunc, Callable[..., Any]] = {
-    np.add: lambda a, b: _binary("add", a, b),
-    np.subtract: lambda a, b: _binary("sub", a, b),
-    np.multiply: lambda a, b: _binary("mul", a, b),
-    np.true_divide: lambda a, b: _binary("div", a, b),
-    np.negative: lambda a: _unary("neg", a),
-    np.positive: lambda a: a,
-    np.power: _power,
-    np.square: lambda a: _unary("sqr", a),
-    np.sqrt: lambda a: _unary("sqrt", a),
-    np.exp: lambda a: _unary("exp", a),
-    np.log: lambda a: _unary("log", a),
-    np.sin: lambda a: _unary("sin", a),
-    np.cos: lambda a: _unary("cos", a),
-    np.tan: lambda a: _unary("tan", a),
-    np.arctan: lambda a: _unary("atan", a),
-    np.tanh: lambda a: _unary("tanh", a),
-    np.absolute: lambda a: _unary("abs", a),
-    np.fabs: lambda a: _unary("abs", a),
-    np.minimum: lambda a, b: _binary("minimum", a, b),
-    np.maximum: lambda a, b: _binary("maximum", a, b),
-    np.fmin: lambda a, b: _binary("minimum", a, b),
-    np.fmax: lambda a, b: _binary("maximum", a, b),
-}
+# numpy ufuncs met by symbolic values, from the op table, plus the two tracing rules that are not
+# ops (``+x`` and ``**``, which picks sqr / powi / powf / sqrt / exp-log by its exponent)
+_UFUNCS: dict[np.ufunc, Callable[..., Any]] = {np.positive: lambda a: a, np.power: _power}
+for _name, _code, _arity, _ufuncs, _comm, _doc in _OP_INFO:
+    for _u in _ufuncs:
+        _UFUNCS[getattr(np, _u)] = _op_node(_name, _arity)
+
+
+def _object_method(op: str) -> Callable[["Expr"], "Expr"]:
+    return lambda self: _unary(op, self)
+
+
+# numpy applies a unary ufunc to an object array by calling the method of the ufunc's name on each
+# element (np.sin(x) calls x[i].sin())
+for _name, _code, _arity, _ufuncs, _comm, _doc in _OP_INFO:
+    if _arity == 1:
+        for _u in _ufuncs:
+            setattr(Expr, _u, _object_method(_name))
 
 
 @dataclass(frozen=True)

@@ -444,11 +444,8 @@ mod tests {
         let lower: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
         let upper: Vec<f64> = lower.iter().map(|v| v + 3.0 + (v * 0.37).sin()).collect();
         let t = GridTable::new(vec![Coord::X(0), Coord::U(0)], vec![ax0.clone(), ax1.clone()], &lower, &upper, Interval::ENTIRE).unwrap();
-        let mut seed = 12345u64;
-        let mut rnd = |a: f64, b: f64| {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            a + (b - a) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        let mut rng = crate::testing::Rng::new(12345);
+        let mut rnd = |a: f64, b: f64| rng.uniform(a, b);
         for _ in 0..2000 {
             let (a, b) = (rnd(0.0, 6.0), rnd(0.0, 6.0));
             let (c, d) = (rnd(0.0, 36.0), rnd(0.0, 36.0));
@@ -463,10 +460,9 @@ mod tests {
     fn uniform_axis_lookup_matches_binary_search() {
         let uni = Axis::new((0..2048).map(|i| -10.0 + 20.0 * i as f64 / 2047.0).collect());
         assert!(uni.uniform.is_some());
-        let mut seed = 7u64;
+        let mut rng = crate::testing::Rng::new(7);
         for _ in 0..20000 {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            let r = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            let r = rng.next();
             let q = -11.0 + 22.0 * r;
             for q in [q, uni.nodes[(r * 2047.0) as usize]] {
                 assert_eq!(uni.count_below(q, true), uni.nodes.partition_point(|&v| v < q));

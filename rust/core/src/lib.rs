@@ -14,7 +14,10 @@ pub mod embed;
 pub mod integrate;
 pub mod interval;
 pub mod simd;
+pub mod ops;
 pub mod tape;
+#[cfg(test)]
+mod testing;
 
 pub use bounds::{Bounds, Component, Coord, GridTable};
 pub use embed::{DisturbanceMode, Embedding};

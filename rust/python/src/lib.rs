@@ -738,50 +738,38 @@ fn interval_op<'py>(
         (None, None) => None,
         _ => return Err(PyValueError::new_err("interval_op: give both lo2 and hi2")),
     };
-    let unary: Option<fn(Interval, f64) -> Interval> = match name {
-        "sqr" => Some(|x, _| x.sqr()),
-        "sqrt" => Some(|x, _| x.sqrt()),
-        "exp" => Some(|x, _| x.exp()),
-        "log" => Some(|x, _| x.log()),
-        "sin" => Some(|x, _| x.sin()),
-        "cos" => Some(|x, _| x.cos()),
-        "tan" => Some(|x, _| x.tan()),
-        "atan" => Some(|x, _| x.atan()),
-        "tanh" => Some(|x, _| x.tanh()),
-        "abs" => Some(|x, _| x.abs()),
-        "neg" => Some(|x, _| x.neg()),
-        "recip" => Some(|x, _| x.recip()),
-        "powi" => Some(|x, k| x.powi(k as i32)),
-        "powf" => Some(|x, k| x.powf(k)),
-        _ => None,
+    // any non-leaf op of the table (its interval rule), plus the reciprocal
+    let op = match name {
+        "recip" => None,
+        _ => match reachbox_core::ops::info_by_name(name) {
+            Some(i) if i.arity > 0 => {
+                let c = if name == "powi" && (k != k.trunc() || k.abs() > i32::MAX as f64) {
+                    return Err(PyValueError::new_err(format!("interval_op: powi needs an integer k, got {k}")));
+                } else {
+                    k
+                };
+                Some(reachbox_core::Op::from_code(i.code, 0, 1, c).ok_or_else(|| PyValueError::new_err(format!("interval_op: bad constant k = {k} for {name}")))?)
+            }
+            _ => return Err(PyValueError::new_err(format!("interval_op: unknown function {name:?}"))),
+        },
     };
-    let binary: Option<fn(Interval, Interval) -> Interval> = match name {
-        "add" => Some(Interval::add),
-        "sub" => Some(Interval::sub),
-        "mul" => Some(Interval::mul),
-        "div" => Some(Interval::div),
-        "min" => Some(Interval::min),
-        "max" => Some(Interval::max),
-        _ => None,
-    };
-    if name == "powi" && (k != k.trunc() || k.abs() > i32::MAX as f64) {
-        return Err(PyValueError::new_err(format!("interval_op: powi needs an integer k, got {k}")));
-    }
+    let binary = op.is_some_and(|o| o.args().1 == 2);
     let mut ol = Vec::with_capacity(a.len());
     let mut oh = Vec::with_capacity(a.len());
     for i in 0..a.len() {
         let x = Interval::new(a[i], b[i]).map_err(|e| PyValueError::new_err(format!("interval_op: element {i}: {e}")))?;
-        let r = if let Some(f) = unary {
-            f(x, k)
-        } else if let Some(f) = binary {
+        let y = if binary {
             let (l2, h2) = second.as_ref().ok_or_else(|| PyValueError::new_err(format!("interval_op: {name} needs lo2 and hi2")))?;
             if l2.len() != a.len() || h2.len() != a.len() {
                 return Err(PyValueError::new_err("interval_op: second interval array differs in length"));
             }
-            let y = Interval::new(l2[i], h2[i]).map_err(|e| PyValueError::new_err(format!("interval_op: element {i} of the second interval: {e}")))?;
-            f(x, y)
+            Interval::new(l2[i], h2[i]).map_err(|e| PyValueError::new_err(format!("interval_op: element {i} of the second interval: {e}")))?
         } else {
-            return Err(PyValueError::new_err(format!("interval_op: unknown function {name:?}")));
+            x
+        };
+        let r = match op {
+            Some(op) => reachbox_core::ops::apply(op, x, y),
+            None => x.recip(),
         };
         ol.push(r.lo);
         oh.push(r.hi);
@@ -802,6 +790,12 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         codes.set_item(*name, (*code, *arity))?;
     }
     m.add("OPCODES", codes)?;
+    // the op table for the tracer: (name, code, arity, numpy ufuncs, commutative, doc)
+    let info: Vec<_> = reachbox_core::ops::OP_INFO
+        .iter()
+        .map(|o| (o.name, o.code, o.arity, o.ufuncs.to_vec(), o.commutative, o.doc))
+        .collect();
+    m.add("OP_INFO", info)?;
     m.add("ELEM_ULPS", reachbox_core::interval::ELEM_ULPS)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

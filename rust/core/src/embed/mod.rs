@@ -24,7 +24,11 @@
 
 use crate::bounds::Bounds;
 use crate::interval::Interval;
-use crate::tape::{FaceGroup, FacePair, FaceProgram, OpList, Sweep, Tape};
+use crate::tape::{OpList, Sweep, Tape};
+pub use faces::{FaceGroup, FacePair, FaceProgram};
+
+pub mod faces;
+pub mod reference;
 use std::fmt;
 use std::sync::Arc;
 
@@ -168,7 +172,7 @@ impl Plan {
             face_ops.push(ops);
             face_w.push(ws);
         }
-        let face_progs: Vec<FaceProgram> = face_ops.iter().map(|ops| tape.face_program(ops)).collect();
+        let face_progs: Vec<FaceProgram> = face_ops.iter().map(|ops| FaceProgram::new(tape, ops)).collect();
         // states whose faces change no bounds may share a pattern with others
         let (groupable, mut face_states): (Vec<u32>, Vec<u32>) = (0..n as u32)
             .filter(|&i| !face_ops[i as usize].is_empty())
@@ -386,8 +390,7 @@ impl<'a> Embedding<'a> {
             }
             let (wl, wh): (&[Interval], &[Interval]) =
                 if face_w.is_empty() { (&ws.w, &ws.w) } else { (&ws.w_lo, &ws.w_hi) };
-            let (fl, fh) = tape.eval_face_pair(
-                &self.plan.face_progs[i],
+            let (fl, fh) = self.plan.face_progs[i].eval_pair(
                 &ws.v,
                 (Interval::point(lo[i]), Interval::point(hi[i])),
                 (wl, wh),
@@ -508,8 +511,7 @@ impl<'a> Embedding<'a> {
             }
             let (wl, wh): (&[Interval], &[Interval]) =
                 if face_w.is_empty() { (&ws.w, &ws.w) } else { (&ws.w_lo, &ws.w_hi) };
-            tape.eval_face_pair_lanes(
-                &self.plan.face_progs[i],
+            self.plan.face_progs[i].eval_pair_lanes(
                 l,
                 (&ws.v_lo, &ws.v_hi),
                 (&lo[r.clone()], &hi[r.clone()]),
@@ -607,6 +609,34 @@ mod tests {
     }
 
     #[test]
+    fn quadrotor_embedding_is_the_reference_in_both_modes() {
+        // wind tabulated over z (x2): on the faces of z the face mode reads other bounds
+        let tape = quad_tape();
+        let ax: Vec<f64> = (0..=40).map(|i| -2.0 + 0.1 * i as f64).collect();
+        let g = |v: f64, s: f64| 0.5 * (2.0 * v).sin() + s;
+        let tab = |s: f64| {
+            let lo: Vec<f64> = ax.iter().map(|&v| g(v, s) - 0.1).collect();
+            let hi: Vec<f64> = ax.iter().map(|&v| g(v, s) + 0.1).collect();
+            Component::Table(GridTable::new(vec![Coord::X(2)], vec![ax.clone()], &lo, &hi, Interval::ENTIRE).unwrap())
+        };
+        let b = Bounds::new(vec![tab(0.0), tab(0.3)]);
+        let u = [Interval { lo: 9.5, hi: 9.9 }, Interval { lo: -0.1, hi: 0.2 }];
+        let mut rng = crate::testing::Rng::new(7);
+        for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
+            let emb = Embedding::new(&tape, &b, &[], mode).unwrap();
+            let mut ws = emb.workspace();
+            for _ in 0..200 {
+                let lo: Vec<f64> = (0..6).map(|_| rng.uniform(-1.5, 1.0)).collect();
+                let hi: Vec<f64> = lo.iter().map(|&a| a + rng.uniform(0.0, 0.5)).collect();
+                let (mut dl, mut dh) = ([0.0; 6], [0.0; 6]);
+                emb.eval(&lo, &hi, &u, 0.0, &mut ws, &mut dl, &mut dh);
+                let (rl, rh) = reference::embedding(&tape, &b, &[], mode, &lo, &hi, &u, 0.0);
+                assert_eq!((dl.to_vec(), dh.to_vec()), (rl, rh), "{mode:?} {lo:?} {hi:?}");
+            }
+        }
+    }
+
+    #[test]
     fn face_mode_bounds_use_the_face() {
         // x0' = -w0 with w0 in [x0 - 1, x0 + 1] tabulated on a grid of spacing 0.5.
         let tape = Tape::new(vec![X(0), W(0), Neg(1)], vec![2], 1, 0, 1, 0).unwrap();
@@ -626,27 +656,9 @@ mod tests {
         assert_eq!((dlo[0], dhi[0]), (-0.5, 0.5)); // lower face: w <= 0.5 on cell [-1, -0.5]
     }
 
-    /// The definition: f_i's interval extension on each face of x_i, evaluated from scratch.
+    /// The definition ([`reference::embedding`]) in box mode, without inputs.
     fn naive_faces(tape: &Tape, bounds: &Bounds, lo: &[f64], hi: &[f64]) -> (Vec<f64>, Vec<f64>) {
-        let n = tape.n();
-        let x: Vec<Interval> = lo.iter().zip(hi).map(|(&a, &b)| Interval::hull_of(a, b)).collect();
-        let w: Vec<Interval> = (0..tape.p()).map(|k| bounds.eval(k, &x, &[])).collect();
-        let mut v = vec![Interval::point(0.0); tape.len()];
-        let (mut dl, mut dh) = (vec![0.0; n], vec![0.0; n]);
-        for i in 0..n {
-            for (pin, lower) in [(lo[i], true), (hi[i], false)] {
-                let mut xf = x.clone();
-                xf[i] = Interval::point(pin);
-                tape.eval(&xf, &[], &w, Interval::point(0.0), &[], &mut v);
-                let o = v[tape.outputs()[i] as usize];
-                if lower {
-                    dl[i] = o.lo;
-                } else {
-                    dh[i] = o.hi;
-                }
-            }
-        }
-        (dl, dh)
+        reference::embedding(tape, bounds, &[], DisturbanceMode::Box, lo, hi, &[], 0.0)
     }
 
     /// A chain of n cells where cell i's rate reads cells i-1, i, i+1 through a random mix of the
@@ -697,11 +709,8 @@ mod tests {
     #[test]
     fn grouped_face_programs_equal_the_definition_bitwise() {
         let bounds = Bounds::constant(&[Interval { lo: -0.5, hi: 0.75 }]);
-        let mut seed = 99u64;
-        let mut unif = move |a: f64, b: f64| {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            a + (b - a) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        let mut rng = crate::testing::Rng::new(99);
+        let mut unif = move |a: f64, b: f64| rng.uniform(a, b);
         let (mut grouped, mut one_sided) = (0, 0);
         for variant in 0..60 {
             let n = 12;
@@ -747,11 +756,8 @@ mod tests {
         let chains: Vec<Tape> = (0..12).map(|v| random_chain(9, v)).collect();
         let mut cases: Vec<(&Tape, &Bounds)> = vec![(&small, &tabled), (&quad, &constant)];
         cases.extend(chains.iter().map(|t| (t, &chain_bounds)));
-        let mut seed = 7u64;
-        let mut unif = move |a: f64, b: f64| {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            a + (b - a) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        let mut rng = crate::testing::Rng::new(7);
+        let mut unif = move |a: f64, b: f64| rng.uniform(a, b);
         for (c, &(tape, bounds)) in cases.iter().enumerate() {
             for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
                 let emb = Embedding::new(tape, bounds, &[], mode).unwrap();

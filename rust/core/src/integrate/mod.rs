@@ -1,0 +1,424 @@
+//! Fixed-step Euler / RK4 on the 2n-dimensional embedding (box tubes) and on the tape itself
+//! (point trajectories of the true system), single and batched: a batch runs its problems
+//! [`LANES`] at a time in lock-step per rayon task ([`reach_lanes`]), a single tube is one lane.
+//!
+//! The tube is the numerical solution of the embedding ODE; like every fixed-step method it
+//! carries the integrator's truncation error (O(dt^4) for RK4), which the tests bound by Monte
+//! Carlo against a finer simulation of the true system.
+
+use crate::embed::{Embedding, LaneWorkspace, Workspace};
+use crate::interval::Interval;
+use crate::tape::Tape;
+use rayon::prelude::*;
+use std::fmt;
+
+/// Integration scheme.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    Euler,
+    Rk4,
+}
+
+/// Zero-order-hold input intervals: `rows` rows of `m` values (1 row = constant input).
+#[derive(Clone, Copy, Debug)]
+pub struct Inputs<'a> {
+    pub lo: &'a [f64],
+    pub hi: &'a [f64],
+    pub rows: usize,
+    pub m: usize,
+}
+
+impl<'a> Inputs<'a> {
+    pub fn constant(lo: &'a [f64], hi: &'a [f64]) -> Inputs<'a> {
+        Inputs { lo, hi, rows: 1, m: lo.len() }
+    }
+    #[inline]
+    fn row(&self, k: usize, out: &mut [Interval]) {
+        let r = if self.rows == 1 { 0 } else { k };
+        for j in 0..self.m {
+            out[j] = Interval { lo: self.lo[r * self.m + j], hi: self.hi[r * self.m + j] };
+        }
+    }
+}
+
+/// Step size, number of steps and sub-step samples of a tube.
+#[derive(Clone, Copy, Debug)]
+pub struct ReachSpec {
+    pub dt: f64,
+    pub steps: usize,
+    /// Extra boxes recorded inside every step: the step is integrated as `substeps + 1` equal
+    /// micro-steps and the boxes between them are kept (safety checks between samples, ch. 3).
+    pub substeps: usize,
+    pub method: Method,
+    pub t0: f64,
+    /// Widen every step outward by an estimate of its truncation error (see [`reach`]).
+    pub inflate: bool,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum ReachError {
+    /// The lower end passed the upper end: the step is too large for the embedding's contraction.
+    Inverted { step: usize, state: usize, lo: f64, hi: f64 },
+    /// A bound became infinite or NaN (disturbance bounds outside their table, a division by an
+    /// interval containing 0, a domain error, or a diverging system).
+    Unbounded { step: usize, state: usize },
+    /// The bounds of disturbance `disturbance` were infinite on the box entering `step`.
+    DisturbanceUnbounded { step: usize, disturbance: usize },
+    Args(String),
+}
+
+impl fmt::Display for ReachError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ReachError::Inverted { step, state, lo, hi } => write!(
+                f,
+                "the tube's lower end passed its upper end in state {state} at step {step} \
+                 (lower {lo}, upper {hi}): dt is too large for this system, reduce dt or use substeps"
+            ),
+            ReachError::Unbounded { step, state } => write!(
+                f,
+                "the tube became unbounded in state {state} at step {step}: a disturbance bound is \
+                 infinite (query outside its grid?), a division by an interval containing 0, a \
+                 function outside its domain, or the system diverges"
+            ),
+            ReachError::DisturbanceUnbounded { step, disturbance } => write!(
+                f,
+                "the tube became unbounded at step {step}: the bounds of disturbance {disturbance} \
+                 are infinite on the box entering that step (the box left the grid of its table; \
+                 widen the grid or give finite 'outside' bounds)"
+            ),
+            ReachError::Args(s) => write!(f, "{s}"),
+        }
+    }
+}
+
+impl std::error::Error for ReachError {}
+
+/// A computed tube: row-major `(steps + 1, n)` sample boxes and `(steps, substeps, n)` inner boxes.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TubeData {
+    pub lower: Vec<f64>,
+    pub upper: Vec<f64>,
+    pub inner_lower: Vec<f64>,
+    pub inner_upper: Vec<f64>,
+}
+
+fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
+    if !(spec.dt.is_finite() && spec.dt > 0.0) {
+        return Err(ReachError::Args(format!("dt must be a positive finite number, got {}", spec.dt)));
+    }
+    if !spec.t0.is_finite() {
+        return Err(ReachError::Args(format!("t0 must be finite, got {}", spec.t0)));
+    }
+    Ok(())
+}
+
+/// Box tube of the embedding from `[x0_lo, x0_hi]` (Theorem 1 / Theorem 5 by the embedding's mode).
+///
+/// With `spec.inflate` every (micro-)step is widened outward, per embedding component, by an
+/// estimate of its truncation error built from its stages and `k5 = e(t + h, s_new)`:
+///
+/// * RK4: `h/6 |k4 - k5|` (RK4 against its embedded third-order pair with weights
+///   (1/6, 1/3, 1/3, 0, 1/6)) plus `h/12 |k1 - k2 - k3 + k5|`, a second difference of the field
+///   over the step. The second term is O(h^3) where the embedding is smooth but O(h^2) across a
+///   kink (a min / max / abs switching branch, a product changing sign case, a critical point of
+///   sin entering a face), exactly where fixed-step RK4 loses its order and the first term sees
+///   nothing. Measured cost on the test models: tubes about 1e-6 wider at dt = 0.01.
+/// * Euler: `h |k1 - k2|`, twice the Euler-against-Heun estimate: Euler's global error also
+///   carries the O(h^3) local terms that estimate leaves out (once is not enough on the quadrotor).
+///
+/// This is an estimate, not a validated enclosure; the Monte Carlo tests check it.
+pub fn reach(
+    emb: &Embedding,
+    x0_lo: &[f64],
+    x0_hi: &[f64],
+    inputs: &Inputs,
+    spec: &ReachSpec,
+) -> Result<TubeData, ReachError> {
+    let problem = Problem { x0_lo, x0_hi, inputs: *inputs };
+    let mut tube = TubeData::zeros(emb.tape().n(), spec);
+    let out = tube.as_out();
+    reach_lanes(emb, &[problem], spec, vec![out]).pop().expect("one result per problem")?;
+    Ok(tube)
+}
+
+/// Where one problem's tube is written, row-major: `(steps + 1) * n` sample ends and
+/// `steps * substeps * n` inner ends (see [`TubeData`]).
+pub struct TubeOut<'a> {
+    pub lower: &'a mut [f64],
+    pub upper: &'a mut [f64],
+    pub inner_lower: &'a mut [f64],
+    pub inner_upper: &'a mut [f64],
+}
+
+impl TubeData {
+    /// A tube of zeros of the size `spec` gives for `n` states.
+    pub fn zeros(n: usize, spec: &ReachSpec) -> TubeData {
+        let (rows, inner) = ((spec.steps + 1) * n, spec.steps * spec.substeps * n);
+        TubeData { lower: vec![0.0; rows], upper: vec![0.0; rows], inner_lower: vec![0.0; inner], inner_upper: vec![0.0; inner] }
+    }
+    pub fn as_out(&mut self) -> TubeOut<'_> {
+        TubeOut { lower: &mut self.lower, upper: &mut self.upper, inner_lower: &mut self.inner_lower, inner_upper: &mut self.inner_upper }
+    }
+}
+
+/// One tube problem: initial box and inputs.
+#[derive(Clone, Copy, Debug)]
+pub struct Problem<'a> {
+    pub x0_lo: &'a [f64],
+    pub x0_hi: &'a [f64],
+    pub inputs: Inputs<'a>,
+}
+
+/// One problem of a batch: which embedding, initial box and inputs.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchItem<'a> {
+    pub embedding: usize,
+    pub problem: Problem<'a>,
+}
+
+/// Problems of one embedding integrated in lock-step per thread: [`Embedding::eval_lanes`]
+/// dispatches each op once for this many problems.
+pub const LANES: usize = 32;
+
+/// Tubes for many problems in parallel (rayon); results in input order. Problems of the same
+/// embedding run [`LANES`] at a time in lock-step; each tube is bit for bit [`reach`]'s.
+pub fn reach_batch(
+    embeddings: &[Embedding],
+    items: &[BatchItem],
+    spec: &ReachSpec,
+) -> Vec<Result<TubeData, ReachError>> {
+    let mut tubes: Vec<TubeData> = items
+        .iter()
+        .map(|it| TubeData::zeros(embeddings.get(it.embedding).map_or(0, |e| e.tape().n()), spec))
+        .collect();
+    let outs = tubes.iter_mut().map(|t| t.as_out()).collect();
+    let res = reach_batch_into(embeddings, items, spec, outs);
+    res.into_iter().zip(tubes).map(|(r, t)| r.map(|_| t)).collect()
+}
+
+/// [`reach_batch`] writing each tube into `outs[i]` (sized for its embedding's n and `spec`).
+pub fn reach_batch_into(
+    embeddings: &[Embedding],
+    items: &[BatchItem],
+    spec: &ReachSpec,
+    outs: Vec<TubeOut>,
+) -> Vec<Result<(), ReachError>> {
+    assert_eq!(outs.len(), items.len(), "one output per problem");
+    let mut outs: Vec<Option<TubeOut>> = outs.into_iter().map(Some).collect();
+    let mut chunks = Vec::new();
+    for e in 0..embeddings.len() {
+        let mine: Vec<usize> = (0..items.len()).filter(|&i| items[i].embedding == e).collect();
+        for c in mine.chunks(LANES) {
+            let o: Vec<TubeOut> = c.iter().map(|&i| outs[i].take().expect("each output once")).collect();
+            chunks.push((e, c.to_vec(), o));
+        }
+    }
+    let bytes: usize = chunks.iter().flat_map(|c| &c.2).map(|o| 8 * (o.lower.len() + o.upper.len() + o.inner_lower.len() + o.inner_upper.len())).sum();
+    let stream = bytes >= STREAM_BYTES;
+    let done: Vec<(Vec<usize>, Vec<Result<(), ReachError>>)> = chunks
+        .into_par_iter()
+        .map(|(e, ix, o)| {
+            let problems: Vec<Problem> = ix.iter().map(|&i| items[i].problem).collect();
+            let res = lanes(&embeddings[e], &problems, spec, o, stream);
+            (ix, res)
+        })
+        .collect();
+    let mut res: Vec<Result<(), ReachError>> = items
+        .iter()
+        .map(|it| Err(ReachError::Args(format!("no embedding {}", it.embedding))))
+        .collect();
+    for (ix, r) in done {
+        for (i, r) in ix.into_iter().zip(r) {
+            res[i] = r;
+        }
+    }
+    res
+}
+
+fn check_problem(tape: &crate::tape::Tape, p: &Problem, spec: &ReachSpec) -> Result<(), ReachError> {
+    let n = tape.n();
+    if p.x0_lo.len() != n || p.x0_hi.len() != n {
+        return Err(ReachError::Args(format!("initial box must have {n} entries")));
+    }
+    let i = &p.inputs;
+    if i.m != tape.m() || (i.rows != 1 && i.rows < spec.steps) || i.lo.len() < i.rows * i.m || i.hi.len() < i.rows * i.m {
+        return Err(ReachError::Args(format!(
+            "inputs must have m = {} columns and 1 or {} rows",
+            tape.m(),
+            spec.steps
+        )));
+    }
+    Ok(())
+}
+
+/// Tubes of several problems of one embedding, integrated in lock-step (the state is stored
+/// state-major over the problems, so RK4 and the widening below are the single-problem
+/// expressions per element), written to `outs`. A problem that fails stops being recorded and is
+/// held at its last box; the others go on.
+pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>) -> Vec<Result<(), ReachError>> {
+    lanes(emb, problems, spec, outs, false)
+}
+
+mod lockstep;
+mod record;
+mod simulate;
+mod step;
+
+use lockstep::*;
+pub use simulate::{simulate, SimError};
+
+#[cfg(test)]
+mod tests {
+    use super::record::{stream_copy, stream_fence};
+    use super::*;
+    use crate::bounds::Bounds;
+    use crate::embed::DisturbanceMode;
+    use crate::tape::Op::*;
+
+    #[test]
+    fn linear_decay_tube_matches_exact_solution() {
+        // x' = -x + w, w in [-0.5, 0.5]: exact tube lo(t) = -0.5 + (lo0 + 0.5) e^{-t}
+        let tape = Tape::new(vec![X(0), W(0), Neg(0), Add(2, 1)], vec![3], 1, 0, 1, 0).unwrap();
+        let b = Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }]);
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
+        let spec = ReachSpec { dt: 0.01, steps: 100, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
+        let tube = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &spec).unwrap();
+        let e = (-1.0f64).exp();
+        assert!((tube.lower[100] - (-0.5 + 1.5 * e)).abs() < 1e-9);
+        assert!((tube.upper[100] - (0.5 + 1.5 * e)).abs() < 1e-9);
+        let spec2 = ReachSpec { substeps: 3, ..spec };
+        let t2 = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &spec2).unwrap();
+        assert_eq!(t2.inner_lower.len(), 300);
+        assert!((t2.lower[100] - tube.lower[100]).abs() < 1e-9);
+        let inflated = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &ReachSpec { inflate: true, ..spec }).unwrap();
+        assert!(inflated.lower[100] <= tube.lower[100] && inflated.upper[100] >= tube.upper[100]);
+        assert!(inflated.upper[100] - tube.upper[100] < 1e-5);
+        let problem = Problem { x0_lo: &[1.0], x0_hi: &[2.0], inputs: Inputs::constant(&[], &[]) };
+        let tb = reach_batch(&[emb], &[BatchItem { embedding: 0, problem }], &spec);
+        assert_eq!(tb[0].as_ref().unwrap(), &tube);
+    }
+
+    #[test]
+    fn inversion_and_blowup_are_reported() {
+        let tape = Tape::new(vec![X(0), Const(-300.0), Mul(1, 0)], vec![2], 1, 0, 0, 0).unwrap();
+        let b = Bounds::constant(&[]);
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
+        let spec = ReachSpec { dt: 0.1, steps: 10, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
+        let r = reach(&emb, &[-1.0], &[1.0], &Inputs::constant(&[], &[]), &spec);
+        assert!(matches!(r, Err(ReachError::Inverted { .. })));
+        let tape = Tape::new(vec![X(0), Sqrt(0)], vec![1], 1, 0, 0, 0).unwrap();
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
+        let r = reach(&emb, &[-3.0], &[-2.0], &Inputs::constant(&[], &[]), &spec);
+        assert!(matches!(r, Err(ReachError::Unbounded { .. })));
+    }
+
+    #[test]
+    fn simulate_harmonic_oscillator() {
+        let tape = Tape::new(vec![X(0), X(1), Neg(0)], vec![1, 2], 2, 0, 0, 0).unwrap();
+        let tr = simulate(&tape, &[], &[1.0, 0.0], &[], 1, &[], 1, 0.01, 100, 4, 0.0).unwrap();
+        assert!((tr[200] - 1.0f64.cos()).abs() < 1e-12);
+        assert!((tr[201] + 1.0f64.sin()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn stream_copy_copies_at_every_alignment() {
+        let src: Vec<f64> = (0..40).map(|i| i as f64 + 0.5).collect();
+        for off in 0..4 {
+            for len in 0..12 {
+                let mut dst = vec![-1.0; 40];
+                stream_copy(&src[..len], &mut dst[off..off + len]);
+                stream_fence();
+                assert!(dst[..off].iter().chain(&dst[off + len..]).all(|&v| v == -1.0), "wrote outside ({off}, {len})");
+                assert_eq!(&dst[off..off + len], &src[..len], "offset {off}, length {len}");
+            }
+        }
+    }
+
+    #[test]
+    fn batch_tubes_equal_single_tubes_including_failures() {
+        use crate::bounds::{Component, Coord, GridTable};
+        // x0' = x1 + w0, x1' = -4 sin(x0) - c x1 + u0 with w0 tabulated over x0 on [-3, 3]
+        // (unbounded outside): problems that leave the grid fail, the others must not notice
+        let tape = Tape::new(
+            vec![X(0), X(1), U(0), W(0), Add(1, 3), Sin(0), Const(-4.0), Mul(6, 5), Param(0), Mul(8, 1), Sub(7, 9), Add(10, 2)],
+            vec![4, 11], 2, 1, 1, 1,
+        )
+        .unwrap();
+        let ax: Vec<f64> = (0..=60).map(|i| -3.0 + 0.1 * i as f64).collect();
+        let lower: Vec<f64> = ax.iter().map(|v| -0.1 - 0.05 * v.abs()).collect();
+        let upper: Vec<f64> = ax.iter().map(|v| 0.1 + 0.02 * v).collect();
+        let table = GridTable::new(vec![Coord::X(0)], vec![ax], &lower, &upper, Interval::ENTIRE).unwrap();
+        let bounds = Bounds::new(vec![Component::Table(table)]);
+        let params = [0.5];
+        let steps = 60;
+        let u_lo: Vec<f64> = (0..steps).map(|k| 0.1 * (k as f64 * 0.3).sin()).collect();
+        let u_hi: Vec<f64> = u_lo.iter().map(|v| v + 0.05).collect();
+        let x0: Vec<([f64; 2], [f64; 2])> = (0..71)
+            .map(|i| {
+                let a = -2.4 + 0.07 * i as f64;
+                // every 10th problem starts near the grid edge with a large velocity and leaves it
+                if i % 10 == 3 { ([2.5, 3.0], [2.6, 3.5]) } else { ([a, -0.2], [a + 0.1, 0.1 + 0.01 * i as f64]) }
+            })
+            .collect();
+        for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
+            let emb = Embedding::new(&tape, &bounds, &params, mode).unwrap();
+            for (method, substeps, inflate) in [(Method::Rk4, 0, true), (Method::Rk4, 2, false), (Method::Euler, 1, true)] {
+                let spec = ReachSpec { dt: 0.02, steps, substeps, method, t0: 0.5, inflate };
+                let items: Vec<BatchItem> = x0
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (lo, hi))| {
+                        // alternate per-step inputs and a constant input
+                        let inputs = if i % 2 == 0 {
+                            Inputs { lo: &u_lo, hi: &u_hi, rows: steps, m: 1 }
+                        } else {
+                            Inputs::constant(&u_lo[..1], &u_hi[..1])
+                        };
+                        BatchItem { embedding: 0, problem: Problem { x0_lo: lo, x0_hi: hi, inputs } }
+                    })
+                    .collect();
+                let batch = reach_batch(std::slice::from_ref(&emb), &items, &spec);
+                // the non-temporal writes of big batches give the same tubes
+                let problems: Vec<Problem> = items.iter().map(|it| it.problem).collect();
+                let mut streamed: Vec<TubeData> = items.iter().map(|_| TubeData::zeros(2, &spec)).collect();
+                for (ci, (c, t)) in problems.chunks(LANES).zip(streamed.chunks_mut(LANES)).enumerate() {
+                    let res = lanes(&emb, c, &spec, t.iter_mut().map(|t| t.as_out()).collect(), true);
+                    for (r, (tube, b)) in res.iter().zip(t.iter().zip(&batch[ci * LANES..])) {
+                        assert_eq!(r.is_ok(), b.is_ok());
+                        if let Ok(b) = b {
+                            assert_eq!(tube, b, "streamed tube differs ({mode:?} {method:?})");
+                        }
+                    }
+                }
+                let mut failed = 0;
+                for (i, it) in items.iter().enumerate() {
+                    let p = &it.problem;
+                    let single = reach(&emb, p.x0_lo, p.x0_hi, &p.inputs, &spec);
+                    failed += single.is_err() as usize;
+                    assert_eq!(batch[i], single, "problem {i} {mode:?} {method:?}");
+                    if let Ok(t) = &single {
+                        assert_eq!(t.lower.len(), (steps + 1) * 2);
+                        assert!(t.lower.iter().zip(&t.upper).all(|(a, b)| a <= b));
+                    }
+                }
+                assert_eq!(failed, 7, "the problems started at the grid edge fail, the others do not");
+                let unbounded = |r: &Result<TubeData, ReachError>| {
+                    matches!(r, Err(ReachError::Unbounded { .. } | ReachError::DisturbanceUnbounded { .. }))
+                };
+                assert_eq!(batch.iter().filter(|r| unbounded(r)).count(), 7);
+            }
+        }
+        // bad problems get their own errors without stopping the others
+        let emb = Embedding::new(&tape, &bounds, &params, DisturbanceMode::Face).unwrap();
+        let spec = ReachSpec { dt: 0.02, steps: 5, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true };
+        let good = Problem { x0_lo: &[0.0, 0.0], x0_hi: &[0.1, 0.1], inputs: Inputs::constant(&[0.0], &[0.0]) };
+        let short = Problem { x0_lo: &[0.0], x0_hi: &[0.1], ..good };
+        let items: Vec<BatchItem> = [good, short, good].iter().map(|&problem| BatchItem { embedding: 0, problem }).collect();
+        let r = reach_batch(std::slice::from_ref(&emb), &items, &spec);
+        assert!(r[0].is_ok() && r[2].is_ok() && matches!(r[1], Err(ReachError::Args(_))));
+        let stray = [BatchItem { embedding: 3, problem: good }];
+        assert!(matches!(reach_batch(std::slice::from_ref(&emb), &stray, &spec)[0], Err(ReachError::Args(_))));
+    }
+}
+

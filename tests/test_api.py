@@ -273,3 +273,18 @@ def test_bounds_pickle():
         assert type(b2) is type(b) and b2.p == b.p
         np.testing.assert_array_equal(s.reach(box, w=b2, dt=0.01, steps=10).upper,
                                       s.reach(box, w=b, dt=0.01, steps=10).upper)
+
+
+def test_option_names_come_from_the_engine():
+    """The Literal types are the engine's names (the engine checks and owns them), and each
+    disturbance mode answers the theorem it stands for."""
+    from typing import get_args
+
+    from reachbox import system
+
+    assert get_args(system.Method) == system.METHODS == tuple(rb._core.METHODS)
+    assert get_args(system.DisturbanceMode) == system.DISTURBANCE_MODES == tuple(rb._core.DISTURBANCE_MODES)
+    assert [system.theorem(m) for m in ("box", "face")] == ["Theorem 1", "Theorem 5"]
+    assert [system.theorem(m, "invariance") for m in ("box", "face")] == ["Theorem 3", "Theorem 6"]
+    with pytest.raises(ValueError, match="unknown disturbance"):
+        system.theorem("faces")

@@ -11,6 +11,9 @@ OPCODES: dict[str, tuple[int, int]]
 # (name, code, arity, numpy ufuncs, commutative, docstring of rb.<name> or "")
 OP_INFO: list[tuple[str, int, int, list[str], bool, str]]
 ELEM_ULPS: int
+# option names, the default first; per disturbance mode the theorems it stands for
+METHODS: list[str]
+DISTURBANCE_MODES: dict[str, dict[str, str]]
 __version__: str
 
 class Tape:
@@ -28,10 +31,10 @@ class Tape:
     def eval_point(self, x: F64, u: F64, w: F64, t: F64, params: F64) -> F64: ...
     def eval_interval(self, xlo: F64, xhi: F64, ulo: F64, uhi: F64, wlo: F64, whi: F64, t: F64,
                       params: F64) -> tuple[F64, F64]: ...
-    def embedding(self, lo: F64, hi: F64, ulo: F64, uhi: F64, bounds: Bounds, params: F64, mode: str,
+    def embedding(self, lo: F64, hi: F64, ulo: F64, uhi: F64, bounds: Bounds, params: F64, disturbance: str,
                   t: float) -> tuple[F64, F64]: ...
     def reach(self, x0_lo: F64, x0_hi: F64, u_lo: F64, u_hi: F64, bounds: Sequence[Bounds], params: F64,
-              dt: float, steps: int, substeps: int, method: str, mode: str,
+              dt: float, steps: int, substeps: int, method: str, disturbance: str,
               t0: float, inflate: bool,
               out: tuple[F64, F64, F64, F64] | None = None, single: bool = False) -> tuple[F64, F64, F64, F64]: ...
     def simulate(self, x0: F64, u: F64, w: F64, params: F64, dt: float, steps: int, substeps: int,

@@ -23,7 +23,7 @@ from scipy.optimize import root
 
 from .bounds import ConstantBounds, GridBounds, as_bounds
 from .box import Box
-from .system import System
+from .system import DisturbanceMode, System, theorem
 
 __all__ = ["InvarianceCheck", "is_forward_invariant", "EquilibriumSequence", "equilibrium_sequence",
            "largest_invariant_box", "project_box"]
@@ -49,7 +49,7 @@ class InvarianceCheck:
         return self.invariant
 
 
-def is_forward_invariant(sys: System, box: Box, w: Any = None, u: Any = None, *, disturbance: str = "box",
+def is_forward_invariant(sys: System, box: Box, w: Any = None, u: Any = None, *, disturbance: DisturbanceMode = "face",
                          t: float = 0.0) -> InvarianceCheck:
     """Is ``box`` forward invariant for ``x' = f(x, u, w)``? ``disturbance="box"`` is Theorem 3
     (bounds over the whole box, eq. 2.20), ``"face"`` Theorem 6 (bounds over each face, eqs.
@@ -60,7 +60,7 @@ def is_forward_invariant(sys: System, box: Box, w: Any = None, u: Any = None, *,
     dl, dh = sys.embedding(box.lower, box.upper, u=u, w=w, disturbance=disturbance, t=t)
     fl = tuple(int(i) for i in np.nonzero(dl < 0)[0])
     fh = tuple(int(i) for i in np.nonzero(dh > 0)[0])
-    return InvarianceCheck(not fl and not fh, dl, dh, fl, fh, "Theorem 6" if disturbance == "face" else "Theorem 3")
+    return InvarianceCheck(not fl and not fh, dl, dh, fl, fh, theorem(disturbance, "invariance"))
 
 
 def _gamma_of(gamma: Any, p: int) -> Gamma:
@@ -164,7 +164,7 @@ def project_box(box: Box, output: ArrayLike) -> Box:
 
 
 def largest_invariant_box(sys: System, center: ArrayLike, shape: ArrayLike, w: Any = None, u: Any = None, *,
-                          disturbance: str = "face", obstacles: Sequence[Box] = (), dims: Sequence[int] | None = None,
+                          disturbance: DisturbanceMode = "face", obstacles: Sequence[Box] = (), dims: Sequence[int] | None = None,
                           output: ArrayLike | None = None, scale_max: float = 100.0, samples: int = 200,
                           refine: int = 30) -> tuple[Box | None, float]:
     """Grow ``center +- s * shape`` and return the largest invariant box (Theorem 3 or 6) that

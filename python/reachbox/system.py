@@ -7,7 +7,7 @@ import functools
 import math
 import numbers
 from dataclasses import dataclass, fields
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Literal, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -17,10 +17,24 @@ from .bounds import ConstantBounds, GridBounds, as_bounds
 from .box import Box, as_vector
 from .trace import TracedModel, trace
 
-__all__ = ["System", "Tube", "TubeBatch", "METHODS", "DISTURBANCE_MODES"]
+__all__ = ["System", "Tube", "TubeBatch", "Method", "DisturbanceMode", "METHODS", "DISTURBANCE_MODES", "theorem"]
 
-METHODS = ("rk4", "euler")
-DISTURBANCE_MODES = ("face", "box")
+# The engine owns the option names and checks them (its message names the argument and lists the
+# names); these are their static types for type checkers (a test keeps them equal to the engine's).
+Method = Literal["rk4", "euler"]
+DisturbanceMode = Literal["face", "box"]
+METHODS: tuple[str, ...] = tuple(_core.METHODS)
+DISTURBANCE_MODES: tuple[str, ...] = tuple(_core.DISTURBANCE_MODES)
+
+
+def theorem(disturbance: DisturbanceMode, claim: Literal["reach", "invariance"] = "reach") -> str:
+    """The thesis theorem a disturbance mode stands for: for tubes ``"box"`` is Theorem 1 and
+    ``"face"`` Theorem 5, for forward invariance Theorem 3 and Theorem 6."""
+    try:
+        return _core.DISTURBANCE_MODES[disturbance][claim]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown disturbance {disturbance!r} or claim {claim!r}: expected one of "
+                         f"{', '.join(map(repr, DISTURBANCE_MODES))} and 'reach' or 'invariance'") from None
 
 F64 = NDArray[np.float64]
 
@@ -57,14 +71,6 @@ def _finite(v: Any, name: str) -> float:
     if not np.isfinite(x):
         raise ValueError(f"{name} must be finite, got {v}")
     return x
-
-
-def _choice(v: Any, name: str, options: Sequence[str]) -> str:
-    if not isinstance(v, str):
-        raise TypeError(f"{name} must be a string, one of {', '.join(map(repr, options))}")
-    if v not in options:
-        raise ValueError(f"unknown {name} {v!r}: expected one of {', '.join(map(repr, options))}")
-    return v
 
 
 def _float_array(v: Any, name: str) -> F64:
@@ -168,8 +174,8 @@ class _TubeFields:
     inner_lower: F64
     inner_upper: F64
     inner_times: F64
-    method: str
-    disturbance: str
+    method: Method
+    disturbance: DisturbanceMode
 
 
 @functools.lru_cache(maxsize=128)
@@ -365,7 +371,7 @@ class System:
     # ------------------------------------------------------------------ embedding
 
     def embedding(self, lower: ArrayLike, upper: ArrayLike, u: Any = None, w: Any = None,
-                  disturbance: str = "face", t: float = 0.0, *,
+                  disturbance: DisturbanceMode = "face", t: float = 0.0, *,
                   params: Mapping[str, float] | None = None) -> tuple[F64, F64]:
         """The embedding vector field at boxes (shape (n,) or (N, n)) with a constant point or
         interval input: returns (d_lower, d_upper) of the same shape."""
@@ -375,16 +381,15 @@ class System:
             raise ValueError(f"lower and upper must both have shape (n,) or (N, n) with n = {self.n}")
         ul, uh = _input_intervals(u, self.m, 1)
         bounds = as_bounds(w, self.p)
-        mode = _choice(disturbance, "disturbance", DISTURBANCE_MODES)
         dl, dh = self._tape.embedding(np.ascontiguousarray(np.atleast_2d(lo)), np.ascontiguousarray(np.atleast_2d(hi)),
                                       ul[0, 0].copy(), uh[0, 0].copy(), bounds._core, self._params.vector(params),
-                                      mode, _finite(t, "t"))
+                                      disturbance, _finite(t, "t"))
         return (dl[0], dh[0]) if lo.ndim == 1 else (dl, dh)
 
     # ------------------------------------------------------------------ tubes
 
     def reach(self, box: Box | tuple[ArrayLike, ArrayLike], u: Any = None, w: Any = None, *, dt: float, steps: int,
-              method: str = "rk4", disturbance: str = "face", substeps: int = 0, t0: float = 0.0,
+              method: Method = "rk4", disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0,
               inflate: bool = True, params: Mapping[str, float] | None = None) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
@@ -412,7 +417,7 @@ class System:
                            inflate, params, batch=False)
 
     def reach_batch(self, lower0: ArrayLike, upper0: ArrayLike, u: Any = None, w: Any = None, *, dt: float,
-                    steps: int, method: str = "rk4", disturbance: str = "face", substeps: int = 0,
+                    steps: int, method: Method = "rk4", disturbance: DisturbanceMode = "face", substeps: int = 0,
                     t0: float = 0.0, inflate: bool = True, params: Mapping[str, float] | None = None,
                     out: TubeBatch | None = None) -> TubeBatch:
         """B tubes in parallel (Rust threads, GIL released). ``lower0``, ``upper0``: (B, n).
@@ -454,7 +459,7 @@ class System:
             arrays.append(a.reshape(b, -1, n) if a.ndim == 4 else a)
         return arrays[0], arrays[1], arrays[2], arrays[3]
 
-    def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: str, disturbance: str,
+    def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: Method, disturbance: DisturbanceMode,
                substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool,
                out: Any = None) -> Any:
         if not isinstance(inflate, (bool, np.bool_)):
@@ -463,8 +468,6 @@ class System:
         steps = _count(steps, "steps")
         substeps = _count(substeps, "substeps")
         t0 = _finite(t0, "t0")
-        method = _choice(method, "method", METHODS)
-        mode = _choice(disturbance, "disturbance", DISTURBANCE_MODES)
         # a single reach gets a validated Box (ordered, no NaN; finiteness is checked in Rust)
         if batch and (lo > hi).any():
             raise ValueError("lower0 has an entry above upper0")
@@ -479,12 +482,12 @@ class System:
         # without the leading axis for a single reach
         L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
                                         np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
-                                        dt, steps, substeps, method, mode, t0, bool(inflate), arrays, not batch)
+                                        dt, steps, substeps, method, disturbance, t0, bool(inflate), arrays, not batch)
         times, inner_t = _tube_times(t0, dt, steps, substeps)
         if out is not None:
             # written in place: the batch holds out's own arrays
             L, U, IL, IU = out.lower, out.upper, out.inner_lower, out.inner_upper
-        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, mode)
+        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, disturbance)
 
     # ------------------------------------------------------------------ simulation
 

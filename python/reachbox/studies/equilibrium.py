@@ -22,8 +22,8 @@ def equilibrium_sequence_study(out: str | pathlib.Path = "out", plot: bool = Tru
     sys = equilibrium_example()
     s2 = equilibrium_sequence(sys, Box([-7.0, -7.0], [7.0, 7.0]), slope_bounds(2.0))
     s1 = equilibrium_sequence(sys, s2.box, slope_bounds(1.0))
-    inv2 = is_forward_invariant(sys, s2.box, ConstantBounds(*slope_bounds(2.0)(s2.box.lower, s2.box.upper)))
-    inv1 = is_forward_invariant(sys, s1.box, ConstantBounds(*slope_bounds(1.0)(s1.box.lower, s1.box.upper)))
+    inv2 = is_forward_invariant(sys, s2.box, ConstantBounds(*slope_bounds(2.0)(s2.box.lower, s2.box.upper)), disturbance="box")
+    inv1 = is_forward_invariant(sys, s1.box, ConstantBounds(*slope_bounds(1.0)(s1.box.lower, s1.box.upper)), disturbance="box")
     res = {
         "m2_box": s2.box, "m2_iterations": len(s2.lower) - 1, "m2_ordered_from": s2.ordered_from,
         "m2_invariant": inv2.invariant,

@@ -14,6 +14,7 @@ pub mod embed;
 pub mod integrate;
 pub mod interval;
 pub mod simd;
+pub mod names;
 pub mod ops;
 pub mod tape;
 #[cfg(test)]

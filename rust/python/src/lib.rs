@@ -5,11 +5,12 @@
 
 use numpy::ndarray::{Array2, Array3, ArrayD, IxDyn};
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyArrayMethods, PyUntypedArrayMethods, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyTuple};
+use pyo3::types::{PyDict, PyString, PyTuple};
 use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
-use reachbox_core::embed::{DisturbanceMode, Embedding, Plan};
+use reachbox_core::embed::{Claim, DisturbanceMode, Embedding, Plan};
+use reachbox_core::names::Named;
 use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeOut};
 use reachbox_core::interval::Interval;
 use reachbox_core::tape::{Tape, OPCODES};
@@ -43,20 +44,12 @@ fn flat3(a: &PyReadonlyArray3<f64>) -> (Vec<f64>, [usize; 3]) {
     (v.iter().copied().collect(), [x, y, z])
 }
 
-fn parse_method(s: &str) -> PyResult<Method> {
-    match s {
-        "rk4" => Ok(Method::Rk4),
-        "euler" => Ok(Method::Euler),
-        _ => Err(PyValueError::new_err(format!("unknown method '{s}': expected 'rk4' or 'euler'"))),
-    }
-}
-
-fn parse_mode(s: &str) -> PyResult<DisturbanceMode> {
-    match s {
-        "box" => Ok(DisturbanceMode::Box),
-        "face" => Ok(DisturbanceMode::Face),
-        _ => Err(PyValueError::new_err(format!("unknown disturbance mode '{s}': expected 'box' or 'face'"))),
-    }
+/// An option given by name (`method`, `disturbance`), parsed with the engine's messages.
+fn parse<T: Named>(obj: &Bound<'_, PyAny>) -> PyResult<T> {
+    let s = obj.cast::<PyString>().map_err(|_| {
+        PyTypeError::new_err(format!("{} must be a string, one of {}", T::WHAT, T::names()))
+    })?;
+    T::from_name(&s.to_cow()?).map_err(PyValueError::new_err)
 }
 
 /// A compiled model tape.
@@ -401,7 +394,7 @@ impl PyTape {
         uhi: PyReadonlyArray1<f64>,
         bounds: &PyBounds,
         params: PyReadonlyArray1<f64>,
-        mode: &str,
+        disturbance: &Bound<'_, PyAny>,
         t: f64,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>)> {
         let tape = &self.tape;
@@ -415,7 +408,7 @@ impl PyTape {
         let u = input_row(slice(&ulo, "ulo")?, slice(&uhi, "uhi")?, tape.m())?;
         let params = slice(&params, "params")?.to_vec();
         check_params(tape, &params)?;
-        let emb = self.embedding_for(tape, &bounds.bounds, &params, parse_mode(mode)?).map_err(PyValueError::new_err)?;
+        let emb = self.embedding_for(tape, &bounds.bounds, &params, parse::<DisturbanceMode>(&disturbance)?).map_err(PyValueError::new_err)?;
         let mut ws = emb.workspace();
         let (mut dl, mut dh) = (vec![0.0; rows * n], vec![0.0; rows * n]);
         for r in 0..rows {
@@ -433,7 +426,7 @@ impl PyTape {
     /// (B, steps, substeps, n); with `single` (B = 1) without the leading axis. With `out`, the
     /// tubes are written into its four arrays (B, rows, n), which are returned. The GIL is
     /// released; problems run in parallel.
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, mode, t0, inflate, out=None, single=false))]
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, out=None, single=false))]
     #[allow(clippy::too_many_arguments)]
     fn reach<'py>(
         &self,
@@ -447,8 +440,8 @@ impl PyTape {
         dt: f64,
         steps: usize,
         substeps: usize,
-        method: &str,
-        mode: &str,
+        method: &Bound<'_, PyAny>,
+        disturbance: &Bound<'_, PyAny>,
         t0: f64,
         inflate: bool,
         out: Option<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)>,
@@ -456,8 +449,8 @@ impl PyTape {
     ) -> PyResult<(ArrD<'py>, ArrD<'py>, ArrD<'py>, ArrD<'py>)> {
         let tape = self.tape.clone();
         let n = tape.n();
-        let method = parse_method(method)?;
-        let mode = parse_mode(mode)?;
+        let method = parse::<Method>(&method)?;
+        let mode = parse::<DisturbanceMode>(&disturbance)?;
         let (xl, b, c) = flat2(&x0_lo, "initial lower")?;
         let (xh, b2, c2) = flat2(&x0_hi, "initial upper")?;
         if c != n || c2 != n || b2 != b {
@@ -796,6 +789,17 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         .map(|o| (o.name, o.code, o.arity, o.ufuncs.to_vec(), o.commutative, o.doc))
         .collect();
     m.add("OP_INFO", info)?;
+    // the option names, the default first: METHODS ("rk4", ...), and per disturbance mode the
+    // theorems it stands for
+    m.add("METHODS", Method::ALL.iter().map(|(n, _)| *n).collect::<Vec<_>>())?;
+    let modes = PyDict::new(m.py());
+    for &(name, mode) in DisturbanceMode::ALL {
+        let claims = PyDict::new(m.py());
+        claims.set_item("reach", mode.theorem(Claim::Reach))?;
+        claims.set_item("invariance", mode.theorem(Claim::Invariance))?;
+        modes.set_item(name, claims)?;
+    }
+    m.add("DISTURBANCE_MODES", modes)?;
     m.add("ELEM_ULPS", reachbox_core::interval::ELEM_ULPS)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -36,13 +36,34 @@ use std::sync::Arc;
 /// per-state loop is as fast).
 const MIN_GROUP: usize = 4;
 
-/// Where disturbance bounds are evaluated.
+/// Where disturbance bounds are evaluated (names: [`crate::names::Named`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DisturbanceMode {
     /// Over the whole box (Theorem 1, eq. 2.7).
     Box,
     /// Over each face (Theorem 5, eq. 2.38).
     Face,
+}
+
+/// What a [`DisturbanceMode`] certifies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Claim {
+    /// A tube over-approximates the reachable set.
+    Reach,
+    /// The embedding points into the box on every face: forward invariance.
+    Invariance,
+}
+
+impl DisturbanceMode {
+    /// The theorem of the thesis (ch. 2) that the mode stands for, for each claim.
+    pub fn theorem(self, claim: Claim) -> &'static str {
+        match (self, claim) {
+            (DisturbanceMode::Box, Claim::Reach) => "Theorem 1",
+            (DisturbanceMode::Face, Claim::Reach) => "Theorem 5",
+            (DisturbanceMode::Box, Claim::Invariance) => "Theorem 3",
+            (DisturbanceMode::Face, Claim::Invariance) => "Theorem 6",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -14,7 +14,7 @@ from reachbox.studies.vehicle import maneuver
 from reachbox.gp import (GaussianProcess, GPBounds, asymmetric_probability, beta_t, grid_bounds, nested_bounds,
                          sampled_box_bounds, theorem7_grid, z_scores)
 from reachbox.models import bicycle
-from reachbox.reach import disturbance_signals, monte_carlo_escape
+from reachbox.montecarlo import monte_carlo_escape
 
 sklearn = pytest.importorskip("sklearn")
 from sklearn.gaussian_process import GaussianProcessRegressor  # noqa: E402

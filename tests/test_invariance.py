@@ -2,24 +2,24 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 import reachbox as rb
 from reachbox.invariance import equilibrium_sequence, is_forward_invariant, largest_invariant_box
 from reachbox.models import equilibrium_example
-from reachbox.reach import disturbance_signals
+from reachbox.montecarlo import disturbance_signals
 from reachbox.studies import equilibrium_sequence_study, vehicle_reach_study
 from reachbox.studies.equilibrium import slope_bounds
 
 CODE_M2 = (1.72405339857778, 3.40045286756293)  # the original code's converged values
 
 
-def test_equilibrium_sequence_reproduces_2_6_2():
-    e = equilibrium_example()
+def test_equilibrium_sequence_reproduces_2_6_2(equilibrium_system):
+    e = equilibrium_system
     s2 = equilibrium_sequence(e, rb.Box([-7.0, -7.0], [7.0, 7.0]), slope_bounds(2.0))
     assert s2.converged
     np.testing.assert_allclose(s2.box.upper, CODE_M2, atol=5e-5)
@@ -43,8 +43,8 @@ def true_system(m: float):
     return rb.System(f, n=2, p=1)
 
 
-def test_invariant_box_holds_10k_trajectories_and_a_rejected_box_is_left():
-    e = equilibrium_example()
+def test_invariant_box_holds_10k_trajectories_and_a_rejected_box_is_left(equilibrium_system):
+    e = equilibrium_system
     box = equilibrium_sequence(e, rb.Box([-7.0, -7.0], [7.0, 7.0]), slope_bounds(2.0)).box
     w = rb.ConstantBounds(*slope_bounds(2.0)(box.lower, box.upper))
     assert is_forward_invariant(e, box, w).invariant
@@ -83,8 +83,8 @@ def test_theorem6_never_more_conservative_than_theorem3():
     assert accepted6 > accepted3
 
 
-def test_largest_invariant_box_avoids_obstacles():
-    e = equilibrium_example()
+def test_largest_invariant_box_avoids_obstacles(equilibrium_system):
+    e = equilibrium_system
     x = np.linspace(-6, 6, 241)
     w = rb.GridBounds([rb.GridTable("x0", x, -0.5 * np.abs(x), 0.5 * np.abs(x))])  # |w| <= |x1| / 2
     obstacle = rb.Box([2.0, -10.0], [3.0, 10.0])
@@ -114,17 +114,16 @@ def test_vehicle_study(tmp_path):
     assert (tmp_path / "fig_2_3_vehicle_reach.png").stat().st_size > 20_000
 
 
-def test_face_mode_never_looser_on_the_vehicle_study():
+def test_face_mode_never_looser_on_the_vehicle_study(bike):
     from reachbox.gp import GaussianProcess, grid_bounds
-    from reachbox.models import bicycle
     from reachbox.studies.vehicle import DT, HALF, X0, maneuver
 
     gp = GaussianProcess(11.0, 45.0, 0.01).fit([[-2.0], [-10.0]], [1.6, 8.0])
     w = grid_bounds([gp], ["u0"], [np.linspace(-30, 5, 351)], sqrt_beta=3.0)
     U = maneuver(np.arange(160) * DT)
     b = rb.Box(X0 - HALF, X0 + HALF)
-    face = bicycle().reach(b, u=U, w=w, dt=DT, steps=160, disturbance="face")
-    whole = bicycle().reach(b, u=U, w=w, dt=DT, steps=160, disturbance="box")
+    face = bike.reach(b, u=U, w=w, dt=DT, steps=160, disturbance="face")
+    whole = bike.reach(b, u=U, w=w, dt=DT, steps=160, disturbance="box")
     assert np.all(face.lower >= whole.lower - 1e-12) and np.all(face.upper <= whole.upper + 1e-12)
 
 
@@ -135,5 +134,11 @@ def test_cli_list_and_study(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "m = 2: [(-1.7241, -3.4005), (1.7241, 3.4005)]" in out.stdout
+    # every printed number is in OUT/NAME.json too
+    doc = json.loads((tmp_path / "equilibrium-sequence.json").read_text())
+    res = doc["results"]
+    assert doc["study"] == "equilibrium-sequence" and res["m2_invariant"] is True and res["m1_invariant"] is True
+    assert [round(v, 4) for v in res["m2_box"]["upper"]] == [1.7241, 3.4005] and res["m2_iterations"] == 17
+    assert res["m1_ordered_from"] == 1 and len(res["figures"]) == 2
     bad = subprocess.run([sys.executable, "-m", "reachbox", "study", "nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "invalid choice" in bad.stderr

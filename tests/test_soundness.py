@@ -20,8 +20,8 @@ import pytest
 
 import reachbox as rb
 from reachbox.studies.vehicle import maneuver
-from reachbox.models import bicycle, equilibrium_example, planar_quadrotor, traffic_chain
-from reachbox.reach import disturbance_signals, monte_carlo_escape
+from reachbox.models import equilibrium_example, planar_quadrotor, traffic_chain
+from reachbox.montecarlo import disturbance_signals, monte_carlo_escape
 
 TOL = 1e-9
 COUNT = 10_000
@@ -48,8 +48,8 @@ QU = np.stack([9.81 + 0.5 * np.sin(QT), 0.3 * np.cos(2 * QT)], -1)
 
 
 @pytest.mark.parametrize("mode,method", [("box", "rk4"), ("face", "rk4"), ("face", "euler")])
-def test_quadrotor_interval_wind(mode, method):
-    q = planar_quadrotor()
+def test_quadrotor_interval_wind(mode, method, quadrotor):
+    q = quadrotor
     lo, hi = np.array([-0.5, -0.5]), np.array([0.5, 0.5])
     tube = q.reach(QBOX, u=QU, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100, disturbance=mode, method=method)
     check(tube, q, QBOX, QU, signals(lo, hi, 100 * FINE), 0.01)
@@ -76,8 +76,8 @@ def true_quadrotor_wind():
 
 
 @pytest.mark.parametrize("mode", MODES)
-def test_quadrotor_state_dependent_wind_grid(mode):
-    q = planar_quadrotor()
+def test_quadrotor_state_dependent_wind_grid(mode, quadrotor):
+    q = quadrotor
     noise = 0.05
     tube = q.reach(QBOX, u=QU, w=wind_table(noise), dt=0.01, steps=100, disturbance=mode)
     check(tube, true_quadrotor_wind(), QBOX, QU, signals([-noise] * 2, [noise] * 2, 100 * FINE), 0.01)
@@ -99,20 +99,20 @@ BU = maneuver(np.arange(160) * 0.01)
 
 
 @pytest.mark.parametrize("mode", MODES)
-def test_bicycle_interval_disturbance(mode):
-    b = bicycle()
+def test_bicycle_interval_disturbance(mode, bike):
+    b = bike
     lo, hi = np.array([-3.0]), np.array([3.0])
     tube = b.reach(BBOX, u=BU, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=160, disturbance=mode)
     check(tube, b, BBOX, BU, signals(lo, hi, 160 * FINE), 0.01)
 
 
 @pytest.mark.parametrize("mode", MODES)
-def test_bicycle_input_dependent_table(mode):
+def test_bicycle_input_dependent_table(mode, bike):
     """Icy road of ch. 2.6.1: the disturbance g(u1) = -0.8 u1 (plus noise) is tabulated over u0."""
     a = np.linspace(-30, 5, 71)
     margin = 0.8 * 0.5 * (a[1] - a[0]) + 0.2
     table = rb.GridBounds([rb.GridTable("u0", a, -0.8 * a - margin, -0.8 * a + margin)])
-    tube = bicycle().reach(BBOX, u=BU, w=table, dt=0.01, steps=160, disturbance=mode)
+    tube = bike.reach(BBOX, u=BU, w=table, dt=0.01, steps=160, disturbance=mode)
 
     def f(x, u, w, t):
         X, Y, psi, v = x
@@ -123,10 +123,10 @@ def test_bicycle_input_dependent_table(mode):
 
 
 @pytest.mark.parametrize("mode", MODES)
-def test_bicycle_interval_inputs(mode):
+def test_bicycle_interval_inputs(mode, bike):
     """Acceleration and steering known only to intervals around the maneuver: the tube must hold
     every input signal inside them."""
-    b = bicycle()
+    b = bike
     ulo, uhi = BU - [1.0, 0.05], BU + [1.0, 0.05]
     lo, hi = np.array([-1.0]), np.array([1.0])
     tube = b.reach(BBOX, u=(ulo, uhi), w=rb.ConstantBounds(lo, hi), dt=0.01, steps=160, disturbance=mode)
@@ -159,20 +159,20 @@ EBOX = rb.Box([0.5, -1.0], [1.0, -0.5])
 
 
 @pytest.mark.parametrize("mode", MODES)
-def test_equilibrium_example_interval_disturbance(mode):
-    e = equilibrium_example()
+def test_equilibrium_example_interval_disturbance(mode, equilibrium_system):
+    e = equilibrium_system
     lo, hi = np.array([-0.5]), np.array([0.5])
     tube = e.reach(EBOX, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=200, disturbance=mode)
     check(tube, e, EBOX, None, signals(lo, hi, 200 * FINE), 0.01)
 
 
 @pytest.mark.parametrize("mode", MODES)
-def test_equilibrium_example_state_dependent_bound(mode):
+def test_equilibrium_example_state_dependent_bound(mode, equilibrium_system):
     """|w| <= m |x1| (eqs. 2.79-2.80) tabulated over x0; the true w = m x1 s with s in [-1, 1]."""
     m = 2.0
     x = np.linspace(-3, 3, 121)
     table = rb.GridBounds([rb.GridTable("x0", x, -m * np.abs(x), m * np.abs(x))])  # exact at the corners: |x| is convex
-    tube = equilibrium_example().reach(EBOX, w=table, dt=0.01, steps=200, disturbance=mode)
+    tube = equilibrium_system.reach(EBOX, w=table, dt=0.01, steps=200, disturbance=mode)
 
     def f(xs, u, s, t):
         x1, x2 = xs

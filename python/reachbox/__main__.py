@@ -2,6 +2,7 @@
 
     python -m reachbox list                      # the case studies
     python -m reachbox study NAME [--out DIR]    # run one: prints its numbers, writes its figures
+                                                 # and DIR/NAME.json with every number it prints
     python -m reachbox demo [--out DIR]          # planar quadrotor tube in an interval wind
 """
 
@@ -12,14 +13,14 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .studies import STUDIES
+    from .studies import STUDIES, run
 
     ap = argparse.ArgumentParser(prog="python -m reachbox", description="reachbox command line")
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="list the case studies")
     st = sub.add_parser("study", help="run a case study: prints its numbers, writes PNG figures")
     st.add_argument("name", choices=sorted(STUDIES), help="study name (see `list`)")
-    st.add_argument("--out", default="out", help="directory for the figures (default: out)")
+    st.add_argument("--out", default="out", help="directory for the figures and NAME.json (default: out)")
     d = sub.add_parser("demo", help="planar quadrotor tube: prints the final box, writes a PNG")
     d.add_argument("--out", default="out", help="directory for the figure (default: out)")
     d.add_argument("--trajectories", type=int, default=2000, help="Monte Carlo trajectories to check")
@@ -28,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, (_, doc) in sorted(STUDIES.items()):
             print(f"{name:24s} {doc}")
     elif args.cmd == "study":
-        STUDIES[args.name][0](args.out)
+        run(args.name, args.out)
     elif args.cmd == "demo":
         from .demo import run
 

@@ -14,7 +14,7 @@ import numpy as np
 from .bounds import ConstantBounds
 from .box import Box
 from .models import planar_quadrotor
-from .reach import disturbance_signals, monte_carlo_escape
+from .montecarlo import disturbance_signals, monte_carlo_escape
 
 __all__ = ["run"]
 

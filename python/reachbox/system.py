@@ -7,14 +7,14 @@ import functools
 import math
 import numbers
 from dataclasses import dataclass, fields
-from typing import Any, Callable, Iterator, Literal, Mapping, Sequence
+from typing import Any, Callable, Iterator, Literal, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
 from .bounds import ConstantBounds, GridBounds, as_bounds
-from .box import Box, as_vector
+from .box import Box
 from .trace import TracedModel, trace
 
 __all__ = ["System", "Tube", "TubeBatch", "Method", "DisturbanceMode", "METHODS", "DISTURBANCE_MODES", "theorem"]

@@ -294,14 +294,16 @@ def _op_node(op: str, arity: int) -> Callable[..., Any]:
 
 
 # rb.sin, rb.minimum, ...: one function per exported op of the table
-for _name, _code, _arity, _ufuncs, _comm, _doc in _OP_INFO:
-    if _doc:
-        globals()[_name] = _make_function(_name, _arity, getattr(np, _ufuncs[0]), _doc)
+_FUNCTIONS: dict[str, Callable[..., Any]] = {
+    name: _make_function(name, arity, getattr(np, ufuncs[0]), doc)
+    for name, _code, arity, ufuncs, _comm, doc in _OP_INFO if doc
+}
+globals().update(_FUNCTIONS)
 
 
 def clip(a: Any, lo: Any, hi: Any) -> Any:
     """``minimum(maximum(a, lo), hi)`` (symbolic inside a model, numpy otherwise)."""
-    return minimum(maximum(a, lo), hi)  # noqa: F821 (defined from the op table above)
+    return _FUNCTIONS["minimum"](_FUNCTIONS["maximum"](a, lo), hi)
 
 
 # numpy ufuncs met by symbolic values, from the op table, plus the two tracing rules that are not

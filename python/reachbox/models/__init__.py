@@ -1,7 +1,7 @@
 """The thesis's systems as traced :class:`reachbox.System` objects.
 
 Each function documents its state, input and disturbance order; equation numbers refer to
-``thesis.txt``.
+the thesis *Safe Control of Partially Unknown Systems Leveraging Efficient Reachability*.
 """
 
 from __future__ import annotations

@@ -1,17 +1,27 @@
 """The thesis's case studies as functions that return their numbers and write their figures.
 
-``python -m reachbox list`` lists them; ``python -m reachbox study NAME --out DIR`` runs one.
+``python -m reachbox list`` lists them; ``python -m reachbox study NAME --out DIR`` runs one
+(:func:`run`): it prints its table, writes its figures and writes every number it returns
+(values, timings, escape counts, pass / fail checks) to ``DIR/NAME.json``.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import dataclasses
+import json
+import math
+import pathlib
+from typing import Any, Callable
+
+import numpy as np
+
+from ..box import Box
 
 from .equilibrium import equilibrium_sequence_study
 from .multirotor import multirotor_explore_study
 from .vehicle import vehicle_reach_study
 
-__all__ = ["STUDIES", "equilibrium_sequence_study", "multirotor_explore_study", "vehicle_reach_study"]
+__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "multirotor_explore_study", "vehicle_reach_study"]
 
 #: name -> (function(out_dir) -> dict of numbers, one-line description)
 STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
@@ -19,3 +29,49 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "equilibrium-sequence": (equilibrium_sequence_study, "ch. 2.6.2: Theorem 4 / Proposition 1 equilibrium sequences"),
     "multirotor-explore": (multirotor_explore_study, "ch. 2.6.3: multirotor exploring a wind field in invariant safety sets"),
 }
+
+
+def to_json(v: Any) -> Any:
+    """The data of a study's result as JSON values: numbers, strings, booleans, lists and dicts;
+    a :class:`Box` as ``{"lower": [...], "upper": [...]}``, arrays as nested lists, dataclasses
+    field by field, non-finite floats as the strings ``"inf"``, ``"-inf"``, ``"nan"``. Objects that
+    are not data (systems, GP models, bound tables) are left out: ``None`` marks them."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        return x if math.isfinite(x) else ("nan" if math.isnan(x) else ("inf" if x > 0 else "-inf"))
+    if isinstance(v, (str, pathlib.Path)):
+        return str(v)
+    if v is None:
+        return None
+    if isinstance(v, Box):
+        return {"lower": to_json(v.lower), "upper": to_json(v.upper)}
+    if isinstance(v, np.ndarray):
+        return [to_json(x) for x in v.tolist()] if v.ndim else to_json(v.item())
+    if isinstance(v, dict):
+        out = {str(k): to_json(x) for k, x in v.items()}
+        return {k: x for k, x in out.items() if x is not _SKIP}
+    if isinstance(v, (list, tuple)):
+        return [x for x in (to_json(x) for x in v) if x is not _SKIP]
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return to_json({f.name: getattr(v, f.name) for f in dataclasses.fields(v)})
+    return _SKIP
+
+
+_SKIP = object()
+
+
+def run(name: str, out: str | pathlib.Path = "out") -> dict:
+    """Run study ``name`` (printing its table, writing its figures into ``out``) and write its
+    numbers to ``out/NAME.json``; returns the study's result."""
+    if name not in STUDIES:
+        raise ValueError(f"unknown study {name!r}: expected one of {', '.join(sorted(STUDIES))}")
+    res = STUDIES[name][0](out)
+    path = pathlib.Path(out)
+    path.mkdir(parents=True, exist_ok=True)
+    doc = {"study": name, "description": STUDIES[name][1], "results": to_json(res)}
+    (path / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    return res

@@ -11,7 +11,7 @@ import numpy as np
 from ..box import Box
 from ..gp import GaussianProcess, GPBounds
 from ..models import bicycle
-from ..reach import monte_carlo_escape
+from ..montecarlo import monte_carlo_escape
 from ..system import System
 from ..trace import atan, cos, sin, tan
 

@@ -1,0 +1,426 @@
+//! `reachbox._core.Tape`: evaluation, the embedding, tubes (single and batched) and simulation.
+
+use numpy::ndarray::{Array2, Array3};
+use numpy::{IntoPyArray, PyArrayMethods, PyUntypedArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use reachbox_core::bounds::Bounds;
+use reachbox_core::embed::{DisturbanceMode, Embedding, Plan};
+use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeOut};
+use reachbox_core::interval::Interval;
+use reachbox_core::tape::Tape;
+
+use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
+use crate::convert::*;
+use crate::errors::*;
+use crate::bounds::PyBounds;
+use crate::pool;
+
+/// A compiled model tape.
+#[pyclass(name = "Tape", module = "reachbox._core", frozen)]
+pub(crate) struct PyTape {
+    tape: Arc<Tape>,
+    /// Embedding plans of recent calls (most recent first): a plan depends only on the bounds'
+    /// structure, the parameter values and the mode, so a control loop that calls reach with
+    /// updated tables of the same shape skips the per-call analysis (~90 us for 100 states).
+    plans: Mutex<Vec<Arc<Plan>>>,
+}
+
+/// Plans kept per tape.
+pub(crate) const PLAN_CACHE: usize = 8;
+
+impl PyTape {
+    fn from_tape(tape: Tape) -> PyTape {
+        PyTape { tape: Arc::new(tape), plans: Mutex::new(Vec::new()) }
+    }
+
+    /// The embedding of this tape with `bounds`, reusing a recent plan that fits.
+    fn embedding_for<'a>(
+        &self,
+        tape: &'a Tape,
+        bounds: &'a Bounds,
+        params: &'a [f64],
+        mode: DisturbanceMode,
+    ) -> Result<Embedding<'a>, String> {
+        let recent: Vec<Arc<Plan>> = self.plans.lock().map(|p| p.clone()).unwrap_or_default();
+        for plan in recent {
+            if let Some(e) = Embedding::with_plan(tape, bounds, params, mode, plan).map_err(|e| e.to_string())? {
+                return Ok(e);
+            }
+        }
+        let e = Embedding::new(tape, bounds, params, mode).map_err(|e| e.to_string())?;
+        if let Ok(mut plans) = self.plans.lock() {
+            plans.insert(0, e.plan());
+            plans.truncate(PLAN_CACHE);
+        }
+        Ok(e)
+    }
+}
+
+#[pymethods]
+impl PyTape {
+    /// Build a tape from the wire format: parallel arrays `codes` (see `OPCODES`), operands `a`,
+    /// `b`, constants / exponents `c`, and `outputs` (op index of each f_i).
+    #[new]
+    #[pyo3(signature = (codes, a, b, c, outputs, n, m, p, n_params))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(codes: Vec<u8>, a: Vec<u32>, b: Vec<u32>, c: Vec<f64>, outputs: Vec<u32>, n: usize, m: usize, p: usize, n_params: usize) -> PyResult<Self> {
+        let tape = Tape::from_codes(&codes, &a, &b, &c, outputs, n, m, p, n_params).map_err(verr)?;
+        Ok(PyTape::from_tape(tape))
+    }
+
+    #[getter]
+    fn n(&self) -> usize {
+        self.tape.n()
+    }
+    #[getter]
+    fn m(&self) -> usize {
+        self.tape.m()
+    }
+    #[getter]
+    fn p(&self) -> usize {
+        self.tape.p()
+    }
+    #[getter]
+    fn n_params(&self) -> usize {
+        self.tape.n_params()
+    }
+    fn __len__(&self) -> usize {
+        self.tape.len()
+    }
+
+    /// Point evaluation: x (N, n), u (N, m), w (N, p), t (N,) -> (N, n).
+    fn eval_point<'py>(
+        &self,
+        py: Python<'py>,
+        x: PyReadonlyArray2<f64>,
+        u: PyReadonlyArray2<f64>,
+        w: PyReadonlyArray2<f64>,
+        t: PyReadonlyArray1<f64>,
+        params: PyReadonlyArray1<f64>,
+    ) -> PyResult<Arr2<'py>> {
+        let tape = self.tape.clone();
+        let (n, m, p) = (tape.n(), tape.m(), tape.p());
+        let xv = x.as_array();
+        let uv = u.as_array();
+        let wv = w.as_array();
+        let tv = t.as_array();
+        let rows = xv.nrows();
+        if xv.ncols() != n || uv.dim() != (rows, m) || wv.dim() != (rows, p) || tv.len() != rows {
+            return Err(PyValueError::new_err(format!(
+                "eval_point: expected x ({rows}, {n}), u ({rows}, {m}), w ({rows}, {p}), t ({rows},)"
+            )));
+        }
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&tape, &params)?;
+        let xs: Vec<f64> = xv.iter().copied().collect();
+        let us: Vec<f64> = uv.iter().copied().collect();
+        let wsv: Vec<f64> = wv.iter().copied().collect();
+        let ts: Vec<f64> = tv.iter().copied().collect();
+        let out = py.detach(move || {
+            let mut out = vec![0.0; rows * n];
+            out.par_chunks_mut(n.max(1)).enumerate().for_each_init(
+                || vec![0.0; tape.len()],
+                |v, (r, o)| {
+                    tape.eval_point_outputs(&xs[r * n..r * n + n], &us[r * m..r * m + m], &wsv[r * p..r * p + p], ts[r], &params, v, o)
+                },
+            );
+            out
+        });
+        Ok(Array2::from_shape_vec((rows, n), out).unwrap().into_pyarray(py))
+    }
+
+    /// Interval evaluation of the outputs on boxes: (N, n) x bounds, (N, m) u, (N, p) w.
+    #[allow(clippy::too_many_arguments)]
+    fn eval_interval<'py>(
+        &self,
+        py: Python<'py>,
+        xlo: PyReadonlyArray2<f64>,
+        xhi: PyReadonlyArray2<f64>,
+        ulo: PyReadonlyArray2<f64>,
+        uhi: PyReadonlyArray2<f64>,
+        wlo: PyReadonlyArray2<f64>,
+        whi: PyReadonlyArray2<f64>,
+        t: PyReadonlyArray1<f64>,
+        params: PyReadonlyArray1<f64>,
+    ) -> PyResult<(Arr2<'py>, Arr2<'py>)> {
+        let tape = &self.tape;
+        let (n, m, p) = (tape.n(), tape.m(), tape.p());
+        let (xl, rows, c) = flat2(&xlo, "xlo")?;
+        let (xh, _, _) = flat2(&xhi, "xhi")?;
+        let (ul, _, cm) = flat2(&ulo, "ulo")?;
+        let (uh, _, _) = flat2(&uhi, "uhi")?;
+        let (wl, _, cp) = flat2(&wlo, "wlo")?;
+        let (wh, _, _) = flat2(&whi, "whi")?;
+        let ts = t.as_array().to_vec();
+        if c != n || cm != m || cp != p || xh.len() != xl.len() || ul.len() != rows * m || uh.len() != ul.len()
+            || wl.len() != rows * p || wh.len() != wl.len() || ts.len() != rows
+        {
+            return Err(PyValueError::new_err("eval_interval: array shapes do not match (N, n), (N, m), (N, p), (N,)"));
+        }
+        check_box(&xl, &xh, "x")?;
+        let params = slice(&params, "params")?.to_vec();
+        check_params(tape, &params)?;
+        let mk = |lo: &[f64], hi: &[f64], r: usize, k: usize| -> PyResult<Vec<Interval>> {
+            (0..k).map(|j| Interval::new(lo[r * k + j], hi[r * k + j]).map_err(verr)).collect()
+        };
+        let mut v = vec![Interval::point(0.0); tape.len()];
+        let (mut ol, mut oh) = (vec![0.0; rows * n], vec![0.0; rows * n]);
+        for r in 0..rows {
+            let (x, u, w) = (mk(&xl, &xh, r, n)?, mk(&ul, &uh, r, m)?, mk(&wl, &wh, r, p)?);
+            tape.eval(&x, &u, &w, Interval::point(ts[r]), &params, &mut v);
+            for (i, &o) in tape.outputs().iter().enumerate() {
+                ol[r * n + i] = v[o as usize].lo;
+                oh[r * n + i] = v[o as usize].hi;
+            }
+        }
+        Ok((
+            Array2::from_shape_vec((rows, n), ol).unwrap().into_pyarray(py),
+            Array2::from_shape_vec((rows, n), oh).unwrap().into_pyarray(py),
+        ))
+    }
+
+    /// The embedding vector field at boxes (N, n) with inputs (m,) intervals.
+    #[allow(clippy::too_many_arguments)]
+    fn embedding<'py>(
+        &self,
+        py: Python<'py>,
+        lo: PyReadonlyArray2<f64>,
+        hi: PyReadonlyArray2<f64>,
+        ulo: PyReadonlyArray1<f64>,
+        uhi: PyReadonlyArray1<f64>,
+        bounds: &PyBounds,
+        params: PyReadonlyArray1<f64>,
+        disturbance: &Bound<'_, PyAny>,
+        t: f64,
+    ) -> PyResult<(Arr2<'py>, Arr2<'py>)> {
+        let tape = &self.tape;
+        let n = tape.n();
+        let (l, rows, c) = flat2(&lo, "lower")?;
+        let (h, _, _) = flat2(&hi, "upper")?;
+        if c != n || h.len() != l.len() {
+            return Err(PyValueError::new_err(format!("embedding: boxes must have shape (N, {n})")));
+        }
+        check_box(&l, &h, "box")?;
+        let u = input_row(slice(&ulo, "ulo")?, slice(&uhi, "uhi")?, tape.m())?;
+        let params = slice(&params, "params")?.to_vec();
+        check_params(tape, &params)?;
+        let emb = self.embedding_for(tape, &bounds.bounds, &params, parse::<DisturbanceMode>(&disturbance)?).map_err(PyValueError::new_err)?;
+        let mut ws = emb.workspace();
+        let (mut dl, mut dh) = (vec![0.0; rows * n], vec![0.0; rows * n]);
+        for r in 0..rows {
+            let s = r * n..r * n + n;
+            emb.eval(&l[s.clone()], &h[s.clone()], &u, t, &mut ws, &mut dl[s.clone()], &mut dh[s]);
+        }
+        Ok((
+            Array2::from_shape_vec((rows, n), dl).unwrap().into_pyarray(py),
+            Array2::from_shape_vec((rows, n), dh).unwrap().into_pyarray(py),
+        ))
+    }
+
+    /// Box tubes for B problems: x0 (B, n); inputs (B, rows, m) lower / upper; one Bounds per
+    /// problem or one shared. Returns (lower, upper) of shape (B, steps + 1, n) and inner boxes
+    /// (B, steps, substeps, n); with `single` (B = 1) without the leading axis. With `out`, the
+    /// tubes are written into its four arrays (B, rows, n), which are returned. The GIL is
+    /// released; problems run in parallel.
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, out=None, single=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn reach<'py>(
+        &self,
+        py: Python<'py>,
+        x0_lo: PyReadonlyArray2<f64>,
+        x0_hi: PyReadonlyArray2<f64>,
+        u_lo: PyReadonlyArray3<f64>,
+        u_hi: PyReadonlyArray3<f64>,
+        bounds: Vec<PyRef<'py, PyBounds>>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+        steps: usize,
+        substeps: usize,
+        method: &Bound<'_, PyAny>,
+        disturbance: &Bound<'_, PyAny>,
+        t0: f64,
+        inflate: bool,
+        out: Option<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)>,
+        single: bool,
+    ) -> PyResult<(ArrD<'py>, ArrD<'py>, ArrD<'py>, ArrD<'py>)> {
+        let tape = self.tape.clone();
+        let n = tape.n();
+        let method = parse::<Method>(&method)?;
+        let mode = parse::<DisturbanceMode>(&disturbance)?;
+        let (xl, b, c) = flat2(&x0_lo, "initial lower")?;
+        let (xh, b2, c2) = flat2(&x0_hi, "initial upper")?;
+        if c != n || c2 != n || b2 != b {
+            return Err(PyValueError::new_err(format!("initial boxes must have shape (B, {n})")));
+        }
+        check_box(&xl, &xh, "initial box")?;
+        let (ul, ush) = flat3(&u_lo);
+        let (uh, ush2) = flat3(&u_hi);
+        if ush != ush2 || (ush[0] != 1 && ush[0] != b) || ush[2] != tape.m() || (ush[1] != 1 && ush[1] < steps) {
+            return Err(PyValueError::new_err(format!(
+                "inputs must have shape (1 or B, 1 or steps, {}), got {:?}",
+                tape.m(),
+                ush
+            )));
+        }
+        check_inputs(&ul, &uh, ush)?;
+        if bounds.len() != 1 && bounds.len() != b {
+            return Err(PyValueError::new_err(format!("give one Bounds or one per problem ({b}), got {}", bounds.len())));
+        }
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&tape, &params)?;
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let bounds: Vec<Arc<Bounds>> = bounds.iter().map(|bd| bd.bounds.clone()).collect();
+        // the tubes are written straight into the result arrays (no per-tube copies): recycled
+        // ones (`pool`), or the caller's `out`
+        let k = steps * substeps;
+        let rows = [steps + 1, steps + 1, k, k];
+        if single && out.is_some() {
+            return Err(PyValueError::new_err("single and out exclude each other (out is a batch's arrays)"));
+        }
+        if single && b != 1 {
+            return Err(PyValueError::new_err(format!("single needs one problem, got {b}")));
+        }
+        let arrays: [ArrD<'py>; 4] = match out {
+            None => {
+                // the shapes the Python layer hands out (no reshapes, views or copies there)
+                let batch: &[usize] = if single { &[] } else { &[b] };
+                let ends = [batch, &[steps + 1, n]].concat();
+                let inner = [batch, &[steps, substeps, n]].concat();
+                [pool::array(py, &ends)?, pool::array(py, &ends)?, pool::array(py, &inner)?, pool::array(py, &inner)?]
+            }
+            Some((a, b_, c, d)) => {
+                let given = [a, b_, c, d];
+                for (arr, (&r, name)) in given.iter().zip(rows.iter().zip(["lower", "upper", "inner lower", "inner upper"])) {
+                    if arr.shape() != [b, r, n] || !arr.is_c_contiguous() {
+                        return Err(PyValueError::new_err(format!(
+                            "out: the {name} array must be a writeable C-contiguous float64 array of shape ({b}, {r}, {n}), got shape {:?}",
+                            arr.shape()
+                        )));
+                    }
+                }
+                given.map(|a| a.to_dyn().clone())
+            }
+        };
+        // one exclusive borrow per array for the whole call: rust-numpy refuses a read-only array
+        // and arrays that overlap (the same array twice, views of one buffer)
+        let mut borrows = Vec::with_capacity(4);
+        for arr in &arrays {
+            borrows.push(arr.try_readwrite().map_err(|e| PyValueError::new_err(format!("out: {e}")))?);
+        }
+        let mut slices = borrows.iter_mut().map(|w| w.as_slice_mut().expect("checked contiguous"));
+        let (lo_all, hi_all, ilo_all, ihi_all) =
+            (slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap());
+        let result = py.detach(move || -> Result<(), String> {
+            let embs = bounds
+                .iter()
+                .map(|bd| self.embedding_for(&tape, bd, &params, mode))
+                .collect::<Result<Vec<_>, _>>()?;
+            let per = ush[1] * ush[2];
+            let items: Vec<BatchItem> = (0..b)
+                .map(|i| {
+                    let ui = if ush[0] == 1 { 0 } else { i };
+                    BatchItem {
+                        embedding: if embs.len() == 1 { 0 } else { i },
+                        problem: Problem {
+                            x0_lo: &xl[i * n..i * n + n],
+                            x0_hi: &xh[i * n..i * n + n],
+                            inputs: Inputs { lo: &ul[ui * per..ui * per + per], hi: &uh[ui * per..ui * per + per], rows: ush[1], m: ush[2] },
+                        },
+                    }
+                })
+                .collect();
+            fn per_problem(all: &mut [f64], b: usize, len: usize) -> Vec<&mut [f64]> {
+                if len == 0 {
+                    (0..b).map(|_| <&mut [f64]>::default()).collect()
+                } else {
+                    all.chunks_mut(len).collect()
+                }
+            }
+            let (rows, inner) = ((steps + 1) * n, k * n);
+            let outs: Vec<TubeOut> = per_problem(lo_all, b, rows)
+                .into_iter()
+                .zip(per_problem(hi_all, b, rows))
+                .zip(per_problem(ilo_all, b, inner).into_iter().zip(per_problem(ihi_all, b, inner)))
+                .map(|((lower, upper), (inner_lower, inner_upper))| TubeOut { lower, upper, inner_lower, inner_upper })
+                .collect();
+            let res = if b == 1 {
+                integrate::reach_lanes(&embs[0], &[items[0].problem], &spec, outs)
+            } else {
+                integrate::reach_batch_into(&embs, &items, &spec, outs)
+            };
+            for (i, r) in res.into_iter().enumerate() {
+                r.map_err(|e| if b == 1 { e.to_string() } else { format!("problem {i}: {e}") })?;
+            }
+            Ok(())
+        });
+        result.map_err(PyValueError::new_err)?;
+        drop(borrows);
+        let [lower, upper, inner_lower, inner_upper] = arrays;
+        Ok((lower, upper, inner_lower, inner_upper))
+    }
+
+    /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, steps+1, n).
+    #[pyo3(signature = (x0, u, w, params, dt, steps, substeps, t0))]
+    #[allow(clippy::too_many_arguments)]
+    fn simulate<'py>(
+        &self,
+        py: Python<'py>,
+        x0: PyReadonlyArray2<f64>,
+        u: PyReadonlyArray3<f64>,
+        w: PyReadonlyArray3<f64>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+        steps: usize,
+        substeps: usize,
+        t0: f64,
+    ) -> PyResult<Arr3<'py>> {
+        let tape = self.tape.clone();
+        let (n, m, p) = (tape.n(), tape.m(), tape.p());
+        let (xs, b, c) = flat2(&x0, "x0")?;
+        if c != n {
+            return Err(PyValueError::new_err(format!("x0 must have shape (B, {n})")));
+        }
+        if xs.iter().any(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err("x0 must be finite"));
+        }
+        let (us, ush) = flat3(&u);
+        let (wsv, wsh) = flat3(&w);
+        if (ush[0] != 1 && ush[0] != b) || ush[2] != m || (ush[1] != 1 && ush[1] < steps) {
+            return Err(PyValueError::new_err(format!("u must have shape (1 or B, 1 or steps, {m}), got {ush:?}")));
+        }
+        if (wsh[0] != 1 && wsh[0] != b) || wsh[2] != p || (wsh[1] != 1 && wsh[1] < steps) {
+            return Err(PyValueError::new_err(format!("w must have shape (1 or B, 1 or steps, {p}), got {wsh:?}")));
+        }
+        if us.iter().chain(&wsv).any(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err("u and w must be finite"));
+        }
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&tape, &params)?;
+        let res = py.detach(move || -> Result<Vec<f64>, String> {
+            let (up, wp) = (ush[1] * m, wsh[1] * p);
+            let rows: Vec<Result<Vec<f64>, String>> = (0..b)
+                .into_par_iter()
+                .map(|i| {
+                    let ui = if ush[0] == 1 { 0 } else { i };
+                    let wi = if wsh[0] == 1 { 0 } else { i };
+                    integrate::simulate(
+                        &tape, &params, &xs[i * n..i * n + n],
+                        &us[ui * up..ui * up + up], ush[1],
+                        &wsv[wi * wp..wi * wp + wp], wsh[1],
+                        dt, steps, substeps, t0,
+                    )
+                    .map_err(|e| format!("trajectory {i}: {e}"))
+                })
+                .collect();
+            let mut all = Vec::with_capacity(b * (steps + 1) * n);
+            for r in rows {
+                all.extend(r?);
+            }
+            Ok(all)
+        });
+        let all = res.map_err(PyValueError::new_err)?;
+        Ok(Array3::from_shape_vec((b, steps + 1, n), all).unwrap().into_pyarray(py))
+    }
+}

@@ -229,14 +229,14 @@ def test_random_wire_data_never_panics():
             tape.eval_point(x, np.zeros((3, m)), np.zeros((3, p)), np.zeros(3), np.zeros(q))
             lo = x - 1
             tape.reach(lo, x + 1, np.zeros((1, 1, m)), np.zeros((1, 1, m)),
-                       [_core.Bounds([("const", -1.0, 1.0)] * p)], np.zeros(q), 0.01, 5, 1, "rk4", "face", 0.0, True)
+                       [_core.Bounds([(-1.0, 1.0)] * p)], np.zeros(q), 0.01, 5, 1, "rk4", "face", 0.0, True)
         except ValueError:
             pass
 
 
 def test_core_entry_points_reject_bad_shapes():
     tape = Q._tape
-    b = _core.Bounds([("const", -1.0, 1.0)] * 2)
+    b = _core.Bounds([(-1.0, 1.0)] * 2)
     z = np.zeros
     with pytest.raises(ValueError, match="initial boxes must have shape"):
         tape.reach(z((1, 5)), z((1, 5)), z((1, 1, 2)), z((1, 1, 2)), [b], z(0), 0.01, 3, 0, "rk4", "face", 0.0, True)
@@ -246,10 +246,12 @@ def test_core_entry_points_reject_bad_shapes():
         tape.reach(z((1, 6)), z((1, 6)), z((1, 1, 2)), z((1, 1, 2)), [b], z(2), 0.01, 3, 0, "rk4", "face", 0.0, True)
     with pytest.raises(ValueError, match="eval_point: expected"):
         tape.eval_point(z((2, 6)), z((3, 2)), z((2, 2)), z(2), z(0))
-    with pytest.raises(ValueError, match="unknown component kind"):
+    with pytest.raises(TypeError, match="bounds component 0: expected a GridTable or a \\(lo, hi\\) pair"):
         _core.Bounds([("spline", 0.0, 1.0)])
-    with pytest.raises(ValueError, match="coordinate kind"):
-        _core.Bounds([("table", [("z", 0)], [[0.0, 1.0]], [0.0, 0.0], [1.0, 1.0], -1.0, 1.0)])
+    with pytest.raises(ValueError, match="coordinate 'z0'"):
+        _core.Coord.parse("z0")
+    with pytest.raises(ValueError, match="bounds component 0: .*no real number"):
+        _core.Bounds([(math.inf, math.inf)])
     with pytest.raises(ValueError, match="the model has p = 2 disturbances"):
         tape.reach(z((1, 6)), z((1, 6)), z((1, 1, 2)), z((1, 1, 2)), [_core.Bounds([])], z(0), 0.01, 3, 0, "rk4", "face", 0.0, True)
     # the result arrays come in their final shapes; `single` is for one problem without `out`
@@ -269,7 +271,7 @@ def test_unknown_method_at_the_core():
     e = equilibrium_example()
     with pytest.raises(ValueError, match="unknown method 'rk2'"):
         e._tape.reach(np.zeros((1, 2)), np.ones((1, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0)),
-                      [_core.Bounds([("const", 0.0, 0.0)])], np.zeros(0), 0.01, 3, 0, "rk2", "box", 0.0, True)
+                      [_core.Bounds([(0.0, 0.0)])], np.zeros(0), 0.01, 3, 0, "rk2", "box", 0.0, True)
 
 
 @pytest.mark.parametrize("bad,msg", [([0, 0], "nonzero"), ([[1, 2]], "1-D"), ({-1: 1.0}, "state indices"),
@@ -284,3 +286,43 @@ def test_linear_coord_reading_a_missing_state_is_a_clear_error():
     s = rb.System(lambda x, u, w, t: [w[0] * x[0]], n=1, p=1)
     with pytest.raises(ValueError, match="out of range"):
         s.reach(rb.Box([0.0], [1.0]), w=rb.GridBounds([t]), dt=0.1, steps=2)
+
+
+def test_grid_tables_are_checked_by_the_engine_at_construction():
+    """The engine validates a table when rb.GridTable is built (one place for the rules); its
+    messages name the node by its index along each axis and the shapes."""
+    ax0, ax1 = np.linspace(0, 1, 3), np.linspace(0, 2, 4)
+    lo = np.zeros((3, 4))
+    hi = np.ones((3, 4))
+    bad = hi.copy()
+    bad[1, 2] = -1.0
+    with pytest.raises(ValueError, match=r"GridTable: lower > upper at node \(1, 2\)"):
+        rb.GridTable(["x0", "u1"], [ax0, ax1], lo, bad)
+    nan = lo.copy()
+    nan[2, 3] = math.nan
+    with pytest.raises(ValueError, match=r"GridTable: lower is NaN at node \(2, 3\)"):
+        rb.GridTable(["x0", ("u", 1)], [ax0, ax1], nan, hi)
+    with pytest.raises(ValueError, match=r"GridTable: upper has shape \[4, 3\], the grid has \[3, 4\]"):
+        rb.GridTable(["x0", "x1"], [ax0, ax1], lo, hi.T)
+    with pytest.raises(ValueError, match="GridTable: grid axis 1: needs at least 2 nodes"):
+        rb.GridTable(["x0", "x1"], [ax0, [0.0]], lo[:, :1], hi[:, :1])
+    with pytest.raises(ValueError, match="GridTable: outside"):
+        rb.GridTable("x0", ax0, lo[:, 0], hi[:, 0], outside=(1.0, -1.0))
+    with pytest.raises(ValueError, match="coordinate 'x-1'"):
+        rb.GridTable("x-1", ax0, lo[:, 0], hi[:, 0])
+
+
+def test_bounds_objects_pickle_and_query_the_same():
+    import pickle
+
+    lin = rb.LinearCoord([0.0, 2.0, -1.0])
+    t = rb.GridTable([lin, "u0"], [np.linspace(-3, 3, 7), np.linspace(0, 1, 3)], np.zeros((7, 3)) - 1,
+                     np.arange(21.0).reshape(7, 3))
+    b = rb.GridBounds([t, (-1.0, 2.0)])
+    b2 = pickle.loads(pickle.dumps(b))
+    args = (np.array([[0.1, 0.2, 0.3]]), np.array([[0.4, 0.5, 0.6]]), np.array([[0.2]]), np.array([[0.7]]))
+    for x, y in zip(b.query(*args), b2.query(*args)):
+        np.testing.assert_array_equal(x, y)
+    assert pickle.loads(pickle.dumps(lin)) == lin and repr(t) == repr(pickle.loads(pickle.dumps(t)))
+    c = pickle.loads(pickle.dumps(rb.ConstantBounds([-1.0], [1.0])))
+    assert c.lower.tolist() == [-1.0] and c.upper.tolist() == [1.0]

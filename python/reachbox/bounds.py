@@ -12,7 +12,6 @@ min / max sound between nodes).
 
 from __future__ import annotations
 
-import re
 from typing import Sequence, Union
 
 import numpy as np
@@ -23,9 +22,6 @@ from .box import as_vector
 
 __all__ = ["ConstantBounds", "GridTable", "LinearCoord", "GridBounds", "Bounds", "as_bounds"]
 
-_COORD = re.compile(r"^([xu])(\d+)$")
-
-
 class LinearCoord:
     """A table coordinate that is a linear output ``c . x`` of the state, e.g. the position
     ``y = T[0] . z`` of a closed loop written in eigen-coordinates ``z``. Its interval over a box
@@ -35,6 +31,7 @@ class LinearCoord:
     """
 
     def __init__(self, weights: ArrayLike | dict) -> None:
+        # the input forms are parsed here; the engine checks the terms (at least one, finite)
         if isinstance(weights, dict):
             items = sorted(weights.items())
             if not all(isinstance(j, (int, np.integer)) and j >= 0 for j, _ in items):
@@ -44,13 +41,12 @@ class LinearCoord:
             c = np.asarray(weights, dtype=np.float64)
             if c.ndim != 1:
                 raise ValueError(f"LinearCoord: weights must be a 1-D vector, got shape {c.shape}")
-            terms = [(int(j), float(v)) for j, v in enumerate(c) if v != 0.0]
-        terms = [(j, c) for j, c in terms if c != 0.0]
-        if not terms:
-            raise ValueError("LinearCoord: needs at least one nonzero weight")
-        if not all(np.isfinite(c) for _, c in terms):
-            raise ValueError("LinearCoord: weights must be finite")
-        self.terms: list[tuple[int, float]] = terms
+            terms = [(int(j), float(v)) for j, v in enumerate(c)]
+        self.terms: list[tuple[int, float]] = [(j, c) for j, c in terms if c != 0.0]
+        self._coord = _core.Coord.linear(self.terms)
+
+    def __reduce__(self):  # the engine's coordinate is rebuilt from the terms (pickle)
+        return (LinearCoord, (dict(self.terms),))
 
     def __call__(self, x: ArrayLike) -> NDArray[np.float64]:
         """The output at states ``x`` (shape (..., n))."""
@@ -64,17 +60,16 @@ class LinearCoord:
         return "LinearCoord({" + ", ".join(f"{j}: {c:g}" for j, c in self.terms) + "})"
 
 
-def _parse_coord(c: object) -> tuple:
+def _coord(c: object) -> "_core.Coord":
+    """A table coordinate for the engine: an rb.LinearCoord, a name ``"x2"`` / ``"u0"``, or a
+    tuple ``("x", 2)`` (the engine parses the name and reports a bad one)."""
     if isinstance(c, LinearCoord):
-        return ("lin", c.terms)
-    if isinstance(c, str):
-        mt = _COORD.match(c.strip())
-        if mt:
-            return mt.group(1), int(mt.group(2))
-    elif isinstance(c, tuple) and len(c) == 2 and c[0] in ("x", "u") and isinstance(c[1], (int, np.integer)) and c[1] >= 0:
-        return str(c[0]), int(c[1])
-    raise ValueError(f"coordinate {c!r}: expected 'x<i>' or 'u<i>' (e.g. 'x2', 'u0'), a tuple ('x', 2), "
-                     "or an rb.LinearCoord")
+        return c._coord
+    if isinstance(c, tuple) and len(c) == 2 and isinstance(c[0], str) and isinstance(c[1], (int, np.integer)):
+        c = f"{c[0]}{int(c[1])}"
+    if not isinstance(c, str):
+        c = repr(c)
+    return _core.Coord.parse(c)
 
 
 def _single_coord(on: object) -> bool:
@@ -87,11 +82,8 @@ class ConstantBounds:
     def __init__(self, lower: ArrayLike, upper: ArrayLike) -> None:
         lo = as_vector(lower, "lower", finite=False)
         hi = as_vector(upper, "upper", lo.shape[0], finite=False)
-        if (lo > hi).any():
-            i = int(np.nonzero(lo > hi)[0][0])
-            raise ValueError(f"ConstantBounds: lower[{i}] = {lo[i]} > upper[{i}] = {hi[i]}")
         self.lower, self.upper = lo, hi
-        self._core = _core.Bounds([("const", float(a), float(b)) for a, b in zip(lo, hi)])
+        self._core = _core.Bounds([(float(a), float(b)) for a, b in zip(lo, hi)])
 
     @property
     def p(self) -> int:
@@ -131,44 +123,20 @@ class GridTable:
         upper: ArrayLike,
         outside: tuple[float, float] = (-np.inf, np.inf),
     ) -> None:
-        coords = [_parse_coord(on)] if _single_coord(on) else [_parse_coord(c) for c in on]  # type: ignore[union-attr]
+        # the argument forms are read here; the engine checks the grid and the values
+        self.on = [on] if _single_coord(on) else list(on)  # type: ignore[arg-type]
         one_axis = all(np.ndim(v) == 0 for v in grid)  # type: ignore[union-attr]
-        axes_in = [grid] if one_axis else list(grid)  # type: ignore[arg-type]
-        if len(axes_in) != len(coords):
-            raise ValueError(f"GridTable: {len(coords)} coordinates but {len(axes_in)} grid axes")
-        axes = []
-        for k, ax in enumerate(axes_in):
-            a = as_vector(ax, f"grid[{k}]")
-            if a.shape[0] < 2:
-                raise ValueError(f"grid[{k}] needs at least 2 nodes")
-            if np.any(np.diff(a) <= 0):
-                raise ValueError(f"grid[{k}] must be strictly increasing")
-            axes.append(a)
-        shape = tuple(a.shape[0] for a in axes)
-        lo = np.asarray(lower, dtype=np.float64)
-        hi = np.asarray(upper, dtype=np.float64)
-        for name, t in (("lower", lo), ("upper", hi)):
-            if t.shape != shape:
-                raise ValueError(f"GridTable: {name} has shape {t.shape}, the grid has {shape}")
-            if np.isnan(t).any():
-                raise ValueError(f"GridTable: {name} contains NaN")
-        if (lo > hi).any():
-            idx = np.unravel_index(int(np.argmax(lo > hi)), shape)
-            raise ValueError(f"GridTable: lower > upper at node {tuple(int(i) for i in idx)}")
-        olo, ohi = float(outside[0]), float(outside[1])
-        if not olo <= ohi:
-            raise ValueError("GridTable: outside must be (lo, hi) with lo <= hi")
-        self.on = coords
-        self.grid = axes
-        self.lower, self.upper = lo, hi
-        self.outside = (olo, ohi)
+        self.grid = [np.ascontiguousarray(ax, dtype=np.float64) for ax in ([grid] if one_axis else grid)]  # type: ignore[union-attr]
+        self.lower = np.ascontiguousarray(lower, dtype=np.float64)
+        self.upper = np.ascontiguousarray(upper, dtype=np.float64)
+        self.outside = (float(outside[0]), float(outside[1]))
+        self._table = _core.Table([_coord(c) for c in self.on], self.grid, self.lower, self.upper, self.outside)
 
-    def _spec(self) -> tuple:
-        return ("table", self.on, self.grid, np.ascontiguousarray(self.lower.ravel()),
-                np.ascontiguousarray(self.upper.ravel()), self.outside[0], self.outside[1])
+    def __reduce__(self):  # the engine's table is rebuilt from the arrays (pickle, multiprocessing)
+        return (GridTable, (self.on, self.grid, self.lower, self.upper, self.outside))
 
     def __repr__(self) -> str:
-        on = ", ".join(f"{k}{i}" if k != "lin" else repr(LinearCoord(dict(i))) for k, i in self.on)
+        on = ", ".join(c if isinstance(c, str) else repr(c) for c in self.on)
         return f"GridTable(on=[{on}], shape={self.lower.shape})"
 
 
@@ -179,20 +147,8 @@ class GridBounds:
     def __init__(self, components: Sequence[Union[GridTable, tuple[float, float]]]) -> None:
         if isinstance(components, GridTable):
             components = [components]
-        specs = []
-        for k, c in enumerate(components):
-            if isinstance(c, GridTable):
-                specs.append(c._spec())
-            else:
-                try:
-                    lo, hi = (float(v) for v in c)  # type: ignore[union-attr]
-                except (TypeError, ValueError):
-                    raise TypeError(f"GridBounds component {k}: expected a GridTable or a (lo, hi) pair") from None
-                if not lo <= hi:
-                    raise ValueError(f"GridBounds component {k}: lo {lo} > hi {hi}")
-                specs.append(("const", lo, hi))
         self.components = list(components)
-        self._core = _core.Bounds(specs)
+        self._core = _core.Bounds([c._table if isinstance(c, GridTable) else c for c in self.components])
 
     @property
     def p(self) -> int:

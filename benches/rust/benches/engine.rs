@@ -145,11 +145,11 @@ fn grid_queries(c: &mut Criterion) {
     let lo: Vec<f64> = ax.iter().map(|v| v.sin() - 0.1).collect();
     let hi: Vec<f64> = ax.iter().map(|v| v.sin() + 0.1).collect();
     let t1 = GridTable::new(vec![Coord::X(0)], vec![ax], &lo, &hi, Interval::ENTIRE).unwrap();
-    let b1 = Bounds::new(vec![Component::Table(t1)]);
+    let b1 = Bounds::new(vec![Component::Table(t1.into())]);
     let a2: Vec<f64> = (0..128).map(|i| i as f64 / 127.0).collect();
     let v2: Vec<f64> = (0..128 * 128).map(|i| ((i * 37) % 101) as f64).collect();
     let t2 = GridTable::new(vec![Coord::X(0), Coord::X(1)], vec![a2.clone(), a2], &v2, &v2, Interval::ENTIRE).unwrap();
-    let b2 = Bounds::new(vec![Component::Table(t2)]);
+    let b2 = Bounds::new(vec![Component::Table(t2.into())]);
     let mut s = 9u64;
     let boxes: Vec<[Interval; 2]> = (0..1024)
         .map(|_| {

@@ -9,6 +9,7 @@
 
 use crate::interval::Interval;
 use std::fmt;
+use std::sync::Arc;
 
 /// A coordinate a table is indexed by: state `x[i]`, input `u[i]`, or a linear output
 /// `sum_j c_j x[j]` of the state (e.g. a position that is a combination of the eigen-coordinates
@@ -21,6 +22,34 @@ pub enum Coord {
 }
 
 impl Coord {
+    /// A state or input coordinate by name: `"x2"`, `"u0"`.
+    pub fn parse(name: &str) -> Result<Coord, BoundsError> {
+        let bad = || BoundsError::Values {
+            why: format!(
+                "coordinate {name:?}: expected 'x<i>' or 'u<i>' (e.g. 'x2', 'u0'), a tuple ('x', 2), or an rb.LinearCoord"
+            )
+            .replace('"', "'"),
+        };
+        let (kind, index) = name.trim().split_at_checked(1).ok_or_else(bad)?;
+        let i: u32 = if index.bytes().all(|b| b.is_ascii_digit()) { index.parse().map_err(|_| bad())? } else { return Err(bad()) };
+        match kind {
+            "x" => Ok(Coord::X(i)),
+            "u" => Ok(Coord::U(i)),
+            _ => Err(bad()),
+        }
+    }
+
+    /// The linear output `sum c_j x_j` of the `(j, c_j)` terms: at least one, finite coefficients.
+    pub fn linear(terms: Vec<(u32, f64)>) -> Result<Coord, BoundsError> {
+        if terms.is_empty() {
+            return Err(BoundsError::Values { why: "LinearCoord: needs at least one nonzero weight".into() });
+        }
+        if terms.iter().any(|t| !t.1.is_finite()) {
+            return Err(BoundsError::Values { why: "LinearCoord: weights must be finite".into() });
+        }
+        Ok(Coord::Lin(terms))
+    }
+
     /// The coordinate's interval over the box with state intervals `x` and input intervals `u`.
     #[inline]
     pub fn interval(&self, x: &[Interval], u: &[Interval]) -> Interval {
@@ -246,8 +275,11 @@ impl GridTable {
         outside: Interval,
     ) -> Result<GridTable, BoundsError> {
         let d = axes.len();
-        if d == 0 || coords.len() != d {
+        if d == 0 {
             return Err(BoundsError::NoDims);
+        }
+        if coords.len() != d {
+            return Err(BoundsError::Values { why: format!("{} coordinates but {d} grid axes", coords.len()) });
         }
         if d > MAX_DIMS {
             return Err(BoundsError::Values { why: format!("a table may depend on at most {MAX_DIMS} coordinates, got {d}") });
@@ -270,12 +302,22 @@ impl GridTable {
                 return Err(BoundsError::Shape { expected: total, got: t.len() });
             }
         }
+        // a node by its index along each axis (row-major), for messages
+        let node = |mut i: usize| {
+            let mut ix = vec![0; d];
+            for k in (0..d).rev() {
+                ix[k] = i % shape[k];
+                i /= shape[k];
+            }
+            format!("({})", ix.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", "))
+        };
         for (i, (&l, &u)) in lower.iter().zip(upper).enumerate() {
             if l.is_nan() || u.is_nan() {
-                return Err(BoundsError::Values { why: format!("table value at node {i} is NaN") });
+                let which = if l.is_nan() { "lower" } else { "upper" };
+                return Err(BoundsError::Values { why: format!("{which} is NaN at node {}", node(i)) });
             }
             if l > u {
-                return Err(BoundsError::Values { why: format!("lower {l} > upper {u} at node {i}") });
+                return Err(BoundsError::Values { why: format!("lower > upper at node {} ({l} > {u})", node(i)) });
             }
         }
         Ok(GridTable {
@@ -332,7 +374,8 @@ impl GridTable {
 #[derive(Clone, Debug)]
 pub enum Component {
     Constant(Interval),
-    Table(GridTable),
+    /// Shared: the binding builds a table once and many bound sets may hold it.
+    Table(Arc<GridTable>),
 }
 
 /// Bounds for all `p` disturbance components.
@@ -414,6 +457,19 @@ impl Bounds {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn coordinates_by_name_and_linear_terms() {
+        assert_eq!(Coord::parse("x2"), Ok(Coord::X(2)));
+        assert_eq!(Coord::parse(" u0 "), Ok(Coord::U(0)));
+        for bad in ["", "x", "y2", "x-1", "x+1", "x1a", "xx", "u99999999999"] {
+            let e = Coord::parse(bad).unwrap_err().to_string();
+            assert!(e.starts_with("coordinate '") && e.contains("expected 'x<i>' or 'u<i>'"), "{bad:?}: {e}");
+        }
+        assert!(Coord::linear(vec![]).unwrap_err().to_string().contains("nonzero"));
+        assert!(Coord::linear(vec![(0, f64::NAN)]).unwrap_err().to_string().contains("finite"));
+        assert_eq!(Coord::linear(vec![(1, 2.0)]), Ok(Coord::Lin(vec![(1, 2.0)])));
+    }
 
     fn brute(axes: &[Vec<f64>], vals: &[f64], q: &[Interval], take_min: bool) -> f64 {
         let shape: Vec<usize> = axes.iter().map(|a| a.len()).collect();
@@ -505,7 +561,7 @@ mod tests {
         let y = form.interval(&x, &[]);
         assert!(y.lo <= 0.0 && y.lo > -1e-14 && y.hi >= 2.5 && y.hi < 2.5 + 1e-14);
         assert_eq!(t.query(&x, &[]), t.query_with(|_| Interval { lo: 0.0, hi: 2.5 }).hull(t.query_with(|_| y)));
-        let b = Bounds::new(vec![Component::Table(t)]);
+        let b = Bounds::new(vec![Component::Table(t.into())]);
         assert!(b.depends_on_state(0, 0) && !b.depends_on_state(0, 1) && b.depends_on_state(0, 2));
         assert!(b.check_coords(3, 0).is_ok() && b.check_coords(2, 0).is_err());
     }

@@ -1,16 +1,79 @@
 //! `reachbox._core.Bounds`: disturbance bounds (constant or gridded components) built once.
 
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2};
-use pyo3::exceptions::PyValueError;
+use numpy::{IntoPyArray, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyTuple;
 use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
 use reachbox_core::interval::Interval;
-
 use std::sync::Arc;
 use crate::convert::*;
 use crate::errors::*;
+
+/// One coordinate a table is indexed by: a state `x_i`, an input `u_i`, or a linear output `c . x`.
+#[pyclass(name = "Coord", module = "reachbox._core", frozen)]
+pub(crate) struct PyCoord {
+    pub(crate) coord: Coord,
+}
+
+#[pymethods]
+impl PyCoord {
+    /// A state or input coordinate by name, `"x2"` or `"u0"`.
+    #[staticmethod]
+    fn parse(name: &str) -> PyResult<Self> {
+        Ok(PyCoord { coord: Coord::parse(name).map_err(verr)? })
+    }
+
+    /// The linear output `sum c_j x_j` of `(j, c_j)` terms (at least one, finite).
+    #[staticmethod]
+    fn linear(terms: Vec<(u32, f64)>) -> PyResult<Self> {
+        Ok(PyCoord { coord: Coord::linear(terms).map_err(verr)? })
+    }
+
+    fn __repr__(&self) -> String {
+        match &self.coord {
+            Coord::X(i) => format!("x{i}"),
+            Coord::U(i) => format!("u{i}"),
+            Coord::Lin(t) => format!("lin{t:?}"),
+        }
+    }
+}
+
+/// One disturbance's bounds tabulated on a grid, validated and built once (range-min / max
+/// tables); bound sets share it.
+#[pyclass(name = "Table", module = "reachbox._core", frozen)]
+pub(crate) struct PyTable {
+    table: Arc<GridTable>,
+}
+
+#[pymethods]
+impl PyTable {
+    /// `coords` one [`PyCoord`] per grid axis, `axes` the nodes (1-D, strictly increasing),
+    /// `lower` / `upper` the values at the nodes (shape: the axes' lengths), `outside` the bounds
+    /// for any part of a query outside the grid. Errors say `GridTable:` (the Python class).
+    #[new]
+    fn new(
+        coords: Vec<PyRef<'_, PyCoord>>,
+        axes: Vec<PyReadonlyArray1<'_, f64>>,
+        lower: PyReadonlyArrayDyn<'_, f64>,
+        upper: PyReadonlyArrayDyn<'_, f64>,
+        outside: (f64, f64),
+    ) -> PyResult<Self> {
+        let err = |e: String| PyValueError::new_err(format!("GridTable: {e}"));
+        let axes: Vec<Vec<f64>> = axes.iter().map(|a| a.as_array().to_vec()).collect();
+        let shape: Vec<usize> = axes.iter().map(Vec::len).collect();
+        for (name, t) in [("lower", &lower), ("upper", &upper)] {
+            if axes.len() == coords.len() && t.shape() != shape.as_slice() {
+                return Err(err(format!("{name} has shape {:?}, the grid has {:?}", t.shape(), shape)));
+            }
+        }
+        let outside = Interval::new(outside.0, outside.1).map_err(|e| err(format!("outside: {e}")))?;
+        let flat = |t: &PyReadonlyArrayDyn<'_, f64>| t.as_array().iter().copied().collect::<Vec<f64>>();
+        let coords = coords.iter().map(|c| c.coord.clone()).collect();
+        let t = GridTable::new(coords, axes, &flat(&lower), &flat(&upper), outside).map_err(|e| err(e.to_string()))?;
+        Ok(PyTable { table: Arc::new(t) })
+    }
+}
 
 /// Disturbance bounds for all components.
 #[pyclass(name = "Bounds", module = "reachbox._core", frozen)]
@@ -18,64 +81,25 @@ pub(crate) struct PyBounds {
     pub(crate) bounds: Arc<Bounds>,
 }
 
-/// `("x" | "u", index)` or `("lin", [(state index, coefficient), ...])`.
-pub(crate) fn parse_coord(item: &Bound<'_, PyAny>) -> PyResult<Coord> {
-    let kind: String = item.get_item(0)?.extract()?;
-    match kind.as_str() {
-        "x" => Ok(Coord::X(item.get_item(1)?.extract()?)),
-        "u" => Ok(Coord::U(item.get_item(1)?.extract()?)),
-        "lin" => {
-            let terms: Vec<(u32, f64)> = item.get_item(1)?.extract()?;
-            if terms.is_empty() || terms.iter().any(|t| !t.1.is_finite()) {
-                return Err(PyValueError::new_err("a linear coordinate needs at least one term and finite coefficients"));
-            }
-            Ok(Coord::Lin(terms))
-        }
-        _ => Err(PyValueError::new_err(format!("coordinate kind must be 'x', 'u' or 'lin', got {kind:?}"))),
-    }
-}
-
 #[pymethods]
 impl PyBounds {
-    /// `components`: a list with one entry per disturbance, either `("const", lo, hi)` or
-    /// `("table", coords, axes, lower, upper, outside_lo, outside_hi)` with `coords` a list of
-    /// `("x" | "u", index)` or `("lin", [(state index, coefficient), ...])`, `axes` a list of 1-D float arrays and `lower` / `upper` flat
-    /// row-major float arrays over the grid.
+    /// `components`: one entry per disturbance, a [`PyTable`] or a `(lo, hi)` pair of floats.
     #[new]
-    fn new(components: Vec<Bound<'_, PyTuple>>) -> PyResult<Self> {
+    fn new(components: Vec<Bound<'_, PyAny>>) -> PyResult<Self> {
         let mut comps = Vec::with_capacity(components.len());
         for (k, c) in components.iter().enumerate() {
-            let kind: String = c.get_item(0)?.extract()?;
-            match kind.as_str() {
-                "const" => {
-                    let lo: f64 = c.get_item(1)?.extract()?;
-                    let hi: f64 = c.get_item(2)?.extract()?;
-                    let iv = Interval::new(lo, hi).map_err(|e| PyValueError::new_err(format!("disturbance {k}: {e}")))?;
-                    comps.push(Component::Constant(iv));
-                }
-                "table" => {
-                    let coords = c
-                        .get_item(1)?
-                        .try_iter()?
-                        .map(|i| parse_coord(&i?))
-                        .collect::<PyResult<Vec<_>>>()?;
-                    let axes: Vec<Vec<f64>> = c
-                        .get_item(2)?
-                        .try_iter()?
-                        .map(|a| float_vec(&a?))
-                        .collect::<PyResult<_>>()?;
-                    let lower = float_vec(&c.get_item(3)?)?;
-                    let upper = float_vec(&c.get_item(4)?)?;
-                    let olo: f64 = c.get_item(5)?.extract()?;
-                    let ohi: f64 = c.get_item(6)?.extract()?;
-                    let outside = Interval::new(olo, ohi)
-                        .map_err(|e| PyValueError::new_err(format!("disturbance {k}: outside bounds: {e}")))?;
-                    let t = GridTable::new(coords, axes, &lower, &upper, outside)
-                        .map_err(|e| PyValueError::new_err(format!("disturbance {k}: {e}")))?;
-                    comps.push(Component::Table(t));
-                }
-                _ => return Err(PyValueError::new_err(format!("disturbance {k}: unknown component kind {kind:?}"))),
+            if let Ok(t) = c.cast::<PyTable>() {
+                comps.push(Component::Table(t.get().table.clone()));
+                continue;
             }
+            let (lo, hi): (f64, f64) = c.extract().map_err(|_| {
+                PyTypeError::new_err(format!("bounds component {k}: expected a GridTable or a (lo, hi) pair of numbers"))
+            })?;
+            if lo > hi {
+                return Err(PyValueError::new_err(format!("lower[{k}] = {lo:?} > upper[{k}] = {hi:?}")));
+            }
+            let iv = Interval::new(lo, hi).map_err(|e| PyValueError::new_err(format!("bounds component {k}: {e}")))?;
+            comps.push(Component::Constant(iv));
         }
         Ok(PyBounds { bounds: Arc::new(Bounds::new(comps)) })
     }

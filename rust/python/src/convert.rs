@@ -26,14 +26,6 @@ pub(crate) fn flat3(a: &PyReadonlyArray3<f64>) -> (Vec<f64>, [usize; 3]) {
     (v.iter().copied().collect(), [x, y, z])
 }
 
-/// A float64 numpy array (read without a Python-level loop) or any sequence of floats.
-pub(crate) fn float_vec(obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
-    if let Ok(a) = obj.extract::<PyReadonlyArray1<f64>>() {
-        return Ok(a.as_array().to_vec());
-    }
-    obj.extract()
-}
-
 pub(crate) type Arr2<'py> = Bound<'py, PyArray2<f64>>;
 pub(crate) type Arr3<'py> = Bound<'py, PyArray3<f64>>;
 pub(crate) type ArrD<'py> = Bound<'py, PyArrayDyn<f64>>;

@@ -15,7 +15,7 @@ mod intervals;
 mod pool;
 mod tape;
 
-use bounds::PyBounds;
+use bounds::{PyBounds, PyCoord, PyTable};
 use intervals::{d_cos, d_mul, d_sin, interval_op};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -29,6 +29,8 @@ use tape::PyTape;
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTape>()?;
     m.add_class::<PyBounds>()?;
+    m.add_class::<PyCoord>()?;
+    m.add_class::<PyTable>()?;
     m.add_function(wrap_pyfunction!(d_sin, m)?)?;
     m.add_function(wrap_pyfunction!(d_cos, m)?)?;
     m.add_function(wrap_pyfunction!(d_mul, m)?)?;

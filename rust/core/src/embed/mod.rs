@@ -638,7 +638,7 @@ mod tests {
         let tab = |s: f64| {
             let lo: Vec<f64> = ax.iter().map(|&v| g(v, s) - 0.1).collect();
             let hi: Vec<f64> = ax.iter().map(|&v| g(v, s) + 0.1).collect();
-            Component::Table(GridTable::new(vec![Coord::X(2)], vec![ax.clone()], &lo, &hi, Interval::ENTIRE).unwrap())
+            Component::Table(GridTable::new(vec![Coord::X(2)], vec![ax.clone()], &lo, &hi, Interval::ENTIRE).unwrap().into())
         };
         let b = Bounds::new(vec![tab(0.0), tab(0.3)]);
         let u = [Interval { lo: 9.5, hi: 9.9 }, Interval { lo: -0.1, hi: 0.2 }];
@@ -665,7 +665,7 @@ mod tests {
         let lower: Vec<f64> = ax.iter().map(|v| v - 1.0).collect();
         let upper: Vec<f64> = ax.iter().map(|v| v + 1.0).collect();
         let t = GridTable::new(vec![Coord::X(0)], vec![ax], &lower, &upper, Interval::ENTIRE).unwrap();
-        let b = Bounds::new(vec![Component::Table(t)]);
+        let b = Bounds::new(vec![Component::Table(t.into())]);
         let (mut dlo, mut dhi) = ([0.0], [0.0]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
         emb.eval(&[-0.75], &[0.75], &[], 0.0, &mut emb.workspace(), &mut dlo, &mut dhi);
@@ -765,7 +765,7 @@ mod tests {
         let lower: Vec<f64> = ax.iter().map(|v| 0.5 * v - 0.3).collect();
         let upper: Vec<f64> = ax.iter().map(|v| 0.5 * v + 0.2 * v.sin().abs()).collect();
         let table = GridTable::new(vec![Coord::X(0)], vec![ax], &lower, &upper, Interval::ENTIRE).unwrap();
-        let tabled = Bounds::new(vec![Component::Table(table)]);
+        let tabled = Bounds::new(vec![Component::Table(table.into())]);
         let small = Tape::new(
             vec![X(0), X(1), U(0), W(0), Neg(3), Sin(0), Mul(5, 1), Sub(6, 2)],
             vec![4, 7], 2, 1, 1, 0,
@@ -835,7 +835,7 @@ mod tests {
             let ax: Vec<f64> = (0..=8).map(|i| -2.0 + 0.5 * i as f64).collect();
             let lo: Vec<f64> = ax.iter().map(|v| v - 1.0 + shift).collect();
             let hi: Vec<f64> = ax.iter().map(|v| v + 1.0 + shift).collect();
-            Bounds::new(vec![Component::Table(GridTable::new(vec![coord], vec![ax], &lo, &hi, Interval::ENTIRE).unwrap())])
+            Bounds::new(vec![Component::Table(GridTable::new(vec![coord], vec![ax], &lo, &hi, Interval::ENTIRE).unwrap().into())])
         };
         let (b1, b2, other) = (table(0.0, Coord::X(0)), table(0.25, Coord::X(0)), table(0.0, Coord::X(1)));
         let constant = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);

@@ -349,7 +349,7 @@ mod tests {
         let lower: Vec<f64> = ax.iter().map(|v| -0.1 - 0.05 * v.abs()).collect();
         let upper: Vec<f64> = ax.iter().map(|v| 0.1 + 0.02 * v).collect();
         let table = GridTable::new(vec![Coord::X(0)], vec![ax], &lower, &upper, Interval::ENTIRE).unwrap();
-        let bounds = Bounds::new(vec![Component::Table(table)]);
+        let bounds = Bounds::new(vec![Component::Table(table.into())]);
         let params = [0.5];
         let steps = 60;
         let u_lo: Vec<f64> = (0..steps).map(|k| 0.1 * (k as f64 * 0.3).sin()).collect();

@@ -277,20 +277,22 @@ def _elementwise(fn: Callable[..., Any], np_fn: Callable[..., Any], *args: Any) 
     return np_fn(*args)
 
 
+def _op_node(op: str, arity: int) -> Callable[..., Any]:
+    """The node of op ``op`` from its operands."""
+    return (lambda a: _unary(op, a)) if arity == 1 else (lambda a, b: _binary(op, a, b))
+
+
 def _make_function(op: str, arity: int, np_fn: Callable[..., Any], doc: str) -> Callable[..., Any]:
+    node = _op_node(op, arity)
     if arity == 1:
         def f(x: Any) -> Any:
-            return _elementwise(lambda v: _unary(op, v), np_fn, x)
+            return _elementwise(node, np_fn, x)
     else:
         def f(a: Any, b: Any) -> Any:  # type: ignore[misc]
-            return _elementwise(lambda x, y: _binary(op, x, y), np_fn, a, b)
+            return _elementwise(node, np_fn, a, b)
     f.__name__ = f.__qualname__ = op
     f.__doc__ = doc
     return f
-
-
-def _op_node(op: str, arity: int) -> Callable[..., Any]:
-    return (lambda a: _unary(op, a)) if arity == 1 else (lambda a, b: _binary(op, a, b))
 
 
 # rb.sin, rb.minimum, ...: one function per exported op of the table
@@ -314,16 +316,12 @@ for _name, _code, _arity, _ufuncs, _comm, _doc in _OP_INFO:
         _UFUNCS[getattr(np, _u)] = _op_node(_name, _arity)
 
 
-def _object_method(op: str) -> Callable[["Expr"], "Expr"]:
-    return lambda self: _unary(op, self)
-
-
 # numpy applies a unary ufunc to an object array by calling the method of the ufunc's name on each
 # element (np.sin(x) calls x[i].sin())
 for _name, _code, _arity, _ufuncs, _comm, _doc in _OP_INFO:
     if _arity == 1:
         for _u in _ufuncs:
-            setattr(Expr, _u, _object_method(_name))
+            setattr(Expr, _u, _op_node(_name, 1))
 
 
 @dataclass(frozen=True)

@@ -149,7 +149,6 @@ macro_rules! define_ops {
             /// Decode one op from the wire format (see [`OPCODES`]); `None` for an unknown code or
             /// a constant its op cannot carry.
             pub fn from_code(code: u8, a: u32, b: u32, c: f64) -> Option<Op> {
-                let _ = (a, b, c);
                 Some(match code {
                     0 => Op::Const(c),
                     1 => Op::Param(a),
@@ -204,7 +203,6 @@ macro_rules! define_ops {
 
             /// The same op reading other operands (`b` is ignored by unary ops); leaves unchanged.
             pub fn with_args(self, a: u32, b: u32) -> Op {
-                let _ = (a, b);
                 match self {
                     $( Op::$B(..) => Op::$B(a, b), )*
                     $( Op::$N(_) => Op::$N(a), )*
@@ -255,7 +253,6 @@ macro_rules! define_ops {
         /// The value of a non-leaf op from its operand values (`b` is ignored by unary ops).
         #[inline(always)]
         pub fn apply<V: TapeValue>(op: Op, a: V, b: V) -> V {
-            let _ = b;
             match op {
                 $( Op::$B(..) => a.$bm(b), )*
                 $( Op::$N(_) => a.$um(), )*

@@ -93,14 +93,10 @@ pub(crate) fn interval_op<'py>(
     let op = match name {
         "recip" => None,
         _ => match reachbox_core::ops::info_by_name(name) {
-            Some(i) if i.arity > 0 => {
-                let c = if name == "powi" && (k != k.trunc() || k.abs() > i32::MAX as f64) {
-                    return Err(PyValueError::new_err(format!("interval_op: powi needs an integer k, got {k}")));
-                } else {
-                    k
-                };
-                Some(reachbox_core::Op::from_code(i.code, 0, 1, c).ok_or_else(|| PyValueError::new_err(format!("interval_op: bad constant k = {k} for {name}")))?)
-            }
+            // the op's constant (powi's integer exponent, powf's) is checked by its decoder
+            Some(i) if i.arity > 0 => Some(reachbox_core::Op::from_code(i.code, 0, 1, k).ok_or_else(|| {
+                PyValueError::new_err(format!("interval_op: {name} cannot take k = {k} (powi needs an integer k)"))
+            })?),
             _ => return Err(PyValueError::new_err(format!("interval_op: unknown function {name:?}"))),
         },
     };

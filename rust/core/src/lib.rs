@@ -3,6 +3,8 @@
 //! * [`interval`]: sound intervals with outward rounding and elementary functions.
 //! * [`decomp`]: tight oriented decomposition functions `d_sin`, `d_cos`, `d_mul` (thesis 2.76-2.77).
 //! * [`tape`]: compiled models (SSA op lists) evaluated on points and intervals.
+//! * [`deriv`]: forward-mode derivatives (dual numbers over points and intervals), point, interval
+//!   and mixed Jacobians.
 //! * [`bounds`]: disturbance-bound providers, constant or gridded with range-min/max queries.
 //! * [`embed`]: the face-based embedding vector field (Theorems 1 and 5).
 //! * [`integrate`]: Euler / RK4 tubes, point simulation and rayon batches (lock-step lanes).
@@ -10,6 +12,7 @@
 
 pub mod bounds;
 pub mod decomp;
+pub mod deriv;
 pub mod embed;
 pub mod integrate;
 pub mod interval;

@@ -1,17 +1,18 @@
 //! The op table: every operation a traced model can use, defined once.
 //!
 //! [`op_table!`] holds one row per op: its variant, wire code, name, the [`TapeValue`] method that
-//! computes it, its point rule (on `f64`), its interval rule (on [`Interval`], outward rounded), the
-//! numpy ufuncs the Python tracer maps onto it, whether it is commutative, and (for ops exported as
+//! computes it, its point rule (on `f64`), its interval rule (on [`Interval`], outward rounded), its
+//! derivative rule (a function in `deriv::rules`, generic over points and intervals), the numpy ufuncs the Python tracer maps onto it, whether it is commutative, and (for ops exported as
 //! `rb.<name>`) the docstring of the Python function. Everything that enumerates ops is generated
 //! from it: [`Op`], [`OPCODES`] and [`OP_INFO`] (read by the binding and by `trace.py`), decoding,
-//! operand lists, [`TapeValue`] and its `f64` / [`Interval`] / [`FacePair`] implementations,
+//! operand lists, [`TapeValue`] and its `f64` / [`Interval`] / [`FacePair`] / [`Dual`] implementations,
 //! [`apply`] and the fetching dispatch of the hot sweep ([`eval_with`]).
 //!
-//! Adding an op: one row here, its interval rule in `interval/` (tight, with its mpmath test) and
-//! its point rule where `f64` has none. The engine's specialised kernels (lane rows for `+ - *`,
+//! Adding an op: one row here, its interval rule in `interval/` (tight, with its mpmath test), its
+//! derivative rule in `deriv/rules.rs`, and its point rule where `f64` has none. The engine's specialised kernels (lane rows for `+ - *`,
 //! one-sided face groups) fall back to the generic rules for any op they do not know.
 
+use crate::deriv::{rules, Dual, Tangent};
 use crate::interval::Interval;
 
 /// Invokes `$m!` with the op table. Leaves (no operand) are fixed and handled by every sweep
@@ -30,47 +31,47 @@ macro_rules! op_table {
                 T() = 5, "t";
             }
             binary {
-                // Variant = code, "name", method, point rule, interval rule, [numpy ufuncs], commutative, "doc"
-                Add = 10, "add", add, std::ops::Add::add, Interval::add, ["add"], true, "";
-                Sub = 11, "sub", sub, std::ops::Sub::sub, Interval::sub, ["subtract"], false, "";
-                Mul = 12, "mul", mul, std::ops::Mul::mul, Interval::mul, ["multiply"], true, "";
-                Div = 13, "div", div, std::ops::Div::div, Interval::div, ["true_divide"], false, "";
-                Min = 14, "minimum", min, f64::min, Interval::min, ["minimum", "fmin"], true,
+                // Variant = code, "name", method, point rule, interval rule, derivative rule, [numpy ufuncs], commutative, "doc"
+                Add = 10, "add", add, std::ops::Add::add, Interval::add, d_add, ["add"], true, "";
+                Sub = 11, "sub", sub, std::ops::Sub::sub, Interval::sub, d_sub, ["subtract"], false, "";
+                Mul = 12, "mul", mul, std::ops::Mul::mul, Interval::mul, d_mul, ["multiply"], true, "";
+                Div = 13, "div", div, std::ops::Div::div, Interval::div, d_div, ["true_divide"], false, "";
+                Min = 14, "minimum", min, f64::min, Interval::min, d_min, ["minimum", "fmin"], true,
                     "Elementwise minimum (symbolic inside a model, numpy otherwise).";
-                Max = 15, "maximum", max, f64::max, Interval::max, ["maximum", "fmax"], true,
+                Max = 15, "maximum", max, f64::max, Interval::max, d_max, ["maximum", "fmax"], true,
                     "Elementwise maximum (symbolic inside a model, numpy otherwise).";
             }
             unary {
-                // Variant = code, "name", method, point rule, interval rule, [numpy ufuncs], "doc"
-                Neg = 20, "neg", neg, std::ops::Neg::neg, Interval::neg, ["negative"], "";
-                Sqr = 21, "sqr", sqr, point_sqr, Interval::sqr, ["square"], "";
-                Sqrt = 24, "sqrt", sqrt, f64::sqrt, Interval::sqrt, ["sqrt"],
+                // Variant = code, "name", method, point rule, interval rule, derivative rule, [numpy ufuncs], "doc"
+                Neg = 20, "neg", neg, std::ops::Neg::neg, Interval::neg, d_neg, ["negative"], "";
+                Sqr = 21, "sqr", sqr, point_sqr, Interval::sqr, d_sqr, ["square"], "";
+                Sqrt = 24, "sqrt", sqrt, f64::sqrt, Interval::sqrt, d_sqrt, ["sqrt"],
                     "Square root (symbolic inside a model, numpy otherwise).";
-                Exp = 25, "exp", exp, f64::exp, Interval::exp, ["exp"],
+                Exp = 25, "exp", exp, f64::exp, Interval::exp, d_exp, ["exp"],
                     "Exponential (symbolic inside a model, numpy otherwise).";
-                Log = 26, "log", log, f64::ln, Interval::log, ["log"],
+                Log = 26, "log", log, f64::ln, Interval::log, d_log, ["log"],
                     "Natural logarithm (symbolic inside a model, numpy otherwise).";
-                Sin = 27, "sin", sin, f64::sin, Interval::sin, ["sin"],
+                Sin = 27, "sin", sin, f64::sin, Interval::sin, d_sin, ["sin"],
                     "Sine (symbolic inside a model, numpy otherwise).";
-                Cos = 28, "cos", cos, f64::cos, Interval::cos, ["cos"],
+                Cos = 28, "cos", cos, f64::cos, Interval::cos, d_cos, ["cos"],
                     "Cosine (symbolic inside a model, numpy otherwise).";
-                Tan = 29, "tan", tan, f64::tan, Interval::tan, ["tan"],
+                Tan = 29, "tan", tan, f64::tan, Interval::tan, d_tan, ["tan"],
                     "Tangent (symbolic inside a model, numpy otherwise).";
-                Atan = 30, "atan", atan, f64::atan, Interval::atan, ["arctan"],
+                Atan = 30, "atan", atan, f64::atan, Interval::atan, d_atan, ["arctan"],
                     "Arctangent (symbolic inside a model, numpy otherwise).";
-                Tanh = 31, "tanh", tanh, f64::tanh, Interval::tanh, ["tanh"],
+                Tanh = 31, "tanh", tanh, f64::tanh, Interval::tanh, d_tanh, ["tanh"],
                     "Hyperbolic tangent (symbolic inside a model, numpy otherwise).";
-                Abs = 32, "abs", abs, f64::abs, Interval::abs, ["absolute", "fabs"],
+                Abs = 32, "abs", abs, f64::abs, Interval::abs, d_abs, ["absolute", "fabs"],
                     "Absolute value (symbolic inside a model, numpy otherwise).";
-                Sinh = 33, "sinh", sinh, f64::sinh, Interval::sinh, ["sinh"],
+                Sinh = 33, "sinh", sinh, f64::sinh, Interval::sinh, d_sinh, ["sinh"],
                     "Hyperbolic sine (symbolic inside a model, numpy otherwise).";
-                Cosh = 34, "cosh", cosh, f64::cosh, Interval::cosh, ["cosh"],
+                Cosh = 34, "cosh", cosh, f64::cosh, Interval::cosh, d_cosh, ["cosh"],
                     "Hyperbolic cosine (symbolic inside a model, numpy otherwise).";
             }
             unary_k {
-                // Variant(constant type) = code, "name", method, point rule, interval rule, sample constant
-                PowI(i32) = 22, "powi", powi, f64::powi, Interval::powi, 3;
-                PowF(f64) = 23, "powf", powf, f64::powf, Interval::powf, 0.7;
+                // Variant(constant type) = code, "name", method, point rule, interval rule, derivative rule, sample constant
+                PowI(i32) = 22, "powi", powi, f64::powi, Interval::powi, d_powi, 3;
+                PowF(f64) = 23, "powf", powf, f64::powf, Interval::powf, d_powf, 0.7;
             }
         }
     };
@@ -114,9 +115,9 @@ pub struct OpInfo {
 macro_rules! define_ops {
     (
         leaves { $( $L:ident ( $($LP:ty)? ) = $lcode:literal, $lname:literal; )* }
-        binary { $( $B:ident = $bcode:literal, $bname:literal, $bm:ident, $bpt:path, $biv:path, [$($bu:literal),*], $bcomm:literal, $bdoc:literal; )* }
-        unary { $( $N:ident = $ucode:literal, $uname:literal, $um:ident, $upt:path, $uiv:path, [$($uu:literal),*], $udoc:literal; )* }
-        unary_k { $( $K:ident ($KT:ty) = $kcode:literal, $kname:literal, $km:ident, $kpt:path, $kiv:path, $ksample:literal; )* }
+        binary { $( $B:ident = $bcode:literal, $bname:literal, $bm:ident, $bpt:path, $biv:path, $bd:ident, [$($bu:literal),*], $bcomm:literal, $bdoc:literal; )* }
+        unary { $( $N:ident = $ucode:literal, $uname:literal, $um:ident, $upt:path, $uiv:path, $ud:ident, [$($uu:literal),*], $udoc:literal; )* }
+        unary_k { $( $K:ident ($KT:ty) = $kcode:literal, $kname:literal, $km:ident, $kpt:path, $kiv:path, $kd:ident, $ksample:literal; )* }
     ) => {
         /// One SSA instruction. Operand fields are indices of earlier ops.
         #[derive(Clone, Copy, Debug, PartialEq)]
@@ -248,6 +249,16 @@ macro_rules! define_ops {
             $( #[inline(always)] fn $bm(self, o: Self) -> Self { FacePair($biv(self.0, o.0), $biv(self.1, o.1)) } )*
             $( #[inline(always)] fn $um(self) -> Self { FacePair($uiv(self.0), $uiv(self.1)) } )*
             $( #[inline(always)] fn $km(self, k: $KT) -> Self { FacePair($kiv(self.0, k), $kiv(self.1, k)) } )*
+        }
+
+        /// Forward mode: a value and its derivative along one direction, through every op's
+        /// derivative rule (`deriv::rules`); over `f64` for points, over [`Interval`] for boxes.
+        impl<T: Tangent> TapeValue for Dual<T> {
+            #[inline(always)]
+            fn constant(c: f64) -> Self { Dual { v: T::constant(c), d: T::constant(0.0) } }
+            $( #[inline(always)] fn $bm(self, o: Self) -> Self { let v = self.v.$bm(o.v); Dual { v, d: T::guard(v, rules::$bd(self, o, v)) } } )*
+            $( #[inline(always)] fn $um(self) -> Self { let v = self.v.$um(); Dual { v, d: T::guard(v, rules::$ud(self, v)) } } )*
+            $( #[inline(always)] fn $km(self, k: $KT) -> Self { let v = self.v.$km(k); Dual { v, d: T::guard(v, rules::$kd(self, v, k)) } } )*
         }
 
         /// The value of a non-leaf op from its operand values (`b` is ignored by unary ops).

@@ -12,6 +12,7 @@
 use crate::interval::Interval;
 pub use crate::ops::{apply, Op, TapeValue, OPCODES};
 use std::fmt;
+use std::sync::OnceLock;
 
 /// Why a tape could not be built.
 #[derive(Clone, Debug, PartialEq)]
@@ -95,6 +96,25 @@ pub struct Sweep {
     tape_len: usize,
 }
 
+/// For every op, a bitset (`words` u64 each) of the sources it depends on; `source` names the
+/// source a leaf is, if any.
+fn dependency_bits(ops: &[Op], sources: usize, source: impl Fn(&Op) -> Option<usize>) -> (Vec<u64>, usize) {
+    let words = sources.div_ceil(64).max(1);
+    let mut deps = vec![0u64; ops.len() * words];
+    for (i, op) in ops.iter().enumerate() {
+        if let Some(s) = source(op) {
+            deps[i * words + s / 64] |= 1u64 << (s % 64);
+        }
+        let (args, k) = op.args();
+        for &a in &args[..k] {
+            for wd in 0..words {
+                deps[i * words + wd] |= deps[a as usize * words + wd];
+            }
+        }
+    }
+    (deps, words)
+}
+
 /// A validated tape with its dependency structure.
 #[derive(Clone, Debug)]
 pub struct Tape {
@@ -112,6 +132,9 @@ pub struct Tape {
     /// For each op of a `Sin(a)` / `Cos(a)` pair on the same operand, the other one (the lane
     /// sweep computes both from one argument reduction); `u32::MAX` elsewhere.
     trig_twin: Vec<u32>,
+    /// For each variable `x_0..x_{n-1}, u_0..u_{m-1}, w_0..w_{p-1}`, the ops that depend on it and
+    /// feed an output, ascending (built on first use by the derivative sweeps, see `deriv`).
+    dependents: OnceLock<Vec<Vec<u32>>>,
 }
 
 impl Tape {
@@ -160,24 +183,11 @@ impl Tape {
             }
         }
 
-        let words = (n + p).div_ceil(64).max(1);
-        let mut deps = vec![0u64; ops.len() * words];
-        for (i, op) in ops.iter().enumerate() {
-            let src = match *op {
-                Op::X(j) => Some(j as usize),
-                Op::W(k) => Some(n + k as usize),
-                _ => None,
-            };
-            if let Some(s) = src {
-                deps[i * words + s / 64] |= 1u64 << (s % 64);
-            }
-            let (args, k) = op.args();
-            for &a in &args[..k] {
-                for wd in 0..words {
-                    deps[i * words + wd] |= deps[a as usize * words + wd];
-                }
-            }
-        }
+        let (deps, words) = dependency_bits(&ops, n + p, |op| match *op {
+            Op::X(j) => Some(j as usize),
+            Op::W(k) => Some(n + k as usize),
+            _ => None,
+        });
 
         let mut ancestors = Vec::with_capacity(n);
         let mut mark = vec![false; ops.len()];
@@ -205,7 +215,7 @@ impl Tape {
                 }
             }
         }
-        Ok(Tape { ops, outputs, n, m, p, n_params, deps, words, ancestors, trig_twin })
+        Ok(Tape { ops, outputs, n, m, p, n_params, deps, words, ancestors, trig_twin, dependents: OnceLock::new() })
     }
 
     /// Build from the wire format (parallel arrays, see [`OPCODES`]).
@@ -277,6 +287,34 @@ impl Tape {
         self.bit(op, self.n + k)
     }
     #[inline]
+    /// The ops that depend on variable `j` (`x_0..x_{n-1}, u_0..u_{m-1}, w_0..w_{p-1}`) and feed
+    /// an output, ascending: a derivative along `j` is zero everywhere else.
+    pub fn dependents(&self, j: usize) -> &[u32] {
+        &self.dependents.get_or_init(|| self.build_dependents())[j]
+    }
+
+    fn build_dependents(&self) -> Vec<Vec<u32>> {
+        let (n, m) = (self.n, self.m);
+        let vars = n + m + self.p;
+        let (deps, words) = dependency_bits(&self.ops, vars, |op| match *op {
+            Op::X(j) => Some(j as usize),
+            Op::U(j) => Some(n + j as usize),
+            Op::W(j) => Some(n + m + j as usize),
+            _ => None,
+        });
+        let mut feeds = vec![false; self.ops.len()];
+        for anc in &self.ancestors {
+            anc.iter().for_each(|&i| feeds[i as usize] = true);
+        }
+        (0..vars)
+            .map(|s| {
+                (0..self.ops.len() as u32)
+                    .filter(|&i| feeds[i as usize] && deps[i as usize * words + s / 64] >> (s % 64) & 1 == 1)
+                    .collect()
+            })
+            .collect()
+    }
+
     fn bit(&self, op: usize, s: usize) -> bool {
         self.deps[op * self.words + s / 64] >> (s % 64) & 1 == 1
     }

@@ -1,0 +1,344 @@
+//! Jacobians of a tape's outputs with respect to its variables `x, u, w` (concatenated, `N = n +
+//! m + p` of them): at a point, over a box, and the mixed Jacobian of thesis eqs. 7.17, 7.20-7.22.
+//!
+//! All three are one sweep ([`columns`]): evaluate the tape at a start point, then for each
+//! variable in a chosen order move it to its final value and carry one tangent through the ops
+//! that depend on it ([`Tape::dependents`]). Ops that do not depend on the variable keep their
+//! value and have derivative 0, so a column costs only the ops downstream of its variable.
+//!
+//! * point Jacobian: start = the point, no move;
+//! * interval Jacobian (`jacobian_bounds`): start = the box, no move; column j encloses
+//!   `df/dv_j` over the whole box;
+//! * mixed Jacobian: start = the centre, each variable moved from its centre to its interval in
+//!   `order`: column `order[k]` encloses the partial over the box whose variables
+//!   `order[0..=k]` are intervals and the others sit at the centre (eq. 7.17). Then for every
+//!   point `z` of the box `f(z) - f(c) in M (z - c)` (eqs. 7.18, 7.26), for every ordering.
+
+use super::{Dual, Tangent};
+use crate::interval::Interval;
+use crate::ops::{eval_with, Op};
+use crate::tape::Tape;
+use std::fmt;
+
+/// Why a Jacobian request is invalid.
+#[derive(Clone, Debug, PartialEq)]
+pub enum JacobianError {
+    /// `order` is not a permutation of `0..N`.
+    NotAPermutation { len: usize, vars: usize },
+    /// The centre's entry `var` lies outside the box.
+    CenterOutside { var: usize, value: f64, lo: f64, hi: f64 },
+    /// A value or box end is NaN.
+    NotANumber { var: usize },
+}
+
+impl fmt::Display for JacobianError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            JacobianError::NotAPermutation { len, vars } => {
+                write!(f, "order must be a permutation of 0..{vars} (the n + m + p variables), got {len} entries that are not")
+            }
+            JacobianError::CenterOutside { var, value, lo, hi } => {
+                write!(f, "center entry {var} = {value} lies outside the box [{lo}, {hi}]")
+            }
+            JacobianError::NotANumber { var } => write!(f, "variable {var} is NaN"),
+        }
+    }
+}
+
+impl std::error::Error for JacobianError {}
+
+/// Work arrays of [`columns`], reusable across calls on one tape.
+#[derive(Clone, Debug)]
+pub struct Scratch<T> {
+    v: Vec<T>,
+    d: Vec<T>,
+    vars: Vec<T>,
+}
+
+impl<T: Tangent> Scratch<T> {
+    pub fn new(tape: &Tape) -> Scratch<T> {
+        let zero = T::constant(0.0);
+        Scratch { v: vec![zero; tape.len()], d: vec![zero; tape.len()], vars: vec![zero; tape.n() + tape.m() + tape.p()] }
+    }
+}
+
+/// Is `order` a permutation of `0..vars`?
+pub fn is_permutation(order: &[usize], vars: usize) -> bool {
+    let mut seen = vec![false; vars];
+    order.len() == vars && order.iter().all(|&j| j < vars && !std::mem::replace(&mut seen[j], true))
+}
+
+/// The Jacobian sweep. `start` holds the `N` variables `x, u, w` where the tape is first
+/// evaluated; `finish`, if given, the values each variable takes when its turn in `order` comes
+/// (otherwise variables stay at `start`). Column `j` of the `n x N` row-major `out` is the
+/// derivative of the outputs along variable `j` at the values current at its turn; `f_start`,
+/// if given, receives the outputs at `start`. The caller validates `order` (a permutation).
+#[allow(clippy::too_many_arguments)]
+pub fn columns<T: Tangent>(
+    tape: &Tape,
+    start: &[T],
+    finish: Option<&[T]>,
+    order: &[usize],
+    t: T,
+    params: &[f64],
+    s: &mut Scratch<T>,
+    out: &mut [T],
+    f_start: Option<&mut [T]>,
+) {
+    let (n, m, p) = (tape.n(), tape.m(), tape.p());
+    let vars = n + m + p;
+    assert!(start.len() == vars && order.len() == vars && out.len() == n * vars, "jacobian: argument lengths");
+    assert!(finish.is_none_or(|f| f.len() == vars) && s.v.len() == tape.len() && s.vars.len() == vars, "jacobian: scratch");
+    s.vars.copy_from_slice(start);
+    tape.eval(&s.vars[..n], &s.vars[n..n + m], &s.vars[n + m..], t, params, &mut s.v);
+    let outputs = tape.outputs();
+    if let Some(fs) = f_start {
+        for (o, &i) in fs.iter_mut().zip(outputs) {
+            *o = s.v[i as usize];
+        }
+    }
+    let (zero, one) = (T::constant(0.0), T::constant(1.0));
+    let ops = tape.ops();
+    for &j in order {
+        if let Some(f) = finish {
+            s.vars[j] = f[j];
+        }
+        let list = tape.dependents(j);
+        for &i in list {
+            let i = i as usize;
+            let (v, d) = (&s.v, &s.d);
+            let r = eval_with(ops[i], |a| Dual { v: v[a as usize], d: d[a as usize] }, |leaf| {
+                // the only leaves that depend on variable j are its own
+                let k = match leaf {
+                    Op::X(k) => k as usize,
+                    Op::U(k) => n + k as usize,
+                    Op::W(k) => n + m + k as usize,
+                    _ => unreachable!("a constant does not depend on a variable"),
+                };
+                debug_assert_eq!(k, j);
+                Dual { v: s.vars[k], d: one }
+            });
+            s.v[i] = r.v;
+            s.d[i] = r.d;
+        }
+        for (row, &o) in outputs.iter().enumerate() {
+            out[row * vars + j] = s.d[o as usize];
+        }
+        for &i in list {
+            s.d[i as usize] = zero;
+        }
+    }
+}
+
+/// The Jacobian at a point `z = (x, u, w)`: `out` is `n x N` row-major.
+pub fn point(tape: &Tape, z: &[f64], t: f64, params: &[f64], s: &mut Scratch<f64>, out: &mut [f64]) {
+    let order: Vec<usize> = (0..z.len()).collect();
+    columns(tape, z, None, &order, t, params, s, out, None);
+}
+
+/// Enclosures of every partial derivative over the box `z` (eq. 7.17 with every variable an
+/// interval): `out` is `n x N` row-major.
+pub fn bounds(tape: &Tape, z: &[Interval], t: f64, params: &[f64], s: &mut Scratch<Interval>, out: &mut [Interval]) {
+    let order: Vec<usize> = (0..z.len()).collect();
+    columns(tape, z, None, &order, Interval::point(t), params, s, out, None);
+}
+
+/// The mixed Jacobian over the box `z` around `center` with the variables taken in `order`
+/// (eqs. 7.17, 7.20-7.22): `out` is `n x N` row-major; `f_center`, if given, receives an
+/// enclosure of `f(center)`.
+#[allow(clippy::too_many_arguments)]
+pub fn mixed(
+    tape: &Tape,
+    z: &[Interval],
+    center: &[f64],
+    order: &[usize],
+    t: f64,
+    params: &[f64],
+    s: &mut Scratch<Interval>,
+    out: &mut [Interval],
+    f_center: Option<&mut [Interval]>,
+) -> Result<(), JacobianError> {
+    let vars = z.len();
+    if !is_permutation(order, vars) {
+        return Err(JacobianError::NotAPermutation { len: order.len(), vars });
+    }
+    let mut c = Vec::with_capacity(vars);
+    for (j, (&cj, zj)) in center.iter().zip(z).enumerate() {
+        if cj.is_nan() || zj.lo.is_nan() || zj.hi.is_nan() {
+            return Err(JacobianError::NotANumber { var: j });
+        }
+        if !zj.contains(cj) {
+            return Err(JacobianError::CenterOutside { var: j, value: cj, lo: zj.lo, hi: zj.hi });
+        }
+        c.push(Interval::point(cj));
+    }
+    columns(tape, &c, Some(z), order, Interval::point(t), params, s, out, f_center);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::Rng;
+
+    /// `f = (op(x0, x1), op(x1, x0) * u0 + w0)`: every op on two states, an input and a disturbance.
+    fn op_tape(op: Op) -> Tape {
+        let ops = vec![
+            Op::X(0),
+            Op::X(1),
+            op.with_args(0, 1),
+            op.with_args(1, 0),
+            Op::U(0),
+            Op::Mul(3, 4),
+            Op::W(0),
+            Op::Add(5, 6),
+        ];
+        Tape::new(ops, vec![2, 7], 2, 1, 1, 0).unwrap()
+    }
+
+    fn f(tape: &Tape, z: &[f64]) -> Vec<f64> {
+        let mut v = vec![0.0; tape.len()];
+        tape.eval(&z[..2], &z[2..3], &z[3..4], 0.0, &[], &mut v);
+        tape.outputs().iter().map(|&o| v[o as usize]).collect()
+    }
+
+    fn fi(tape: &Tape, z: &[f64]) -> Vec<Interval> {
+        let z: Vec<Interval> = z.iter().map(|&c| Interval::point(c)).collect();
+        let mut v = vec![Interval::point(0.0); tape.len()];
+        tape.eval(&z[..2], &z[2..3], &z[3..4], Interval::point(0.0), &[], &mut v);
+        tape.outputs().iter().map(|&o| v[o as usize]).collect()
+    }
+
+    /// A point of the ops' common smooth domain (logs, roots, real powers of positives; tan away
+    /// from its poles), away from the kinks of abs, min, max.
+    fn smooth_point(r: &mut Rng) -> Vec<f64> {
+        let a = r.uniform(0.3, 1.2);
+        vec![a, a + r.uniform(0.1, 0.5), r.uniform(-1.0, 1.0), r.uniform(-1.0, 1.0)]
+    }
+
+    #[test]
+    fn point_jacobian_is_the_finite_difference() {
+        let mut r = Rng::new(3);
+        for op in Op::every_kind(0, 1) {
+            let tape = op_tape(op);
+            let mut s = Scratch::new(&tape);
+            let mut jac = vec![0.0; 8];
+            for _ in 0..20 {
+                let z = smooth_point(&mut r);
+                point(&tape, &z, 0.0, &[], &mut s, &mut jac);
+                for j in 0..4 {
+                    let h = 1e-6 * z[j].abs().max(1.0);
+                    let (mut zp, mut zm) = (z.clone(), z.clone());
+                    zp[j] += h;
+                    zm[j] -= h;
+                    let (fp, fm) = (f(&tape, &zp), f(&tape, &zm));
+                    for i in 0..2 {
+                        let fd = (fp[i] - fm[i]) / (2.0 * h);
+                        let tol = 1e-6 * fd.abs().max(1.0);
+                        assert!((jac[i * 4 + j] - fd).abs() <= tol, "{op:?} d{i}/d{j} at {z:?}: {} vs {fd}", jac[i * 4 + j]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// `a` encloses `b` and is at most a few ulps wider (the outward rounding of exact products).
+    fn near(a: Interval, b: Interval) -> bool {
+        a.contains_interval(&b) && b.lo - a.lo <= 1e-15 && a.hi - b.hi <= 1e-15
+    }
+
+    #[test]
+    fn kinks_give_one_sided_points_and_hulls_over_boxes() {
+        let abs = op_tape(Op::Abs(0));
+        let mut s = Scratch::new(&abs);
+        let mut jac = vec![0.0; 8];
+        point(&abs, &[0.0, 0.0, 1.0, 0.0], 0.0, &[], &mut s, &mut jac);
+        assert_eq!(jac[0], 1.0, "abs at 0: the right derivative");
+        let mut si = Scratch::new(&abs);
+        let mut ib = vec![Interval::point(0.0); 8];
+        let z = [Interval { lo: -1.0, hi: 2.0 }, Interval::point(0.0), Interval::point(1.0), Interval::point(0.0)];
+        bounds(&abs, &z, 0.0, &[], &mut si, &mut ib);
+        assert!(near(ib[0], Interval { lo: -1.0, hi: 1.0 }), "{:?}", ib[0]);
+        for (op, first) in [(Op::Min(0, 1), 1.0), (Op::Max(0, 1), 1.0)] {
+            let tape = op_tape(op);
+            let mut s = Scratch::new(&tape);
+            point(&tape, &[0.5, 0.5, 1.0, 0.0], 0.0, &[], &mut s, &mut jac);
+            assert_eq!((jac[0], jac[1]), (first, 0.0), "{op:?} at a tie: the first operand's derivative");
+            let mut si = Scratch::new(&tape);
+            let z = [Interval { lo: 0.0, hi: 1.0 }, Interval { lo: 0.5, hi: 2.0 }, Interval::point(1.0), Interval::point(0.0)];
+            bounds(&tape, &z, 0.0, &[], &mut si, &mut ib);
+            let hull = Interval { lo: 0.0, hi: 1.0 };
+            assert!(near(ib[0], hull) && near(ib[1], hull), "{op:?}: {:?}", &ib[..2]);
+        }
+    }
+
+    /// Random boxes from tiny to wide (kinks inside some), random centres and orders: every
+    /// sampled point's partials lie in the interval Jacobian, and `f(z) - f(c)` in `M (z - c)`
+    /// for the mixed Jacobian of every order tried.
+    #[test]
+    fn interval_and_mixed_jacobians_enclose() {
+        let mut r = Rng::new(11);
+        for op in Op::every_kind(0, 1) {
+            let tape = op_tape(op);
+            let mut s = Scratch::new(&tape);
+            let mut sp = Scratch::new(&tape);
+            let (mut ib, mut mb, mut jac) = (vec![Interval::point(0.0); 8], vec![Interval::point(0.0); 8], vec![0.0; 8]);
+            for case in 0..40 {
+                let width = [1e-9, 1e-3, 0.1, 1.0][case % 4];
+                let c0 = smooth_point(&mut r);
+                let z: Vec<Interval> = c0.iter().map(|&c| Interval { lo: c - width * r.next(), hi: c + width * r.next() }).collect();
+                let center: Vec<f64> = z.iter().map(|zi| r.uniform(zi.lo, zi.hi)).collect();
+                let mut order = vec![0, 1, 2, 3];
+                for k in (1..4).rev() {
+                    order.swap(k, (r.next() * (k + 1) as f64) as usize);
+                }
+                bounds(&tape, &z, 0.0, &[], &mut s, &mut ib);
+                let mut fc = vec![Interval::point(0.0); 2];
+                mixed(&tape, &z, &center, &order, 0.0, &[], &mut s, &mut mb, Some(&mut fc)).unwrap();
+                let f_c = f(&tape, &center);
+                for _ in 0..50 {
+                    let pt: Vec<f64> = z.iter().map(|zi| r.uniform(zi.lo, zi.hi)).collect();
+                    let fz = f(&tape, &pt);
+                    if fz.iter().any(|v| !v.is_finite()) {
+                        continue; // outside the op's domain
+                    }
+                    point(&tape, &pt, 0.0, &[], &mut sp, &mut jac);
+                    for k in 0..8 {
+                        if jac[k].is_finite() {
+                            assert!(ib[k].contains(jac[k]), "{op:?} case {case}: partial {k} = {} not in {:?}", jac[k], ib[k]);
+                        }
+                    }
+                    // f(z) and f(c) enclosed by interval evaluation: the true difference is in
+                    // both [f(z)] - [f(c)] and M (z - c), so they must meet
+                    let (iz, ic) = (fi(&tape, &pt), fi(&tape, &center));
+                    for i in 0..2 {
+                        let mut rhs = Interval::point(0.0);
+                        for j in 0..4 {
+                            rhs = rhs.add(mb[i * 4 + j].mul(Interval::point(pt[j]).sub(Interval::point(center[j]))));
+                        }
+                        let diff = iz[i].sub(ic[i]);
+                        assert!(
+                            diff.lo <= rhs.hi && rhs.lo <= diff.hi,
+                            "{op:?} case {case} order {order:?} output {i}: f(z) - f(c) in {diff:?}, not in {rhs:?}"
+                        );
+                        assert!(!f_c[i].is_finite() || fc[i].contains(f_c[i]), "{op:?}: f(c) = {} not in {:?}", f_c[i], fc[i]);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn mixed_rejects_bad_orders_and_centres() {
+        let tape = op_tape(Op::Mul(0, 1));
+        let mut s = Scratch::new(&tape);
+        let mut out = vec![Interval::point(0.0); 8];
+        let z = vec![Interval { lo: 0.0, hi: 1.0 }; 4];
+        let c = [0.5; 4];
+        for bad in [vec![0, 1, 2, 2], vec![0, 1, 2], vec![0, 1, 2, 4]] {
+            assert!(matches!(mixed(&tape, &z, &c, &bad, 0.0, &[], &mut s, &mut out, None), Err(JacobianError::NotAPermutation { .. })));
+        }
+        let e = mixed(&tape, &z, &[0.5, 1.5, 0.5, 0.5], &[0, 1, 2, 3], 0.0, &[], &mut s, &mut out, None);
+        assert!(matches!(e, Err(JacobianError::CenterOutside { var: 1, .. })));
+    }
+}

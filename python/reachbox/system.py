@@ -344,29 +344,168 @@ class System:
              *, params: Mapping[str, float] | None = None) -> F64:
         """``f(x, u, w, t)`` at points; x (..., n), u (..., m), w (..., p), t (...) broadcast over
         their leading axes. Returns (..., n)."""
+        xa, ua, wa = (_float_array(np.zeros(0) if v is None else v, name) for v, name in self._required(x, u, w, "x", "u", "w"))
+        lead, (xr, ur, wr), tr = self._rows([("x", xa, self.n), ("u", ua, self.m), ("w", wa, self.p)], t)
+        out = self._tape.eval_point(xr, ur, wr, tr, self._params.vector(params))
+        return out.reshape(lead + (self.n,))
+
+    def _required(self, x: Any, u: Any, w: Any, *names: str) -> list[tuple[Any, str]]:
         if u is None and self.m:
-            raise ValueError(f"u is required: the model has m = {self.m} inputs")
+            raise ValueError(f"{names[1]} is required: the model has m = {self.m} inputs")
         if w is None and self.p:
-            raise ValueError(f"w is required: the model has p = {self.p} disturbances")
-        xa = _float_array(x, "x")
-        ua = _float_array(np.zeros(0) if u is None else u, "u")
-        wa = _float_array(np.zeros(0) if w is None else w, "w")
+            raise ValueError(f"{names[2]} is required: the model has p = {self.p} disturbances")
+        return list(zip((x, u, w), names))
+
+    def _rows(self, parts: list[tuple[str, F64, int]], t: Any) -> tuple[tuple[int, ...], list[F64], F64]:
+        """Arrays (..., k) and times (...) broadcast over their leading axes and flattened to rows:
+        (leading shape, [(rows, k) arrays], (rows,) times)."""
         ta = _float_array(t, "t")
-        for name, a, k in (("x", xa, self.n), ("u", ua, self.m), ("w", wa, self.p)):
+        for name, a, k in parts:
             if a.ndim == 0 or a.shape[-1] != k:
                 raise ValueError(f"{name} must have a last axis of length {k}, got shape {a.shape}")
         try:
-            lead = np.broadcast_shapes(xa.shape[:-1], ua.shape[:-1], wa.shape[:-1], ta.shape)
+            lead = np.broadcast_shapes(*(a.shape[:-1] for _, a, _ in parts), ta.shape)
         except ValueError:
-            raise ValueError(
-                f"cannot broadcast x {xa.shape}, u {ua.shape}, w {wa.shape}, t {ta.shape} over leading axes"
-            ) from None
+            shapes = ", ".join(f"{name} {a.shape}" for name, a, _ in parts)
+            raise ValueError(f"cannot broadcast {shapes}, t {ta.shape} over leading axes") from None
         rows = int(np.prod(lead))
-        flat = lambda a, k: np.ascontiguousarray(np.broadcast_to(a, lead + (k,)).reshape(rows, k))
-        out = self._tape.eval_point(flat(xa, self.n), flat(ua, self.m), flat(wa, self.p),
-                                    np.ascontiguousarray(np.broadcast_to(ta, lead).reshape(rows)),
-                                    self._params.vector(params))
-        return out.reshape(lead + (self.n,))
+        flat = [np.ascontiguousarray(np.broadcast_to(a, lead + (k,)).reshape(rows, k)) for _, a, k in parts]
+        return lead, flat, np.ascontiguousarray(np.broadcast_to(ta, lead).reshape(rows))
+
+    # ------------------------------------------------------------------ derivatives
+
+    def jacobian(self, x: ArrayLike, u: ArrayLike | None = None, w: ArrayLike | None = None, t: ArrayLike = 0.0,
+                 *, params: Mapping[str, float] | None = None) -> tuple[F64, F64, F64]:
+        """Point Jacobians ``(df/dx, df/du, df/dw)`` of shapes (..., n, n), (..., n, m), (..., n, p),
+        exact (forward mode through the tape), broadcasting over leading axes like :meth:`eval`.
+
+        At a kink one one-sided derivative is returned: ``abs`` at 0 has slope +1, ``minimum`` /
+        ``maximum`` (and ``clip``) at a tie take the derivative of their first operand. A point
+        where the model is undefined (NaN) raises ``ValueError``."""
+        parts = [(name, _float_array(np.zeros(0) if v is None else v, name), k)
+                 for (v, name), k in zip(self._required(x, u, w, "x", "u", "w"), (self.n, self.m, self.p))]
+        lead, flat, tr = self._rows(parts, t)
+        jac = self._tape.jacobian(np.ascontiguousarray(np.concatenate(flat, axis=1)), tr, self._params.vector(params))
+        return self._split_columns(jac.reshape(lead + jac.shape[1:]))
+
+    def jacobian_bounds(self, X: Any, U: Any = None, W: Any = None, t: ArrayLike = 0.0, *,
+                        params: Mapping[str, float] | None = None) -> tuple[tuple[F64, F64], ...]:
+        """Enclosures of every partial derivative over boxes: ``(Mx, Mu, Mw)``, each a pair
+        ``(lower, upper)`` of arrays (..., n, n), (..., n, m), (..., n, p) such that for every
+        ``x in X, u in U, w in W`` the Jacobian lies between them (outward rounded; at kinks of
+        abs / min / max the hull of the one-sided derivatives, so Clarke's generalized Jacobian is
+        enclosed; across a pole the whole line).
+
+        ``X`` is an :class:`rb.Box <reachbox.Box>` or a tuple ``(lower, upper)`` of arrays (..., n);
+        ``U`` and ``W`` a point (..., m), a Box or such a tuple."""
+        lead, lo, hi, tr = self._boxes(X, U, W, t)
+        mlo, mhi = self._tape.jacobian_bounds(lo, hi, tr, self._params.vector(params))
+        return self._split_pairs(mlo.reshape(lead + mlo.shape[1:]), mhi.reshape(lead + mhi.shape[1:]))
+
+    def mixed_jacobian(self, X: Any, U: Any = None, W: Any = None, center: Any = None,
+                       order: ArrayLike | None = None, t: ArrayLike = 0.0, *,
+                       params: Mapping[str, float] | None = None) -> tuple[tuple[F64, F64], ...]:
+        """The mixed Jacobian of thesis eqs. 7.17, 7.20-7.22 over boxes: ``(Mx, Mu, Mw)``, each a
+        pair ``(lower, upper)`` as in :meth:`jacobian_bounds`, such that for every point ``z =
+        (x, u, w)`` of the box ``f(z) - f(c) in Mx (x - cx) + Mu (u - cu) + Mw (w - cw)`` (eq. 7.26).
+
+        The variables are the n + m + p entries of ``(x, u, w)``; ``order`` is a permutation of
+        their indices (default natural). The column of variable ``order[k]`` encloses its partial
+        over the box where the variables ``order[0..k]`` range over their intervals and the others
+        sit at the centre. ``center`` is a tuple ``(cx, cu, cw)`` of points in the box (an entry
+        None means that part's midpoint) or an array (..., n + m + p); default the midpoints."""
+        lead, lo, hi, tr = self._boxes(X, U, W, t)
+        c = self._center(center, lead, lo, hi)
+        order = self._order(order)
+        mlo, mhi, _, _ = self._tape.mixed_jacobian(lo, hi, c, order, tr, self._params.vector(params))
+        return self._split_pairs(mlo.reshape(lead + mlo.shape[1:]), mhi.reshape(lead + mhi.shape[1:]))
+
+    def _variable_name(self, j: int) -> str:
+        return f"x[{j}]" if j < self.n else f"u[{j - self.n}]" if j < self.n + self.m else f"w[{j - self.n - self.m}]"
+
+    def _boxes(self, X: Any, U: Any, W: Any, t: Any) -> tuple[tuple[int, ...], F64, F64, F64]:
+        """Boxes over (x, u, w) as (leading shape, lower rows, upper rows, times)."""
+        ends = []
+        for (v, name), k in zip(self._required(X, U, W, "X", "U", "W"), (self.n, self.m, self.p)):
+            if v is None:
+                v = np.zeros(0)
+            if name == "X" and not isinstance(v, (Box, tuple)):
+                raise TypeError(f"X must be an rb.Box or a tuple (lower, upper) of arrays, got {type(v).__name__}")
+            if isinstance(v, Box):
+                v = (v.lower, v.upper)
+            if isinstance(v, tuple):
+                if len(v) != 2:
+                    raise ValueError(f"{name} as a tuple must be (lower, upper), got {len(v)} entries")
+                a, b = _float_array(v[0], f"{name} lower"), _float_array(v[1], f"{name} upper")
+            else:
+                a = b = _float_array(v, name)
+            ends += [(f"{name} lower", a, k), (f"{name} upper", b, k)]
+        lead, flat, tr = self._rows(ends, t)
+        lo = np.ascontiguousarray(np.concatenate(flat[0::2], axis=1))
+        hi = np.ascontiguousarray(np.concatenate(flat[1::2], axis=1))
+        bad = np.argwhere(lo > hi)  # (NaN was refused by _float_array)
+        if len(bad):
+            r, j = bad[0]
+            raise ValueError(f"{self._variable_name(j)}: lower {lo[r, j]} above upper {hi[r, j]}"
+                             + (f" (box {r})" if len(lo) > 1 else ""))
+        return lead, lo, hi, tr
+
+    def _center(self, center: Any, lead: tuple[int, ...], lo: F64, hi: F64) -> F64:
+        rows, vars_ = lo.shape
+        mid = 0.5 * (lo + hi)
+        if center is None:
+            return np.ascontiguousarray(np.clip(mid, lo, hi))
+        if isinstance(center, tuple):
+            if len(center) != 3:
+                raise ValueError(f"center as a tuple must be (cx, cu, cw), got {len(center)} entries")
+            parts, at = [], 0
+            for v, name, k in zip(center, ("cx", "cu", "cw"), (self.n, self.m, self.p)):
+                parts.append(("center " + name, mid[:, at:at + k].reshape(lead + (k,)) if v is None
+                              else _float_array(v, "center " + name), k))
+                at += k
+            try:
+                _, flat, _ = self._rows(parts + [("box", lo.reshape(lead + (vars_,)), vars_)], 0.0)
+            except ValueError as e:
+                raise ValueError(f"center: {e}") from None
+            c = np.concatenate(flat[:3], axis=1)
+        else:
+            a = _float_array(center, "center")
+            if a.ndim == 0 or a.shape[-1] != vars_:
+                raise ValueError(f"center must be a tuple (cx, cu, cw) or an array (..., {vars_}), got shape {a.shape}")
+            try:
+                c = np.broadcast_to(a, lead + (vars_,)).reshape(rows, vars_)
+            except ValueError:
+                raise ValueError(f"center of shape {a.shape} does not broadcast to the boxes' {lead + (vars_,)}") from None
+        if c.shape != lo.shape:
+            raise ValueError(f"center does not match the boxes: shape {c.shape} vs {lo.shape}")
+        out = ~((lo <= c) & (c <= hi))
+        if out.any():
+            r, j = np.argwhere(out)[0]
+            raise ValueError(f"center: {self._variable_name(j)} = {c[r, j]} lies outside the box "
+                             f"[{lo[r, j]}, {hi[r, j]}]" + (f" (box {r})" if rows > 1 else ""))
+        return np.ascontiguousarray(c, dtype=np.float64)
+
+    def _order(self, order: Any) -> list[int]:
+        vars_ = self.n + self.m + self.p
+        if order is None:
+            return list(range(vars_))
+        try:
+            a = np.asarray(order)
+        except Exception:
+            raise TypeError(f"order must be a sequence of integers, got {type(order).__name__}") from None
+        if a.ndim != 1 or not (a.size == 0 or np.issubdtype(a.dtype, np.integer)):
+            raise TypeError(f"order must be a 1-d sequence of integers, got {a.dtype} of shape {a.shape}")
+        if sorted(a.tolist()) != list(range(vars_)):
+            raise ValueError(f"order must be a permutation of 0..{vars_ - 1} (the n + m + p = {self.n} + {self.m} + "
+                             f"{self.p} variables x, u, w), got {a.tolist()}")
+        return [int(j) for j in a]
+
+    def _split_columns(self, a: F64) -> tuple[F64, F64, F64]:
+        n, m = self.n, self.m
+        return a[..., :n], a[..., n:n + m], a[..., n + m:]
+
+    def _split_pairs(self, lo: F64, hi: F64) -> tuple[tuple[F64, F64], ...]:
+        return tuple(zip(self._split_columns(lo), self._split_columns(hi)))  # type: ignore[return-value]
 
     # ------------------------------------------------------------------ embedding
 

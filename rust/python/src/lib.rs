@@ -4,12 +4,14 @@
 //! so that nothing can index out of bounds.
 
 //!
-//! One module per area: `tape` (the model: evaluation, embedding, tubes, simulation), `bounds`,
+//! One module per area: `tape` (the model: evaluation, embedding, tubes, simulation), `derivatives`
+//! (its Jacobians), `bounds`,
 //! `intervals` (elementwise interval functions and decompositions), `convert` (arrays in and out,
 //! size checks), `errors` (core errors to Python exceptions), `pool` (recycled result memory).
 
 mod bounds;
 mod convert;
+mod derivatives;
 mod errors;
 mod intervals;
 mod pool;

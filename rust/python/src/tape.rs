@@ -15,6 +15,7 @@ use std::sync::{Arc, Mutex};
 use crate::convert::*;
 use crate::errors::*;
 use crate::bounds::PyBounds;
+use crate::derivatives;
 use crate::pool;
 
 /// A compiled model tape.
@@ -129,6 +130,55 @@ impl PyTape {
             out
         });
         Ok(Array2::from_shape_vec((rows, n), out).unwrap().into_pyarray(py))
+    }
+
+    /// Point Jacobians: z (N, n + m + p) rows of (x, u, w), t (N,) -> (N, n, n + m + p).
+    fn jacobian<'py>(&self, py: Python<'py>, z: PyReadonlyArray2<f64>, t: PyReadonlyArray1<f64>, params: PyReadonlyArray1<f64>) -> PyResult<Arr3<'py>> {
+        let (v, r, c) = flat2(&z, "z")?;
+        let rows = derivatives::rows(&self.tape, v.clone(), v, (r, c), t.as_array().to_vec(), "jacobian")?;
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&self.tape, &params)?;
+        derivatives::point(py, &self.tape, rows, params)
+    }
+
+    /// Interval Jacobians over boxes zlo, zhi (N, n + m + p): (lower, upper), each (N, n, n + m + p).
+    fn jacobian_bounds<'py>(
+        &self,
+        py: Python<'py>,
+        zlo: PyReadonlyArray2<f64>,
+        zhi: PyReadonlyArray2<f64>,
+        t: PyReadonlyArray1<f64>,
+        params: PyReadonlyArray1<f64>,
+    ) -> PyResult<(Arr3<'py>, Arr3<'py>)> {
+        let (lo, r, c) = flat2(&zlo, "zlo")?;
+        let (hi, _, _) = flat2(&zhi, "zhi")?;
+        let rows = derivatives::rows(&self.tape, lo, hi, (r, c), t.as_array().to_vec(), "jacobian_bounds")?;
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&self.tape, &params)?;
+        derivatives::bounds(py, &self.tape, rows, params)
+    }
+
+    /// Mixed Jacobians (eqs. 7.17, 7.20-7.22) over boxes zlo, zhi (N, n + m + p) around `center`
+    /// (N, n + m + p) with the variables taken in `order`: (M lower, M upper, f(center) lower,
+    /// f(center) upper).
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn mixed_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        zlo: PyReadonlyArray2<f64>,
+        zhi: PyReadonlyArray2<f64>,
+        center: PyReadonlyArray2<f64>,
+        order: Vec<usize>,
+        t: PyReadonlyArray1<f64>,
+        params: PyReadonlyArray1<f64>,
+    ) -> PyResult<(Arr3<'py>, Arr3<'py>, Arr2<'py>, Arr2<'py>)> {
+        let (lo, r, c) = flat2(&zlo, "zlo")?;
+        let (hi, _, _) = flat2(&zhi, "zhi")?;
+        let (cv, _, _) = flat2(&center, "center")?;
+        let rows = derivatives::rows(&self.tape, lo, hi, (r, c), t.as_array().to_vec(), "mixed_jacobian")?;
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&self.tape, &params)?;
+        derivatives::mixed(py, &self.tape, rows, cv, order, params)
     }
 
     /// Interval evaluation of the outputs on boxes: (N, n) x bounds, (N, m) u, (N, p) w.

@@ -130,10 +130,11 @@ pub fn columns<T: Tangent>(
     }
 }
 
-/// The Jacobian at a point `z = (x, u, w)`: `out` is `n x N` row-major.
-pub fn point(tape: &Tape, z: &[f64], t: f64, params: &[f64], s: &mut Scratch<f64>, out: &mut [f64]) {
+/// The Jacobian at a point `z = (x, u, w)`: `out` is `n x N` row-major; `f`, if given, receives
+/// `f(z)`.
+pub fn point(tape: &Tape, z: &[f64], t: f64, params: &[f64], s: &mut Scratch<f64>, out: &mut [f64], f: Option<&mut [f64]>) {
     let order: Vec<usize> = (0..z.len()).collect();
-    columns(tape, z, None, &order, t, params, s, out, None);
+    columns(tape, z, None, &order, t, params, s, out, f);
 }
 
 /// Enclosures of every partial derivative over the box `z` (eq. 7.17 with every variable an
@@ -225,7 +226,7 @@ mod tests {
             let mut jac = vec![0.0; 8];
             for _ in 0..20 {
                 let z = smooth_point(&mut r);
-                point(&tape, &z, 0.0, &[], &mut s, &mut jac);
+                point(&tape, &z, 0.0, &[], &mut s, &mut jac, None);
                 for j in 0..4 {
                     let h = 1e-6 * z[j].abs().max(1.0);
                     let (mut zp, mut zm) = (z.clone(), z.clone());
@@ -252,7 +253,7 @@ mod tests {
         let abs = op_tape(Op::Abs(0));
         let mut s = Scratch::new(&abs);
         let mut jac = vec![0.0; 8];
-        point(&abs, &[0.0, 0.0, 1.0, 0.0], 0.0, &[], &mut s, &mut jac);
+        point(&abs, &[0.0, 0.0, 1.0, 0.0], 0.0, &[], &mut s, &mut jac, None);
         assert_eq!(jac[0], 1.0, "abs at 0: the right derivative");
         let mut si = Scratch::new(&abs);
         let mut ib = vec![Interval::point(0.0); 8];
@@ -262,7 +263,7 @@ mod tests {
         for (op, first) in [(Op::Min(0, 1), 1.0), (Op::Max(0, 1), 1.0)] {
             let tape = op_tape(op);
             let mut s = Scratch::new(&tape);
-            point(&tape, &[0.5, 0.5, 1.0, 0.0], 0.0, &[], &mut s, &mut jac);
+            point(&tape, &[0.5, 0.5, 1.0, 0.0], 0.0, &[], &mut s, &mut jac, None);
             assert_eq!((jac[0], jac[1]), (first, 0.0), "{op:?} at a tie: the first operand's derivative");
             let mut si = Scratch::new(&tape);
             let z = [Interval { lo: 0.0, hi: 1.0 }, Interval { lo: 0.5, hi: 2.0 }, Interval::point(1.0), Interval::point(0.0)];
@@ -302,7 +303,7 @@ mod tests {
                     if fz.iter().any(|v| !v.is_finite()) {
                         continue; // outside the op's domain
                     }
-                    point(&tape, &pt, 0.0, &[], &mut sp, &mut jac);
+                    point(&tape, &pt, 0.0, &[], &mut sp, &mut jac, None);
                     for k in 0..8 {
                         if jac[k].is_finite() {
                             assert!(ib[k].contains(jac[k]), "{op:?} case {case}: partial {k} = {} not in {:?}", jac[k], ib[k]);

@@ -34,6 +34,8 @@ pub trait Tangent: TapeValue {
     /// `tangent * factor` with a zero tangent staying zero (`0 * inf = 0`): an op that does not
     /// depend on the direction has derivative 0 even where its local slope is infinite.
     fn tmul(self, factor: Self) -> Self;
+    /// `tangent / divisor`, a zero tangent staying zero (`0 / 0 = 0`), as [`Tangent::tmul`].
+    fn tdiv(self, divisor: Self) -> Self;
     /// The slope of `abs` at `self`: the sign; on an interval reaching 0, `[-1, 1]`; at 0, +1.
     fn abs_slope(self) -> Self;
     /// The derivative of `minimum(a, b)` (of `maximum` with `max = true`).
@@ -54,6 +56,14 @@ impl Tangent for f64 {
             0.0
         } else {
             self * factor
+        }
+    }
+    #[inline(always)]
+    fn tdiv(self, divisor: f64) -> f64 {
+        if self == 0.0 {
+            0.0
+        } else {
+            self / divisor
         }
     }
     #[inline(always)]
@@ -89,6 +99,14 @@ impl Tangent for Interval {
     fn tmul(self, factor: Interval) -> Interval {
         // the interval product already has 0 * inf = 0
         self.mul(factor)
+    }
+    #[inline(always)]
+    fn tdiv(self, divisor: Interval) -> Interval {
+        if self == Interval::point(0.0) {
+            self
+        } else {
+            self.div(divisor)
+        }
     }
     #[inline(always)]
     fn abs_slope(self) -> Interval {

@@ -27,7 +27,7 @@ pub fn d_mul<T: Tangent>(a: Dual<T>, b: Dual<T>, _r: T) -> T {
 /// `(da - r db) / b` with `r = a / b`.
 #[inline(always)]
 pub fn d_div<T: Tangent>(a: Dual<T>, b: Dual<T>, r: T) -> T {
-    a.d.sub(b.d.tmul(r)).tmul(k::<T>(1.0).div(b.v))
+    a.d.sub(b.d.tmul(r)).tdiv(b.v)
 }
 #[inline(always)]
 pub fn d_min<T: Tangent>(a: Dual<T>, b: Dual<T>, _r: T) -> T {
@@ -48,7 +48,7 @@ pub fn d_sqr<T: Tangent>(a: Dual<T>, _r: T) -> T {
 }
 #[inline(always)]
 pub fn d_sqrt<T: Tangent>(a: Dual<T>, r: T) -> T {
-    a.d.tmul(k::<T>(0.5).div(r))
+    a.d.tdiv(k::<T>(2.0).mul(r))
 }
 #[inline(always)]
 pub fn d_exp<T: Tangent>(a: Dual<T>, r: T) -> T {
@@ -56,7 +56,7 @@ pub fn d_exp<T: Tangent>(a: Dual<T>, r: T) -> T {
 }
 #[inline(always)]
 pub fn d_log<T: Tangent>(a: Dual<T>, _r: T) -> T {
-    a.d.tmul(k::<T>(1.0).div(a.v))
+    a.d.tdiv(a.v)
 }
 #[inline(always)]
 pub fn d_sin<T: Tangent>(a: Dual<T>, _r: T) -> T {
@@ -73,7 +73,7 @@ pub fn d_tan<T: Tangent>(a: Dual<T>, r: T) -> T {
 }
 #[inline(always)]
 pub fn d_atan<T: Tangent>(a: Dual<T>, _r: T) -> T {
-    a.d.tmul(k::<T>(1.0).div(k::<T>(1.0).add(a.v.sqr())))
+    a.d.tdiv(k::<T>(1.0).add(a.v.sqr()))
 }
 /// `1 - tanh^2`.
 #[inline(always)]

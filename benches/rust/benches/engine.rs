@@ -169,5 +169,33 @@ fn grid_queries(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, decompositions, embedding_and_rollouts, batches, scaling, grid_queries);
+/// Jacobians of the quadrotor (6 states, 2 inputs, 2 disturbances) and the bicycle: point,
+/// interval (over a box), mixed (eq. 7.17, natural order, midpoint centre); one embedding
+/// evaluation of the same box beside them for scale.
+fn jacobians(c: &mut Criterion) {
+    use reachbox_core::deriv::jacobian::{self, Scratch};
+    let mut g = c.benchmark_group("jacobian (per call)");
+    let qz = [0.1, -0.1, 0.2, 0.0, 0.05, -0.05, 9.81, 0.0, 0.0, 0.0];
+    let bz = [0.0, 0.0, 0.02, 20.0, -2.0, 0.1, 0.0];
+    for (name, tape, z, hw) in [("quadrotor", quadrotor(), &qz[..], 0.1), ("bicycle", bicycle(), &bz[..], 0.05)] {
+        let vars = z.len();
+        let boxz: Vec<Interval> = z.iter().map(|&v| Interval { lo: v - hw, hi: v + hw }).collect();
+        let mut sp = Scratch::new(&tape);
+        let mut si = Scratch::new(&tape);
+        let mut out = vec![0.0; tape.n() * vars];
+        let mut iout = vec![Interval::point(0.0); tape.n() * vars];
+        g.bench_function(BenchmarkId::new("point", name), |b| {
+            b.iter(|| jacobian::point(&tape, black_box(z), 0.0, &[], &mut sp, &mut out, None))
+        });
+        g.bench_function(BenchmarkId::new("interval", name), |b| {
+            b.iter(|| jacobian::bounds(&tape, black_box(&boxz), 0.0, &[], &mut si, &mut iout))
+        });
+        g.bench_function(BenchmarkId::new("mixed", name), |b| {
+            b.iter(|| jacobian::mixed(&tape, black_box(&boxz), z, None, 0.0, &[], &mut si, &mut iout, None).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, decompositions, embedding_and_rollouts, batches, scaling, grid_queries, jacobians);
 criterion_main!(benches);

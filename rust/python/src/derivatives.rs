@@ -123,7 +123,7 @@ pub(crate) fn mixed<'py>(
         per_row(rows, width, &mut out, || Scratch::new(tape), |r, s, o| {
             let (fc, m) = o.split_at_mut(n);
             let c = &center[r * vars..(r + 1) * vars];
-            if let Err(e) = jacobian::mixed(tape, &interval_row(&z, r, vars), c, &order, z.t[r], &params, s, m, Some(fc)) {
+            if let Err(e) = jacobian::mixed(tape, &interval_row(&z, r, vars), c, Some(&order), z.t[r], &params, s, m, Some(fc)) {
                 let mut slot = err.lock().unwrap();
                 if slot.is_none() {
                     *slot = Some(if rows > 1 { format!("box {r}: {e}") } else { e.to_string() });

@@ -1,7 +1,7 @@
 //! Jacobians of a tape's outputs with respect to its variables `x, u, w` (concatenated, `N = n +
 //! m + p` of them): at a point, over a box, and the mixed Jacobian of thesis eqs. 7.17, 7.20-7.22.
 //!
-//! All three are one sweep ([`columns`]): evaluate the tape at a start point, then for each
+//! All three are one sweep: evaluate the tape at a start point, then for each
 //! variable in a chosen order move it to its final value and carry one tangent through the ops
 //! that depend on it ([`Tape::dependents`]). Ops that do not depend on the variable keep their
 //! value and have derivative 0, so a column costs only the ops downstream of its variable.
@@ -16,7 +16,7 @@
 
 use super::{Dual, Tangent};
 use crate::interval::Interval;
-use crate::ops::{eval_with, Op};
+use crate::ops::eval_with;
 use crate::tape::Tape;
 use std::fmt;
 
@@ -47,7 +47,7 @@ impl fmt::Display for JacobianError {
 
 impl std::error::Error for JacobianError {}
 
-/// Work arrays of [`columns`], reusable across calls on one tape.
+/// Work arrays of the Jacobian sweeps, reusable across calls on one tape.
 #[derive(Clone, Debug)]
 pub struct Scratch<T> {
     v: Vec<T>,
@@ -68,17 +68,17 @@ pub fn is_permutation(order: &[usize], vars: usize) -> bool {
     order.len() == vars && order.iter().all(|&j| j < vars && !std::mem::replace(&mut seen[j], true))
 }
 
-/// The Jacobian sweep. `start` holds the `N` variables `x, u, w` where the tape is first
-/// evaluated; `finish`, if given, the values each variable takes when its turn in `order` comes
-/// (otherwise variables stay at `start`). Column `j` of the `n x N` row-major `out` is the
-/// derivative of the outputs along variable `j` at the values current at its turn; `f_start`,
-/// if given, receives the outputs at `start`. The caller validates `order` (a permutation).
+/// The Jacobian sweep. `s.vars` holds the `N` variables `x, u, w` where the tape is first
+/// evaluated (filled by the caller); `finish`, if given, the values each variable takes when its
+/// turn in `order` (default natural) comes, otherwise variables stay at their start. Column `j` of
+/// the `n x N` row-major `out` is the derivative of the outputs along variable `j` at the values
+/// current at its turn; `f_start`, if given, receives the outputs at the start. The caller
+/// validates `order` (a permutation).
 #[allow(clippy::too_many_arguments)]
-pub fn columns<T: Tangent>(
+fn sweep<T: Tangent>(
     tape: &Tape,
-    start: &[T],
     finish: Option<&[T]>,
-    order: &[usize],
+    order: Option<&[usize]>,
     t: T,
     params: &[f64],
     s: &mut Scratch<T>,
@@ -87,9 +87,8 @@ pub fn columns<T: Tangent>(
 ) {
     let (n, m, p) = (tape.n(), tape.m(), tape.p());
     let vars = n + m + p;
-    assert!(start.len() == vars && order.len() == vars && out.len() == n * vars, "jacobian: argument lengths");
+    assert!(order.is_none_or(|o| o.len() == vars && o.iter().all(|&j| j < vars)) && out.len() == n * vars, "jacobian: argument lengths");
     assert!(finish.is_none_or(|f| f.len() == vars) && s.v.len() == tape.len() && s.vars.len() == vars, "jacobian: scratch");
-    s.vars.copy_from_slice(start);
     tape.eval(&s.vars[..n], &s.vars[n..n + m], &s.vars[n + m..], t, params, &mut s.v);
     let outputs = tape.outputs();
     if let Some(fs) = f_start {
@@ -99,33 +98,33 @@ pub fn columns<T: Tangent>(
     }
     let (zero, one) = (T::constant(0.0), T::constant(1.0));
     let ops = tape.ops();
-    for &j in order {
+    for k in 0..vars {
+        let j = order.map_or(k, |o| o[k]);
         if let Some(f) = finish {
             s.vars[j] = f[j];
         }
+        let seed = Dual { v: s.vars[j], d: one };
         let list = tape.dependents(j);
+        // SAFETY (the unchecked accesses): `dependents` lists ops of this tape, whose operands
+        // precede them, and outputs are ops of the tape (both checked by `Tape::new`); `s.v`,
+        // `s.d` have the tape's length and `out` n x vars entries (asserted above), j < vars.
         for &i in list {
             let i = i as usize;
             let (v, d) = (&s.v, &s.d);
-            let r = eval_with(ops[i], |a| Dual { v: v[a as usize], d: d[a as usize] }, |leaf| {
-                // the only leaves that depend on variable j are its own
-                let k = match leaf {
-                    Op::X(k) => k as usize,
-                    Op::U(k) => n + k as usize,
-                    Op::W(k) => n + m + k as usize,
-                    _ => unreachable!("a constant does not depend on a variable"),
-                };
-                debug_assert_eq!(k, j);
-                Dual { v: s.vars[k], d: one }
-            });
-            s.v[i] = r.v;
-            s.d[i] = r.d;
+            // the only leaves that depend on variable j are its own
+            let r = eval_with(unsafe { *ops.get_unchecked(i) }, |a| unsafe {
+                Dual { v: *v.get_unchecked(a as usize), d: *d.get_unchecked(a as usize) }
+            }, |_leaf| seed);
+            unsafe {
+                *s.v.get_unchecked_mut(i) = r.v;
+                *s.d.get_unchecked_mut(i) = r.d;
+            }
         }
         for (row, &o) in outputs.iter().enumerate() {
-            out[row * vars + j] = s.d[o as usize];
+            unsafe { *out.get_unchecked_mut(row * vars + j) = *s.d.get_unchecked(o as usize) };
         }
         for &i in list {
-            s.d[i as usize] = zero;
+            unsafe { *s.d.get_unchecked_mut(i as usize) = zero };
         }
     }
 }
@@ -133,37 +132,39 @@ pub fn columns<T: Tangent>(
 /// The Jacobian at a point `z = (x, u, w)`: `out` is `n x N` row-major; `f`, if given, receives
 /// `f(z)`.
 pub fn point(tape: &Tape, z: &[f64], t: f64, params: &[f64], s: &mut Scratch<f64>, out: &mut [f64], f: Option<&mut [f64]>) {
-    let order: Vec<usize> = (0..z.len()).collect();
-    columns(tape, z, None, &order, t, params, s, out, f);
+    s.vars.copy_from_slice(z);
+    sweep(tape, None, None, t, params, s, out, f);
 }
 
 /// Enclosures of every partial derivative over the box `z` (eq. 7.17 with every variable an
 /// interval): `out` is `n x N` row-major.
 pub fn bounds(tape: &Tape, z: &[Interval], t: f64, params: &[f64], s: &mut Scratch<Interval>, out: &mut [Interval]) {
-    let order: Vec<usize> = (0..z.len()).collect();
-    columns(tape, z, None, &order, Interval::point(t), params, s, out, None);
+    s.vars.copy_from_slice(z);
+    sweep(tape, None, None, Interval::point(t), params, s, out, None);
 }
 
 /// The mixed Jacobian over the box `z` around `center` with the variables taken in `order`
-/// (eqs. 7.17, 7.20-7.22): `out` is `n x N` row-major; `f_center`, if given, receives an
-/// enclosure of `f(center)`.
+/// (eqs. 7.17, 7.20-7.22; `None`: natural): `out` is `n x N` row-major; `f_center`, if given,
+/// receives an enclosure of `f(center)`.
 #[allow(clippy::too_many_arguments)]
 pub fn mixed(
     tape: &Tape,
     z: &[Interval],
     center: &[f64],
-    order: &[usize],
+    order: Option<&[usize]>,
     t: f64,
     params: &[f64],
     s: &mut Scratch<Interval>,
     out: &mut [Interval],
     f_center: Option<&mut [Interval]>,
 ) -> Result<(), JacobianError> {
-    let vars = z.len();
-    if !is_permutation(order, vars) {
-        return Err(JacobianError::NotAPermutation { len: order.len(), vars });
+    let vars = s.vars.len();
+    assert!(z.len() == vars && center.len() == vars, "mixed jacobian: argument lengths");
+    if let Some(order) = order {
+        if !is_permutation(order, vars) {
+            return Err(JacobianError::NotAPermutation { len: order.len(), vars });
+        }
     }
-    let mut c = Vec::with_capacity(vars);
     for (j, (&cj, zj)) in center.iter().zip(z).enumerate() {
         if cj.is_nan() || zj.lo.is_nan() || zj.hi.is_nan() {
             return Err(JacobianError::NotANumber { var: j });
@@ -171,15 +172,16 @@ pub fn mixed(
         if !zj.contains(cj) {
             return Err(JacobianError::CenterOutside { var: j, value: cj, lo: zj.lo, hi: zj.hi });
         }
-        c.push(Interval::point(cj));
+        s.vars[j] = Interval::point(cj);
     }
-    columns(tape, &c, Some(z), order, Interval::point(t), params, s, out, f_center);
+    sweep(tape, Some(z), order, Interval::point(t), params, s, out, f_center);
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::Op;
     use crate::testing::Rng;
 
     /// `f = (op(x0, x1), op(x1, x0) * u0 + w0)`: every op on two states, an input and a disturbance.
@@ -295,7 +297,7 @@ mod tests {
                 }
                 bounds(&tape, &z, 0.0, &[], &mut s, &mut ib);
                 let mut fc = vec![Interval::point(0.0); 2];
-                mixed(&tape, &z, &center, &order, 0.0, &[], &mut s, &mut mb, Some(&mut fc)).unwrap();
+                mixed(&tape, &z, &center, Some(&order), 0.0, &[], &mut s, &mut mb, Some(&mut fc)).unwrap();
                 let f_c = f(&tape, &center);
                 for _ in 0..50 {
                     let pt: Vec<f64> = z.iter().map(|zi| r.uniform(zi.lo, zi.hi)).collect();
@@ -337,9 +339,9 @@ mod tests {
         let z = vec![Interval { lo: 0.0, hi: 1.0 }; 4];
         let c = [0.5; 4];
         for bad in [vec![0, 1, 2, 2], vec![0, 1, 2], vec![0, 1, 2, 4]] {
-            assert!(matches!(mixed(&tape, &z, &c, &bad, 0.0, &[], &mut s, &mut out, None), Err(JacobianError::NotAPermutation { .. })));
+            assert!(matches!(mixed(&tape, &z, &c, Some(&bad), 0.0, &[], &mut s, &mut out, None), Err(JacobianError::NotAPermutation { .. })));
         }
-        let e = mixed(&tape, &z, &[0.5, 1.5, 0.5, 0.5], &[0, 1, 2, 3], 0.0, &[], &mut s, &mut out, None);
+        let e = mixed(&tape, &z, &[0.5, 1.5, 0.5, 0.5], None, 0.0, &[], &mut s, &mut out, None);
         assert!(matches!(e, Err(JacobianError::CenterOutside { var: 1, .. })));
     }
 }

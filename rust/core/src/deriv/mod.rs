@@ -31,6 +31,11 @@ pub struct Dual<T> {
 
 /// A number type derivatives are computed in: what the derivative rules need beyond the op rules.
 pub trait Tangent: TapeValue {
+    /// `tangent + other`; intervals skip the outward rounding when one side is exactly 0 (most
+    /// tangents are: an op reached from the direction through one operand only).
+    fn tadd(self, o: Self) -> Self;
+    /// `tangent - other`, as [`Tangent::tadd`].
+    fn tsub(self, o: Self) -> Self;
     /// `tangent * factor` with a zero tangent staying zero (`0 * inf = 0`): an op that does not
     /// depend on the direction has derivative 0 even where its local slope is infinite.
     fn tmul(self, factor: Self) -> Self;
@@ -40,16 +45,26 @@ pub trait Tangent: TapeValue {
     fn abs_slope(self) -> Self;
     /// The derivative of `minimum(a, b)` (of `maximum` with `max = true`).
     fn pick(a: Dual<Self>, b: Dual<Self>, max: bool) -> Self;
-    /// The derivative `d` of an op whose value is `v`, made safe for enclosures: over an interval
+    /// An op's value and derivative `r`, made safe for enclosures: over an interval
     /// where the value is unbounded the op may have a pole (`tan`, a division by an interval
     /// containing 0, a negative power), across which no slope bounds the change, so a nonzero
     /// derivative becomes the whole line. Points keep `d`.
-    fn guard(v: Self, d: Self) -> Self;
+    fn guard(r: Dual<Self>) -> Dual<Self>;
+    /// `(sin x, cos x)` from one argument reduction.
+    fn sin_cos(self) -> (Self, Self);
     /// `x^(k - 1)`, the factor of `d(x^k)/dx = k x^(k-1)`, for a real exponent `k`.
     fn pow_less_one(self, k: f64) -> Self;
 }
 
 impl Tangent for f64 {
+    #[inline(always)]
+    fn tadd(self, o: f64) -> f64 {
+        self + o
+    }
+    #[inline(always)]
+    fn tsub(self, o: f64) -> f64 {
+        self - o
+    }
     #[inline(always)]
     fn tmul(self, factor: f64) -> f64 {
         if self == 0.0 {
@@ -85,8 +100,12 @@ impl Tangent for f64 {
         }
     }
     #[inline(always)]
-    fn guard(_v: f64, d: f64) -> f64 {
-        d
+    fn guard(r: Dual<f64>) -> Dual<f64> {
+        r
+    }
+    #[inline(always)]
+    fn sin_cos(self) -> (f64, f64) {
+        f64::sin_cos(self)
     }
     #[inline(always)]
     fn pow_less_one(self, k: f64) -> f64 {
@@ -94,15 +113,45 @@ impl Tangent for f64 {
     }
 }
 
+const ZERO: Interval = Interval::point(0.0);
+const ONE: Interval = Interval::point(1.0);
+
 impl Tangent for Interval {
     #[inline(always)]
+    fn tadd(self, o: Interval) -> Interval {
+        if o == ZERO {
+            self
+        } else if self == ZERO {
+            o
+        } else {
+            self.add(o)
+        }
+    }
+    #[inline(always)]
+    fn tsub(self, o: Interval) -> Interval {
+        if o == ZERO {
+            self
+        } else if self == ZERO {
+            o.neg()
+        } else {
+            self.sub(o)
+        }
+    }
+    #[inline(always)]
     fn tmul(self, factor: Interval) -> Interval {
-        // the interval product already has 0 * inf = 0
-        self.mul(factor)
+        // exact for the tangents 0 and 1 (a seeded variable); the interval product already has
+        // 0 * inf = 0
+        if self == ZERO {
+            ZERO
+        } else if self == ONE {
+            factor
+        } else {
+            self.mul(factor)
+        }
     }
     #[inline(always)]
     fn tdiv(self, divisor: Interval) -> Interval {
-        if self == Interval::point(0.0) {
+        if self == ZERO {
             self
         } else {
             self.div(divisor)
@@ -131,12 +180,16 @@ impl Tangent for Interval {
         }
     }
     #[inline(always)]
-    fn guard(v: Interval, d: Interval) -> Interval {
-        if v.is_finite() || d == Interval::point(0.0) {
-            d
+    fn guard(r: Dual<Interval>) -> Dual<Interval> {
+        if r.v.is_finite() || r.d == Interval::point(0.0) {
+            r
         } else {
-            Interval::ENTIRE
+            Dual { v: r.v, d: Interval::ENTIRE }
         }
+    }
+    #[inline(always)]
+    fn sin_cos(self) -> (Interval, Interval) {
+        Interval::sin_cos(self)
     }
     fn pow_less_one(self, k: f64) -> Interval {
         let e = k - 1.0;

@@ -28,6 +28,7 @@ use crate::tape::{OpList, Sweep, Tape};
 pub use faces::{FaceGroup, FacePair, FaceProgram};
 
 pub mod faces;
+pub mod mixed;
 pub mod reference;
 use std::fmt;
 use std::sync::Arc;

@@ -261,6 +261,7 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
 }
 
 mod lockstep;
+pub mod mixed;
 mod record;
 mod simulate;
 mod step;

@@ -1,0 +1,234 @@
+//! The Jacobian-based embedding of thesis ch. 7.4 around a reference trajectory: eq. 7.27, with a
+//! feedback gain eq. 7.29 (eq. 7.30 with state-dependent bounds; eq. 7.41 when the model is
+//! written with the disturbance's mean substituted, see `System.reach`).
+//!
+//! With `X = [lo, hi]` (hulled with the reference `x_r`), the input interval `u` of the step (its
+//! midpoint `u_r`), the closed-loop inputs `U = u + K (X - x_r)` and the disturbance bounds `W`
+//! over the box (with `w_r` the midpoint of the bounds at `x_r`), the mixed Jacobian
+//! `[Mx Mu Mw]` over `(X, U, W)` around `c = (x_r, u_r, w_r)` gives, for every `z` of the box,
+//! `f(z) - f(c) in Mx (x - x_r) + Mu (u - u_r) + Mw (w - w_r)` (eq. 7.26). With `u - u_r =
+//! (u_ol - u_r) + K (x - x_r)` the field on a face `F` of the box is
+//!
+//! `f(c) + (Mx + Mu K)(F - x_r) + Mu (u - u_r) + Mw (W_F - w_r)`
+//!
+//! whose lower end on the lower face of coordinate i is the lower component i of the embedding
+//! (upper likewise). `W_F` is bounded over the face (`DisturbanceMode::Face`, Theorem 5) or over
+//! the whole box (`Box`, Theorem 1). Since eq. 7.26 holds for any centre in the box, the tube is an
+//! over-approximation whatever `x_r` is; the reference only has to be near the middle of the set
+//! for the tube to be tight, so it is integrated alongside as `x_r' = f(x_r, u_r, w_r)`.
+//!
+//! Sign convention (eq. 7.28): the true system must be driven by `u = u_r + K (x - x_r)`.
+
+use super::DisturbanceMode;
+use crate::bounds::Bounds;
+use crate::deriv::jacobian::{self, Scratch};
+use crate::interval::Interval;
+use crate::tape::Tape;
+
+/// The Jacobian-based embedding of one tape with its bounds, feedback gain and column order.
+pub struct MixedEmbedding<'a> {
+    tape: &'a Tape,
+    bounds: &'a Bounds,
+    params: &'a [f64],
+    mode: DisturbanceMode,
+    /// `K`, `m x n` row-major, if the loop is closed.
+    feedback: Option<&'a [f64]>,
+    /// The mixed Jacobian's variable order (default natural).
+    order: Option<&'a [usize]>,
+}
+
+/// Work arrays of [`MixedEmbedding::eval`].
+pub struct MixedWorkspace {
+    jac: Scratch<Interval>,
+    /// The variables' box (X hulled with x_r, U, W) and centre.
+    z: Vec<Interval>,
+    c: Vec<f64>,
+    /// The mixed Jacobian, `n x (n + m + p)`, and `f(c)`.
+    m: Vec<Interval>,
+    fc: Vec<Interval>,
+    /// `Mx + Mu K`, `n x n`.
+    a: Vec<Interval>,
+    /// The box `[lo, hi]` (hulled per coordinate), `X - x_r`, a face, its inputs, `w - w_r` of
+    /// its bounds.
+    x: Vec<Interval>,
+    dx: Vec<Interval>,
+    face: Vec<Interval>,
+    uface: Vec<Interval>,
+    dw: Vec<Interval>,
+    /// `Mu (u - u_r) + Mw (W - w_r)` per row in box mode (`Mu (u - u_r)` in face mode).
+    rest: Vec<Interval>,
+    /// `u_r`, and `x_r`, `u_r` as point boxes (for the bounds at the reference).
+    ur: Vec<f64>,
+    xr_box: Vec<Interval>,
+    ur_box: Vec<Interval>,
+}
+
+impl<'a> MixedEmbedding<'a> {
+    /// The embedding; `feedback` is `K` (`m x n` row-major), `order` a permutation of the
+    /// `n + m + p` variables. Errors name the argument.
+    pub fn new(
+        tape: &'a Tape,
+        bounds: &'a Bounds,
+        params: &'a [f64],
+        mode: DisturbanceMode,
+        feedback: Option<&'a [f64]>,
+        order: Option<&'a [usize]>,
+    ) -> Result<MixedEmbedding<'a>, String> {
+        let (n, m, p) = (tape.n(), tape.m(), tape.p());
+        if bounds.p() != p {
+            return Err(format!("the model has p = {p} disturbances but the bounds give {}", bounds.p()));
+        }
+        if params.len() != tape.n_params() {
+            return Err(format!("the model has {} parameters but {} values were given", tape.n_params(), params.len()));
+        }
+        bounds.check_coords(n, m).map_err(|e| e.to_string())?;
+        if let Some(k) = feedback {
+            if k.len() != m * n {
+                return Err(format!("feedback must be an m x n = {m} x {n} matrix, got {} entries", k.len()));
+            }
+            if k.iter().any(|v| !v.is_finite()) {
+                return Err("feedback must be finite".into());
+            }
+        }
+        if let Some(o) = order {
+            if !jacobian::is_permutation(o, n + m + p) {
+                return Err(format!("order must be a permutation of 0..{} (the n + m + p variables)", n + m + p));
+            }
+        }
+        Ok(MixedEmbedding { tape, bounds, params, mode, feedback, order })
+    }
+
+    pub fn tape(&self) -> &Tape {
+        self.tape
+    }
+
+    pub fn workspace(&self) -> MixedWorkspace {
+        let (n, m, p) = (self.tape.n(), self.tape.m(), self.tape.p());
+        let vars = n + m + p;
+        let z = Interval::point(0.0);
+        MixedWorkspace {
+            jac: Scratch::new(self.tape),
+            z: vec![z; vars],
+            c: vec![0.0; vars],
+            m: vec![z; n * vars],
+            fc: vec![z; n],
+            a: vec![z; n * n],
+            x: vec![z; n],
+            dx: vec![z; n],
+            face: vec![z; n],
+            uface: vec![z; m],
+            dw: vec![z; p],
+            rest: vec![z; n],
+            ur: vec![0.0; m],
+            xr_box: vec![z; n],
+            ur_box: vec![z; m],
+        }
+    }
+
+    /// `U = u + K (X - x_r)` (just `u` in open loop).
+    pub fn inputs(&self, u: &[Interval], dx: &[Interval], out: &mut [Interval]) {
+        let n = self.tape.n();
+        out.copy_from_slice(u);
+        if let Some(k) = self.feedback {
+            for (l, o) in out.iter_mut().enumerate() {
+                for j in 0..n {
+                    *o = o.add(Interval::point(k[l * n + j]).mul(dx[j]));
+                }
+            }
+        }
+    }
+
+    /// The field at the box `[lo, hi]` (a coordinate with `lo > hi`, possible inside an
+    /// integrator stage, is read as its hull) with reference `xr`, the step's input intervals `u`
+    /// at time `t`: the embedding's `dlo`, `dhi` and the reference's `dxr`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval(&self, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], t: f64, ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64], dxr: &mut [f64]) {
+        let (n, m, p) = (self.tape.n(), self.tape.m(), self.tape.p());
+        let vars = n + m + p;
+        for j in 0..n {
+            ws.x[j] = Interval::hull_of(lo[j], hi[j]);
+            ws.z[j] = ws.x[j].hull(Interval::point(xr[j]));
+            ws.c[j] = xr[j];
+            ws.dx[j] = ws.z[j].sub(Interval::point(xr[j]));
+        }
+        for l in 0..m {
+            ws.ur[l] = u[l].mid().clamp(u[l].lo, u[l].hi);
+            ws.ur_box[l] = Interval::point(ws.ur[l]);
+        }
+        for j in 0..n {
+            ws.xr_box[j] = Interval::point(xr[j]);
+        }
+        let ur = &ws.ur;
+        // U over the hulled box, and the disturbance bounds over it and at the reference
+        let (zx, zu) = ws.z.split_at_mut(n);
+        self.inputs(u, &ws.dx, &mut zu[..m]);
+        for k in 0..p {
+            let at_ref = self.bounds.eval(k, &ws.xr_box, &ws.ur_box);
+            let over = self.bounds.eval(k, zx, &zu[..m]).hull(at_ref);
+            zu[m + k] = over;
+            ws.c[n + m + k] = at_ref.mid().clamp(at_ref.lo, at_ref.hi);
+        }
+        ws.c[n..n + m].copy_from_slice(ur);
+        jacobian::mixed(self.tape, &ws.z, &ws.c, self.order, t, self.params, &mut ws.jac, &mut ws.m, Some(&mut ws.fc))
+            .expect("the centre lies in the box and the order was checked");
+        // A = Mx + Mu K, and the parts of the field that do not depend on the face
+        for i in 0..n {
+            let row = &ws.m[i * vars..(i + 1) * vars];
+            for j in 0..n {
+                let mut a = row[j];
+                if let Some(k) = self.feedback {
+                    for l in 0..m {
+                        a = a.add(row[n + l].mul(Interval::point(k[l * n + j])));
+                    }
+                }
+                ws.a[i * n + j] = a;
+            }
+            let mut rest = ws.fc[i];
+            for l in 0..m {
+                rest = rest.add(row[n + l].mul(u[l].sub(Interval::point(ur[l]))));
+            }
+            if self.mode == DisturbanceMode::Box {
+                for k in 0..p {
+                    rest = rest.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
+                }
+            }
+            ws.rest[i] = rest;
+        }
+        // the box's own X - x_r (not the hull's) for the faces
+        for j in 0..n {
+            ws.dx[j] = ws.x[j].sub(Interval::point(xr[j]));
+        }
+        for i in 0..n {
+            // the row's sum over the other coordinates is shared by both faces
+            let mut shared = ws.rest[i];
+            for j in (0..n).filter(|&j| j != i) {
+                shared = shared.add(ws.a[i * n + j].mul(ws.dx[j]));
+            }
+            for (end, upper) in [(lo[i].min(hi[i]), false), (hi[i].max(lo[i]), true)] {
+                let d = Interval::point(end).sub(Interval::point(xr[i]));
+                let mut f = shared.add(ws.a[i * n + i].mul(d));
+                if self.mode == DisturbanceMode::Face && p > 0 {
+                    ws.face.copy_from_slice(&ws.x);
+                    ws.face[i] = Interval::point(end);
+                    ws.dx.iter_mut().enumerate().for_each(|(j, v)| *v = ws.face[j].sub(Interval::point(xr[j])));
+                    self.inputs(u, &ws.dx, &mut ws.uface);
+                    for k in 0..p {
+                        ws.dw[k] = self.bounds.eval(k, &ws.face, &ws.uface).sub(Interval::point(ws.c[n + m + k]));
+                    }
+                    for j in 0..n {
+                        ws.dx[j] = ws.x[j].sub(Interval::point(xr[j]));
+                    }
+                    for k in 0..p {
+                        f = f.add(ws.m[i * vars + n + m + k].mul(ws.dw[k]));
+                    }
+                }
+                if upper {
+                    dhi[i] = f.hi;
+                } else {
+                    dlo[i] = f.lo;
+                }
+            }
+            dxr[i] = ws.fc[i].mid();
+        }
+    }
+}

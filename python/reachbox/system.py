@@ -17,12 +17,15 @@ from .bounds import ConstantBounds, GridBounds, as_bounds
 from .box import Box
 from .trace import TracedModel, trace
 
-__all__ = ["System", "Tube", "TubeBatch", "Method", "DisturbanceMode", "METHODS", "DISTURBANCE_MODES", "theorem"]
+__all__ = ["System", "Tube", "TubeBatch", "Method", "DisturbanceMode", "EmbeddingKind", "METHODS", "DISTURBANCE_MODES",
+           "EMBEDDINGS", "theorem"]
 
 # The engine owns the option names and checks them (its message names the argument and lists the
 # names); these are their static types for type checkers (a test keeps them equal to the engine's).
 Method = Literal["rk4", "euler"]
 DisturbanceMode = Literal["face", "box"]
+EmbeddingKind = Literal["natural", "mixed-jacobian", "both"]
+EMBEDDINGS: tuple[str, ...] = ("natural", "mixed-jacobian", "both")
 METHODS: tuple[str, ...] = tuple(_core.METHODS)
 DISTURBANCE_MODES: tuple[str, ...] = tuple(_core.DISTURBANCE_MODES)
 
@@ -176,6 +179,10 @@ class _TubeFields:
     inner_times: F64
     method: Method
     disturbance: DisturbanceMode
+    #: ``"natural"``, ``"mixed-jacobian"`` or ``"both"`` (see :meth:`System.reach`)
+    embedding: str = "natural"
+    #: the reference trajectory x_r (steps + 1, n) of a mixed-Jacobian tube (None otherwise)
+    reference: F64 | None = None
 
 
 @functools.lru_cache(maxsize=128)
@@ -529,7 +536,9 @@ class System:
 
     def reach(self, box: Box | tuple[ArrayLike, ArrayLike], u: Any = None, w: Any = None, *, dt: float, steps: int,
               method: Method = "rk4", disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0,
-              inflate: bool = True, params: Mapping[str, float] | None = None) -> Tube:
+              inflate: bool = True, params: Mapping[str, float] | None = None,
+              embedding: EmbeddingKind = "natural", reference: ArrayLike | None = None,
+              feedback: ArrayLike | None = None, order: ArrayLike | None = None) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
         ``disturbance="box"`` bounds w over the whole box (Theorem 1, eq. 2.7); ``"face"`` over
@@ -544,7 +553,27 @@ class System:
         embedding has kinks (an interval crossing 0 in a product or an abs, a min / max changing
         branch), and there the plain tube can miss a true trajectory by ~1e-7; the widening costs
         about 1e-6 of width at dt = 0.01. ``inflate=False`` gives the plain RK4 / Euler tube.
+
+        ``embedding="mixed-jacobian"`` is the Jacobian-based embedding of thesis ch. 7.4 (eq. 7.27)
+        around a reference trajectory x_r: on each face F of the box the field is ``f(c) + (Mx +
+        Mu K)(F - x_r) + Mu (u - u_r) + Mw (W_F - w_r)`` with ``[Mx Mu Mw]`` the mixed Jacobian
+        (:meth:`mixed_jacobian`, variables in ``order``) over the box, the inputs and the bounds,
+        around ``c = (x_r, u_r, w_r)``; ``u_r`` is the midpoint of ``u``, ``w_r`` the midpoint of
+        the bounds at x_r. ``feedback=K`` (m, n) closes the loop as eq. 7.29: the tube holds for
+        the true system driven by **u = u_r + K (x - x_r(t))** (eq. 7.28's sign) with ``x_r(t)``
+        linear between the samples of ``tube.reference`` (the reference the tube was computed
+        with). ``reference`` is x_r(0) (n,), from which the nominal trajectory ``x_r' = f(x_r, u_r,
+        w_r)`` is sampled with the tube's method and steps (default: from the box centre), or a
+        whole trajectory (steps + 1, n). Eq. 7.30 is this with state-dependent bounds ``w``; eq. 7.41 is this
+        on the model with the disturbance written as ``mean(x) + d`` and ``w`` the bounds of ``d``
+        (``disturbance="box"`` bounds ``w`` over the whole box as the thesis does, ``"face"`` over
+        each face, never looser). ``"both"`` intersects its field with the natural embedding's
+        (with feedback, the natural one sees the inputs ``u + K (X - x_r)`` over the box).
+        The tube is sound for any reference; one near the middle of the set keeps it tight.
         """
+        if embedding != "natural" or reference is not None or feedback is not None or order is not None:
+            return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
+                                     embedding, reference, feedback, order)
         if not isinstance(box, Box):
             if isinstance(box, tuple) and len(box) == 2:
                 box = Box(*box)
@@ -554,6 +583,51 @@ class System:
             raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
         return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
                            inflate, params, batch=False)
+
+    def _reach_mixed(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
+                     disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
+                     params: Mapping[str, float] | None, embedding: Any, reference: Any, feedback: Any,
+                     order: Any) -> Tube:
+        if not isinstance(embedding, str):
+            raise TypeError(f"embedding must be a string, one of {', '.join(map(repr, EMBEDDINGS))}")
+        if embedding not in EMBEDDINGS:
+            raise ValueError(f"unknown embedding {embedding!r}: expected one of {', '.join(map(repr, EMBEDDINGS))}")
+        if embedding == "natural":
+            raise ValueError("reference, feedback and order belong to embedding='mixed-jacobian' or 'both'")
+        if not isinstance(box, Box):
+            if isinstance(box, tuple) and len(box) == 2:
+                box = Box(*box)
+            else:
+                raise TypeError(f"box must be an rb.Box or a (lower, upper) pair, got {type(box).__name__}")
+        if box.n != self.n:
+            raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
+        if not isinstance(inflate, (bool, np.bool_)):
+            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
+        dt, steps = _positive(dt, "dt"), _count(steps, "steps")
+        substeps, t0 = _count(substeps, "substeps"), _finite(t0, "t0")
+        ul, uh = _input_intervals(u, self.m, steps)
+        k = None
+        if feedback is not None:
+            k = _float_array(feedback, "feedback")
+            if k.shape != (self.m, self.n):
+                raise ValueError(f"feedback must have shape (m, n) = ({self.m}, {self.n}), got {k.shape}")
+            k = np.ascontiguousarray(k)
+        if reference is None:
+            ref = box.center[None]
+        else:
+            ref = _float_array(reference, "reference")
+            if ref.shape == (self.n,):
+                ref = ref[None]
+            elif ref.shape != (steps + 1, self.n):
+                raise ValueError(f"reference must be a state ({self.n},) or a trajectory (steps + 1, n) = "
+                                 f"({steps + 1}, {self.n}), got shape {ref.shape}")
+        L, U, IL, IU, R = self._tape.reach_mixed(
+            np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
+            np.ascontiguousarray(uh[0]), as_bounds(w, self.p)._core, self._params.vector(params), dt, steps,
+            substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
+            np.ascontiguousarray(ref), embedding == "both")
+        times, inner_t = _tube_times(t0, dt, steps, substeps)
+        return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, embedding, R)
 
     def reach_batch(self, lower0: ArrayLike, upper0: ArrayLike, u: Any = None, w: Any = None, *, dt: float,
                     steps: int, method: Method = "rk4", disturbance: DisturbanceMode = "face", substeps: int = 0,

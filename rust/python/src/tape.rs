@@ -411,6 +411,82 @@ impl PyTape {
         Ok((lower, upper, inner_lower, inner_upper))
     }
 
+    /// A tube of the Jacobian-based embedding (eqs. 7.27 / 7.29): box x0 (n,), inputs (1 or
+    /// steps, m) lower / upper, `feedback` K (m, n) or None, `order` of the mixed Jacobian or None,
+    /// `reference` (1, n) (integrated alongside from there) or (steps + 1, n) (given), `natural`:
+    /// intersect with the natural embedding's field. Returns (lower, upper, inner lower, inner
+    /// upper, reference).
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural))]
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn reach_mixed<'py>(
+        &self,
+        py: Python<'py>,
+        x0_lo: PyReadonlyArray1<f64>,
+        x0_hi: PyReadonlyArray1<f64>,
+        u_lo: PyReadonlyArray2<f64>,
+        u_hi: PyReadonlyArray2<f64>,
+        bounds: PyRef<'py, PyBounds>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+        steps: usize,
+        substeps: usize,
+        method: &Bound<'_, PyAny>,
+        disturbance: &Bound<'_, PyAny>,
+        t0: f64,
+        inflate: bool,
+        feedback: Option<PyReadonlyArray2<f64>>,
+        order: Option<Vec<usize>>,
+        reference: PyReadonlyArray2<f64>,
+        natural: bool,
+    ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr2<'py>)> {
+        use reachbox_core::embed::mixed::MixedEmbedding;
+        use reachbox_core::integrate::mixed::{reach_mixed, Reference};
+        let tape = self.tape.clone();
+        let (n, m) = (tape.n(), tape.m());
+        let method = parse::<Method>(method)?;
+        let mode = parse::<DisturbanceMode>(disturbance)?;
+        let (xl, xh) = (slice(&x0_lo, "initial lower")?.to_vec(), slice(&x0_hi, "initial upper")?.to_vec());
+        if xl.len() != n || xh.len() != n {
+            return Err(PyValueError::new_err(format!("the initial box must have {n} entries")));
+        }
+        check_box(&xl, &xh, "initial box")?;
+        let (ul, rows, cm) = flat2(&u_lo, "u lower")?;
+        let (uh, rows2, _) = flat2(&u_hi, "u upper")?;
+        if cm != m || rows2 != rows || (rows != 1 && rows != steps) {
+            return Err(PyValueError::new_err(format!("inputs must have shape (1 or steps, {m})")));
+        }
+        check_inputs(&ul, &uh, [1, rows, m])?;
+        let k = match &feedback {
+            Some(k) => {
+                let (v, r, c) = flat2(k, "feedback")?;
+                if (r, c) != (m, n) {
+                    return Err(PyValueError::new_err(format!("feedback must have shape (m, n) = ({m}, {n}), got ({r}, {c})")));
+                }
+                Some(v)
+            }
+            None => None,
+        };
+        let (rv, rr, rc) = flat2(&reference, "reference")?;
+        if rc != n || (rr != 1 && rr != steps + 1) {
+            return Err(PyValueError::new_err(format!("reference must have shape ({n},) or (steps + 1, {n}) = ({}, {n})", steps + 1)));
+        }
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&tape, &params)?;
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let bounds = bounds.bounds.clone();
+        let res = py.detach(|| -> Result<_, String> {
+            let emb = MixedEmbedding::new(&tape, &bounds, &params, mode, k.as_deref(), order.as_deref())?;
+            let nat = if natural { Some(self.embedding_for(&tape, &bounds, &params, mode)?) } else { None };
+            let reference = if rr == 1 { Reference::From(&rv) } else { Reference::Given(&rv) };
+            let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
+            reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec).map_err(|e| e.to_string())
+        });
+        let t = res.map_err(verr)?;
+        let a2 = |v: Vec<f64>, r: usize| Array2::from_shape_vec((r, n), v).unwrap().into_pyarray(py);
+        let a3 = |v: Vec<f64>| Array3::from_shape_vec((steps, substeps, n), v).unwrap().into_pyarray(py);
+        Ok((a2(t.tube.lower, steps + 1), a2(t.tube.upper, steps + 1), a3(t.tube.inner_lower), a3(t.tube.inner_upper), a2(t.reference, steps + 1)))
+    }
+
     /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, steps+1, n).
     #[pyo3(signature = (x0, u, w, params, dt, steps, substeps, t0))]
     #[allow(clippy::too_many_arguments)]

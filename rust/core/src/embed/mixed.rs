@@ -15,9 +15,11 @@
 //! (upper likewise). `W_F` is bounded over the face (`DisturbanceMode::Face`, Theorem 5) or over
 //! the whole box (`Box`, Theorem 1). Since eq. 7.26 holds for any centre in the box, the tube is an
 //! over-approximation whatever `x_r` is; the reference only has to be near the middle of the set
-//! for the tube to be tight, so it is integrated alongside as `x_r' = f(x_r, u_r, w_r)`.
+//! for the tube to be tight (by default the nominal trajectory `x_r' = f(x_r, u_r, w_r)`, see
+//! [`MixedEmbedding::reference_velocity`]).
 //!
-//! Sign convention (eq. 7.28): the true system must be driven by `u = u_r + K (x - x_r)`.
+//! Sign convention (eq. 7.28): the true system must be driven by `u = u_r + K (x - x_r)`, with the
+//! same `x_r(t)` the tube was computed with.
 
 use super::DisturbanceMode;
 use crate::bounds::Bounds;
@@ -125,6 +127,21 @@ impl<'a> MixedEmbedding<'a> {
         }
     }
 
+    /// The reference's velocity `f(x_r, u_r, w_r)` with `u_r` the midpoint of `u` and `w_r` that of
+    /// the bounds at `(x_r, u_r)` (point evaluation; `v` has the tape's length).
+    pub fn reference_velocity(&self, xr: &[f64], u: &[Interval], t: f64, v: &mut [f64], out: &mut [f64]) {
+        let ur: Vec<f64> = u.iter().map(|b| b.mid().clamp(b.lo, b.hi)).collect();
+        let xb: Vec<Interval> = xr.iter().map(|&x| Interval::point(x)).collect();
+        let ub: Vec<Interval> = ur.iter().map(|&x| Interval::point(x)).collect();
+        let wr: Vec<f64> = (0..self.tape.p())
+            .map(|k| {
+                let b = self.bounds.eval(k, &xb, &ub);
+                b.mid().clamp(b.lo, b.hi)
+            })
+            .collect();
+        self.tape.eval_point_outputs(xr, &ur, &wr, t, self.params, v, out);
+    }
+
     /// `U = u + K (X - x_r)` (just `u` in open loop).
     pub fn inputs(&self, u: &[Interval], dx: &[Interval], out: &mut [Interval]) {
         let n = self.tape.n();
@@ -140,9 +157,9 @@ impl<'a> MixedEmbedding<'a> {
 
     /// The field at the box `[lo, hi]` (a coordinate with `lo > hi`, possible inside an
     /// integrator stage, is read as its hull) with reference `xr`, the step's input intervals `u`
-    /// at time `t`: the embedding's `dlo`, `dhi` and the reference's `dxr`.
+    /// at time `t`: the embedding's `dlo`, `dhi`.
     #[allow(clippy::too_many_arguments)]
-    pub fn eval(&self, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], t: f64, ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64], dxr: &mut [f64]) {
+    pub fn eval(&self, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], t: f64, ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64]) {
         let (n, m, p) = (self.tape.n(), self.tape.m(), self.tape.p());
         let vars = n + m + p;
         for j in 0..n {
@@ -228,7 +245,6 @@ impl<'a> MixedEmbedding<'a> {
                     dlo[i] = f.lo;
                 }
             }
-            dxr[i] = ws.fc[i].mid();
         }
     }
 }

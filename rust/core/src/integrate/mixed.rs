@@ -12,21 +12,23 @@ pub struct MixedTube {
     pub reference: Vec<f64>,
 }
 
-/// The reference trajectory `x_r` of a mixed-Jacobian tube.
+/// The reference trajectory `x_r` of a mixed-Jacobian tube. The tube uses `x_r` linear between
+/// its samples (the stages of a step see the segment's slope, every sample is taken exactly):
+/// that is the `x_r(t)` a controller `u = u_r + K (x - x_r(t))` on the true system must use.
 #[derive(Clone, Copy, Debug)]
 pub enum Reference<'a> {
-    /// Integrated alongside the box from this state: `x_r' = f(x_r, u_r, w_r)`.
+    /// The nominal trajectory from this state, `x_r' = f(x_r, u_r, w_r)`, sampled by the tube's
+    /// own method and steps (see [`MixedEmbedding::reference_velocity`]).
     From(&'a [f64]),
-    /// Given at the samples, `(steps + 1) x n`, linear in between (the stages of a step see the
-    /// segment's slope; every sample is taken exactly).
+    /// Given at the samples, `(steps + 1) x n`.
     Given(&'a [f64]),
 }
 
 struct MixedField<'e, 'a> {
     emb: &'e MixedEmbedding<'a>,
     ws: MixedWorkspace,
-    /// The current segment's slope of a given reference.
-    slope: Option<Vec<f64>>,
+    /// The current segment's slope of the reference.
+    slope: Vec<f64>,
     natural: Option<(&'e Embedding<'a>, Workspace, Vec<Interval>, Vec<Interval>, Vec<f64>, Vec<f64>)>,
 }
 
@@ -37,10 +39,8 @@ impl VectorField<[Interval]> for MixedField<'_, '_> {
         let (hi, xr) = rest.split_at(n);
         let (dlo, drest) = ds.split_at_mut(n);
         let (dhi, dxr) = drest.split_at_mut(n);
-        self.emb.eval(lo, hi, xr, u, t, &mut self.ws, dlo, dhi, dxr);
-        if let Some(slope) = &self.slope {
-            dxr.copy_from_slice(slope);
-        }
+        self.emb.eval(lo, hi, xr, u, t, &mut self.ws, dlo, dhi);
+        dxr.copy_from_slice(&self.slope);
         if let Some((nat, ws, dx, uu, nlo, nhi)) = &mut self.natural {
             // the natural embedding with the inputs the feedback gives over the box
             for j in 0..n {
@@ -54,6 +54,38 @@ impl VectorField<[Interval]> for MixedField<'_, '_> {
             }
         }
     }
+}
+
+/// The nominal trajectory from `x0` at the tube's samples: the point system `x' = f(x, u_r, w_r)`
+/// with the tube's method and micro-steps.
+fn nominal(emb: &MixedEmbedding, x0: &[f64], inputs: &Inputs, spec: &ReachSpec) -> Result<Vec<f64>, ReachError> {
+    let tape = emb.tape();
+    let (n, m) = (tape.n(), tape.m());
+    let micro = spec.substeps + 1;
+    let h = spec.dt / micro as f64;
+    let mut out = Vec::with_capacity((spec.steps + 1) * n);
+    out.extend_from_slice(x0);
+    let (mut x, mut next) = (x0.to_vec(), vec![0.0; n]);
+    let mut u = vec![Interval::point(0.0); m];
+    let mut v = vec![0.0; tape.len()];
+    let mut sc = Rk4Scratch::new(n);
+    let mut field = |s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| emb.reference_velocity(s, u, t, &mut v, ds);
+    for k in 0..spec.steps {
+        inputs.row(k, &mut u);
+        for jm in 0..micro {
+            let t = spec.t0 + k as f64 * spec.dt + jm as f64 * h;
+            match spec.method {
+                Method::Euler => euler_step(&mut field, &x, &mut next, t, h, &u[..], &mut sc),
+                Method::Rk4 => rk4_step(&mut field, &x, &mut next, t, h, &u[..], &mut sc),
+            }
+            std::mem::swap(&mut x, &mut next);
+        }
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(ReachError::Args(format!("the reference trajectory became unbounded in state {i} at step {}", k + 1)));
+        }
+        out.extend_from_slice(&x);
+    }
+    Ok(out)
 }
 
 /// The tube of `emb` from `[x0_lo, x0_hi]` around `reference` (any trajectory: it need not stay
@@ -73,18 +105,22 @@ pub fn reach_mixed(
     let (n, m) = (tape.n(), tape.m());
     check_spec(spec)?;
     check_problem(tape, &Problem { x0_lo, x0_hi, inputs: *inputs }, spec)?;
-    let (xr0, given) = match reference {
-        Reference::From(x) => (x, None),
-        Reference::Given(tr) => {
-            if tr.len() != (spec.steps + 1) * n {
-                return Err(ReachError::Args(format!("reference must have (steps + 1, n) = ({}, {n}) values", spec.steps + 1)));
+    let own;
+    let tr = match reference {
+        Reference::From(x0) => {
+            if x0.len() != n || x0.iter().any(|v| !v.is_finite()) {
+                return Err(ReachError::Args(format!("reference must be {n} finite values")));
             }
-            (&tr[..n], Some(tr))
+            own = nominal(emb, x0, inputs, spec)?;
+            &own[..]
+        }
+        Reference::Given(tr) => {
+            if tr.len() != (spec.steps + 1) * n || tr.iter().any(|v| !v.is_finite()) {
+                return Err(ReachError::Args(format!("reference must have (steps + 1, n) = ({}, {n}) finite values", spec.steps + 1)));
+            }
+            tr
         }
     };
-    if xr0.len() != n || given.unwrap_or(xr0).iter().any(|v| !v.is_finite()) {
-        return Err(ReachError::Args(format!("reference must be {n} finite values per sample")));
-    }
     if let Some(nat) = natural {
         if !std::ptr::eq(nat.tape(), tape) {
             return Err(ReachError::Args("the natural embedding must be of the same tape".into()));
@@ -93,7 +129,7 @@ pub fn reach_mixed(
     let mut field = MixedField {
         emb,
         ws: emb.workspace(),
-        slope: given.map(|_| vec![0.0; n]),
+        slope: vec![0.0; n],
         natural: natural.map(|e| {
             let z = Interval::point(0.0);
             (e, e.workspace(), vec![z; n], vec![z; m], vec![0.0; n], vec![0.0; n])
@@ -102,7 +138,7 @@ pub fn reach_mixed(
     let micro = spec.substeps + 1;
     let h = spec.dt / micro as f64;
     let mut out = MixedTube { tube: TubeData::zeros(n, spec), reference: vec![0.0; (spec.steps + 1) * n] };
-    let mut s: Vec<f64> = x0_lo.iter().chain(x0_hi).chain(xr0).copied().collect();
+    let mut s: Vec<f64> = x0_lo.iter().chain(x0_hi).chain(&tr[..n]).copied().collect();
     let mut prev = s.clone();
     let mut sc = Rk4Scratch::new(3 * n);
     let mut u = vec![Interval::point(0.0); m];
@@ -114,10 +150,8 @@ pub fn reach_mixed(
     record(&mut out, &s, 0);
     for k in 0..spec.steps {
         inputs.row(k, &mut u);
-        if let (Some(tr), Some(slope)) = (given, field.slope.as_mut()) {
-            for j in 0..n {
-                slope[j] = (tr[(k + 1) * n + j] - tr[k * n + j]) / spec.dt;
-            }
+        for j in 0..n {
+            field.slope[j] = (tr[(k + 1) * n + j] - tr[k * n + j]) / spec.dt;
         }
         let tk = spec.t0 + k as f64 * spec.dt;
         for jm in 0..micro {
@@ -150,9 +184,7 @@ pub fn reach_mixed(
                 out.tube.inner_upper[at..at + n].copy_from_slice(&s[n..2 * n]);
             }
         }
-        if let Some(tr) = given {
-            s[2 * n..].copy_from_slice(&tr[(k + 1) * n..(k + 2) * n]);
-        }
+        s[2 * n..].copy_from_slice(&tr[(k + 1) * n..(k + 2) * n]);
         record(&mut out, &s, k + 1);
     }
     Ok(out)

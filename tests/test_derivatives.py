@@ -47,7 +47,9 @@ def random_model(rng: np.random.Generator, inputs: bool = True) -> rb.System:
     def f(x, u, w, t):
         return [-c[i] * x[i] + 0.5 * expr(x, u, w, np.random.default_rng(seeds[i]), 3) for i in range(n)]
 
-    return rb.System(f, n=n, m=m, p=p, name="random")
+    s = rb.System(f, n=n, m=m, p=p, name="random")
+    s.model_function = f  # (tests compose it into closed loops)
+    return s
 
 
 def models() -> list[tuple[str, rb.System, np.ndarray]]:

@@ -1,10 +1,6 @@
 """Mixed-Jacobian tubes (thesis ch. 7.4, eqs. 7.27 / 7.29 / 7.30 / 7.41): Monte Carlo containment
-with the closed loop applied to the true system, the ch. 7.5.1 example, and bad input.
-
-A closed loop ``u = u_r + K (x - x_r(t))`` is simulated as one traced system over ``(x, x_r)``
-whose inputs are ``u_r`` and the slope of the reference on each step (the tube uses ``x_r`` linear
-between its samples, and so does this simulation, exactly): the true state is compared with the
-tube and the reference part with ``tube.reference``.
+with the closed loop ``u = u_r + K (x - x_r(t))`` applied to the true system
+(:func:`reachbox.montecarlo.closed_loop_escape`), the ch. 7.5.1 example, and bad input.
 """
 
 from __future__ import annotations
@@ -14,7 +10,7 @@ import pytest
 from scipy.linalg import solve_continuous_are
 
 import reachbox as rb
-from reachbox.montecarlo import disturbance_signals, monte_carlo_escape
+from reachbox.montecarlo import closed_loop_escape, disturbance_signals
 from reachbox.system import Tube
 
 TOL = 1e-9
@@ -27,27 +23,9 @@ def signals(lo, hi, nfine):
     return lambda k, g: disturbance_signals(lo, hi, k, nfine, g)
 
 
-def closed_loop(f, n: int, m: int, p: int, K: np.ndarray | None) -> rb.System:
-    """(x, x_r)' = (f(x, u_r + K (x - x_r), w), slope): inputs (u_r, slope)."""
-
-    def g(z, v, w, t):
-        x, xr, ur, slope = z[:n], z[n:], v[:m], v[m:]
-        u = [ur[i] + sum(K[i, j] * (x[j] - xr[j]) for j in range(n)) for i in range(m)] if K is not None else ur
-        return list(f(x, u, w, t)) + [slope[j] for j in range(n)]
-
-    return rb.System(g, n=2 * n, m=m + n, p=p)
-
-
 def check_closed_loop(tube: Tube, f, n, m, p, K, box: rb.Box, u: np.ndarray, sig, dt: float, count=COUNT, seed=0):
-    steps = tube.steps
-    ref = tube.reference
-    slope = np.diff(ref, axis=0) / dt
-    u_sched = np.broadcast_to(u, (steps, m)) if u.ndim == 1 else u
-    aug = Tube(np.hstack([tube.lower, ref]), np.hstack([tube.upper, ref]), tube.times, np.empty((steps, 0, 2 * n)),
-               np.empty((steps, 0, 2 * n)), tube.inner_times, tube.method, tube.disturbance)
-    abox = rb.Box(np.r_[box.lower, ref[0]], np.r_[box.upper, ref[0]])
-    r = monte_carlo_escape(aug, closed_loop(f, n, m, p, K), abox, u=np.hstack([u_sched, slope]), signals=sig, dt=dt,
-                           fine=FINE, count=count, rng=seed, tol=TOL)
+    r = closed_loop_escape(tube, f, box, m=m, p=p, feedback=K, u=u, signals=sig, dt=dt, fine=FINE, count=count,
+                           rng=seed, tol=TOL)
     assert r.count == count
     assert r.escapes == 0, f"{r.escapes} of {count} trajectories leave the tube (worst by {r.worst:.3e})"
     return r
@@ -243,3 +221,20 @@ def test_bad_input(quadrotor):
         quadrotor.reach(QBOX, **kw, embedding="mixed-jacobian", reference=np.zeros((5, 6)))
     with pytest.raises(ValueError, match="order must be a permutation"):
         quadrotor.reach(QBOX, **kw, embedding="mixed-jacobian", order=[0, 1])
+
+
+def test_mixed_jacobian_example_study(tmp_path):
+    """`python -m reachbox study mixed-jacobian-example` writes its numbers: eq. 7.41's tube is at
+    least 5x narrower than eq. 7.30's at 2 s, and no sampled closed-loop trajectory escapes."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "reachbox", "study", "mixed-jacobian-example", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    res = json.loads((tmp_path / "mixed-jacobian-example.json").read_text())["results"]
+    assert res["ratio_7_30_over_7_41"] >= 5 and res["ratio_at_least_5"] is True
+    assert res["escapes_total"] == 0
+    assert abs(res["eq_7_41"]["width_final"] - res["closed_form_width_final"]["eq_7_41"]) < 1e-3
+    assert (tmp_path / "fig_7_1_mixed_jacobian.png").exists()

@@ -9,7 +9,7 @@ report the worst distance by which any leaves the tube.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from .box import Box
 from .system import System, Tube
 
-__all__ = ["MonteCarloResult", "disturbance_signals", "monte_carlo_escape"]
+__all__ = ["MonteCarloResult", "disturbance_signals", "monte_carlo_escape", "closed_loop_escape"]
 
 F64 = NDArray[np.float64]
 
@@ -101,3 +101,42 @@ def monte_carlo_escape(tube: Tube, true_system: System, box: Box, *, u: ArrayLik
         worst = max(worst, float(gap.max()))
         escapes += int((gap > tol).sum())
     return MonteCarloResult(worst=max(worst, 0.0), escapes=escapes, count=count, tol=tol)
+
+
+def closed_loop_escape(tube: Tube, true_f: Callable[..., Any], box: Box, *, m: int, p: int,
+                       feedback: ArrayLike | None, u: ArrayLike,
+                       signals: Callable[[int, np.random.Generator], ArrayLike] | None = None,
+                       dt: float, fine: int = 10, count: int = 1000, rng: int | np.random.Generator | None = 0,
+                       tol: float = 0.0) -> MonteCarloResult:
+    """:func:`monte_carlo_escape` for a mixed-Jacobian tube (``System.reach(embedding=
+    "mixed-jacobian")``): the true system ``true_f(x, u, w, t)`` (a traceable function) driven by
+    ``u = u_r + K (x - x_r(t))`` with ``u_r`` the schedule ``u`` (held over each step), ``K =
+    feedback`` (None: open loop, ``u = u_r``) and ``x_r(t)`` linear between the samples of
+    ``tube.reference``, as the tube assumed. The loop is simulated as one traced system over
+    ``(x, x_r)`` whose inputs are ``u_r`` and the reference's slope on each step, so the reference
+    part is followed exactly; it is checked against ``tube.reference`` like the state against the
+    tube."""
+    if tube.reference is None:
+        raise ValueError("tube has no reference: it is not a mixed-Jacobian tube")
+    ref = tube.reference
+    steps, n = ref.shape[0] - 1, ref.shape[1]
+    K = None if feedback is None else np.asarray(feedback, dtype=np.float64)
+    if K is not None and K.shape != (m, n):
+        raise ValueError(f"feedback must have shape ({m}, {n}), got {K.shape}")
+    ua = np.asarray(u, dtype=np.float64)
+    ur = np.broadcast_to(ua, (steps, m)) if ua.ndim == 1 else ua
+    if ur.shape != (steps, m):
+        raise ValueError(f"u must be a point ({m},) or a schedule ({steps}, {m}), got {ua.shape}")
+
+    def loop(z: Any, v: Any, w: Any, t: Any) -> list:
+        x, xr, uref, slope = z[:n], z[n:], v[:m], v[m:]
+        uu = [uref[i] + sum(K[i, j] * (x[j] - xr[j]) for j in range(n)) for i in range(m)] if K is not None else uref
+        return list(true_f(x, uu, w, t)) + [slope[j] for j in range(n)]
+
+    aug = System(loop, n=2 * n, m=m + n, p=p, name="closed_loop")
+    empty = np.empty((steps, 0, 2 * n))
+    aug_tube = Tube(np.hstack([tube.lower, ref]), np.hstack([tube.upper, ref]), tube.times, empty, empty,
+                    tube.inner_times, tube.method, tube.disturbance)
+    abox = Box(np.r_[box.lower, ref[0]], np.r_[box.upper, ref[0]])
+    return monte_carlo_escape(aug_tube, aug, abox, u=np.hstack([ur, np.diff(ref, axis=0) / dt]), signals=signals,
+                              dt=dt, fine=fine, count=count, rng=rng, tol=tol)

@@ -18,16 +18,20 @@ import numpy as np
 from ..box import Box
 
 from .equilibrium import equilibrium_sequence_study
+from .mixed_jacobian import mixed_jacobian_example_study
 from .multirotor import multirotor_explore_study
 from .vehicle import vehicle_reach_study
 
-__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "multirotor_explore_study", "vehicle_reach_study"]
+__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study",
+           "multirotor_explore_study", "vehicle_reach_study"]
 
 #: name -> (function(out_dir) -> dict of numbers, one-line description)
 STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "vehicle-reach": (vehicle_reach_study, "ch. 2.6.1: vehicle reachable set with a GP-learned input disturbance"),
     "equilibrium-sequence": (equilibrium_sequence_study, "ch. 2.6.2: Theorem 4 / Proposition 1 equilibrium sequences"),
     "multirotor-explore": (multirotor_explore_study, "ch. 2.6.3: multirotor exploring a wind field in invariant safety sets"),
+    "mixed-jacobian-example": (mixed_jacobian_example_study,
+                               "ch. 7.5.1: mixed-Jacobian tubes with and without the first-order disturbance interaction"),
 }
 
 

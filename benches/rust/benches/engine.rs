@@ -197,5 +197,36 @@ fn jacobians(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, decompositions, embedding_and_rollouts, batches, scaling, grid_queries, jacobians);
+/// The mixed-Jacobian tube of the body-frame quadrotor (eq. 6.17, 5 states) with a feedback gain
+/// (u1 = g - 2 v, u2 = -2 th: the LQR gain's tube grows without bound over 10 s in these
+/// coordinates), 1000 Euler steps of 0.01 (the JAX peer's `mjacemb` measured 9.2 ms for this on the same kind
+/// of machine), beside the natural tube of the same problem.
+fn mixed_tubes(c: &mut Criterion) {
+    use reachbox_bench::body_frame_quadrotor;
+    use reachbox_core::embed::mixed::MixedEmbedding;
+    use reachbox_core::integrate::mixed::{reach_mixed, Reference};
+    let tape = body_frame_quadrotor();
+    let bounds = Bounds::constant(&[Interval { lo: -0.05, hi: 0.05 }]);
+    // u = u_r + K (x - x_r)
+    let k = [0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0, 0.0, 0.0, -2.0];
+    let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
+    let nat = Embedding::new(&tape, &bounds, &[], DisturbanceMode::Face).unwrap();
+    let lo = [-0.01, -0.01, -0.01, -0.01, -0.01];
+    let hi = [0.01, 0.01, 0.01, 0.01, 0.01];
+    let xr0 = [0.0; 5];
+    let u = [9.81, 0.0];
+    let inputs = Inputs::constant(&u, &u);
+    let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
+    let mut g = c.benchmark_group("mixed-jacobian tube, body-frame quadrotor, 1000 Euler steps");
+    g.sample_size(20);
+    g.bench_function("mixed-jacobian", |b| {
+        b.iter(|| reach_mixed(&emb, None, black_box(&lo), &hi, Reference::From(&xr0), &inputs, &spec).unwrap())
+    });
+    g.bench_function("natural (same problem, open loop)", |b| {
+        b.iter(|| reach(&nat, black_box(&lo), &hi, &inputs, &spec).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, decompositions, embedding_and_rollouts, batches, scaling, grid_queries, jacobians, mixed_tubes);
 criterion_main!(benches);

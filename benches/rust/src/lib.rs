@@ -13,6 +13,19 @@ pub fn quadrotor() -> Tape {
     Tape::new(ops, vec![1, 13, 3, 18, 5, 7], 6, 2, 2, 0).unwrap()
 }
 
+/// Body-frame planar quadrotor, eq. 6.17: x = [y, h, z, v, th], u = [u1, u2], w = [g] (wind).
+pub fn body_frame_quadrotor() -> Tape {
+    let ops = vec![
+        X(0), X(1), X(2), X(3), X(4), U(0), U(1), W(0), // 0..7
+        Cos(4), Sin(4), Const(9.81), // 8..10
+        Mul(1, 8), Mul(3, 9), Sub(11, 12), // 11..13 y' = h cos th - v sin th
+        Mul(10, 9), Neg(14), Mul(7, 8), Add(15, 16), // 14..17 h' = -g sin th + w cos th
+        Mul(1, 9), Mul(3, 8), Add(18, 19), // 18..20 z' = h sin th + v cos th
+        Mul(10, 8), Sub(5, 21), Mul(7, 9), Sub(22, 23), // 21..24 v' = u1 - g cos th - w sin th
+    ];
+    Tape::new(ops, vec![13, 17, 20, 24, 6], 5, 2, 1, 0).unwrap()
+}
+
 /// Kinematic bicycle, eq. 3.9 with v' = u1 + w (ch. 2.6.1): x = [X, Y, psi, v], u = [a, delta].
 pub fn bicycle() -> Tape {
     let (lr, lf) = (3.3, 2.2);

@@ -424,6 +424,13 @@ impl Bounds {
             Component::Table(t) => t.coords.iter().any(|c| c.reads_state(j)),
         }
     }
+    /// Does component k read an input coordinate?
+    pub fn depends_on_input(&self, k: usize) -> bool {
+        match &self.comps[k] {
+            Component::Constant(_) => false,
+            Component::Table(t) => t.coords.iter().any(|c| matches!(c, Coord::U(_))),
+        }
+    }
     /// Check that every coordinate a table reads exists.
     pub fn check_coords(&self, n: usize, m: usize) -> Result<(), BoundsError> {
         for (k, c) in self.comps.iter().enumerate() {

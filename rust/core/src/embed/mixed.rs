@@ -27,16 +27,19 @@ use crate::deriv::jacobian::{self, Scratch};
 use crate::interval::Interval;
 use crate::tape::Tape;
 
-/// The Jacobian-based embedding of one tape with its bounds, feedback gain and column order.
+/// The Jacobian-based embedding of one tape with its bounds, disturbance mode, feedback gain `K`
+/// (`u = u_r + K (x - x_r)`) and column order.
 pub struct MixedEmbedding<'a> {
     tape: &'a Tape,
     bounds: &'a Bounds,
     params: &'a [f64],
-    mode: DisturbanceMode,
-    /// `K`, `m x n` row-major, if the loop is closed.
-    feedback: Option<&'a [f64]>,
     /// The mixed Jacobian's variable order (default natural).
     order: Option<&'a [usize]>,
+    /// The nonzero entries `(l, j, K_lj)` of the gain.
+    gain: Vec<(usize, usize, f64)>,
+    /// Per state i, the disturbances bounded again on its faces (face mode: tables that read
+    /// `x_i`, or read an input while the loop is closed); the others enter with their box bounds.
+    face_w: Vec<Vec<usize>>,
 }
 
 /// Work arrays of [`MixedEmbedding::eval`].
@@ -50,19 +53,26 @@ pub struct MixedWorkspace {
     fc: Vec<Interval>,
     /// `Mx + Mu K`, `n x n`.
     a: Vec<Interval>,
-    /// The box `[lo, hi]` (hulled per coordinate), `X - x_r`, a face, its inputs, `w - w_r` of
-    /// its bounds.
+    /// The box `[lo, hi]` (hulled per coordinate), `X - x_r`, a face and its inputs.
     x: Vec<Interval>,
     dx: Vec<Interval>,
     face: Vec<Interval>,
     uface: Vec<Interval>,
-    dw: Vec<Interval>,
     /// `Mu (u - u_r) + Mw (W - w_r)` per row in box mode (`Mu (u - u_r)` in face mode).
     rest: Vec<Interval>,
     /// `u_r`, and `x_r`, `u_r` as point boxes (for the bounds at the reference).
     ur: Vec<f64>,
     xr_box: Vec<Interval>,
     ur_box: Vec<Interval>,
+}
+
+/// Work arrays of [`MixedEmbedding::reference_velocity`].
+pub struct ReferenceWorkspace {
+    ur: Vec<f64>,
+    wr: Vec<f64>,
+    ub: Vec<Interval>,
+    xb: Vec<Interval>,
+    v: Vec<f64>,
 }
 
 impl<'a> MixedEmbedding<'a> {
@@ -97,7 +107,20 @@ impl<'a> MixedEmbedding<'a> {
                 return Err(format!("order must be a permutation of 0..{} (the n + m + p variables)", n + m + p));
             }
         }
-        Ok(MixedEmbedding { tape, bounds, params, mode, feedback, order })
+        let gain = feedback
+            .map(|k| (0..m * n).filter(|&e| k[e] != 0.0).map(|e| (e / n, e % n, k[e])).collect())
+            .unwrap_or_default();
+        let face_w = (0..n)
+            .map(|i| {
+                (0..p)
+                    .filter(|&k| {
+                        mode == DisturbanceMode::Face
+                            && (bounds.depends_on_state(k, i) || (feedback.is_some() && bounds.depends_on_input(k)))
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(MixedEmbedding { tape, bounds, params, order, gain, face_w })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -119,7 +142,6 @@ impl<'a> MixedEmbedding<'a> {
             dx: vec![z; n],
             face: vec![z; n],
             uface: vec![z; m],
-            dw: vec![z; p],
             rest: vec![z; n],
             ur: vec![0.0; m],
             xr_box: vec![z; n],
@@ -128,30 +150,33 @@ impl<'a> MixedEmbedding<'a> {
     }
 
     /// The reference's velocity `f(x_r, u_r, w_r)` with `u_r` the midpoint of `u` and `w_r` that of
-    /// the bounds at `(x_r, u_r)` (point evaluation; `v` has the tape's length).
-    pub fn reference_velocity(&self, xr: &[f64], u: &[Interval], t: f64, v: &mut [f64], out: &mut [f64]) {
-        let ur: Vec<f64> = u.iter().map(|b| b.mid().clamp(b.lo, b.hi)).collect();
-        let xb: Vec<Interval> = xr.iter().map(|&x| Interval::point(x)).collect();
-        let ub: Vec<Interval> = ur.iter().map(|&x| Interval::point(x)).collect();
-        let wr: Vec<f64> = (0..self.tape.p())
-            .map(|k| {
-                let b = self.bounds.eval(k, &xb, &ub);
-                b.mid().clamp(b.lo, b.hi)
-            })
-            .collect();
-        self.tape.eval_point_outputs(xr, &ur, &wr, t, self.params, v, out);
+    /// the bounds at `(x_r, u_r)` (point evaluation).
+    pub fn reference_velocity(&self, xr: &[f64], u: &[Interval], t: f64, ws: &mut ReferenceWorkspace, out: &mut [f64]) {
+        for (l, b) in u.iter().enumerate() {
+            ws.ur[l] = b.mid().clamp(b.lo, b.hi);
+            ws.ub[l] = Interval::point(ws.ur[l]);
+        }
+        for (j, &x) in xr.iter().enumerate() {
+            ws.xb[j] = Interval::point(x);
+        }
+        for k in 0..self.tape.p() {
+            let b = self.bounds.eval(k, &ws.xb, &ws.ub);
+            ws.wr[k] = b.mid().clamp(b.lo, b.hi);
+        }
+        self.tape.eval_point_outputs(xr, &ws.ur, &ws.wr, t, self.params, &mut ws.v, out);
+    }
+
+    pub fn reference_workspace(&self) -> ReferenceWorkspace {
+        let (n, m, p) = (self.tape.n(), self.tape.m(), self.tape.p());
+        let z = Interval::point(0.0);
+        ReferenceWorkspace { ur: vec![0.0; m], wr: vec![0.0; p], ub: vec![z; m], xb: vec![z; n], v: vec![0.0; self.tape.len()] }
     }
 
     /// `U = u + K (X - x_r)` (just `u` in open loop).
     pub fn inputs(&self, u: &[Interval], dx: &[Interval], out: &mut [Interval]) {
-        let n = self.tape.n();
         out.copy_from_slice(u);
-        if let Some(k) = self.feedback {
-            for (l, o) in out.iter_mut().enumerate() {
-                for j in 0..n {
-                    *o = o.add(Interval::point(k[l * n + j]).mul(dx[j]));
-                }
-            }
+        for &(l, j, k) in &self.gain {
+            out[l] = out[l].add(dx[j].mul(Interval::point(k)));
         }
     }
 
@@ -188,26 +213,20 @@ impl<'a> MixedEmbedding<'a> {
         ws.c[n..n + m].copy_from_slice(ur);
         jacobian::mixed(self.tape, &ws.z, &ws.c, self.order, t, self.params, &mut ws.jac, &mut ws.m, Some(&mut ws.fc))
             .expect("the centre lies in the box and the order was checked");
-        // A = Mx + Mu K, and the parts of the field that do not depend on the face
+        // A = Mx + Mu K, and the parts of the field that do not depend on the face: f(c), the
+        // open-loop input part Mu (u - u_r), the disturbances not bounded again on faces
         for i in 0..n {
             let row = &ws.m[i * vars..(i + 1) * vars];
-            for j in 0..n {
-                let mut a = row[j];
-                if let Some(k) = self.feedback {
-                    for l in 0..m {
-                        a = a.add(row[n + l].mul(Interval::point(k[l * n + j])));
-                    }
-                }
-                ws.a[i * n + j] = a;
+            ws.a[i * n..(i + 1) * n].copy_from_slice(&row[..n]);
+            for &(l, j, k) in &self.gain {
+                ws.a[i * n + j] = ws.a[i * n + j].add(row[n + l].mul(Interval::point(k)));
             }
             let mut rest = ws.fc[i];
-            for l in 0..m {
+            for l in (0..m).filter(|&l| u[l].lo != u[l].hi) {
                 rest = rest.add(row[n + l].mul(u[l].sub(Interval::point(ur[l]))));
             }
-            if self.mode == DisturbanceMode::Box {
-                for k in 0..p {
-                    rest = rest.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
-                }
+            for k in (0..p).filter(|k| !self.face_w[i].contains(k)) {
+                rest = rest.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
             }
             ws.rest[i] = rest;
         }
@@ -224,19 +243,17 @@ impl<'a> MixedEmbedding<'a> {
             for (end, upper) in [(lo[i].min(hi[i]), false), (hi[i].max(lo[i]), true)] {
                 let d = Interval::point(end).sub(Interval::point(xr[i]));
                 let mut f = shared.add(ws.a[i * n + i].mul(d));
-                if self.mode == DisturbanceMode::Face && p > 0 {
+                if !self.face_w[i].is_empty() {
+                    // the face's own disturbance bounds (with feedback, at the face's inputs)
                     ws.face.copy_from_slice(&ws.x);
                     ws.face[i] = Interval::point(end);
-                    ws.dx.iter_mut().enumerate().for_each(|(j, v)| *v = ws.face[j].sub(Interval::point(xr[j])));
+                    let di = ws.dx[i];
+                    ws.dx[i] = d;
                     self.inputs(u, &ws.dx, &mut ws.uface);
-                    for k in 0..p {
-                        ws.dw[k] = self.bounds.eval(k, &ws.face, &ws.uface).sub(Interval::point(ws.c[n + m + k]));
-                    }
-                    for j in 0..n {
-                        ws.dx[j] = ws.x[j].sub(Interval::point(xr[j]));
-                    }
-                    for k in 0..p {
-                        f = f.add(ws.m[i * vars + n + m + k].mul(ws.dw[k]));
+                    ws.dx[i] = di;
+                    for &k in &self.face_w[i] {
+                        let dw = self.bounds.eval(k, &ws.face, &ws.uface).sub(Interval::point(ws.c[n + m + k]));
+                        f = f.add(ws.m[i * vars + n + m + k].mul(dw));
                     }
                 }
                 if upper {

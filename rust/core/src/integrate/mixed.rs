@@ -67,9 +67,9 @@ fn nominal(emb: &MixedEmbedding, x0: &[f64], inputs: &Inputs, spec: &ReachSpec) 
     out.extend_from_slice(x0);
     let (mut x, mut next) = (x0.to_vec(), vec![0.0; n]);
     let mut u = vec![Interval::point(0.0); m];
-    let mut v = vec![0.0; tape.len()];
+    let mut ws = emb.reference_workspace();
     let mut sc = Rk4Scratch::new(n);
-    let mut field = |s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| emb.reference_velocity(s, u, t, &mut v, ds);
+    let mut field = |s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| emb.reference_velocity(s, u, t, &mut ws, ds);
     for k in 0..spec.steps {
         inputs.row(k, &mut u);
         for jm in 0..micro {

@@ -17,7 +17,7 @@ from .bounds import ConstantBounds, GridBounds, as_bounds
 from .box import Box
 from .trace import TracedModel, trace
 
-__all__ = ["System", "Tube", "TubeBatch", "Method", "DisturbanceMode", "EmbeddingKind", "METHODS", "DISTURBANCE_MODES",
+__all__ = ["System", "PreparedReach", "Tube", "TubeBatch", "Method", "DisturbanceMode", "EmbeddingKind", "METHODS", "DISTURBANCE_MODES",
            "EMBEDDINGS", "theorem"]
 
 # The engine owns the option names and checks them (its message names the argument and lists the
@@ -288,6 +288,51 @@ def _bounds_list(w: Any, p: int, count: int) -> list["_core.Bounds"]:
             raise ValueError(f"w: give one bounds object or one per problem ({count}), got {len(w)}")
         return [as_bounds(v, p, f"w[{i}]")._core for i, v in enumerate(w)]
     return [as_bounds(w, p)._core]
+
+
+class PreparedReach:
+    """A prepared :meth:`System.reach` (see :meth:`System.prepare`): ``step(lower, upper, u)``
+    returns the :class:`Tube` from the box ``[lower, upper]`` (arrays (n,)) with the inputs ``u``
+    (a point (m,), a zero-order-hold schedule (steps, m), or an interval as for ``reach``)."""
+
+    def __init__(self, system: "System", *, dt: float, steps: int, w: Any, method: Method,
+                 disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
+                 params: Mapping[str, float] | None) -> None:
+        if not isinstance(inflate, (bool, np.bool_)):
+            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
+        self.system = system
+        self.dt, self.steps = _positive(dt, "dt"), _count(steps, "steps")
+        self.substeps, self.t0 = _count(substeps, "substeps"), _finite(t0, "t0")
+        self.method, self.disturbance = method, disturbance
+        self._n, self._m = system.n, system.m
+        self._core = system._tape.prepare(as_bounds(w, system.p)._core, system._params.vector(params), self.dt,
+                                          self.steps, self.substeps, method, disturbance, self.t0, bool(inflate))
+        self._times = _tube_times(self.t0, self.dt, self.steps, self.substeps)
+
+    def __repr__(self) -> str:
+        return (f"PreparedReach({self.system.name!r}, dt={self.dt}, steps={self.steps}, method={self.method!r}, "
+                f"disturbance={self.disturbance!r})")
+
+    def __call__(self, lower: ArrayLike, upper: ArrayLike, u: Any = None) -> Tube:
+        n = self._n
+        # the control-loop case first: float64 arrays of the right shape go straight through (the
+        # engine checks finiteness and order in one pass and names the argument)
+        if not (type(lower) is np.ndarray and lower.dtype == np.float64 and lower.shape == (n,)):
+            lower = _float_array(lower, "lower")
+            if lower.shape != (n,):
+                raise ValueError(f"lower must have shape ({n},), got {lower.shape}")
+        if not (type(upper) is np.ndarray and upper.dtype == np.float64 and upper.shape == (n,)):
+            upper = _float_array(upper, "upper")
+            if upper.shape != (n,):
+                raise ValueError(f"upper must have shape ({n},), got {upper.shape}")
+        if type(u) is np.ndarray and u.dtype == np.float64 and u.shape == (self._m,):
+            ul = uh = u.reshape(1, self._m)
+        else:
+            ul, uh = _input_intervals(u, self._m, self.steps)
+            ul, uh = ul[0], uh[0]
+        L, U, IL, IU = self._core(lower, upper, ul, uh)
+        times, inner_t = self._times
+        return _built(Tube, L, U, times, IL, IU, inner_t, self.method, self.disturbance)
 
 
 class System:
@@ -628,6 +673,16 @@ class System:
             np.ascontiguousarray(ref), embedding == "both")
         times, inner_t = _tube_times(t0, dt, steps, substeps)
         return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, embedding, R)
+
+    def prepare(self, *, dt: float, steps: int, w: Any = None, method: Method = "rk4",
+                disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0, inflate: bool = True,
+                params: Mapping[str, float] | None = None) -> "PreparedReach":
+        """:meth:`reach` with everything but the box and the inputs fixed, for control loops: the
+        fixed arguments are validated (and the embedding planned) once here; each call
+        ``step(lower, upper, u)`` checks only the box and the inputs. The bounds ``w`` and the
+        parameter values are taken as they are now (build a new prepared call when they change)."""
+        return PreparedReach(self, dt=dt, steps=steps, w=w, method=method, disturbance=disturbance,
+                             substeps=substeps, t0=t0, inflate=inflate, params=params)
 
     def reach_batch(self, lower0: ArrayLike, upper0: ArrayLike, u: Any = None, w: Any = None, *, dt: float,
                     steps: int, method: Method = "rk4", disturbance: DisturbanceMode = "face", substeps: int = 0,

@@ -5,7 +5,7 @@
 
 //!
 //! One module per area: `tape` (the model: evaluation, embedding, tubes, simulation), `derivatives`
-//! (its Jacobians), `bounds`,
+//! (its Jacobians), `prepared` (tube calls with the fixed arguments validated once), `bounds`,
 //! `intervals` (elementwise interval functions and decompositions), `convert` (arrays in and out,
 //! size checks), `errors` (core errors to Python exceptions), `pool` (recycled result memory).
 
@@ -15,6 +15,7 @@ mod derivatives;
 mod errors;
 mod intervals;
 mod pool;
+mod prepared;
 mod tape;
 
 use bounds::{PyBounds, PyCoord, PyTable};
@@ -33,6 +34,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBounds>()?;
     m.add_class::<PyCoord>()?;
     m.add_class::<PyTable>()?;
+    m.add_class::<prepared::PyPrepared>()?;
     m.add_function(wrap_pyfunction!(d_sin, m)?)?;
     m.add_function(wrap_pyfunction!(d_cos, m)?)?;
     m.add_function(wrap_pyfunction!(d_mul, m)?)?;

@@ -16,6 +16,7 @@ use crate::convert::*;
 use crate::errors::*;
 use crate::bounds::PyBounds;
 use crate::derivatives;
+use crate::prepared::PyPrepared;
 use crate::pool;
 
 /// A compiled model tape.
@@ -409,6 +410,31 @@ impl PyTape {
         drop(borrows);
         let [lower, upper, inner_lower, inner_upper] = arrays;
         Ok((lower, upper, inner_lower, inner_upper))
+    }
+
+    /// A prepared tube call (see `prepared.rs`): bounds, parameters, spec and mode fixed.
+    #[pyo3(signature = (bounds, params, dt, steps, substeps, method, disturbance, t0, inflate))]
+    #[allow(clippy::too_many_arguments)]
+    fn prepare(
+        &self,
+        bounds: PyRef<'_, PyBounds>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+        steps: usize,
+        substeps: usize,
+        method: &Bound<'_, PyAny>,
+        disturbance: &Bound<'_, PyAny>,
+        t0: f64,
+        inflate: bool,
+    ) -> PyResult<PyPrepared> {
+        let method = parse::<Method>(method)?;
+        let mode = parse::<DisturbanceMode>(disturbance)?;
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&self.tape, &params)?;
+        if !(dt.is_finite() && dt > 0.0) || !t0.is_finite() {
+            return Err(PyValueError::new_err("dt must be positive and finite, t0 finite"));
+        }
+        PyPrepared::new(self.tape.clone(), bounds.bounds.clone(), params, mode, ReachSpec { dt, steps, substeps, method, t0, inflate })
     }
 
     /// A tube of the Jacobian-based embedding (eqs. 7.27 / 7.29): box x0 (n,), inputs (1 or

@@ -18,6 +18,7 @@
 
 pub mod jacobian;
 pub mod rules;
+pub mod sensitivity;
 
 use crate::interval::Interval;
 use crate::ops::TapeValue;

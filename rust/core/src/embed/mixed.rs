@@ -211,8 +211,13 @@ impl<'a> MixedEmbedding<'a> {
             ws.c[n + m + k] = at_ref.mid().clamp(at_ref.lo, at_ref.hi);
         }
         ws.c[n..n + m].copy_from_slice(ur);
-        jacobian::mixed(self.tape, &ws.z, &ws.c, self.order, t, self.params, &mut ws.jac, &mut ws.m, Some(&mut ws.fc))
-            .expect("the centre lies in the box and the order was checked");
+        // the centre lies in the box and the order was checked: only a NaN (a stage of a diverging
+        // tube) can fail here, and then the field is NaN, which the integrator reports
+        if jacobian::mixed(self.tape, &ws.z, &ws.c, self.order, t, self.params, &mut ws.jac, &mut ws.m, Some(&mut ws.fc)).is_err() {
+            dlo.fill(f64::NAN);
+            dhi.fill(f64::NAN);
+            return;
+        }
         // A = Mx + Mu K, and the parts of the field that do not depend on the face: f(c), the
         // open-loop input part Mu (u - u_r), the disturbances not bounded again on faces
         for i in 0..n {

@@ -24,12 +24,23 @@ pub enum Reference<'a> {
     Given(&'a [f64]),
 }
 
+/// The natural embedding intersected into the field, with its work arrays: `X - x_r`, the inputs
+/// over the box, its two ends.
+struct Natural<'e, 'a> {
+    emb: &'e Embedding<'a>,
+    ws: Workspace,
+    dx: Vec<Interval>,
+    u: Vec<Interval>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
+
 struct MixedField<'e, 'a> {
     emb: &'e MixedEmbedding<'a>,
     ws: MixedWorkspace,
     /// The current segment's slope of the reference.
     slope: Vec<f64>,
-    natural: Option<(&'e Embedding<'a>, Workspace, Vec<Interval>, Vec<Interval>, Vec<f64>, Vec<f64>)>,
+    natural: Option<Natural<'e, 'a>>,
 }
 
 impl VectorField<[Interval]> for MixedField<'_, '_> {
@@ -41,16 +52,16 @@ impl VectorField<[Interval]> for MixedField<'_, '_> {
         let (dhi, dxr) = drest.split_at_mut(n);
         self.emb.eval(lo, hi, xr, u, t, &mut self.ws, dlo, dhi);
         dxr.copy_from_slice(&self.slope);
-        if let Some((nat, ws, dx, uu, nlo, nhi)) = &mut self.natural {
+        if let Some(nat) = &mut self.natural {
             // the natural embedding with the inputs the feedback gives over the box
             for j in 0..n {
-                dx[j] = Interval::hull_of(lo[j], hi[j]).hull(Interval::point(xr[j])).sub(Interval::point(xr[j]));
+                nat.dx[j] = Interval::hull_of(lo[j], hi[j]).hull(Interval::point(xr[j])).sub(Interval::point(xr[j]));
             }
-            self.emb.inputs(u, dx, uu);
-            nat.eval(lo, hi, uu, t, ws, nlo, nhi);
+            self.emb.inputs(u, &nat.dx, &mut nat.u);
+            nat.emb.eval(lo, hi, &nat.u, t, &mut nat.ws, &mut nat.lo, &mut nat.hi);
             for i in 0..n {
-                dlo[i] = dlo[i].max(nlo[i]);
-                dhi[i] = dhi[i].min(nhi[i]);
+                dlo[i] = dlo[i].max(nat.lo[i]);
+                dhi[i] = dhi[i].min(nat.hi[i]);
             }
         }
     }
@@ -132,7 +143,7 @@ pub fn reach_mixed(
         slope: vec![0.0; n],
         natural: natural.map(|e| {
             let z = Interval::point(0.0);
-            (e, e.workspace(), vec![z; n], vec![z; m], vec![0.0; n], vec![0.0; n])
+            Natural { emb: e, ws: e.workspace(), dx: vec![z; n], u: vec![z; m], lo: vec![0.0; n], hi: vec![0.0; n] }
         }),
     };
     let micro = spec.substeps + 1;

@@ -183,6 +183,16 @@ class _TubeFields:
     embedding: str = "natural"
     #: the reference trajectory x_r (steps + 1, n) of a mixed-Jacobian tube (None otherwise)
     reference: F64 | None = None
+    #: with ``reach(..., sensitivity=True)``: derivatives of the box ends, (steps + 1, n, steps, m)
+    #: w.r.t. the input values, (steps + 1, n, 2n) w.r.t. the initial ends (lower0, then upper0),
+    #: (steps + 1, n, len(param_names)) w.r.t. the model's parameters
+    dlower_du: F64 | None = None
+    dupper_du: F64 | None = None
+    dlower_dx0: F64 | None = None
+    dupper_dx0: F64 | None = None
+    dlower_dparams: F64 | None = None
+    dupper_dparams: F64 | None = None
+    param_names: tuple[str, ...] = ()
 
 
 @functools.lru_cache(maxsize=128)
@@ -583,7 +593,8 @@ class System:
               method: Method = "rk4", disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0,
               inflate: bool = True, params: Mapping[str, float] | None = None,
               embedding: EmbeddingKind = "natural", reference: ArrayLike | None = None,
-              feedback: ArrayLike | None = None, order: ArrayLike | None = None) -> Tube:
+              feedback: ArrayLike | None = None, order: ArrayLike | None = None,
+              sensitivity: bool = False) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
         ``disturbance="box"`` bounds w over the whole box (Theorem 1, eq. 2.7); ``"face"`` over
@@ -615,7 +626,22 @@ class System:
         each face, never looser). ``"both"`` intersects its field with the natural embedding's
         (with feedback, the natural one sees the inputs ``u + K (X - x_r)`` over the box).
         The tube is sound for any reference; one near the middle of the set keeps it tight.
+
+        ``sensitivity=True`` (natural embedding, point inputs) also returns the derivatives of every
+        box end: ``tube.dlower_du`` / ``dupper_du`` (steps + 1, n, steps, m) w.r.t. each held input
+        value (a constant ``u`` counts as one value per step), ``dlower_dx0`` / ``dupper_dx0``
+        (steps + 1, n, 2n) w.r.t. the initial ends (lower then upper), ``dlower_dparams`` /
+        ``dupper_dparams`` (steps + 1, n, P) w.r.t. the parameters ``tube.param_names``: forward
+        mode through the embedding and the integrator (inflate widening included), the derivative
+        of the active branch where the embedding is piecewise smooth (at a kink, a one-sided one).
+        The tube's values are the same bits as without.
         """
+        if sensitivity is not False:
+            if sensitivity is not True:
+                raise TypeError(f"sensitivity must be True or False, got {type(sensitivity).__name__}")
+            if embedding != "natural" or reference is not None or feedback is not None or order is not None:
+                raise ValueError("sensitivity=True is available for embedding='natural' only")
+            return self._reach_sensitivity(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params)
         if embedding != "natural" or reference is not None or feedback is not None or order is not None:
             return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                      embedding, reference, feedback, order)
@@ -628,6 +654,42 @@ class System:
             raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
         return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
                            inflate, params, batch=False)
+
+    def _reach_sensitivity(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
+                           disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
+                           params: Mapping[str, float] | None) -> Tube:
+        if not isinstance(box, Box):
+            if isinstance(box, tuple) and len(box) == 2:
+                box = Box(*box)
+            else:
+                raise TypeError(f"box must be an rb.Box or a (lower, upper) pair, got {type(box).__name__}")
+        if box.n != self.n:
+            raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
+        if not isinstance(inflate, (bool, np.bool_)):
+            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
+        dt, steps = _positive(dt, "dt"), _count(steps, "steps")
+        substeps, t0 = _count(substeps, "substeps"), _finite(t0, "t0")
+        if isinstance(u, (Box, tuple)):
+            raise ValueError("sensitivity=True needs point inputs u ((m,) or (steps, m)), not an interval")
+        ul, _ = _input_intervals(u, self.m, steps)
+        L, U, IL, IU, d = self._tape.reach_sensitivity(
+            np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
+            as_bounds(w, self.p)._core, self._params.vector(params), dt, steps, substeps, method, disturbance, t0,
+            bool(inflate))
+        n, m = self.n, self.m
+        su = steps * m
+        lo_d, hi_d = d[:, :n], d[:, n:]
+        times, inner_t = _tube_times(t0, dt, steps, substeps)
+        tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance)
+        extra = {
+            "dlower_du": lo_d[:, :, :su].reshape(steps + 1, n, steps, m),
+            "dupper_du": hi_d[:, :, :su].reshape(steps + 1, n, steps, m),
+            "dlower_dx0": lo_d[:, :, su:su + 2 * n], "dupper_dx0": hi_d[:, :, su:su + 2 * n],
+            "dlower_dparams": lo_d[:, :, su + 2 * n:], "dupper_dparams": hi_d[:, :, su + 2 * n:],
+            "param_names": tuple(self._params.names),
+        }
+        tube.__dict__.update(extra)
+        return tube
 
     def _reach_mixed(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                      disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,

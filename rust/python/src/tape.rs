@@ -412,6 +412,61 @@ impl PyTape {
         Ok((lower, upper, inner_lower, inner_upper))
     }
 
+    /// A tube with its sensitivities (`deriv::sensitivity`): box x0 (n,), point inputs (1 or
+    /// steps, m). Returns (lower, upper, inner lower, inner upper, d) with d (steps + 1, 2n, D),
+    /// D = steps * m + 2n + n_params (input values, initial lower / upper ends, parameters).
+    #[pyo3(signature = (x0_lo, x0_hi, u, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate))]
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn reach_sensitivity<'py>(
+        &self,
+        py: Python<'py>,
+        x0_lo: PyReadonlyArray1<f64>,
+        x0_hi: PyReadonlyArray1<f64>,
+        u: PyReadonlyArray2<f64>,
+        bounds: PyRef<'py, PyBounds>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+        steps: usize,
+        substeps: usize,
+        method: &Bound<'_, PyAny>,
+        disturbance: &Bound<'_, PyAny>,
+        t0: f64,
+        inflate: bool,
+    ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)> {
+        use reachbox_core::deriv::sensitivity::{reach_sensitivity, SensitivityProblem};
+        let tape = self.tape.clone();
+        let (n, m) = (tape.n(), tape.m());
+        let method = parse::<Method>(method)?;
+        let mode = parse::<DisturbanceMode>(disturbance)?;
+        let (xl, xh) = (slice(&x0_lo, "initial lower")?.to_vec(), slice(&x0_hi, "initial upper")?.to_vec());
+        if xl.len() != n || xh.len() != n {
+            return Err(PyValueError::new_err(format!("the initial box must have {n} entries")));
+        }
+        check_box(&xl, &xh, "initial box")?;
+        let (uv, rows, cm) = flat2(&u, "u")?;
+        if cm != m || (rows != 1 && rows != steps) {
+            return Err(PyValueError::new_err(format!("u must have shape (1 or steps, {m})")));
+        }
+        check_inputs(&uv, &uv, [1, rows, m])?;
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&tape, &params)?;
+        if !(dt.is_finite() && dt > 0.0) || !t0.is_finite() {
+            return Err(PyValueError::new_err("dt must be positive and finite, t0 finite"));
+        }
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let bounds = bounds.bounds.clone();
+        let res = py.detach(|| {
+            bounds.check_coords(n, m).map_err(|e| e.to_string())?;
+            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &params, mode, x0_lo: &xl, x0_hi: &xh, u: &uv, rows };
+            reach_sensitivity(&p, &spec).map_err(|e| e.to_string())
+        });
+        let s = res.map_err(verr)?;
+        let a2 = |v: Vec<f64>| Array2::from_shape_vec((steps + 1, n), v).unwrap().into_pyarray(py);
+        let a3 = |v: Vec<f64>| Array3::from_shape_vec((steps, substeps, n), v).unwrap().into_pyarray(py);
+        let d = Array3::from_shape_vec((steps + 1, 2 * n, s.dirs), s.d).unwrap().into_pyarray(py);
+        Ok((a2(s.tube.lower), a2(s.tube.upper), a3(s.tube.inner_lower), a3(s.tube.inner_upper), d))
+    }
+
     /// A prepared tube call (see `prepared.rs`): bounds, parameters, spec and mode fixed.
     #[pyo3(signature = (bounds, params, dt, steps, substeps, method, disturbance, t0, inflate))]
     #[allow(clippy::too_many_arguments)]

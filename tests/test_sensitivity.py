@@ -1,0 +1,119 @@
+"""Tube sensitivities (reach(..., sensitivity=True)): the same tube bits as without, derivatives
+equal to finite differences where the embedding is smooth along the perturbation, a one-sided
+derivative at a kink, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import reachbox as rb
+
+
+def fd_check(s, box, u, w, steps, dt, tube, rel=1e-5, h=1e-6, params=None, **kw):
+    """Every derivative against central differences where the one-sided ones agree as the step
+    shrinks; returns (entries checked, entries at kinks)."""
+    run = lambda b, uu, p=None: s.reach(b, u=uu, w=w, dt=dt, steps=steps, params=p or params, **kw)
+    base = run(box, u)
+    checked = kinks = 0
+
+    def compare(got, plus, minus, plus2, minus2, hh):
+        nonlocal checked, kinks
+        for f, g in (("lower", got[0]), ("upper", got[1])):
+            c = getattr(base, f)
+            right, left = (getattr(plus, f) - c) / hh, (c - getattr(minus, f)) / hh
+            right2, left2 = (getattr(plus2, f) - c) / (hh / 10), (c - getattr(minus2, f)) / (hh / 10)
+            central = (getattr(plus, f) - getattr(minus, f)) / (2 * hh)
+            gap = np.abs(right - left)
+            kink = (gap > 1e-7 * np.maximum(1, np.abs(central))) & (np.abs(right2 - left2) > 0.5 * gap)
+            err = np.abs(g - central) / np.maximum(1, np.abs(central))
+            assert (err[~kink] < rel).all(), f"{f}: max relative error {err[~kink].max():.2e}"
+            near = np.minimum(np.abs(g - right2), np.abs(g - left2)) / np.maximum(1, np.abs(central))
+            assert (near[kink] < 1e-3).all()
+            checked += int((~kink).sum())
+            kinks += int(kink.sum())
+
+    ua = np.array(u, dtype=float)
+    for k in range(steps):
+        for l in range(s.m):
+            def shifted(d):
+                v = np.broadcast_to(ua, (steps, s.m)).copy()
+                v[k, l] += d
+                return run(box, v)
+            compare((tube.dlower_du[:, :, k, l], tube.dupper_du[:, :, k, l]), shifted(h), shifted(-h), shifted(h / 10),
+                    shifted(-h / 10), h)
+    for j in range(2 * s.n):
+        def shifted(d):
+            lo, hi = box.lower.copy(), box.upper.copy()
+            (lo if j < s.n else hi)[j % s.n] += d
+            return run(rb.Box(lo, hi), u)
+        compare((tube.dlower_dx0[:, :, j], tube.dupper_dx0[:, :, j]), shifted(h), shifted(-h), shifted(h / 10),
+                shifted(-h / 10), h)
+    for q, name in enumerate(tube.param_names):
+        def shifted(d):
+            p = dict(s.params)
+            p.update(params or {})
+            p[name] += d
+            return run(box, u, p)
+        compare((tube.dlower_dparams[:, :, q], tube.dupper_dparams[:, :, q]), shifted(h), shifted(-h), shifted(h / 10),
+                shifted(-h / 10), h)
+    return checked, kinks
+
+
+def test_icy_road_bicycle_28_steps_four_moves(bike):
+    """The icy-road MPC setting: 28 steps of 0.1 s, 4 moves of 7 steps (56 input values)."""
+    moves = np.array([[-1.0, 0.05], [0.5, -0.1], [-2.0, 0.08], [1.0, 0.02]])
+    u = np.repeat(moves, 7, axis=0)
+    box = rb.Box.from_center([0.0, 0.0, 0.0, 10.0], [0.2, 0.3, 0.05, 0.25])
+    w = rb.ConstantBounds([-0.5], [0.8])
+    tube = bike.reach(box, u=u, w=w, dt=0.1, steps=28, sensitivity=True)
+    plain = bike.reach(box, u=u, w=w, dt=0.1, steps=28)
+    np.testing.assert_array_equal(tube.lower, plain.lower)
+    np.testing.assert_array_equal(tube.upper, plain.upper)
+    assert tube.dlower_du.shape == (29, 4, 28, 2) and tube.dlower_dx0.shape == (29, 4, 8)
+    # causality: an input of step k moves no box before k + 1
+    for k in range(28):
+        assert not tube.dlower_du[: k + 1, :, k].any() and not tube.dupper_du[: k + 1, :, k].any()
+    checked, kinks = fd_check(bike, box, u, w, 28, 0.1, tube)
+    assert checked > 0.9 * (checked + kinks)
+
+
+@pytest.mark.parametrize("mode", ["face", "box"])
+def test_quadrotor_with_a_wind_table_and_a_parameter(mode):
+    def f(x, u, w, t):
+        y, vy, z, vz, th, om = x
+        return [vy, -u[0] * rb.sin(th) - rb.param("drag", 0.3) * vy + w[0], vz,
+                u[0] * rb.cos(th) - 9.81 + w[1], om, u[1]]
+
+    s = rb.System(f, n=6, m=2, p=2)
+    zg = np.linspace(-3, 3, 61)
+    w = rb.GridBounds([rb.GridTable("x2", zg, 0.5 * np.sin(2 * zg) - 0.1, 0.5 * np.sin(2 * zg) + 0.1), (-0.1, 0.1)])
+    box = rb.Box.from_center([0.0, 0.1, 0.5, 0.0, 0.1, 0.0], [0.05, 0.05, 0.05, 0.05, 0.02, 0.02])
+    t = np.arange(20) * 0.05
+    u = np.stack([9.81 + 0.5 * np.sin(t), 0.3 * np.cos(2 * t)], -1)
+    tube = s.reach(box, u=u, w=w, dt=0.05, steps=20, disturbance=mode, sensitivity=True)
+    assert tube.param_names == ("drag",) and tube.dlower_dparams.shape == (21, 6, 1)
+    assert np.abs(tube.dlower_dparams).max() > 0
+    fd_check(s, box, u, w, 20, 0.05, tube, disturbance=mode)
+
+
+def test_a_kink_gives_a_one_sided_derivative():
+    """x' = |x| + u from [0, 0]: the lower end sits on the kink; its derivative along the initial
+    lower end is 1 + h or 1 - h (Euler, one step), the right or the left one."""
+    s = rb.System(lambda x, u, w, t: [rb.abs(x[0]) + u[0]], n=1, m=1)
+    tube = s.reach(rb.Box([0.0], [0.0]), u=[0.0], dt=0.01, steps=1, method="euler", inflate=False, sensitivity=True)
+    assert tube.dlower_dx0[1, 0, 0] in (1.01, 0.99)
+
+
+def test_bad_input(bike):
+    box = rb.Box.from_center([0.0, 0.0, 0.0, 10.0], [0.2, 0.3, 0.05, 0.25])
+    w = rb.ConstantBounds([-0.5], [0.8])
+    u = np.zeros((5, 2))
+    with pytest.raises(ValueError, match="needs point inputs"):
+        bike.reach(box, u=(u - 1, u + 1), w=w, dt=0.1, steps=5, sensitivity=True)
+    with pytest.raises(ValueError, match="embedding='natural' only"):
+        bike.reach(box, u=u, w=w, dt=0.1, steps=5, sensitivity=True, embedding="mixed-jacobian")
+    with pytest.raises(TypeError, match="sensitivity must be True or False"):
+        bike.reach(box, u=u, w=w, dt=0.1, steps=5, sensitivity="yes")
+    with pytest.raises(ValueError, match="u contains NaN"):
+        bike.reach(box, u=np.full((5, 2), np.nan), w=w, dt=0.1, steps=5, sensitivity=True)

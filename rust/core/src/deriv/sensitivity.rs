@@ -100,11 +100,14 @@ impl Sweep {
         Sweep { v: vec![Interval::point(0.0); tape.len()], tlo: vec![0.0; tape.len() * dirs], thi: vec![0.0; tape.len() * dirs] }
     }
 
-    /// Evaluate `tape` on the box `x` (ends' tangents `xlo`, `xhi`, `n x dirs`) with point inputs
+    /// Evaluate output `output` of `tape` on the box `x` (ends' tangents `xlo`, `xhi`, `n x dirs`) with point inputs
     /// `u` (their directions start at `u_dir`), disturbance intervals `w`, at `t`.
     #[allow(clippy::too_many_arguments)]
-    fn eval(&mut self, tape: &Tape, x: &[Interval], xlo: &[f64], xhi: &[f64], u: &[f64], u_dir: usize, w: &[Interval], t: f64, params: &[f64], param_dir: usize, dirs: usize) {
-        for (i, &op) in tape.ops().iter().enumerate() {
+    fn eval(&mut self, tape: &Tape, output: usize, x: &[Interval], xlo: &[f64], xhi: &[f64], u: &[f64], u_dir: usize, w: &[Interval], t: f64, params: &[f64], param_dir: usize, dirs: usize) {
+        // only the ops output `output` is computed from (ascending: operands come first)
+        for &i in tape.ancestors(output) {
+            let i = i as usize;
+            let op = tape.ops()[i];
             let (done, rest) = self.tlo.split_at_mut(i * dirs);
             let tlo = &mut rest[..dirs];
             let (done_hi, rest_hi) = self.thi.split_at_mut(i * dirs);
@@ -220,7 +223,7 @@ impl Field<'_> {
                         }
                     }
                 }
-                self.sweep.eval(tape, &self.x, &self.xlo, &self.xhi, u, step * m, &self.w, t, self.p.params, param_dir, dirs);
+                self.sweep.eval(tape, i, &self.x, &self.xlo, &self.xhi, u, step * m, &self.w, t, self.p.params, param_dir, dirs);
                 let o = tape.outputs()[i] as usize;
                 let f = self.sweep.v[o];
                 k[row] = if lower { f.lo } else { f.hi };

@@ -86,6 +86,13 @@ def _float_array(v: Any, name: str) -> F64:
     return a
 
 
+def _spec(dt: Any, steps: Any, substeps: Any, t0: Any, inflate: Any) -> tuple[float, int, int, float]:
+    """The checked step schedule of a tube: (dt, steps, substeps, t0); inflate must be a bool."""
+    if not isinstance(inflate, (bool, np.bool_)):
+        raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
+    return _positive(dt, "dt"), _count(steps, "steps"), _count(substeps, "substeps"), _finite(t0, "t0")
+
+
 def _schedule(v: Any, k: int, steps: int, name: str, batch: bool) -> F64:
     """A point schedule as (R, rows, k): (k,) constant, (steps, k) zero-order hold, and with
     ``batch`` also (B, steps or 1, k) per problem."""
@@ -308,11 +315,8 @@ class PreparedReach:
     def __init__(self, system: "System", *, dt: float, steps: int, w: Any, method: Method,
                  disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
                  params: Mapping[str, float] | None) -> None:
-        if not isinstance(inflate, (bool, np.bool_)):
-            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
         self.system = system
-        self.dt, self.steps = _positive(dt, "dt"), _count(steps, "steps")
-        self.substeps, self.t0 = _count(substeps, "substeps"), _finite(t0, "t0")
+        self.dt, self.steps, self.substeps, self.t0 = _spec(dt, steps, substeps, t0, inflate)
         self.method, self.disturbance = method, disturbance
         self._n, self._m = system.n, system.m
         self._core = system._tape.prepare(as_bounds(w, system.p)._core, system._params.vector(params), self.dt,
@@ -645,6 +649,12 @@ class System:
         if embedding != "natural" or reference is not None or feedback is not None or order is not None:
             return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                      embedding, reference, feedback, order)
+        box = self._box(box)
+        return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
+                           inflate, params, batch=False)
+
+    def _box(self, box: Any) -> Box:
+        """The box of a single tube: an rb.Box or a (lower, upper) pair with n entries."""
         if not isinstance(box, Box):
             if isinstance(box, tuple) and len(box) == 2:
                 box = Box(*box)
@@ -652,23 +662,13 @@ class System:
                 raise TypeError(f"box must be an rb.Box or a (lower, upper) pair, got {type(box).__name__}")
         if box.n != self.n:
             raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
-        return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
-                           inflate, params, batch=False)
+        return box
 
     def _reach_sensitivity(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                            disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
                            params: Mapping[str, float] | None) -> Tube:
-        if not isinstance(box, Box):
-            if isinstance(box, tuple) and len(box) == 2:
-                box = Box(*box)
-            else:
-                raise TypeError(f"box must be an rb.Box or a (lower, upper) pair, got {type(box).__name__}")
-        if box.n != self.n:
-            raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
-        if not isinstance(inflate, (bool, np.bool_)):
-            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
-        dt, steps = _positive(dt, "dt"), _count(steps, "steps")
-        substeps, t0 = _count(substeps, "substeps"), _finite(t0, "t0")
+        box = self._box(box)
+        dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         if isinstance(u, (Box, tuple)):
             raise ValueError("sensitivity=True needs point inputs u ((m,) or (steps, m)), not an interval")
         ul, _ = _input_intervals(u, self.m, steps)
@@ -701,17 +701,8 @@ class System:
             raise ValueError(f"unknown embedding {embedding!r}: expected one of {', '.join(map(repr, EMBEDDINGS))}")
         if embedding == "natural":
             raise ValueError("reference, feedback and order belong to embedding='mixed-jacobian' or 'both'")
-        if not isinstance(box, Box):
-            if isinstance(box, tuple) and len(box) == 2:
-                box = Box(*box)
-            else:
-                raise TypeError(f"box must be an rb.Box or a (lower, upper) pair, got {type(box).__name__}")
-        if box.n != self.n:
-            raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
-        if not isinstance(inflate, (bool, np.bool_)):
-            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
-        dt, steps = _positive(dt, "dt"), _count(steps, "steps")
-        substeps, t0 = _count(substeps, "substeps"), _finite(t0, "t0")
+        box = self._box(box)
+        dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         ul, uh = _input_intervals(u, self.m, steps)
         k = None
         if feedback is not None:
@@ -792,12 +783,7 @@ class System:
     def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: Method, disturbance: DisturbanceMode,
                substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool,
                out: Any = None) -> Any:
-        if not isinstance(inflate, (bool, np.bool_)):
-            raise TypeError(f"inflate must be True or False, got {type(inflate).__name__}")
-        dt = _positive(dt, "dt")
-        steps = _count(steps, "steps")
-        substeps = _count(substeps, "substeps")
-        t0 = _finite(t0, "t0")
+        dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         # a single reach gets a validated Box (ordered, no NaN; finiteness is checked in Rust)
         if batch and (lo > hi).any():
             raise ValueError("lower0 has an entry above upper0")

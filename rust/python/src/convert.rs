@@ -98,3 +98,34 @@ pub(crate) fn no_nan(v: &[f64], what: &str) -> PyResult<()> {
     }
     Ok(())
 }
+
+/// A single tube's initial box (n,): finite, ordered.
+pub(crate) fn initial_box(lo: &PyReadonlyArray1<f64>, hi: &PyReadonlyArray1<f64>, n: usize) -> PyResult<(Vec<f64>, Vec<f64>)> {
+    let (xl, xh) = (slice(lo, "initial lower")?.to_vec(), slice(hi, "initial upper")?.to_vec());
+    if xl.len() != n || xh.len() != n {
+        return Err(PyValueError::new_err(format!("the initial box must have {n} entries")));
+    }
+    check_box(&xl, &xh, "initial box")?;
+    Ok((xl, xh))
+}
+
+/// A single tube's zero-order-hold inputs (1 or steps, m), lower and upper (`hi` None: points):
+/// (lower, upper, rows), checked.
+pub(crate) fn input_schedule(lo: &PyReadonlyArray2<f64>, hi: Option<&PyReadonlyArray2<f64>>, m: usize, steps: usize) -> PyResult<(Vec<f64>, Vec<f64>, usize)> {
+    let (ul, rows, cm) = flat2(lo, "u")?;
+    let uh = match hi {
+        Some(hi) => {
+            let (uh, rows2, _) = flat2(hi, "u upper")?;
+            if rows2 != rows || uh.len() != ul.len() {
+                return Err(PyValueError::new_err("u lower and upper differ in shape"));
+            }
+            uh
+        }
+        None => ul.clone(),
+    };
+    if cm != m || (rows != 1 && rows != steps) {
+        return Err(PyValueError::new_err(format!("u must have shape (1 or steps, {m}), got ({rows}, {cm})")));
+    }
+    check_inputs(&ul, &uh, [1, rows, m])?;
+    Ok((ul, uh, rows))
+}

@@ -438,16 +438,8 @@ impl PyTape {
         let (n, m) = (tape.n(), tape.m());
         let method = parse::<Method>(method)?;
         let mode = parse::<DisturbanceMode>(disturbance)?;
-        let (xl, xh) = (slice(&x0_lo, "initial lower")?.to_vec(), slice(&x0_hi, "initial upper")?.to_vec());
-        if xl.len() != n || xh.len() != n {
-            return Err(PyValueError::new_err(format!("the initial box must have {n} entries")));
-        }
-        check_box(&xl, &xh, "initial box")?;
-        let (uv, rows, cm) = flat2(&u, "u")?;
-        if cm != m || (rows != 1 && rows != steps) {
-            return Err(PyValueError::new_err(format!("u must have shape (1 or steps, {m})")));
-        }
-        check_inputs(&uv, &uv, [1, rows, m])?;
+        let (xl, xh) = initial_box(&x0_lo, &x0_hi, n)?;
+        let (uv, _, rows) = input_schedule(&u, None, m, steps)?;
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
         if !(dt.is_finite() && dt > 0.0) || !t0.is_finite() {
@@ -526,17 +518,8 @@ impl PyTape {
         let (n, m) = (tape.n(), tape.m());
         let method = parse::<Method>(method)?;
         let mode = parse::<DisturbanceMode>(disturbance)?;
-        let (xl, xh) = (slice(&x0_lo, "initial lower")?.to_vec(), slice(&x0_hi, "initial upper")?.to_vec());
-        if xl.len() != n || xh.len() != n {
-            return Err(PyValueError::new_err(format!("the initial box must have {n} entries")));
-        }
-        check_box(&xl, &xh, "initial box")?;
-        let (ul, rows, cm) = flat2(&u_lo, "u lower")?;
-        let (uh, rows2, _) = flat2(&u_hi, "u upper")?;
-        if cm != m || rows2 != rows || (rows != 1 && rows != steps) {
-            return Err(PyValueError::new_err(format!("inputs must have shape (1 or steps, {m})")));
-        }
-        check_inputs(&ul, &uh, [1, rows, m])?;
+        let (xl, xh) = initial_box(&x0_lo, &x0_hi, n)?;
+        let (ul, uh, rows) = input_schedule(&u_lo, Some(&u_hi), m, steps)?;
         let k = match &feedback {
             Some(k) => {
                 let (v, r, c) = flat2(k, "feedback")?;

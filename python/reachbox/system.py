@@ -677,15 +677,16 @@ class System:
             as_bounds(w, self.p)._core, self._params.vector(params), dt, steps, substeps, method, disturbance, t0,
             bool(inflate))
         n, m = self.n, self.m
-        su = steps * m
+        # the engine's directions: initial ends (2n), parameters, then the inputs by step
+        u0 = d.shape[2] - steps * m
         lo_d, hi_d = d[:, :n], d[:, n:]
         times, inner_t = _tube_times(t0, dt, steps, substeps)
         tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance)
         extra = {
-            "dlower_du": lo_d[:, :, :su].reshape(steps + 1, n, steps, m),
-            "dupper_du": hi_d[:, :, :su].reshape(steps + 1, n, steps, m),
-            "dlower_dx0": lo_d[:, :, su:su + 2 * n], "dupper_dx0": hi_d[:, :, su:su + 2 * n],
-            "dlower_dparams": lo_d[:, :, su + 2 * n:], "dupper_dparams": hi_d[:, :, su + 2 * n:],
+            "dlower_du": lo_d[:, :, u0:].reshape(steps + 1, n, steps, m),
+            "dupper_du": hi_d[:, :, u0:].reshape(steps + 1, n, steps, m),
+            "dlower_dx0": lo_d[:, :, :2 * n], "dupper_dx0": hi_d[:, :, :2 * n],
+            "dlower_dparams": lo_d[:, :, 2 * n:u0], "dupper_dparams": hi_d[:, :, 2 * n:u0],
             "param_names": tuple(self._params.names),
         }
         tube.__dict__.update(extra)

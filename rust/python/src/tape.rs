@@ -414,7 +414,7 @@ impl PyTape {
 
     /// A tube with its sensitivities (`deriv::sensitivity`): box x0 (n,), point inputs (1 or
     /// steps, m). Returns (lower, upper, inner lower, inner upper, d) with d (steps + 1, 2n, D),
-    /// D = steps * m + 2n + n_params (input values, initial lower / upper ends, parameters).
+    /// D = 2n + n_params + steps * m (initial lower / upper ends, parameters, input values by step).
     #[pyo3(signature = (x0_lo, x0_hi, u, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_sensitivity<'py>(

@@ -24,14 +24,25 @@ use crate::tape::Tape;
 use super::Dual;
 
 /// A tube and its derivatives: `d[(k * 2n + r) * dirs + e]` is the derivative of end `r` (lower
-/// ends `0..n`, upper ends `n..2n`) of sample box `k` along direction `e`: input value `(step s,
-/// input l)` is direction `s * m + l`, the initial lower end j `steps * m + j`, the initial upper
-/// end j `steps * m + n + j`, parameter q `steps * m + 2n + q`.
+/// ends `0..n`, upper ends `n..2n`) of sample box `k` along direction `e`. Directions: the initial
+/// lower end j is `j`, the initial upper end j `n + j`, model parameter q `2n + q`, then the input
+/// values by step: `(step s, input l)` is `u0 + s * m + l` ([`TubeSensitivity::input`]). Inputs
+/// come last because a box depends only on the inputs before it: step k's sweeps carry only the
+/// first `u0 + (k + 1) m` directions.
 #[derive(Clone, Debug)]
 pub struct TubeSensitivity {
     pub tube: TubeData,
     pub d: Vec<f64>,
     pub dirs: usize,
+    /// The first input direction (`2n` + the number of parameters).
+    pub u0: usize,
+}
+
+impl TubeSensitivity {
+    /// The direction of input `l` at step `s` (`m` inputs).
+    pub fn input(&self, s: usize, l: usize, m: usize) -> usize {
+        self.u0 + s * m + l
+    }
 }
 
 /// The problem of [`reach_sensitivity`].
@@ -47,41 +58,135 @@ pub struct SensitivityProblem<'a> {
     pub rows: usize,
 }
 
-/// Work arrays of one endpoint-tangent sweep of the tape.
-struct Sweep {
-    v: Vec<Interval>,
-    /// Tangents of the ops' lower and upper ends, `len x dirs`.
-    tlo: Vec<f64>,
-    thi: Vec<f64>,
+/// Which ops each sweep evaluates (as the engine's face programs, `embed::faces`): the box sweep
+/// runs every op an output is computed from; the faces of state i re-run only the ops on a path
+/// from x_i (or from a disturbance whose bounds change on the face) to output i, the rest is the
+/// box sweep's. An output that depends on neither is the box's on both faces.
+struct Plan {
+    full: Vec<u32>,
+    face: Vec<Vec<u32>>,
+    /// `in_face[i][op]`: op is re-evaluated on the faces of state i.
+    in_face: Vec<Vec<bool>>,
+    /// Per state: the disturbances re-bounded on its faces (face mode).
+    ws: Vec<Vec<u32>>,
 }
 
-/// `out = a * ta + b * tb` over the directions (`tb` optional).
-#[inline]
-fn combine(out: &mut [f64], a: f64, ta: &[f64], b: f64, tb: Option<&[f64]>) {
-    match tb {
-        Some(tb) if b != 0.0 => {
-            for ((o, &x), &y) in out.iter_mut().zip(ta).zip(tb) {
-                *o = a * x + b * y;
+impl Plan {
+    fn new(tape: &Tape, bounds: &Bounds, mode: DisturbanceMode) -> Plan {
+        let n = tape.n();
+        let mut used = vec![false; tape.len()];
+        for i in 0..n {
+            for &o in tape.ancestors(i) {
+                used[o as usize] = true;
             }
         }
-        _ if a == 0.0 => out.fill(0.0),
-        _ => {
-            for (o, &x) in out.iter_mut().zip(ta) {
-                *o = a * x;
+        let full = (0..tape.len() as u32).filter(|&o| used[o as usize]).collect();
+        let (mut face, mut in_face, mut ws) = (vec![], vec![], vec![]);
+        for i in 0..n {
+            let w: Vec<u32> = match mode {
+                DisturbanceMode::Box => vec![],
+                DisturbanceMode::Face => (0..tape.p()).filter(|&k| bounds.depends_on_state(k, i)).map(|k| k as u32).collect(),
+            };
+            let ops: Vec<u32> = tape
+                .ancestors(i)
+                .iter()
+                .copied()
+                .filter(|&o| tape.depends_on_x(o as usize, i) || w.iter().any(|&k| tape.depends_on_w(o as usize, k as usize)))
+                .collect();
+            let mut mark = vec![false; tape.len()];
+            for &o in &ops {
+                mark[o as usize] = true;
             }
+            face.push(ops);
+            in_face.push(mark);
+            ws.push(w);
+        }
+        Plan { full, face, in_face, ws }
+    }
+}
+
+/// The directions `lo..hi` where a tangent may be nonzero: an op reached only from inputs or
+/// parameters has a short span (one input's tangent is a unit vector), every other entry is 0.
+type Span = (usize, usize);
+const EMPTY: Span = (0, 0);
+
+/// A tangent: a row of directions, meaningful on its span (0 elsewhere).
+#[derive(Clone, Copy)]
+struct Tv<'a> {
+    row: &'a [f64],
+    span: Span,
+}
+
+impl<'a> Tv<'a> {
+    /// Row `j` of the tangent array `t` (stride `dirs`) on `span`.
+    #[inline(always)]
+    fn of(t: &'a [f64], span: Span, j: usize, dirs: usize) -> Tv<'a> {
+        Tv { row: &t[j * dirs..(j + 1) * dirs], span }
+    }
+    #[inline(always)]
+    fn live(&self) -> bool {
+        self.span.0 < self.span.1
+    }
+}
+
+/// `out = a * x + b * y` (`y` optional) on the hull of the live terms' spans; returns that span
+/// (a term with factor 0 or an empty span is absent: `0 * inf` stays 0).
+#[inline(always)]
+fn combine(out: &mut [f64], a: f64, x: Tv, b: f64, y: Option<Tv>) -> Span {
+    let has_x = a != 0.0 && x.live();
+    let y = y.filter(|y| b != 0.0 && y.live());
+    let scale = |out: &mut [f64], c: f64, t: Tv| {
+        let (l, h) = t.span;
+        for (o, &v) in out[l..h].iter_mut().zip(&t.row[l..h]) {
+            *o = c * v;
+        }
+        t.span
+    };
+    match (has_x, y) {
+        (false, None) => EMPTY,
+        (true, None) => scale(out, a, x),
+        (false, Some(y)) => scale(out, b, y),
+        (true, Some(y)) if x.span == y.span => {
+            let (l, h) = x.span;
+            for ((o, &p), &q) in out[l..h].iter_mut().zip(&x.row[l..h]).zip(&y.row[l..h]) {
+                *o = a * p + b * q;
+            }
+            x.span
+        }
+        (true, Some(y)) => {
+            let s = (x.span.0.min(y.span.0), x.span.1.max(y.span.1));
+            out[s.0..s.1].fill(0.0);
+            for (c, t) in [(a, x), (b, y)] {
+                let (l, h) = t.span;
+                for (o, &v) in out[l..h].iter_mut().zip(&t.row[l..h]) {
+                    *o += c * v;
+                }
+            }
+            s
         }
     }
 }
 
-/// The corner of the operands' intervals where `end` of `op`'s interval is attained, as
-/// `(a end is upper, b end is upper)`, or `None` for an interior critical point.
-fn witness(op: Op, a: Interval, b: Interval, binary: bool, end: f64) -> Option<(bool, bool)> {
+/// Write the tangent `t` into the dense row `out` (`..da`).
+#[inline(always)]
+fn emit(out: &mut [f64], t: Tv, da: usize) {
+    let (l, h) = t.span;
+    out[..l.min(da)].fill(0.0);
+    out[h.max(l)..da].fill(0.0);
+    out[l..h].copy_from_slice(&t.row[l..h]);
+}
+
+/// The corner of the operands' intervals where `end` of the op's interval is attained, as `(a
+/// end is upper, b end is upper)`, from the corners' point values `cv[ua][ub]`, or `None` for an
+/// interior critical point. Ties go to the first corner (lower before upper).
+fn witness(cv: &[[f64; 2]; 2], binary: bool, end: f64) -> Option<(bool, bool)> {
     let mut best: Option<((bool, bool), f64, f64)> = None;
-    let bs: &[bool] = if binary { &[false, true] } else { &[false] };
-    for &ua in &[false, true] {
-        for &ub in bs {
-            let (x, y) = (if ua { a.hi } else { a.lo }, if ub { b.hi } else { b.lo });
-            let val: f64 = apply(op, x, y);
+    for ua in [false, true] {
+        for ub in [false, true] {
+            if ub && !binary {
+                continue;
+            }
+            let val = cv[ua as usize][ub as usize];
             let dist = (val - end).abs();
             if best.is_none_or(|(_, d, _)| dist < d) {
                 best = Some(((ua, ub), dist, val));
@@ -95,155 +200,303 @@ fn witness(op: Op, a: Interval, b: Interval, binary: bool, end: f64) -> Option<(
     (dist <= tol).then_some(corner)
 }
 
-impl Sweep {
-    fn new(tape: &Tape, dirs: usize) -> Sweep {
-        Sweep { v: vec![Interval::point(0.0); tape.len()], tlo: vec![0.0; tape.len() * dirs], thi: vec![0.0; tape.len() * dirs] }
-    }
+/// A binary op's point values at the corners of its operands' intervals, `[a end][b end]`. Not
+/// inlined (nor [`slopes`], [`unary_witnesses`]): inside a caller's loop LLVM speculates the libm
+/// calls of every match arm (exp, log, pow, ... for one tan).
+#[inline(never)]
+fn corners(op: Op, a: Interval, b: Interval) -> [[f64; 2]; 2] {
+    [[apply(op, a.lo, b.lo), apply(op, a.lo, b.hi)], [apply(op, a.hi, b.lo), apply(op, a.hi, b.hi)]]
+}
 
-    /// Evaluate output `output` of `tape` on the box `x` (ends' tangents `xlo`, `xhi`, `n x dirs`) with point inputs
-    /// `u` (their directions start at `u_dir`), disturbance intervals `w`, at `t`.
-    #[allow(clippy::too_many_arguments)]
-    fn eval(&mut self, tape: &Tape, output: usize, x: &[Interval], xlo: &[f64], xhi: &[f64], u: &[f64], u_dir: usize, w: &[Interval], t: f64, params: &[f64], param_dir: usize, dirs: usize) {
-        // only the ops output `output` is computed from (ascending: operands come first)
-        for &i in tape.ancestors(output) {
-            let i = i as usize;
-            let op = tape.ops()[i];
-            let (done, rest) = self.tlo.split_at_mut(i * dirs);
-            let tlo = &mut rest[..dirs];
-            let (done_hi, rest_hi) = self.thi.split_at_mut(i * dirs);
-            let thi = &mut rest_hi[..dirs];
-            let unit = |t: &mut [f64], e: usize| {
-                t.fill(0.0);
-                t[e] = 1.0;
-            };
-            match op {
-                Op::X(j) => {
-                    let j = j as usize;
-                    self.v[i] = x[j];
-                    tlo.copy_from_slice(&xlo[j * dirs..(j + 1) * dirs]);
-                    thi.copy_from_slice(&xhi[j * dirs..(j + 1) * dirs]);
-                }
-                Op::U(j) => {
-                    self.v[i] = Interval::point(u[j as usize]);
-                    unit(tlo, u_dir + j as usize);
-                    unit(thi, u_dir + j as usize);
-                }
-                Op::Param(q) => {
-                    self.v[i] = Interval::point(params[q as usize]);
-                    unit(tlo, param_dir + q as usize);
-                    unit(thi, param_dir + q as usize);
-                }
-                Op::W(j) => {
-                    self.v[i] = w[j as usize];
-                    tlo.fill(0.0);
-                    thi.fill(0.0);
-                }
-                Op::Const(c) => {
-                    self.v[i] = Interval::point(c);
-                    tlo.fill(0.0);
-                    thi.fill(0.0);
-                }
-                Op::T => {
-                    self.v[i] = Interval::point(t);
-                    tlo.fill(0.0);
-                    thi.fill(0.0);
-                }
-                _ => {
-                    let ([ia, ib], k) = op.args();
-                    let (ia, ib) = (ia as usize, ib as usize);
-                    let binary = k == 2;
-                    let (a, b) = (self.v[ia], if binary { self.v[ib] } else { Interval::point(0.0) });
-                    let r = apply(op, a, b);
-                    self.v[i] = r;
-                    for (end, out) in [(r.lo, &mut *tlo), (r.hi, &mut *thi)] {
-                        match witness(op, a, b, binary, end) {
-                            None => out.fill(0.0),
-                            Some((ua, ub)) => {
-                                let (xa, xb) = (if ua { a.hi } else { a.lo }, if ub { b.hi } else { b.lo });
-                                let da = apply(op, Dual { v: xa, d: 1.0 }, Dual { v: xb, d: 0.0 }).d;
-                                let ta = if ua { &done_hi[ia * dirs..(ia + 1) * dirs] } else { &done[ia * dirs..(ia + 1) * dirs] };
-                                if binary {
-                                    let db = apply(op, Dual { v: xa, d: 0.0 }, Dual { v: xb, d: 1.0 }).d;
-                                    let tb = if ub { &done_hi[ib * dirs..(ib + 1) * dirs] } else { &done[ib * dirs..(ib + 1) * dirs] };
-                                    combine(out, da, ta, db, Some(tb));
-                                } else {
-                                    combine(out, da, ta, 0.0, None);
-                                }
-                            }
-                        }
-                    }
-                }
+/// A binary op's partial derivatives at the point `(x, y)` (the op table's derivative rules).
+#[inline(never)]
+fn slopes(op: Op, x: f64, y: f64) -> (f64, f64) {
+    let da = apply(op, Dual { v: x, d: 1.0 }, Dual { v: y, d: 0.0 }).d;
+    let db = apply(op, Dual { v: x, d: 0.0 }, Dual { v: y, d: 1.0 }).d;
+    (da, db)
+}
+
+/// A unary op's witnesses of the ends of `r = op(a)`: per end, the operand end (upper?) and the
+/// slope there, or `None` for an interior critical point.
+#[inline(never)]
+fn unary_witnesses(op: Op, a: Interval, r: Interval) -> [Option<(bool, f64)>; 2] {
+    let z = Dual { v: 0.0, d: 0.0 };
+    let (dl, dh) = (apply(op, Dual { v: a.lo, d: 1.0 }, z), apply(op, Dual { v: a.hi, d: 1.0 }, z));
+    let cv = [[dl.v, 0.0], [dh.v, 0.0]];
+    [r.lo, r.hi].map(|end| witness(&cv, false, end).map(|(ua, _)| (ua, if ua { dh.d } else { dl.d })))
+}
+
+/// The tangents of an op's lower and upper ends (written into `out`, their spans returned) from
+/// its operands' values and end tangents (`ta = [lower, upper]`), `r` the op's interval: the
+/// derivative of the active branch.
+#[inline(always)]
+fn end_tangents(op: Op, a: Interval, b: Interval, r: Interval, ta: [Tv; 2], tb: [Tv; 2], out: [&mut [f64]; 2]) -> [Span; 2] {
+    let [out_lo, out_hi] = out;
+    // the ops whose ends have fixed witnesses (monotone in each operand)
+    match op {
+        Op::Add(..) => return [combine(out_lo, 1.0, ta[0], 1.0, Some(tb[0])), combine(out_hi, 1.0, ta[1], 1.0, Some(tb[1]))],
+        Op::Sub(..) => return [combine(out_lo, 1.0, ta[0], -1.0, Some(tb[1])), combine(out_hi, 1.0, ta[1], -1.0, Some(tb[0]))],
+        Op::Neg(..) => return [combine(out_lo, -1.0, ta[1], 0.0, None), combine(out_hi, -1.0, ta[0], 0.0, None)],
+        _ => {}
+    }
+    let binary = op.args().1 == 2;
+    if !(ta[0].live() || ta[1].live() || (binary && (tb[0].live() || tb[1].live()))) {
+        return [EMPTY; 2]; // nothing moves the operands
+    }
+    let mut spans = [EMPTY; 2];
+    if !binary {
+        // the corners' values and slopes in one pass of the derivative rule
+        let w = unary_witnesses(op, a, r);
+        for (k, out) in [out_lo, out_hi].into_iter().enumerate() {
+            if let Some((ua, da)) = w[k] {
+                spans[k] = combine(out, da, ta[ua as usize], 0.0, None);
             }
         }
+        return spans;
+    }
+    // products and quotients inline (no libm in their rules)
+    let cv = match op {
+        Op::Mul(..) => [[a.lo * b.lo, a.lo * b.hi], [a.hi * b.lo, a.hi * b.hi]],
+        _ => corners(op, a, b),
+    };
+    for (k, (end, out)) in [(r.lo, out_lo), (r.hi, out_hi)].into_iter().enumerate() {
+        if let Some((ua, ub)) = witness(&cv, true, end) {
+            let (x, y) = (if ua { a.hi } else { a.lo }, if ub { b.hi } else { b.lo });
+            let (da, db) = match op {
+                Op::Mul(..) => (y, x),
+                _ => slopes(op, x, y),
+            };
+            spans[k] = combine(out, da, ta[ua as usize], db, Some(tb[ub as usize]));
+        }
+    }
+    spans
+}
+
+/// Values and end tangents of a sweep: `v[op]`, `t[end][op * dirs ..]` on the span `s[end][op]`.
+struct Values {
+    v: Vec<Interval>,
+    t: [Vec<f64>; 2],
+    s: [Vec<Span>; 2],
+}
+
+impl Values {
+    fn new(len: usize, dirs: usize) -> Values {
+        Values { v: vec![Interval::point(0.0); len], t: [vec![0.0; len * dirs], vec![0.0; len * dirs]], s: [vec![EMPTY; len], vec![EMPTY; len]] }
     }
 }
 
 /// The embedding (by its definition, `embed::reference`) with the ends' tangents.
 struct Field<'a> {
     p: &'a SensitivityProblem<'a>,
-    sweep: Sweep,
+    plan: Plan,
     dirs: usize,
+    /// The first input direction.
+    u0: usize,
+    /// The box sweep and a face sweep (empty when no face re-evaluates anything).
+    bx: Values,
+    fc: Values,
     x: Vec<Interval>,
-    xlo: Vec<f64>,
-    xhi: Vec<f64>,
+    ui: Vec<Interval>,
     w_box: Vec<Interval>,
-    w: Vec<Interval>,
+    w_face: Vec<Interval>,
 }
 
 impl Field<'_> {
-    /// `(k, K)` of the state `s` (2n) with tangents `ts` (2n x dirs), inputs of step `step`.
-    fn eval(&mut self, s: &[f64], ts: &[f64], u: &[f64], step: usize, t: f64, k: &mut [f64], tk: &mut [f64]) {
+    /// `(k, K)` of the state `s` (2n) with tangents `ts` (2n x dirs, the first `da` directions
+    /// live), inputs of step `step`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn eval(&mut self, s: &[f64], ts: &[f64], u: &[f64], step: usize, t: f64, da: usize, k: &mut [f64], tk: &mut [f64]) {
         let tape = self.p.tape;
         let (n, m, dirs) = (tape.n(), tape.m(), self.dirs);
         let (lo, hi) = s.split_at(n);
+        let row = |r: usize| &ts[r * dirs..r * dirs + da];
         for j in 0..n {
             self.x[j] = Interval::hull_of(lo[j], hi[j]);
-            // the hull's ends are lo, hi in order, swapped inside a stage where lo > hi
-            let (a, b) = if lo[j] <= hi[j] { (j, n + j) } else { (n + j, j) };
-            self.xlo[j * dirs..(j + 1) * dirs].copy_from_slice(&ts[a * dirs..(a + 1) * dirs]);
-            self.xhi[j * dirs..(j + 1) * dirs].copy_from_slice(&ts[b * dirs..(b + 1) * dirs]);
         }
-        let ui: Vec<Interval> = u.iter().map(|&v| Interval::point(v)).collect();
+        for (ui, &v) in self.ui.iter_mut().zip(u) {
+            *ui = Interval::point(v);
+        }
         for q in 0..tape.p() {
-            self.w_box[q] = self.p.bounds.eval(q, &self.x, &ui);
+            self.w_box[q] = self.p.bounds.eval(q, &self.x, &self.ui);
         }
-        let param_dir = self.p_dir();
-        for i in 0..n {
-            for (row, lower) in [(i, true), (n + i, false)] {
-                let pin = s[row];
-                let saved = (self.x[i], self.xlo[i * dirs..(i + 1) * dirs].to_vec(), self.xhi[i * dirs..(i + 1) * dirs].to_vec());
-                self.x[i] = Interval::point(pin);
-                self.xlo[i * dirs..(i + 1) * dirs].copy_from_slice(&ts[row * dirs..(row + 1) * dirs]);
-                self.xhi[i * dirs..(i + 1) * dirs].copy_from_slice(&ts[row * dirs..(row + 1) * dirs]);
-                match self.p.mode {
-                    DisturbanceMode::Box => self.w.copy_from_slice(&self.w_box),
-                    DisturbanceMode::Face => {
-                        for q in 0..tape.p() {
-                            self.w[q] = self.p.bounds.eval(q, &self.x, &ui);
-                        }
-                    }
+        let params = self.p.params;
+        let u_dir = self.u0 + step * m;
+        let p_dir = 2 * n;
+        // the box sweep
+        for &o in &self.plan.full {
+            let i = o as usize;
+            let op = tape.ops()[i];
+            let bx = &mut self.bx;
+            let [tl, th] = &mut bx.t;
+            let (done_lo, rest_lo) = tl.split_at_mut(i * dirs);
+            let (done_hi, rest_hi) = th.split_at_mut(i * dirs);
+            let (out_lo, out_hi) = (&mut rest_lo[..dirs], &mut rest_hi[..dirs]);
+            let v = &mut bx.v;
+            let unit = |o: &mut [f64], e: usize| {
+                o[e] = 1.0;
+                (e, e + 1)
+            };
+            let spans = match op {
+                Op::X(j) => {
+                    let j = j as usize;
+                    v[i] = self.x[j];
+                    // the hull's ends are lo, hi in order, swapped inside a stage where lo > hi
+                    let (a, b) = if lo[j] <= hi[j] { (j, n + j) } else { (n + j, j) };
+                    out_lo[..da].copy_from_slice(row(a));
+                    out_hi[..da].copy_from_slice(row(b));
+                    [(0, da); 2]
                 }
-                self.sweep.eval(tape, i, &self.x, &self.xlo, &self.xhi, u, step * m, &self.w, t, self.p.params, param_dir, dirs);
-                let o = tape.outputs()[i] as usize;
-                let f = self.sweep.v[o];
-                k[row] = if lower { f.lo } else { f.hi };
-                let src = if lower { &self.sweep.tlo } else { &self.sweep.thi };
-                tk[row * dirs..(row + 1) * dirs].copy_from_slice(&src[o * dirs..(o + 1) * dirs]);
-                self.x[i] = saved.0;
-                self.xlo[i * dirs..(i + 1) * dirs].copy_from_slice(&saved.1);
-                self.xhi[i * dirs..(i + 1) * dirs].copy_from_slice(&saved.2);
-            }
+                Op::U(j) => {
+                    v[i] = Interval::point(u[j as usize]);
+                    [unit(out_lo, u_dir + j as usize), unit(out_hi, u_dir + j as usize)]
+                }
+                Op::Param(q) => {
+                    v[i] = Interval::point(params[q as usize]);
+                    [unit(out_lo, p_dir + q as usize), unit(out_hi, p_dir + q as usize)]
+                }
+                Op::W(q) => {
+                    v[i] = self.w_box[q as usize];
+                    [EMPTY; 2]
+                }
+                Op::Const(c) => {
+                    v[i] = Interval::point(c);
+                    [EMPTY; 2]
+                }
+                Op::T => {
+                    v[i] = Interval::point(t);
+                    [EMPTY; 2]
+                }
+                _ => {
+                    let ([ia, ib], k) = op.args();
+                    // (a unary op's second operand is unused: its first stands in)
+                    let (ia, ib) = (ia as usize, if k == 2 { ib as usize } else { ia as usize });
+                    let (a, b) = (v[ia], v[ib]);
+                    let r = apply(op, a, b);
+                    v[i] = r;
+                    let sp = &bx.s;
+                    let (ta, tb) = (
+                        [Tv::of(done_lo, sp[0][ia], ia, dirs), Tv::of(done_hi, sp[1][ia], ia, dirs)],
+                        [Tv::of(done_lo, sp[0][ib], ib, dirs), Tv::of(done_hi, sp[1][ib], ib, dirs)],
+                    );
+                    end_tangents(op, a, b, r, ta, tb, [out_lo, out_hi])
+                }
+            };
+            bx.s[0][i] = spans[0];
+            bx.s[1][i] = spans[1];
         }
-    }
-
-    fn p_dir(&self) -> usize {
-        let t = self.p.tape;
-        self.dirs - t.n_params()
+        // the faces
+        let outputs = tape.outputs();
+        for i in 0..n {
+            let o = outputs[i] as usize;
+            if self.plan.face[i].is_empty() {
+                k[i] = self.bx.v[o].lo;
+                k[n + i] = self.bx.v[o].hi;
+                for (e, r) in [(0, i), (1, n + i)] {
+                    let t = Tv { row: &self.bx.t[e][o * dirs..(o + 1) * dirs], span: self.bx.s[e][o] };
+                    emit(&mut tk[r * dirs..(r + 1) * dirs], t, da);
+                }
+                continue;
+            }
+            let saved = self.x[i];
+            for (r, lower) in [(i, true), (n + i, false)] {
+                let pin = Interval::point(s[r]);
+                self.x[i] = pin;
+                for &q in &self.plan.ws[i] {
+                    self.w_face[q as usize] = self.p.bounds.eval(q as usize, &self.x, &self.ui);
+                }
+                let mark = &self.plan.in_face[i];
+                for &op_i in &self.plan.face[i] {
+                    let j = op_i as usize;
+                    let op = tape.ops()[j];
+                    let fc = &mut self.fc;
+                    let [tl, th] = &mut fc.t;
+                    let (done_lo, rest_lo) = tl.split_at_mut(j * dirs);
+                    let (done_hi, rest_hi) = th.split_at_mut(j * dirs);
+                    let (out_lo, out_hi) = (&mut rest_lo[..dirs], &mut rest_hi[..dirs]);
+                    let spans = match op {
+                        Op::X(_) => {
+                            fc.v[j] = pin;
+                            out_lo[..da].copy_from_slice(row(r));
+                            out_hi[..da].copy_from_slice(row(r));
+                            [(0, da); 2]
+                        }
+                        Op::W(q) => {
+                            fc.v[j] = self.w_face[q as usize];
+                            [EMPTY; 2]
+                        }
+                        _ => {
+                            let ([ia, ib], k) = op.args();
+                            let (ia, ib) = (ia as usize, if k == 2 { ib as usize } else { ia as usize });
+                            // an operand off the face list is the box sweep's
+                            let (bx, fv, fs) = (&self.bx, &fc.v, &fc.s);
+                            let fetch = |src: usize| -> (Interval, [Tv; 2]) {
+                                let (v, t0, t1, s) = if mark[src] {
+                                    (fv[src], &done_lo[..], &done_hi[..], fs)
+                                } else {
+                                    (bx.v[src], &bx.t[0][..], &bx.t[1][..], &bx.s)
+                                };
+                                let rows = src * dirs..(src + 1) * dirs;
+                                (v, [Tv { row: &t0[rows.clone()], span: s[0][src] }, Tv { row: &t1[rows], span: s[1][src] }])
+                            };
+                            let ((a, ta), (b, tb)) = (fetch(ia), fetch(ib));
+                            let r = apply(op, a, b);
+                            fc.v[j] = r;
+                            end_tangents(op, a, b, r, ta, tb, [out_lo, out_hi])
+                        }
+                    };
+                    fc.s[0][j] = spans[0];
+                    fc.s[1][j] = spans[1];
+                }
+                let f = self.fc.v[o];
+                k[r] = if lower { f.lo } else { f.hi };
+                let e = if lower { 0 } else { 1 };
+                let t = Tv { row: &self.fc.t[e][o * dirs..(o + 1) * dirs], span: self.fc.s[e][o] };
+                emit(&mut tk[r * dirs..(r + 1) * dirs], t, da);
+            }
+            self.x[i] = saved;
+        }
     }
 }
 
-/// The tube of `problem` under `spec` and its derivatives ([`TubeSensitivity`]).
+/// `out[r, ..da] = a[r, ..da] + c * b[r, ..da]` over `rows` rows of stride `dirs`.
+#[inline(always)]
+fn axpy_rows(out: &mut [f64], a: &[f64], c: f64, b: &[f64], dirs: usize, da: usize) {
+    for ((o, a), b) in out.chunks_exact_mut(dirs).zip(a.chunks_exact(dirs)).zip(b.chunks_exact(dirs)) {
+        for ((o, &a), &b) in o[..da].iter_mut().zip(&a[..da]).zip(&b[..da]) {
+            *o = a + c * b;
+        }
+    }
+}
+
+/// The tube of `problem` under `spec` and its derivatives ([`TubeSensitivity`]). The tangent
+/// loops run in a copy compiled for the widest vector instruction set of the CPU (same bits in
+/// every copy: no FMA contraction).
 pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
+    #[cfg(target_arch = "x86_64")]
+    match crate::simd::level() {
+        // SAFETY: the CPU has the instruction set (checked by `level`).
+        crate::simd::Level::Avx512 => return unsafe { sensitivity_avx512(problem, spec) },
+        crate::simd::Level::Avx2 => return unsafe { sensitivity_avx2(problem, spec) },
+        crate::simd::Level::Baseline => {}
+    }
+    sensitivity_inline(problem, spec)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sensitivity_avx2(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
+    sensitivity_inline(problem, spec)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512dq,avx512vl")]
+unsafe fn sensitivity_avx512(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
+    sensitivity_inline(problem, spec)
+}
+
+#[inline(always)]
+fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
     let tape = problem.tape;
     let (n, m) = (tape.n(), tape.m());
     let steps = spec.steps;
@@ -256,29 +509,34 @@ pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Resu
     if problem.params.len() != tape.n_params() || problem.bounds.p() != tape.p() {
         return Err(ReachError::Args("parameters or bounds do not fit the model".into()));
     }
-    let dirs = steps * m + 2 * n + tape.n_params();
+    let u0 = 2 * n + tape.n_params();
+    let dirs = u0 + steps * m;
     let len = 2 * n;
+    let plan = Plan::new(tape, problem.bounds, problem.mode);
     let mut field = Field {
         p: problem,
-        sweep: Sweep::new(tape, dirs),
         dirs,
+        u0,
+        bx: Values::new(tape.len(), dirs),
+        fc: Values::new(if plan.face.iter().all(|f| f.is_empty()) { 0 } else { tape.len() }, dirs),
+        plan,
         x: vec![Interval::point(0.0); n],
-        xlo: vec![0.0; n * dirs],
-        xhi: vec![0.0; n * dirs],
+        ui: vec![Interval::point(0.0); m],
         w_box: vec![Interval::point(0.0); tape.p()],
-        w: vec![Interval::point(0.0); tape.p()],
+        w_face: vec![Interval::point(0.0); tape.p()],
     };
     let mut s: Vec<f64> = problem.x0_lo.iter().chain(problem.x0_hi).copied().collect();
     let mut ts = vec![0.0; len * dirs];
     for r in 0..len {
-        ts[r * dirs + steps * m + r] = 1.0;
+        ts[r * dirs + r] = 1.0;
     }
     let mut tube = TubeData::zeros(n, spec);
-    let mut d = vec![0.0; (steps + 1) * len * dirs];
-    let record = |tube: &mut TubeData, d: &mut [f64], s: &[f64], ts: &[f64], k: usize| {
+    // (filled box by box: no zeroing of the largest array)
+    let mut d = Vec::with_capacity((steps + 1) * len * dirs);
+    let record = |tube: &mut TubeData, d: &mut Vec<f64>, s: &[f64], ts: &[f64], k: usize| {
         tube.lower[k * n..(k + 1) * n].copy_from_slice(&s[..n]);
         tube.upper[k * n..(k + 1) * n].copy_from_slice(&s[n..]);
-        d[k * len * dirs..(k + 1) * len * dirs].copy_from_slice(ts);
+        d.extend_from_slice(ts);
     };
     record(&mut tube, &mut d, &s, &ts, 0);
     let micro = spec.substeps + 1;
@@ -290,6 +548,8 @@ pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Resu
         let r = if problem.rows == 1 { 0 } else { k };
         let u = &problem.u[r * m..(r + 1) * m];
         let tk = spec.t0 + k as f64 * spec.dt;
+        // the live directions: nothing depends on later inputs yet
+        let da = u0 + (k + 1) * m;
         for jm in 0..micro {
             let t = tk + jm as f64 * h;
             let stages: &[(f64, f64)] = match spec.method {
@@ -299,26 +559,26 @@ pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Resu
             };
             for (q, &(c, dt_off)) in stages.iter().enumerate() {
                 if q == 0 {
-                    st.copy_from_slice(&s);
-                    tst.copy_from_slice(&ts);
-                } else {
-                    for e in 0..len {
-                        st[e] = s[e] + c * ks[q - 1][e];
-                    }
-                    for e in 0..len * dirs {
-                        tst[e] = ts[e] + c * tks[q - 1][e];
-                    }
+                    let (kq, tkq) = (&mut ks[0], &mut tks[0]);
+                    field.eval(&s, &ts, u, k, t, da, kq, tkq);
+                    continue;
                 }
+                for e in 0..len {
+                    st[e] = s[e] + c * ks[q - 1][e];
+                }
+                axpy_rows(&mut tst, &ts, c, &tks[q - 1], dirs, da);
                 let (kq, tkq) = (&mut ks[q], &mut tks[q]);
-                field.eval(&st, &tst, u, k, t + dt_off, kq, tkq);
+                field.eval(&st, &tst, u, k, t + dt_off, da, kq, tkq);
             }
             match spec.method {
                 Method::Euler => {
                     for e in 0..len {
                         s[e] += h * ks[0][e];
                     }
-                    for e in 0..len * dirs {
-                        ts[e] += h * tks[0][e];
+                    for (o, t) in ts.chunks_exact_mut(dirs).zip(tks[0].chunks_exact(dirs)) {
+                        for (o, &t) in o[..da].iter_mut().zip(&t[..da]) {
+                            *o += h * t;
+                        }
                     }
                 }
                 Method::Rk4 => {
@@ -326,31 +586,25 @@ pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Resu
                     for e in 0..len {
                         s[e] += c * (ks[0][e] + 2.0 * ks[1][e] + 2.0 * ks[2][e] + ks[3][e]);
                     }
-                    for e in 0..len * dirs {
-                        ts[e] += c * (tks[0][e] + 2.0 * tks[1][e] + 2.0 * tks[2][e] + tks[3][e]);
+                    for e in 0..len {
+                        let r = e * dirs..e * dirs + da;
+                        let (k0, k1, k2, k3) = (&tks[0][r.clone()], &tks[1][r.clone()], &tks[2][r.clone()], &tks[3][r.clone()]);
+                        for ((((o, &a), &b), &c2), &d) in ts[r].iter_mut().zip(k0).zip(k1).zip(k2).zip(k3) {
+                            *o += c * (a + 2.0 * b + 2.0 * c2 + d);
+                        }
                     }
                 }
             }
             if spec.inflate && s.iter().all(|v| v.is_finite()) {
                 let (k5, tk5) = (&mut ks[4], &mut tks[4]);
                 let (k5, tk5) = (&mut **k5, &mut **tk5);
-                field.eval(&s, &ts, u, k, t + h, k5, tk5);
+                field.eval(&s, &ts, u, k, t + h, da, k5, tk5);
                 for e in 0..len {
                     // the widening of `truncation_estimate`, |a| + |b|, and its active branch
-                    let (a, ta, b, tb): (f64, Vec<f64>, f64, Vec<f64>) = match spec.method {
-                        Method::Euler => {
-                            let a = h * (ks[0][e] - ks[4][e]);
-                            (a, (0..dirs).map(|x| h * (tks[0][e * dirs + x] - tks[4][e * dirs + x])).collect(), 0.0, vec![0.0; dirs])
-                        }
-                        Method::Rk4 => {
-                            let a = h / 6.0 * (ks[3][e] - ks[4][e]);
-                            let b = h / 12.0 * (ks[0][e] - ks[1][e] - ks[2][e] + ks[4][e]);
-                            let ta = (0..dirs).map(|x| h / 6.0 * (tks[3][e * dirs + x] - tks[4][e * dirs + x])).collect();
-                            let tb = (0..dirs)
-                                .map(|x| h / 12.0 * (tks[0][e * dirs + x] - tks[1][e * dirs + x] - tks[2][e * dirs + x] + tks[4][e * dirs + x]))
-                                .collect();
-                            (a, ta, b, tb)
-                        }
+                    let row = |q: usize| &tks[q][e * dirs..e * dirs + da];
+                    let (a, b) = match spec.method {
+                        Method::Euler => (h * (ks[0][e] - ks[4][e]), 0.0),
+                        Method::Rk4 => (h / 6.0 * (ks[3][e] - ks[4][e]), h / 12.0 * (ks[0][e] - ks[1][e] - ks[2][e] + ks[4][e])),
                     };
                     let err = a.abs() + b.abs();
                     let sign = if e < n { -1.0 } else { 1.0 };
@@ -360,9 +614,20 @@ pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Resu
                         s[e] += err;
                     }
                     // |.|' = sign, +1 at 0 (the right derivative, as `abs`)
-                    let (sa, sb) = (if a >= 0.0 { 1.0 } else { -1.0 }, if b >= 0.0 { 1.0 } else { -1.0 });
-                    for x in 0..dirs {
-                        ts[e * dirs + x] += sign * (sa * ta[x] + sb * tb[x]);
+                    let (sa, sb) = (sign * if a >= 0.0 { 1.0 } else { -1.0 }, sign * if b >= 0.0 { 1.0 } else { -1.0 });
+                    let out = &mut ts[e * dirs..e * dirs + da];
+                    match spec.method {
+                        Method::Euler => {
+                            for (x, o) in out.iter_mut().enumerate() {
+                                *o += sa * h * (row(0)[x] - row(4)[x]);
+                            }
+                        }
+                        Method::Rk4 => {
+                            let (r0, r1, r2, r3, r4) = (row(0), row(1), row(2), row(3), row(4));
+                            for (x, o) in out.iter_mut().enumerate() {
+                                *o += sa * (h / 6.0 * (r3[x] - r4[x])) + sb * (h / 12.0 * (r0[x] - r1[x] - r2[x] + r4[x]));
+                            }
+                        }
                     }
                 }
             }
@@ -383,7 +648,7 @@ pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Resu
         }
         record(&mut tube, &mut d, &s, &ts, k + 1);
     }
-    Ok(TubeSensitivity { tube, d, dirs })
+    Ok(TubeSensitivity { tube, d, dirs, u0 })
 }
 
 #[cfg(test)]
@@ -441,12 +706,12 @@ mod tests {
             let (mut worst, mut kinks, mut kink_worst): (f64, usize, f64) = (0.0, 0, 0.0);
             let shifted = |e: usize, h: f64| {
                 let (mut uu, mut l, mut hh) = (u.clone(), lo.to_vec(), hi.to_vec());
-                if e < 56 {
-                    uu[e] += h;
-                } else if e < 60 {
-                    l[e - 56] += h;
+                if e < 4 {
+                    l[e] += h;
+                } else if e < 8 {
+                    hh[e - 4] += h;
                 } else {
-                    hh[e - 60] += h;
+                    uu[e - 8] += h;
                 }
                 tube(&l, &hh, &uu)
             };
@@ -496,7 +761,7 @@ mod tests {
         let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &[0.0], x0_hi: &[0.0], u: &[0.0], rows: 1 };
         let s = reach_sensitivity(&p, &spec).unwrap();
         // lower end after one step: lo + h |lo|: d/dlo = 1 + h * (+-1)
-        let d = s.d[2 * s.dirs + 1];
+        let d = s.d[2 * s.dirs];
         let (right, left) = (1.0 + 0.01, 1.0 - 0.01);
         assert!(d == right || d == left, "{d}");
         // the one-sided finite differences are those two

@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 
 import reachbox as rb
+from reachbox.gp import GaussianProcess, GPBounds
 
 
-def fd_check(s, box, u, w, steps, dt, tube, rel=1e-5, h=1e-6, params=None, **kw):
+def fd_check(s, box, u, w, steps, dt, tube, rel=1e-5, h=1e-6, params=None, bounds_at=None, **kw):
     """Every derivative against central differences where the one-sided ones agree as the step
-    shrinks; returns (entries checked, entries at kinks)."""
-    run = lambda b, uu, p=None: s.reach(b, u=uu, w=w, dt=dt, steps=steps, params=p or params, **kw)
+    shrinks; returns (entries checked, entries at kinks). ``bounds_at(name, shift)`` rebuilds the
+    bounds with a bound parameter shifted."""
+    run = lambda b, uu, p=None, ww=w: s.reach(b, u=uu, w=ww, dt=dt, steps=steps, params=p or params, **kw)
     base = run(box, u)
     checked = kinks = 0
 
@@ -53,6 +55,8 @@ def fd_check(s, box, u, w, steps, dt, tube, rel=1e-5, h=1e-6, params=None, **kw)
         def shifted(d):
             p = dict(s.params)
             p.update(params or {})
+            if name not in p:
+                return run(box, u, p, bounds_at(name, d))
             p[name] += d
             return run(box, u, p)
         compare((tube.dlower_dparams[:, :, q], tube.dupper_dparams[:, :, q]), shifted(h), shifted(-h), shifted(h / 10),
@@ -95,6 +99,54 @@ def test_quadrotor_with_a_wind_table_and_a_parameter(mode):
     assert tube.param_names == ("drag",) and tube.dlower_dparams.shape == (21, 6, 1)
     assert np.abs(tube.dlower_dparams).max() > 0
     fd_check(s, box, u, w, 20, 0.05, tube, disturbance=mode)
+
+
+@pytest.mark.parametrize("names", [("beta_lo", "beta_hi"), ("beta", "beta")])
+def test_gp_table_multipliers(names):
+    """Chapter 4's confidence levels as parameters: the wind tables ``mu - beta_lo sigma`` /
+    ``mu + beta_hi sigma`` (Lipschitz margins included) of a GP; derivatives with respect to the
+    multipliers against finite differences of tubes over rebuilt tables."""
+    def f(x, u, w, t):
+        y, vy, z, vz, th, om = x
+        return [vy, -u[0] * rb.sin(th) - 0.3 * vy + w[0], vz, u[0] * rb.cos(th) - 9.81 + w[1], om, u[1]]
+
+    s = rb.System(f, n=6, m=2, p=2)
+    rng = np.random.default_rng(3)
+    zs = rng.uniform(-2.5, 2.5, 12)
+    gp = GaussianProcess(0.8, 0.25, 1e-4).fit(zs[:, None], 0.5 * np.sin(2 * zs))
+    gpb = GPBounds([gp, (-0.1, 0.1)], ["x2", None], [np.linspace(-3, 3, 61), None], s_lo=1.5, s_hi=2.0,
+                      multipliers=names)
+    w = gpb.update()
+    assert w.param_names == tuple(dict.fromkeys(names))
+    box = rb.Box.from_center([0.0, 0.1, 0.5, 0.0, 0.1, 0.0], [0.05, 0.05, 0.05, 0.05, 0.02, 0.02])
+    t = np.arange(15) * 0.05
+    u = np.stack([9.81 + 0.5 * np.sin(t), 0.3 * np.cos(2 * t)], -1)
+    tube = s.reach(box, u=u, w=w, dt=0.05, steps=15, sensitivity=True)
+    assert tube.param_names == w.param_names and tube.dlower_dparams.shape == (16, 6, len(w.param_names))
+    # a wider confidence level only widens the tube: lower ends fall, upper ends rise
+    assert (tube.dlower_dparams[1:, 1] < 0).any() and (tube.dlower_dparams <= 1e-12).all()
+    assert (tube.dupper_dparams >= -1e-12).all()
+
+    def bounds_at(name, d):
+        lo, hi = 1.5, 2.0
+        return gpb.update(s_lo=lo + d if name == names[0] else lo, s_hi=hi + d if name == names[1] else hi)
+
+    checked, kinks = fd_check(s, box, u, w, 15, 0.05, tube, bounds_at=bounds_at)
+    assert checked > 0.9 * (checked + kinks)
+
+
+def test_table_slopes_bad_input():
+    zg = np.linspace(0, 1, 5)
+    with pytest.raises(ValueError, match="GridTable: slopes"):
+        rb.GridTable("x0", zg, zg - 1, zg + 1, slopes={"b": (np.zeros(4), np.zeros(5))})
+    with pytest.raises(ValueError, match="finite"):
+        rb.GridTable("x0", zg, zg - 1, zg + 1, slopes={"b": (np.full(5, np.nan), np.zeros(5))})
+    with pytest.raises(TypeError, match="pair"):
+        rb.GridTable("x0", zg, zg - 1, zg + 1, slopes={"b": 1.0})
+    with pytest.raises(ValueError, match="identifiers"):
+        rb.GridTable("x0", zg, zg - 1, zg + 1, slopes={"not a name": (0, 0)})
+    with pytest.raises(ValueError, match="multipliers"):
+        GPBounds([(-1, 1)], [None], [None], sqrt_beta=2.0, multipliers=("a",))
 
 
 def test_a_kink_gives_a_one_sided_derivative():

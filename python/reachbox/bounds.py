@@ -113,6 +113,11 @@ class GridTable:
     outside:
         Bounds used for any part of a query outside the grid (default: unbounded, so a tube that
         leaves the grid stops with an error instead of silently using wrong bounds).
+    slopes:
+        Optional ``{name: (dlower, dupper)}``: the derivatives of the node values with respect to
+        a named parameter (arrays shaped like the values), e.g. ``{"beta_hi": (0, std)}`` for an
+        upper table ``mean + beta_hi * std``. Tube sensitivities (``reach(..., sensitivity=True)``)
+        then include ``d / d name`` (the slope at the node where a query's end is attained).
     """
 
     def __init__(
@@ -122,6 +127,7 @@ class GridTable:
         lower: ArrayLike,
         upper: ArrayLike,
         outside: tuple[float, float] = (-np.inf, np.inf),
+        slopes: dict[str, tuple[ArrayLike, ArrayLike]] | None = None,
     ) -> None:
         # the argument forms are read here; the engine checks the grid and the values
         self.on = [on] if _single_coord(on) else list(on)  # type: ignore[arg-type]
@@ -130,10 +136,28 @@ class GridTable:
         self.lower = np.ascontiguousarray(lower, dtype=np.float64)
         self.upper = np.ascontiguousarray(upper, dtype=np.float64)
         self.outside = (float(outside[0]), float(outside[1]))
-        self._table = _core.Table([_coord(c) for c in self.on], self.grid, self.lower, self.upper, self.outside)
+        if slopes is not None and not isinstance(slopes, dict):
+            raise TypeError(f"GridTable: slopes must be a dict {{name: (dlower, dupper)}}, got {type(slopes).__name__}")
+        self.slopes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name, pair in (slopes or {}).items():
+            if not isinstance(name, str) or not name.isidentifier():
+                raise ValueError(f"GridTable: slope names must be identifiers, got {name!r}")
+            try:
+                a, b = pair
+            except (TypeError, ValueError):
+                raise TypeError(f"GridTable: slopes[{name!r}] must be a pair (dlower, dupper)") from None
+            try:
+                shaped = [np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=np.float64), self.lower.shape))
+                          for v in (a, b)]
+            except ValueError:
+                raise ValueError(f"GridTable: slopes[{name!r}] must broadcast to the values' shape {self.lower.shape}, "
+                                 f"got {np.shape(a)} and {np.shape(b)}") from None
+            self.slopes[name] = (shaped[0], shaped[1])
+        self._table = _core.Table([_coord(c) for c in self.on], self.grid, self.lower, self.upper, self.outside,
+                                  [(k, a, b) for k, (a, b) in self.slopes.items()])
 
     def __reduce__(self):  # the engine's table is rebuilt from the arrays (pickle, multiprocessing)
-        return (GridTable, (self.on, self.grid, self.lower, self.upper, self.outside))
+        return (GridTable, (self.on, self.grid, self.lower, self.upper, self.outside, self.slopes or None))
 
     def __repr__(self) -> str:
         on = ", ".join(c if isinstance(c, str) else repr(c) for c in self.on)
@@ -153,6 +177,11 @@ class GridBounds:
     @property
     def p(self) -> int:
         return len(self.components)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """The tables' slope parameters (see :class:`GridTable`), by first appearance."""
+        return tuple(self._core.param_names)
 
     def __reduce__(self):  # the Rust object is rebuilt from the components (pickle, multiprocessing)
         return (GridBounds, (self.components,))

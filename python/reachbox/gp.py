@@ -253,10 +253,14 @@ class GaussianProcess:
         with ``||mu||_H^2 = alpha^T K alpha <= y^T alpha``, and the posterior standard deviation is
         1-Lipschitz in the kernel metric, hence ``|d sigma / dx_k| <= sqrt(sf) / l_k``."""
         s = max(sqrt_beta_lo, sqrt_beta_hi if sqrt_beta_hi is not None else sqrt_beta_lo)
+        norm = math.sqrt(max(float(self.y @ self._alpha), 0.0)) if self.n_observations else 0.0
+        return (norm + s) * self.lipschitz_slope()
+
+    def lipschitz_slope(self) -> F64:
+        """``d lipschitz(s) / d s`` per dimension: the Lipschitz constants of sigma, ``sqrt(sf) / l_k``."""
         d = self.X.shape[1] if self.X.size else max(self.length_scale.size, 1)
         ls = self.length_scale if self.length_scale.size > 1 else np.full(d, self.length_scale[0])
-        norm = math.sqrt(max(float(self.y @ self._alpha), 0.0)) if self.n_observations else 0.0
-        return (norm + s) * math.sqrt(self.signal_variance) / ls
+        return math.sqrt(self.signal_variance) / ls
 
 
 # ---------------------------------------------------------------------- Theorem 7
@@ -316,8 +320,12 @@ def lipschitz_margin(gp: GaussianProcess, axes: Sequence[F64], s_lo: float, s_hi
     """Margin that makes the corner min / max of ``mu -/+ s sigma`` sound on every grid cell:
     any point of a cell is within h_k / 2 of a corner along each dimension k."""
     L = gp.lipschitz(s_lo, s_hi)
-    half = np.array([0.5 * float(np.max(np.diff(ax))) for ax in axes])
+    half = _half_cells(axes)
     return float((L[: half.size] * half).sum())
+
+
+def _half_cells(axes: Sequence[F64]) -> F64:
+    return np.array([0.5 * float(np.max(np.diff(ax))) for ax in axes])
 
 
 class GridPosterior:
@@ -393,6 +401,15 @@ class GPBounds:
     widened by ``margin``: ``"lipschitz"`` (from the kernel: sound on every cell), a number (e.g.
     Theorem 7's 1 / t^2 on its grid), or 0.
 
+    The lower table uses the margin of ``mu - s_lo sigma`` and the upper one that of
+    ``mu + s_hi sigma`` (each function's own Lipschitz constant).
+
+    ``multipliers=("beta_lo", "beta_hi")`` names ``s_lo`` and ``s_hi`` as parameters: the tables
+    carry their derivatives (``-sigma`` minus the margin's slope, and the mirror; one name for
+    both sums them), so ``reach(..., sensitivity=True)`` returns ``d / d beta_lo`` and
+    ``d / d beta_hi`` (chapter 4's optimised confidence levels); ``update(s_lo=, s_hi=)``
+    rebuilds the tables at other levels.
+
     With ``monotone=True`` every rebuild is intersected node by node with the previous one: the
     bounds then only tighten, as Theorem 2 needs for tubes that only shrink. This is sound because
     each table's node value bounds the function on the whole neighbourhood its margin covers (the
@@ -404,16 +421,21 @@ class GPBounds:
     def __init__(self, gps: Sequence[GaussianProcess | tuple[float, float]], on: Sequence[Sequence[str] | str],
                  grids: Sequence[Sequence[ArrayLike] | ArrayLike | None], *, sqrt_beta: float | None = None,
                  s_lo: float | None = None, s_hi: float | None = None, margin: str | float = "lipschitz",
-                 monotone: bool = False, outside: tuple[float, float] = (-np.inf, np.inf)) -> None:
+                 monotone: bool = False, outside: tuple[float, float] = (-np.inf, np.inf),
+                 multipliers: tuple[str, str] | None = None) -> None:
         if len(on) != len(gps) or len(grids) != len(gps):
             raise ValueError(f"give one entry of on and grids per GP ({len(gps)}), got {len(on)} and {len(grids)}")
         if sqrt_beta is not None:
             s_lo = s_hi = sqrt_beta
         if s_lo is None or s_hi is None:
             raise ValueError("give sqrt_beta, or both s_lo and s_hi")
-        for name, v in (("s_lo", s_lo), ("s_hi", s_hi)):
-            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+        _check_levels(s_lo, s_hi)
+        if multipliers is not None:
+            if not (isinstance(multipliers, (tuple, list)) and len(multipliers) == 2
+                    and all(isinstance(v, str) and v.isidentifier() for v in multipliers)):
+                raise ValueError(f"multipliers must be two parameter names (lower, upper), got {multipliers!r}")
+            multipliers = (multipliers[0], multipliers[1])
+        self.multipliers = multipliers
         if isinstance(margin, str):
             if margin != "lipschitz":
                 raise ValueError(f"margin must be 'lipschitz' or a number, got {margin!r}")
@@ -437,8 +459,15 @@ class GPBounds:
             self.parts.append((coords, GridPosterior(gp, axes)))
         self._prev: list | None = None
 
-    def update(self, t: float | None = None) -> GridBounds:
-        """Bounds from the GPs' current observations (at time ``t`` for time-varying GPs)."""
+    def update(self, t: float | None = None, *, s_lo: float | None = None, s_hi: float | None = None) -> GridBounds:
+        """Bounds from the GPs' current observations (at time ``t`` for time-varying GPs), at the
+        levels ``s_lo`` / ``s_hi`` (default: the constructor's)."""
+        s_lo = self.s_lo if s_lo is None else s_lo
+        s_hi = self.s_hi if s_hi is None else s_hi
+        _check_levels(s_lo, s_hi)
+        if self.monotone and (s_lo, s_hi) != (self.s_lo, self.s_hi):
+            raise ValueError("monotone=True intersects rebuilds at the same levels: s_lo / s_hi cannot change")
+        s_lo, s_hi = float(s_lo), float(s_hi)
         comps, raw = [], []
         for k, part in enumerate(self.parts):
             if not isinstance(part[1], GridPosterior):
@@ -447,19 +476,37 @@ class GPBounds:
                 continue
             coords, post = part
             mu, sd = post.update(t)
-            lo, hi = mu - self.s_lo * sd, mu + self.s_hi * sd
             if self.margin == "lipschitz":
-                m = lipschitz_margin(post.gp, post.axes, self.s_lo, self.s_hi)
+                m_lo = lipschitz_margin(post.gp, post.axes, s_lo, s_lo)
+                m_hi = lipschitz_margin(post.gp, post.axes, s_hi, s_hi)
+                half = _half_cells(post.axes)
+                dm = float((post.gp.lipschitz_slope()[: half.size] * half).sum())
             else:
-                m = float(self.margin)
-            lo, hi = lo - m, hi + m
+                m_lo = m_hi = float(self.margin)
+                dm = 0.0
+            lo, hi = mu - s_lo * sd - m_lo, mu + s_hi * sd + m_hi
+            keep_lo = keep_hi = np.ones(lo.shape, dtype=bool)
             if self.monotone and self._prev is not None:
                 plo, phi = self._prev[k]
+                keep_lo, keep_hi = lo >= plo, hi <= phi  # where the new values stand
                 lo, hi = np.maximum(lo, plo), np.minimum(hi, phi)
             raw.append((lo, hi))
-            comps.append(GridTable(coords, post.axes, lo, hi, outside=self.outside))
+            slopes: dict = {}
+            if self.multipliers is not None:
+                zero = np.zeros(lo.shape)
+                for name, dlo, dhi in ((self.multipliers[0], np.where(keep_lo, -sd - dm, 0.0), zero),
+                                       (self.multipliers[1], zero, np.where(keep_hi, sd + dm, 0.0))):
+                    a, b = slopes.get(name, (zero, zero))
+                    slopes[name] = (a + dlo, b + dhi)
+            comps.append(GridTable(coords, post.axes, lo, hi, outside=self.outside, slopes=slopes or None))
         self._prev = raw
         return GridBounds(comps)
+
+
+def _check_levels(s_lo: object, s_hi: object) -> None:
+    for name, v in (("s_lo", s_lo), ("s_hi", s_hi)):
+        if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {v}")
 
 
 def grid_bounds(gps: Sequence[GaussianProcess | tuple[float, float]], on: Sequence[Sequence[str] | str],

@@ -192,7 +192,8 @@ class _TubeFields:
     reference: F64 | None = None
     #: with ``reach(..., sensitivity=True)``: derivatives of the box ends, (steps + 1, n, steps, m)
     #: w.r.t. the input values, (steps + 1, n, 2n) w.r.t. the initial ends (lower0, then upper0),
-    #: (steps + 1, n, len(param_names)) w.r.t. the model's parameters
+    #: (steps + 1, n, len(param_names)) w.r.t. the model's parameters, then the bound tables'
+    #: slope parameters (e.g. the multipliers beta of ``mean -/+ beta std``, see rb.GridTable)
     dlower_du: F64 | None = None
     dupper_du: F64 | None = None
     dlower_dx0: F64 | None = None
@@ -635,7 +636,8 @@ class System:
         box end: ``tube.dlower_du`` / ``dupper_du`` (steps + 1, n, steps, m) w.r.t. each held input
         value (a constant ``u`` counts as one value per step), ``dlower_dx0`` / ``dupper_dx0``
         (steps + 1, n, 2n) w.r.t. the initial ends (lower then upper), ``dlower_dparams`` /
-        ``dupper_dparams`` (steps + 1, n, P) w.r.t. the parameters ``tube.param_names``: forward
+        ``dupper_dparams`` (steps + 1, n, P) w.r.t. the parameters ``tube.param_names`` (the model's,
+        then the slope parameters of the bound tables, e.g. GP multipliers ``beta_lo``): forward
         mode through the embedding and the integrator (inflate widening included), the derivative
         of the active branch where the embedding is piecewise smooth (at a kink, a one-sided one).
         The tube's values are the same bits as without.
@@ -672,9 +674,10 @@ class System:
         if isinstance(u, (Box, tuple)):
             raise ValueError("sensitivity=True needs point inputs u ((m,) or (steps, m)), not an interval")
         ul, _ = _input_intervals(u, self.m, steps)
+        bounds = as_bounds(w, self.p)
         L, U, IL, IU, d = self._tape.reach_sensitivity(
             np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
-            as_bounds(w, self.p)._core, self._params.vector(params), dt, steps, substeps, method, disturbance, t0,
+            bounds._core, self._params.vector(params), dt, steps, substeps, method, disturbance, t0,
             bool(inflate))
         n, m = self.n, self.m
         # the engine's directions: initial ends (2n), parameters, then the inputs by step
@@ -687,7 +690,7 @@ class System:
             "dupper_du": hi_d[:, :, u0:].reshape(steps + 1, n, steps, m),
             "dlower_dx0": lo_d[:, :, :2 * n], "dupper_dx0": hi_d[:, :, :2 * n],
             "dlower_dparams": lo_d[:, :, 2 * n:u0], "dupper_dparams": hi_d[:, :, 2 * n:u0],
-            "param_names": tuple(self._params.names),
+            "param_names": tuple(self._params.names) + tuple(bounds._core.param_names),
         }
         tube.__dict__.update(extra)
         return tube

@@ -260,8 +260,22 @@ pub struct GridTable {
     axes: Vec<Axis>,
     lower: SparseTable,
     upper: SparseTable,
+    /// The node values (row-major), for the witness nodes of sensitivities.
+    values: (Vec<f64>, Vec<f64>),
     /// Bounds used for the part of a query outside the grid.
     outside: Interval,
+    /// Derivatives of the node values with respect to named parameters (e.g. the multipliers
+    /// beta of `mean -/+ beta std`), for tube sensitivities.
+    slopes: Vec<TableSlope>,
+}
+
+/// `d lower / d theta` and `d upper / d theta` at every node (row-major, like the values) for
+/// the parameter named `name`.
+#[derive(Clone, Debug)]
+pub struct TableSlope {
+    pub name: String,
+    pub lower: Vec<f64>,
+    pub upper: Vec<f64>,
 }
 
 impl GridTable {
@@ -326,7 +340,98 @@ impl GridTable {
             lower: SparseTable::new(&shape, lower, true),
             upper: SparseTable::new(&shape, upper, false),
             outside,
+            slopes: vec![],
+            values: (lower.to_vec(), upper.to_vec()),
         })
+    }
+
+    /// The table with the derivatives of its node values with respect to named parameters
+    /// (finite, one value per node, distinct names).
+    pub fn with_slopes(mut self, slopes: Vec<TableSlope>) -> Result<GridTable, BoundsError> {
+        let total = self.values.0.len();
+        for (k, sl) in slopes.iter().enumerate() {
+            if slopes[..k].iter().any(|o| o.name == sl.name) {
+                return Err(BoundsError::Values { why: format!("slope parameter {:?} given twice", sl.name) });
+            }
+            for t in [&sl.lower, &sl.upper] {
+                if t.len() != total {
+                    return Err(BoundsError::Shape { expected: total, got: t.len() });
+                }
+                if t.iter().any(|v| !v.is_finite()) {
+                    return Err(BoundsError::Values { why: format!("slopes of {:?} must be finite", sl.name) });
+                }
+            }
+        }
+        self.slopes = slopes;
+        Ok(self)
+    }
+
+    pub fn slopes(&self) -> &[TableSlope] {
+        &self.slopes
+    }
+
+    /// The node index ranges (`lo[k] ..= hi[k]` per axis) a query box meets, whether it is partly
+    /// outside the grid; `None` when it is wholly outside (or NaN) along some axis.
+    #[inline]
+    fn node_range(&self, iv: impl Fn(&Coord) -> Interval) -> Option<([usize; MAX_DIMS], [usize; MAX_DIMS], bool)> {
+        let d = self.axes.len();
+        let mut lo = [0usize; MAX_DIMS];
+        let mut hi = [0usize; MAX_DIMS];
+        let mut partly_outside = false;
+        for k in 0..d {
+            let q = iv(&self.coords[k]);
+            let axis = &self.axes[k];
+            let ax = &axis.nodes;
+            let last = ax.len() - 1;
+            if !(q.lo <= ax[last] && q.hi >= ax[0]) || q.lo.is_nan() || q.hi.is_nan() {
+                return None; // wholly outside along this axis
+            }
+            if q.lo < ax[0] || q.hi > ax[last] {
+                partly_outside = true;
+            }
+            // Corner nodes of every cell meeting the closed interval [q.lo, q.hi] (a query exactly
+            // on a node meets the cells on both sides of it).
+            lo[k] = axis.count_below(q.lo, true).saturating_sub(1);
+            hi[k] = axis.count_below(q.hi, false).min(last);
+        }
+        Some((lo, hi, partly_outside))
+    }
+
+    /// The nodes (row-major indices) where the query's lower and upper ends are attained (the
+    /// first in row-major order on ties), `None` where the outside bounds are.
+    pub fn witness_nodes(&self, x: &[Interval], u: &[Interval]) -> [Option<usize>; 2] {
+        let Some((lo, hi, partly)) = self.node_range(|c| c.interval(x, u)) else { return [None, None] };
+        let d = self.axes.len();
+        let shape: Vec<usize> = self.axes.iter().map(|a| a.nodes.len()).collect();
+        let mut idx: Vec<usize> = lo[..d].to_vec();
+        let (mut best_lo, mut best_hi) = ((f64::INFINITY, 0usize), (f64::NEG_INFINITY, 0usize));
+        loop {
+            let f = flatten(&idx, &shape);
+            if self.values.0[f] < best_lo.0 {
+                best_lo = (self.values.0[f], f);
+            }
+            if self.values.1[f] > best_hi.0 {
+                best_hi = (self.values.1[f], f);
+            }
+            // next index of the block, last axis fastest
+            let mut k = d;
+            loop {
+                if k == 0 {
+                    let out = |b: (f64, usize), o: f64, below: bool| {
+                        // the outside bounds attain the end when they are at least as extreme
+                        let outside_wins = partly && if below { o <= b.0 } else { o >= b.0 };
+                        (!outside_wins).then_some(b.1)
+                    };
+                    return [out(best_lo, self.outside.lo, true), out(best_hi, self.outside.hi, false)];
+                }
+                k -= 1;
+                if idx[k] < hi[k] {
+                    idx[k] += 1;
+                    break;
+                }
+                idx[k] = lo[k];
+            }
+        }
     }
 
     pub fn coords(&self) -> &[Coord] {
@@ -342,25 +447,7 @@ impl GridTable {
     /// Bounds over the box whose coordinate intervals `iv(c)` gives.
     pub fn query_with(&self, iv: impl Fn(&Coord) -> Interval) -> Interval {
         let d = self.axes.len();
-        let mut lo = [0usize; MAX_DIMS];
-        let mut hi = [0usize; MAX_DIMS];
-        let mut partly_outside = false;
-        for k in 0..d {
-            let q = iv(&self.coords[k]);
-            let axis = &self.axes[k];
-            let ax = &axis.nodes;
-            let last = ax.len() - 1;
-            if !(q.lo <= ax[last] && q.hi >= ax[0]) || q.lo.is_nan() || q.hi.is_nan() {
-                return self.outside; // wholly outside along this axis
-            }
-            if q.lo < ax[0] || q.hi > ax[last] {
-                partly_outside = true;
-            }
-            // Corner nodes of every cell meeting the closed interval [q.lo, q.hi] (a query exactly
-            // on a node meets the cells on both sides of it).
-            lo[k] = axis.count_below(q.lo, true).saturating_sub(1);
-            hi[k] = axis.count_below(q.hi, false).min(last);
-        }
+        let Some((lo, hi, partly_outside)) = self.node_range(iv) else { return self.outside };
         let r = Interval { lo: self.lower.query(&lo[..d], &hi[..d]), hi: self.upper.query(&lo[..d], &hi[..d]) };
         if partly_outside {
             r.hull(self.outside)
@@ -382,14 +469,62 @@ pub enum Component {
 #[derive(Clone, Debug)]
 pub struct Bounds {
     comps: Vec<Component>,
+    /// The tables' slope parameters, by first appearance, and per component the index of each of
+    /// its table's slopes in that list.
+    params: Vec<String>,
+    slot: Vec<Vec<usize>>,
 }
 
 impl Bounds {
     pub fn new(comps: Vec<Component>) -> Bounds {
-        Bounds { comps }
+        let mut params: Vec<String> = vec![];
+        let slot = comps
+            .iter()
+            .map(|c| match c {
+                Component::Constant(_) => vec![],
+                Component::Table(t) => t
+                    .slopes
+                    .iter()
+                    .map(|sl| match params.iter().position(|p| *p == sl.name) {
+                        Some(i) => i,
+                        None => {
+                            params.push(sl.name.clone());
+                            params.len() - 1
+                        }
+                    })
+                    .collect(),
+            })
+            .collect();
+        Bounds { comps, params, slot }
     }
     pub fn constant(b: &[Interval]) -> Bounds {
-        Bounds { comps: b.iter().map(|&i| Component::Constant(i)).collect() }
+        Bounds::new(b.iter().map(|&i| Component::Constant(i)).collect())
+    }
+    /// The names of the tables' slope parameters (directions of tube sensitivities).
+    pub fn param_names(&self) -> &[String] {
+        &self.params
+    }
+    /// The derivatives of component k's lower and upper bounds over the box with respect to the
+    /// slope parameters (`out[e][q]`, `q` indexing [`Bounds::param_names`]): the slopes at the
+    /// nodes where the query's ends are attained (0 where the bounds are constant). Returns
+    /// whether any is nonzero.
+    pub fn slopes(&self, k: usize, x: &[Interval], u: &[Interval], out: [&mut [f64]; 2]) -> bool {
+        let Component::Table(t) = &self.comps[k] else { return false };
+        if t.slopes.is_empty() {
+            return false;
+        }
+        let w = t.witness_nodes(x, u);
+        let mut any = false;
+        for (e, o) in out.into_iter().enumerate() {
+            o.fill(0.0);
+            if let Some(node) = w[e] {
+                for (sl, &q) in t.slopes.iter().zip(&self.slot[k]) {
+                    o[q] = if e == 0 { sl.lower[node] } else { sl.upper[node] };
+                    any |= o[q] != 0.0;
+                }
+            }
+        }
+        any
     }
     pub fn p(&self) -> usize {
         self.comps.len()
@@ -533,6 +668,48 @@ mod tests {
             }
         }
         assert!(Axis::new(vec![0.0, 1.0, 3.0]).uniform.is_none());
+    }
+
+    #[test]
+    fn witness_nodes_attain_the_query_and_carry_the_slopes() {
+        // a 2-D table with random values: the node the witness names holds the query's end
+        let (nx, ny) = (7usize, 5usize);
+        let mut seed = 11u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let lower: Vec<f64> = (0..nx * ny).map(|_| rnd() - 1.0).collect();
+        let upper: Vec<f64> = lower.iter().map(|v| v + 1.0 + rnd()).collect();
+        let axes = vec![(0..nx).map(|i| i as f64).collect(), (0..ny).map(|i| 0.5 * i as f64).collect()];
+        let slope = TableSlope { name: "beta".into(), lower: (0..nx * ny).map(|i| -(i as f64)).collect(), upper: (0..nx * ny).map(|i| i as f64).collect() };
+        let t = GridTable::new(vec![Coord::X(0), Coord::X(1)], axes, &lower, &upper, Interval { lo: -5.0, hi: 5.0 })
+            .unwrap()
+            .with_slopes(vec![slope])
+            .unwrap();
+        let b = Bounds::new(vec![Component::Constant(Interval { lo: 0.0, hi: 1.0 }), Component::Table(Arc::new(t.clone()))]);
+        assert_eq!(b.param_names(), ["beta".to_string()]);
+        for _ in 0..500 {
+            let (a, c) = (rnd() * 7.0 - 0.5, rnd() * 2.5 - 0.2);
+            let x = [Interval { lo: a, hi: a + rnd() * 2.0 }, Interval { lo: c, hi: c + rnd() }];
+            let q = t.query(&x, &[]);
+            let w = t.witness_nodes(&x, &[]);
+            match w[0] {
+                Some(i) => assert_eq!(lower[i], q.lo),
+                None => assert_eq!(q.lo, -5.0),
+            }
+            match w[1] {
+                Some(i) => assert_eq!(upper[i], q.hi),
+                None => assert_eq!(q.hi, 5.0),
+            }
+            let (mut lo, mut hi) = ([9.0], [9.0]);
+            b.slopes(1, &x, &[], [&mut lo, &mut hi]);
+            assert_eq!(lo[0], w[0].map_or(0.0, |i| -(i as f64)));
+            assert_eq!(hi[0], w[1].map_or(0.0, |i| i as f64));
+            assert!(!b.slopes(0, &x, &[], [&mut lo, &mut hi]));
+        }
+        let dup = TableSlope { name: "beta".into(), lower: vec![0.0; nx * ny], upper: vec![0.0; nx * ny] };
+        assert!(t.clone().with_slopes(vec![dup.clone(), dup]).is_err());
     }
 
     #[test]

@@ -4,7 +4,7 @@ use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
+use reachbox_core::bounds::{Bounds, Component, Coord, GridTable, TableSlope};
 use reachbox_core::interval::Interval;
 use std::sync::Arc;
 use crate::convert::*;
@@ -50,19 +50,27 @@ pub(crate) struct PyTable {
 impl PyTable {
     /// `coords` one [`PyCoord`] per grid axis, `axes` the nodes (1-D, strictly increasing),
     /// `lower` / `upper` the values at the nodes (shape: the axes' lengths), `outside` the bounds
-    /// for any part of a query outside the grid. Errors say `GridTable:` (the Python class).
+    /// for any part of a query outside the grid, `slopes` `(name, d lower / d name, d upper / d
+    /// name)` at the nodes (shape of the values). Errors say `GridTable:` (the Python class).
     #[new]
+    #[pyo3(signature = (coords, axes, lower, upper, outside, slopes=vec![]))]
     fn new(
         coords: Vec<PyRef<'_, PyCoord>>,
         axes: Vec<PyReadonlyArray1<'_, f64>>,
         lower: PyReadonlyArrayDyn<'_, f64>,
         upper: PyReadonlyArrayDyn<'_, f64>,
         outside: (f64, f64),
+        slopes: Vec<(String, PyReadonlyArrayDyn<'_, f64>, PyReadonlyArrayDyn<'_, f64>)>,
     ) -> PyResult<Self> {
         let err = |e: String| PyValueError::new_err(format!("GridTable: {e}"));
         let axes: Vec<Vec<f64>> = axes.iter().map(|a| a.as_array().to_vec()).collect();
         let shape: Vec<usize> = axes.iter().map(Vec::len).collect();
-        for (name, t) in [("lower", &lower), ("upper", &upper)] {
+        let mut arrays = vec![("lower".to_string(), &lower), ("upper".to_string(), &upper)];
+        for (name, a, b) in &slopes {
+            arrays.push((format!("slopes[{name:?}] lower"), a));
+            arrays.push((format!("slopes[{name:?}] upper"), b));
+        }
+        for (name, t) in arrays {
             if axes.len() == coords.len() && t.shape() != shape.as_slice() {
                 return Err(err(format!("{name} has shape {:?}, the grid has {:?}", t.shape(), shape)));
             }
@@ -70,7 +78,10 @@ impl PyTable {
         let outside = Interval::new(outside.0, outside.1).map_err(|e| err(format!("outside: {e}")))?;
         let flat = |t: &PyReadonlyArrayDyn<'_, f64>| t.as_array().iter().copied().collect::<Vec<f64>>();
         let coords = coords.iter().map(|c| c.coord.clone()).collect();
-        let t = GridTable::new(coords, axes, &flat(&lower), &flat(&upper), outside).map_err(|e| err(e.to_string()))?;
+        let slopes = slopes.iter().map(|(name, a, b)| TableSlope { name: name.clone(), lower: flat(a), upper: flat(b) }).collect();
+        let t = GridTable::new(coords, axes, &flat(&lower), &flat(&upper), outside)
+            .and_then(|t| t.with_slopes(slopes))
+            .map_err(|e| err(e.to_string()))?;
         Ok(PyTable { table: Arc::new(t) })
     }
 }
@@ -107,6 +118,12 @@ impl PyBounds {
     #[getter]
     fn p(&self) -> usize {
         self.bounds.p()
+    }
+
+    /// The tables' slope parameters by first appearance (directions of tube sensitivities).
+    #[getter]
+    fn param_names(&self) -> Vec<String> {
+        self.bounds.param_names().to_vec()
     }
 
     /// Bounds over boxes: `lo`, `hi` of shape (N, n) states and `ulo`, `uhi` (N, m) inputs;

@@ -25,8 +25,8 @@ use super::Dual;
 
 /// A tube and its derivatives: `d[(k * 2n + r) * dirs + e]` is the derivative of end `r` (lower
 /// ends `0..n`, upper ends `n..2n`) of sample box `k` along direction `e`. Directions: the initial
-/// lower end j is `j`, the initial upper end j `n + j`, model parameter q `2n + q`, then the input
-/// values by step: `(step s, input l)` is `u0 + s * m + l` ([`TubeSensitivity::input`]). Inputs
+/// lower end j is `j`, the initial upper end j `n + j`, model parameter q `2n + q`, the bounds'
+/// slope parameters ([`Bounds::param_names`]) next, then the input values by step: `(step s, input l)` is `u0 + s * m + l` ([`TubeSensitivity::input`]). Inputs
 /// come last because a box depends only on the inputs before it: step k's sweeps carry only the
 /// first `u0 + (k + 1) m` directions.
 #[derive(Clone, Debug)]
@@ -34,7 +34,7 @@ pub struct TubeSensitivity {
     pub tube: TubeData,
     pub d: Vec<f64>,
     pub dirs: usize,
-    /// The first input direction (`2n` + the number of parameters).
+    /// The first input direction (`2n` + the numbers of model and bound parameters).
     pub u0: usize,
 }
 
@@ -272,6 +272,18 @@ fn end_tangents(op: Op, a: Interval, b: Interval, r: Interval, ta: [Tv; 2], tb: 
     spans
 }
 
+/// The tangents of a disturbance's bounds (component `q` over the box `x`, `u`): its table's
+/// slopes with respect to the bound parameters (directions from `dir`) at the witness nodes.
+#[inline(always)]
+fn w_slopes(bounds: &Bounds, q: usize, x: &[Interval], u: &[Interval], dir: usize, out: [&mut [f64]; 2]) -> [Span; 2] {
+    let nb = bounds.param_names().len();
+    let [lo, hi] = out;
+    if nb == 0 || !bounds.slopes(q, x, u, [&mut lo[dir..dir + nb], &mut hi[dir..dir + nb]]) {
+        return [EMPTY; 2];
+    }
+    [(dir, dir + nb); 2]
+}
+
 /// Values and end tangents of a sweep: `v[op]`, `t[end][op * dirs ..]` on the span `s[end][op]`.
 struct Values {
     v: Vec<Interval>,
@@ -323,6 +335,7 @@ impl Field<'_> {
         let params = self.p.params;
         let u_dir = self.u0 + step * m;
         let p_dir = 2 * n;
+        let bp_dir = p_dir + tape.n_params();
         // the box sweep
         for &o in &self.plan.full {
             let i = o as usize;
@@ -357,7 +370,8 @@ impl Field<'_> {
                 }
                 Op::W(q) => {
                     v[i] = self.w_box[q as usize];
-                    [EMPTY; 2]
+                    let (x, ui) = (&self.x, &self.ui);
+                    w_slopes(self.p.bounds, q as usize, x, ui, bp_dir, [out_lo, out_hi])
                 }
                 Op::Const(c) => {
                     v[i] = Interval::point(c);
@@ -423,7 +437,7 @@ impl Field<'_> {
                         }
                         Op::W(q) => {
                             fc.v[j] = self.w_face[q as usize];
-                            [EMPTY; 2]
+                            w_slopes(self.p.bounds, q as usize, &self.x, &self.ui, bp_dir, [out_lo, out_hi])
                         }
                         _ => {
                             let ([ia, ib], k) = op.args();
@@ -509,7 +523,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
     if problem.params.len() != tape.n_params() || problem.bounds.p() != tape.p() {
         return Err(ReachError::Args("parameters or bounds do not fit the model".into()));
     }
-    let u0 = 2 * n + tape.n_params();
+    let u0 = 2 * n + tape.n_params() + problem.bounds.param_names().len();
     let dirs = u0 + steps * m;
     let len = 2 * n;
     let plan = Plan::new(tape, problem.bounds, problem.mode);

@@ -1,0 +1,248 @@
+"""Tube MPC (thesis eq. 3.8): single shooting over the natural-embedding tube, move-blocked
+inputs, exact gradients from the tube's sensitivities, every plan re-verified on a fresh tube."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize
+
+from ..box import Box
+from ..system import System, Tube
+from .constraints import Constraint
+from .costs import Cost
+
+F64 = NDArray[np.float64]
+
+__all__ = ["TubeMPC", "MPCResult"]
+
+SOLVERS = ("slsqp",)
+
+
+@dataclass
+class MPCResult:
+    """One solve. ``feasible`` is decided on a fresh sound tube with the exact margins (zero
+    tolerance), whatever the solver said; ``u`` (moves, m) is the plan (clipped to the input
+    bounds), ``tube`` its fresh tube, ``margin`` the smallest exact constraint margin."""
+    feasible: bool
+    u: F64
+    tube: Tube
+    status: str
+    iterations: int
+    time: float
+    cost: float
+    margin: float
+    solver_success: bool
+    #: tube evaluations (values only, incl. re-verification) and sensitivity evaluations used
+    tube_evaluations: int = 0
+    sensitivity_evaluations: int = 0
+    margins: dict = field(default_factory=dict)
+
+
+class TubeMPC:
+    """Eq. 3.8 over a tube: decide ``moves`` input moves (moves x m, zero-order hold over
+    ``steps_per_move`` integration steps of ``dt``) so that the tube from the initial box meets
+    ``constraints`` (:mod:`reachbox.mpc.constraints`) and minimises ``cost`` (None: feasibility).
+
+    ``w`` is any bounds object (a live ``GPBounds`` table: pass ``w`` again or set ``mpc.w``
+    after an update). ``u_bounds`` is ``(lower, upper)`` (m,) each. The solver sees the smooth
+    lower bounds of the margins (temperature ``tau``, in state units) and the tube's exact
+    sensitivities; ``max_iter`` and ``time_limit`` (seconds, checked between iterations) bound it.
+    """
+
+    def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,
+                 u_bounds: tuple[ArrayLike, ArrayLike], constraints: Sequence[Constraint], cost: Cost | None = None,
+                 disturbance: str = "face", solver: str = "slsqp", substeps: int = 0, method: str = "rk4",
+                 inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
+                 tol: float = 1e-6) -> None:
+        if not isinstance(system, System):
+            raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
+        self.system = system
+        n, m = system.n, system.m
+        for name, v in (("steps_per_move", steps_per_move), ("moves", moves), ("max_iter", max_iter)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+        try:
+            ul, uh = (np.asarray(b, dtype=np.float64) for b in u_bounds)
+        except (TypeError, ValueError):
+            raise ValueError("u_bounds must be a pair (lower, upper) of arrays of shape (m,)") from None
+        if ul.shape != (m,) or uh.shape != (m,):
+            raise ValueError(f"u_bounds: lower and upper must have shape ({m},), got {ul.shape} and {uh.shape}")
+        if not (np.isfinite(ul).all() and np.isfinite(uh).all()) or (ul > uh).any():
+            raise ValueError(f"u_bounds must be finite with lower <= upper, got {ul.tolist()} and {uh.tolist()}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if not (isinstance(tau, (int, float)) and tau > 0 and math.isfinite(tau)):
+            raise ValueError(f"tau must be a positive number, got {tau!r}")
+        constraints = list(constraints)
+        for c in constraints:
+            if not isinstance(c, Constraint):
+                raise TypeError(f"constraints must be reachbox.mpc constraints (Avoid, FinalIn, ...), got {type(c).__name__}")
+            c.check(n)
+        if cost is not None:
+            if not isinstance(cost, Cost):
+                raise TypeError(f"cost must be a reachbox.mpc cost or None, got {type(cost).__name__}")
+            cost.check(n)
+        self.w, self.dt, self.spm, self.moves = w, float(dt), int(steps_per_move), int(moves)
+        self.u_lower, self.u_upper = ul, uh
+        self.constraints, self.cost = constraints, cost
+        self.disturbance, self.solver, self.substeps, self.method, self.inflate = disturbance, solver, substeps, method, inflate
+        self.tau, self.max_iter, self.time_limit, self.tol = float(tau), int(max_iter), time_limit, float(tol)
+        self.steps = self.moves * self.spm
+        self._counts = [0, 0]
+
+    # ------------------------------------------------------------------ tubes
+    def schedule(self, u: ArrayLike) -> F64:
+        """The zero-order-hold input schedule (steps, m) of the moves ``u`` (moves, m)."""
+        u = np.asarray(u, dtype=np.float64).reshape(self.moves, self.system.m)
+        return np.repeat(u, self.spm, axis=0)
+
+    def tube(self, box0: Box, u: ArrayLike, sensitivity: bool = False) -> Tube:
+        """The tube of the moves ``u`` from ``box0`` (with sensitivities if asked)."""
+        self._counts[1 if sensitivity else 0] += 1
+        return self.system.reach(box0, u=self.schedule(u), w=self.w, dt=self.dt, steps=self.steps, method=self.method,
+                                 disturbance=self.disturbance, substeps=self.substeps, inflate=self.inflate,
+                                 sensitivity=sensitivity)
+
+    def _move_derivatives(self, tube: Tube) -> tuple[F64, F64]:
+        """d box ends / d moves: (steps + 1, n, moves * m)."""
+        K, n, m = self.steps, self.system.n, self.system.m
+        dl = tube.dlower_du.reshape(K + 1, n, self.moves, self.spm, m).sum(axis=3)
+        dh = tube.dupper_du.reshape(K + 1, n, self.moves, self.spm, m).sum(axis=3)
+        return dl.reshape(K + 1, n, -1), dh.reshape(K + 1, n, -1)
+
+    def evaluate(self, tube: Tube, smooth: bool, derivatives: bool = False):
+        """(cost, its gradient, margins (c,), their Jacobian (c, moves m)) of a tube; exact
+        margins with ``smooth=False``."""
+        lo, hi = tube.lower, tube.upper
+        dlo = dhi = None
+        if derivatives:
+            dlo, dhi = self._move_derivatives(tube)
+        tau = self.tau if smooth else None
+        parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self.constraints]
+        g = np.concatenate([p.g for p in parts]) if parts else np.zeros(0)
+        G = np.concatenate([p.G for p in parts]) if parts and derivatives else np.zeros((0, self.moves * self.system.m))
+        J, dJ = 0.0, np.zeros(self.moves * self.system.m)
+        if self.cost is not None:
+            b = np.arange(0, self.steps + 1, self.spm)  # move boundaries
+            J, d = self.cost.value(lo[b], hi[b], None if dlo is None else dlo[b], None if dhi is None else dhi[b])
+            if d is not None:
+                dJ = d
+        return J, dJ, g, G
+
+    def verify(self, box0: Box, u: ArrayLike) -> tuple[bool, float, Tube, dict]:
+        """Re-verification: a fresh tube of the plan ``u`` and the exact margins with zero
+        tolerance. Returns (feasible, smallest margin, tube, margins per constraint)."""
+        u = np.asarray(u, dtype=np.float64).reshape(self.moves, self.system.m)
+        if (u < self.u_lower).any() or (u > self.u_upper).any():
+            return False, -math.inf, self.tube(box0, np.clip(u, self.u_lower, self.u_upper)), {"u_bounds": -math.inf}
+        try:
+            tube = self.tube(box0, u)
+        except ValueError as e:  # the tube blew up (unbounded / left a table): not certified
+            return False, -math.inf, None, {"tube": str(e)}
+        ok, worst, per = True, math.inf, {}
+        for c in self.constraints:
+            g = c.margins(tube.lower, tube.upper, None, None, None).g
+            if g.size:
+                mn = float(g.min())
+                per[repr(c)] = mn
+                worst = min(worst, mn)
+                ok &= bool((g > 0).all() if c.strict else (g >= 0).all())
+        return ok, worst, tube, per
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, box0: Box, warm_start: ArrayLike | None = None) -> MPCResult:
+        """Solve from the initial box; ``warm_start`` (moves, m), default the input bounds'
+        midpoint. A solver failure is a status, never an exception; the plan is feasible only
+        if its fresh tube passes the exact constraints."""
+        if not isinstance(box0, Box):
+            box0 = Box(*box0)
+        if box0.lower.shape != (self.system.n,):
+            raise ValueError(f"box0 must have {self.system.n} states, got {box0.lower.shape[0]}")
+        m = self.system.m
+        nz = self.moves * m
+        if warm_start is None:
+            z0 = np.tile(0.5 * (self.u_lower + self.u_upper), self.moves)
+        else:
+            z0 = np.asarray(warm_start, dtype=np.float64)
+            if z0.shape != (self.moves, m):
+                raise ValueError(f"warm_start must have shape ({self.moves}, {m}), got {z0.shape}")
+            z0 = np.clip(z0, self.u_lower, self.u_upper).ravel()
+        self._counts = [0, 0]
+        t_start = time.perf_counter()
+        cache: dict = {}
+
+        def at(z):
+            key = z.tobytes()
+            if key not in cache:
+                cache.clear()
+                try:
+                    tube = self.tube(box0, z, sensitivity=True)
+                    cache[key] = self.evaluate(tube, smooth=True, derivatives=True)
+                except ValueError:
+                    # an unbounded tube (or one that left a table): a large cost and violated
+                    # margins keep the solver away
+                    cache[key] = None
+            return cache[key]
+
+        ncon = 0
+
+        def fun(z):
+            r = at(z)
+            return (1e10, np.zeros(nz)) if r is None else (r[0], r[1])
+
+        def cons(z):
+            r = at(z)
+            return -np.ones(ncon) if r is None else r[2]
+
+        def cons_jac(z):
+            r = at(z)
+            return np.zeros((ncon, nz)) if r is None else r[3]
+
+        class _Stop(Exception):
+            pass
+
+        def callback(zk, *a):
+            if self.time_limit is not None and time.perf_counter() - t_start > self.time_limit:
+                raise _Stop(zk.copy())
+
+        # the solver works on the inputs scaled to [-1, 1] (inputs of very different ranges, as
+        # an acceleration in [-600, 600] beside a steering angle in [-1, 1], stall SQP)
+        mid = np.tile(0.5 * (self.u_lower + self.u_upper), self.moves)
+        half = np.tile(np.maximum(0.5 * (self.u_upper - self.u_lower), 1e-300), self.moves)
+        fixed = np.tile(self.u_upper == self.u_lower, self.moves)
+        to_u = lambda v: np.where(fixed, mid, mid + half * v)
+        sf = lambda v: (lambda r: (r[0], r[1] * half))(fun(to_u(v)))
+        sc = lambda v: cons(to_u(v))
+        sj = lambda v: cons_jac(to_u(v)) * half
+        r0 = at(z0)
+        status, iterations, success, z = "", 0, False, z0
+        if r0 is None:
+            status = "the warm start's tube is unbounded"
+        else:
+            ncon = r0[2].size
+            cons_list = [{"type": "ineq", "fun": sc, "jac": sj}] if ncon else []
+            v0 = np.where(fixed, 0.0, (z0 - mid) / half)
+            try:
+                res = minimize(sf, v0, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * nz, constraints=cons_list,
+                               callback=callback, options={"maxiter": self.max_iter, "ftol": self.tol})
+                z, status, iterations, success = to_u(res.x), str(res.message), int(res.nit), bool(res.success)
+            except _Stop as e:
+                z, status = to_u(e.args[0]), "time limit"
+        plan = np.clip(z, np.tile(self.u_lower, self.moves), np.tile(self.u_upper, self.moves)).reshape(self.moves, m)
+        feasible, worst, tube, per = self.verify(box0, plan)
+        J = math.nan
+        if tube is not None:
+            J = self.evaluate(tube, smooth=False)[0]
+        if success and not feasible:
+            status = f"rejected by re-verification (smallest exact margin {worst:.3g}): {status}"
+        return MPCResult(feasible=feasible, u=plan, tube=tube, status=status, iterations=iterations,
+                         time=time.perf_counter() - t_start, cost=J, margin=worst, solver_success=success,
+                         tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per)

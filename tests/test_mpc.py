@@ -1,0 +1,146 @@
+"""Tube MPC (reachbox.mpc): exact gradients of the solver's functions, re-verification, a real
+solve checked against the true system, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import reachbox as rb
+from reachbox.models import bicycle
+from reachbox.montecarlo import disturbance_signals, monte_carlo_escape
+from reachbox.mpc import Avoid, CenterSum, FinalIn, FinalInAny, GoalDistance, StayIn, TubeMPC
+
+W = rb.ConstantBounds([-0.3], [0.3])
+U_BOUNDS = ([-600.0, -np.pi / 3], [600.0, np.pi / 3])
+OBSTACLE = Avoid([0.8, -0.5], [2.0, 0.5], dims=[0, 1])
+
+
+@pytest.fixture(scope="module")
+def bike():
+    return bicycle()
+
+
+def problem(bike, **kw):
+    """The icy-road setting (4 moves of 7 steps of 0.05 / 7 s) at speed, an obstacle ahead."""
+    cons = kw.pop("constraints", [OBSTACLE, StayIn([-5, -5], [10, 5], dims=[0, 1])])
+    return TubeMPC(bike, W, 0.05 / 7, 7, 4, U_BOUNDS, cons, kw.pop("cost", GoalDistance([6.0, 0.0], dims=[0, 1])), **kw)
+
+
+BOX0 = rb.Box.from_center([-0.5, 0.0, 0.0, 10.0], [0.02, 0.02, 0.005, 0.05])
+
+
+def test_gradients_equal_finite_differences(bike):
+    """The smooth objective and margins the solver sees: gradients from the tube sensitivities
+    against central differences (relative 1e-5) at random plans."""
+    mpc = problem(bike, constraints=[OBSTACLE, FinalInAny([FinalIn([1.0, -1.0], [3.0, 1.0], dims=[0, 1]),
+                                                          FinalIn([0.0, 1.0], [3.0, 2.0], dims=[0, 1])]),
+                                     StayIn([-5, -5], [10, 5], dims=[0, 1])],
+                  cost=GoalDistance([6.0, 0.0], dims=[0, 1]) + 0.1 * CenterSum(1, -1.0), tau=0.05)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        z = np.column_stack([rng.uniform(-50, 50, 4), rng.uniform(-0.3, 0.3, 4)])
+        J, dJ, g, G = mpc.evaluate(mpc.tube(BOX0, z, sensitivity=True), smooth=True, derivatives=True)
+        h = 1e-5 * np.maximum(1, np.abs(z.ravel()))
+        for k in range(z.size):
+            zp, zm = z.ravel().copy(), z.ravel().copy()
+            zp[k] += h[k]
+            zm[k] -= h[k]
+            Jp, _, gp, _ = mpc.evaluate(mpc.tube(BOX0, zp), smooth=True)
+            Jm, _, gm, _ = mpc.evaluate(mpc.tube(BOX0, zm), smooth=True)
+            fd, fdg = (Jp - Jm) / (2 * h[k]), (gp - gm) / (2 * h[k])
+            assert abs(dJ[k] - fd) <= 1e-5 * max(1.0, abs(fd)), (k, dJ[k], fd)
+            err = np.abs(G[:, k] - fdg) / np.maximum(1.0, np.abs(fdg))
+            # the step hulls switch their active end where two boxes tie: skip those few rows
+            smooth = np.abs(gp + gm - 2 * g) < 1e-3 * h[k] * np.maximum(1, np.abs(fdg)) + 1e-12
+            assert smooth.mean() > 0.9 and err[smooth].max() < 1e-5, (k, err[smooth].max())
+
+
+def test_smooth_margins_are_lower_bounds(bike):
+    """A plan the solver finds feasible for the smooth margins is feasible for the exact ones."""
+    mpc = problem(bike, constraints=[OBSTACLE, FinalInAny([FinalIn([1.0, -1.0], [3.0, 1.0], dims=[0, 1]),
+                                                          FinalIn([0.0, 1.0], [3.0, 2.0], dims=[0, 1])])])
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        tube = mpc.tube(BOX0, np.column_stack([rng.uniform(-600, 600, 4), rng.uniform(-1, 1, 4)]))
+        for c in mpc.constraints:
+            for tau in (1e-3, 0.05, 1.0):
+                assert (c.margins(tube.lower, tube.upper, None, None, tau).g
+                        <= c.margins(tube.lower, tube.upper, None, None, None).g + 1e-12).all()
+
+
+def test_a_solve_avoids_the_obstacle_on_the_true_system(bike):
+    mpc = problem(bike)
+    res = mpc.solve(BOX0)
+    assert res.feasible and res.solver_success, res.status
+    assert res.margin > 0 and res.u.shape == (4, 2)
+    assert res.sensitivity_evaluations > 0 and res.tube_evaluations >= 1
+    # the plan goes around (or stops before) the obstacle: 2000 true trajectories (vertex /
+    # bang-bang / uniform disturbances) stay in the tube and never touch the obstacle, checked at
+    # every fine step (10 per integration step)
+    sched = mpc.schedule(res.u)
+    sig = lambda k, g: disturbance_signals(W.lower, W.upper, k, mpc.steps * 10, g)
+    # (tol: the vertex trajectories run on the tube's edge; 1e-9 absorbs the simulation's rounding)
+    mc = monte_carlo_escape(res.tube, bike, BOX0, u=sched, signals=sig, dt=mpc.dt, count=2000, rng=3, tol=1e-9)
+    assert mc.escapes == 0, mc
+    g = np.random.default_rng(4)
+    x0 = BOX0.sample(2000, g, corners=True)
+    traj = bike.simulate(x0, u=np.repeat(sched, 10, axis=0), w=sig(2000, g), dt=mpc.dt / 10, steps=mpc.steps * 10)
+    xy = traj[:, :, :2]
+    inside = ((xy >= OBSTACLE.lower) & (xy <= OBSTACLE.upper)).all(axis=2)
+    assert not inside.any()
+    # without the obstacle constraint the straight run goes through it: the constraint did work
+    free = problem(bike, constraints=[]).solve(BOX0)
+    assert OBSTACLE.margins(free.tube.lower, free.tube.upper, None, None, None).g.min() <= 0
+
+
+def test_re_verification_rejects_a_violation_of_1e_9(bike, monkeypatch):
+    mpc = problem(bike)
+    res = mpc.solve(BOX0)
+    assert res.feasible
+    # a final-set constraint exactly 1e-9 too tight for this plan: the fresh tube decides
+    fin = res.tube.final
+    tight = FinalIn(fin.lower[:2] + 1e-9, fin.upper[:2] + 1.0, dims=[0, 1])
+    mpc2 = problem(bike, constraints=[OBSTACLE, tight])
+    ok, worst, _, _ = mpc2.verify(BOX0, res.u)
+    assert not ok and -2e-9 < worst < 0
+    ok, worst, _, _ = problem(bike, constraints=[OBSTACLE, FinalIn(fin.lower[:2], fin.upper[:2], dims=[0, 1])]).verify(BOX0, res.u)
+    assert ok and worst == 0.0
+    # a solver that reports success for that plan: the result is infeasible, with a status
+    import reachbox.mpc.problem as P
+
+    class Fake:
+        def __init__(self, x):
+            self.x, self.message, self.nit, self.success = x, "Optimization terminated successfully", 1, True
+
+    monkeypatch.setattr(P, "minimize", lambda fun, z0, **kw: Fake(res.u.ravel()))
+    out = mpc2.solve(BOX0)
+    assert out.solver_success and not out.feasible and "rejected by re-verification" in out.status
+
+
+def test_a_solver_failure_is_a_status(bike):
+    # an unreachable final set: the solver fails, nothing raises, the plan is not feasible
+    mpc = problem(bike, constraints=[OBSTACLE, FinalIn([50.0, 50.0], [51.0, 51.0], dims=[0, 1])], max_iter=5)
+    res = mpc.solve(BOX0)
+    assert not res.feasible and res.status and res.margin < 0
+
+
+def test_bad_input(bike):
+    with pytest.raises(ValueError, match="inverted box"):
+        Avoid([1.0, 0.0], [0.0, 1.0], dims=[0, 1])
+    with pytest.raises(ValueError, match="out of range"):
+        problem(bike, constraints=[Avoid([0, 0], [1, 1], dims=[0, 7])])
+    with pytest.raises(ValueError, match="dims"):
+        Avoid([0, 0], [1, 1], dims=[0])
+    with pytest.raises(ValueError, match="u_bounds"):
+        TubeMPC(bike, W, 0.01, 7, 4, ([-1.0], [1.0]), [], None)
+    with pytest.raises(ValueError, match="u_bounds"):
+        TubeMPC(bike, W, 0.01, 7, 4, ([1.0, 1.0], [-1.0, 1.0]), [], None)
+    with pytest.raises(ValueError, match="steps_per_move"):
+        TubeMPC(bike, W, 0.01, 0, 4, U_BOUNDS, [], None)
+    with pytest.raises(TypeError, match="constraints"):
+        TubeMPC(bike, W, 0.01, 7, 4, U_BOUNDS, ["not a constraint"], None)
+    with pytest.raises(ValueError, match="give dims"):
+        TubeMPC(bike, W, 0.01, 7, 4, U_BOUNDS, [FinalIn([0, 0], [1, 1])], None)
+    with pytest.raises(ValueError, match="warm_start"):
+        problem(bike).solve(BOX0, warm_start=np.zeros(3))

@@ -144,3 +144,92 @@ def test_bad_input(bike):
         TubeMPC(bike, W, 0.01, 7, 4, U_BOUNDS, [FinalIn([0, 0], [1, 1])], None)
     with pytest.raises(ValueError, match="warm_start"):
         problem(bike).solve(BOX0, warm_start=np.zeros(3))
+
+
+# ---------------------------------------------------------------------- Algorithm 1
+
+from reachbox.mpc import SafeLearningController, apply_move  # noqa: E402
+
+SAFE = FinalIn([-5.0, -5.0], [0.6, 5.0], dims=[0, 1])
+BRAKE = lambda x: np.array([np.clip(-x[3] / 0.05, -600, 600), 0.0])  # a = -v / Ts, delta = 0
+
+
+def controller(bike):
+    goal = problem(bike, constraints=[OBSTACLE, FinalIn([5.0, -1.0], [7.0, 1.0], dims=[0, 1])])
+    safe = problem(bike, constraints=[OBSTACLE, SAFE], cost=CenterSum(0, -1.0))
+    return SafeLearningController(goal, safe, BRAKE)
+
+
+def run(bike, ctrl, x0, moves, fail_at=()):
+    """The closed loop on the true plant (the bicycle with a true disturbance inside the
+    bounds); returns (trajectory at the integration steps, decisions, states outside their
+    certified tube)."""
+    true_w = lambda t, x: [0.25 * np.sin(7 * t)]
+    x, traj, outside = np.array(x0, dtype=float), [np.array(x0, dtype=float)], 0
+    for k in range(moves):
+        if k in fail_at:  # the solvers fail at these steps (Theorem 8's case)
+            for mp in (ctrl.goal_mpc, ctrl.safe_mpc):
+                mp._failing = True
+        d = ctrl.step(rb.Box(x, x))
+        for mp in (ctrl.goal_mpc, ctrl.safe_mpc):
+            mp._failing = False
+        seg = apply_move(bike, x, d, dt=ctrl.goal_mpc.dt, steps=ctrl.goal_mpc.spm, t0=k * 0.05, w=true_w)
+        if d.tube is not None:  # the true states of this move inside the certified tube
+            s = d.move * ctrl.goal_mpc.spm
+            box_lo, box_hi = d.tube.lower[s:s + seg.shape[0]], d.tube.upper[s:s + seg.shape[0]]
+            outside += int(((seg < box_lo - 1e-9) | (seg > box_hi + 1e-9)).any(axis=1).sum())
+        x = seg[-1]
+        traj.extend(seg[1:])
+    return np.array(traj), ctrl.log, outside
+
+
+@pytest.fixture
+def failing(monkeypatch):
+    """TubeMPC.solve that returns an infeasible result while ``mpc._failing`` is set."""
+    real = TubeMPC.solve
+
+    def solve(self, box0, warm_start=None):
+        r = real(self, box0, warm_start)
+        if getattr(self, "_failing", False):
+            r.feasible, r.status = False, "injected failure"
+        return r
+
+    monkeypatch.setattr(TubeMPC, "solve", solve)
+
+
+def hits(traj):
+    xy = traj[:, :2]
+    return int(((xy >= OBSTACLE.lower) & (xy <= OBSTACLE.upper)).all(axis=1).sum())
+
+
+def test_algorithm_1_explores_then_runs_a_certified_goal_plan(bike, failing):
+    ctrl = controller(bike)
+    traj, log, outside = run(bike, ctrl, [-1.0, 0.0, 0.0, 2.0], 5)
+    # too slow to reach the goal in one horizon: explore (ending in the safe set), then a goal plan
+    # around the obstacle, run to its end without re-solving
+    assert [d.mode for d in log] == ["explore", "goal", "goal-plan", "goal-plan", "goal-plan"]
+    assert all(not d.results for d in log[2:])
+    assert hits(traj) == 0 and outside == 0
+    assert 5.0 <= traj[-1, 0] <= 7.0 and -1.0 <= traj[-1, 1] <= 1.0  # in the goal
+
+
+def test_theorem_8_injected_failures_fall_back_to_the_stored_plan_and_the_safety_controller(bike, failing):
+    ctrl = controller(bike)
+    traj, log, outside = run(bike, ctrl, [-1.0, 0.0, 0.0, 2.0], 9, fail_at=range(1, 9))
+    modes = [d.mode for d in log]
+    assert modes == ["explore"] + ["fallback"] * 8
+    # the stored plan's 3 unexecuted moves first (inside its tube), then the safety controller
+    assert all(d.u is not None and d.tube is log[0].tube and d.move == k + 1 for k, d in enumerate(log[1:4]))
+    assert all(d.u is None and d.law is not None for d in log[4:])
+    assert hits(traj) == 0 and outside == 0
+    assert abs(traj[-1, 3]) < 0.05  # the safety controller stopped the car in the safe set
+    assert traj[-1, 0] <= 0.6 + 1e-6
+
+
+def test_a_safety_controller_outside_the_input_bounds_is_an_error(bike):
+    goal = problem(bike)
+    ctrl = SafeLearningController(goal, goal, lambda x: np.array([1e4, 0.0]))
+    with pytest.raises(ValueError, match="outside the input bounds"):
+        ctrl.safety(np.zeros(4))
+    with pytest.raises(TypeError, match="TubeMPC"):
+        SafeLearningController(goal, "safe", BRAKE)

@@ -233,3 +233,18 @@ def test_a_safety_controller_outside_the_input_bounds_is_an_error(bike):
         ctrl.safety(np.zeros(4))
     with pytest.raises(TypeError, match="TubeMPC"):
         SafeLearningController(goal, "safe", BRAKE)
+
+
+# ---------------------------------------------------------------------- ch. 3.4.1 study (reduced)
+
+def test_icy_road_run_reaches_the_goal_safely():
+    """One seed of the mpc-icy-road study (the full study runs 20): explore, then a certified
+    goal plan; the true trajectory never enters an unsafe box nor leaves the tube of the move
+    being run."""
+    from reachbox.studies.icy_road import run_icy_road
+
+    r = run_icy_road(seed=0, max_steps=15)
+    assert r["steps_to_goal"] is not None and r["steps_to_goal"] <= 15, r["modes"]
+    assert r["unsafe_violations"] == 0 and r["outside_tubes"] == 0
+    assert "explore" in r["modes"] and r["modes"][-1] in ("goal", "goal-plan")
+    assert all(s["observations"] == 10 + k for k, s in enumerate(r["steps"]))

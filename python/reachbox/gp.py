@@ -209,6 +209,27 @@ class GaussianProcess:
         var = np.maximum(prior - np.einsum("ij,ij->j", v, v), 0.0)
         return mean, np.sqrt(var)
 
+    def std_gradient(self, q: ArrayLike) -> tuple[float, F64]:
+        """The posterior standard deviation at one point ``q`` (d,) and its gradient (time-invariant
+        GPs): ``d sigma = -(K^-1 k*)^T (d k* / dq) / sigma``."""
+        if self.time_decay is not None:
+            raise ValueError("std_gradient: a time-varying GP's std depends on the time; not supported")
+        qa = np.atleast_1d(np.asarray(q, dtype=np.float64))
+        if qa.ndim != 1 or qa.shape[0] != self._dim() or not np.isfinite(qa).all():
+            raise ValueError(f"std_gradient: q must be a finite point of dimension {self._dim()}, got {q!r}")
+        if self.n_observations == 0:
+            return math.sqrt(self.signal_variance), np.zeros(qa.shape[0])
+        ks = self.kernel(self.X, qa[None, :])[:, 0]
+        v = solve_triangular(self._L, ks, lower=True, check_finite=False)
+        var = self.signal_variance - float(v @ v)
+        if var <= 1e-300:
+            return 0.0, np.zeros(qa.shape[0])
+        a = solve_triangular(self._L, v, lower=True, trans="T", check_finite=False)  # K^-1 k*
+        ls = self.length_scale if self.length_scale.size > 1 else np.full(qa.shape[0], self.length_scale[0])
+        dk = ks[:, None] * (-(qa[None, :] - self.X) / ls ** 2)
+        sd = math.sqrt(var)
+        return sd, -(a @ dk) / sd
+
     def log_marginal_likelihood(self) -> float:
         n = self.n_observations
         return float(-0.5 * self.y @ self._alpha - np.log(np.diag(self._L)).sum() - 0.5 * n * math.log(2 * math.pi))
@@ -410,6 +431,9 @@ class GPBounds:
     ``d / d beta_hi`` (chapter 4's optimised confidence levels); ``update(s_lo=, s_hi=)``
     rebuilds the tables at other levels.
 
+    ``clip=(lo, hi)``: the function is known to lie in ``[lo, hi]`` (e.g. a friction loss in
+    [0, 0.8]); the tables are intersected with it.
+
     With ``monotone=True`` every rebuild is intersected node by node with the previous one: the
     bounds then only tighten, as Theorem 2 needs for tubes that only shrink. This is sound because
     each table's node value bounds the function on the whole neighbourhood its margin covers (the
@@ -422,7 +446,7 @@ class GPBounds:
                  grids: Sequence[Sequence[ArrayLike] | ArrayLike | None], *, sqrt_beta: float | None = None,
                  s_lo: float | None = None, s_hi: float | None = None, margin: str | float = "lipschitz",
                  monotone: bool = False, outside: tuple[float, float] = (-np.inf, np.inf),
-                 multipliers: tuple[str, str] | None = None) -> None:
+                 multipliers: tuple[str, str] | None = None, clip: tuple[float, float] | None = None) -> None:
         if len(on) != len(gps) or len(grids) != len(gps):
             raise ValueError(f"give one entry of on and grids per GP ({len(gps)}), got {len(on)} and {len(grids)}")
         if sqrt_beta is not None:
@@ -436,6 +460,14 @@ class GPBounds:
                 raise ValueError(f"multipliers must be two parameter names (lower, upper), got {multipliers!r}")
             multipliers = (multipliers[0], multipliers[1])
         self.multipliers = multipliers
+        if clip is not None:
+            try:
+                clip = (float(clip[0]), float(clip[1]))
+            except (TypeError, ValueError, IndexError):
+                raise ValueError(f"clip must be a pair (lo, hi) of numbers, got {clip!r}") from None
+            if not clip[0] <= clip[1]:
+                raise ValueError(f"clip must have lo <= hi, got {clip}")
+        self.clip = clip
         if isinstance(margin, str):
             if margin != "lipschitz":
                 raise ValueError(f"margin must be 'lipschitz' or a number, got {margin!r}")
@@ -486,9 +518,12 @@ class GPBounds:
                 dm = 0.0
             lo, hi = mu - s_lo * sd - m_lo, mu + s_hi * sd + m_hi
             keep_lo = keep_hi = np.ones(lo.shape, dtype=bool)
+            if self.clip is not None:  # the function is known to lie in [clip]: intersect (sound)
+                keep_lo, keep_hi = lo >= self.clip[0], hi <= self.clip[1]
+                lo, hi = np.clip(lo, self.clip[0], None), np.clip(hi, None, self.clip[1])
             if self.monotone and self._prev is not None:
                 plo, phi = self._prev[k]
-                keep_lo, keep_hi = lo >= plo, hi <= phi  # where the new values stand
+                keep_lo, keep_hi = keep_lo & (lo >= plo), keep_hi & (hi <= phi)  # where the new values stand
                 lo, hi = np.maximum(lo, plo), np.minimum(hi, phi)
             raw.append((lo, hi))
             slopes: dict = {}

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 F64 = NDArray[np.float64]
 
-__all__ = ["Constraint", "Avoid", "FinalIn", "FinalInAny", "StayIn", "smooth_max", "smooth_min"]
+__all__ = ["Constraint", "Avoid", "AvoidAll", "FinalIn", "FinalInAny", "StayIn", "smooth_max", "smooth_min"]
 
 
 def smooth_max(a: F64, tau: float, axis: int = -1) -> tuple[F64, F64]:
@@ -98,8 +98,22 @@ class Constraint:
         raise NotImplementedError
 
 
+_HULLS: dict = {}
+
+
 def _step_hulls(lo: F64, hi: F64, dlo: F64 | None, dhi: F64 | None):
-    """Sample boxes and hulls of consecutive boxes: (2K + 1, n) ends and their derivatives."""
+    """Sample boxes and hulls of consecutive boxes: (2K + 1, n) ends and their derivatives
+    (computed once per tube evaluation and shared by the constraints that check them)."""
+    key = (id(lo), id(hi), id(dlo), id(dhi))
+    hit = _HULLS.get("key")
+    if hit is not None and hit[0] == key and hit[1][0] is lo:
+        return hit[2]
+    out = _compute_hulls(lo, hi, dlo, dhi)
+    _HULLS["key"] = (key, (lo, hi, dlo, dhi), out)  # (the arrays are held, so their ids stay theirs)
+    return out
+
+
+def _compute_hulls(lo: F64, hi: F64, dlo: F64 | None, dhi: F64 | None):
     hl, hh = np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
     L, H = np.concatenate([lo, hl]), np.concatenate([hi, hh])
     if dlo is None:
@@ -170,18 +184,49 @@ class Avoid(Constraint):
         return f"Avoid({self.lower.tolist()}, {self.upper.tolist()}, dims={self.dims.tolist()})"
 
     def margins(self, lo, hi, dlo, dhi, tau):
-        L, H, dL, dH = _step_hulls(lo, hi, dlo, dhi)
-        i = self.dims
-        # per box: the 2d face separations (obstacle below the box, box below the obstacle)
-        a = np.concatenate([self.lower - H[:, i], L[:, i] - self.upper], axis=1)  # (B, 2d)
-        if tau is None:
-            return Margins(a.max(axis=1), None)
-        g, wts = smooth_max(a, tau)
-        G = None
-        if dL is not None:
-            da = np.concatenate([-dH[:, i], dL[:, i]], axis=1)  # (B, 2d, nz)
-            G = np.einsum("bk,bkz->bz", wts, da)
-        return Margins(g, G)
+        return _separations(self.lower[None], self.upper[None], self.dims, lo, hi, dlo, dhi, tau)
+
+
+class AvoidAll(Constraint):
+    """Several :class:`Avoid` obstacles over the same coordinates, evaluated together (what
+    :class:`~reachbox.mpc.TubeMPC` makes of them: one pass over the boxes for all obstacles).
+    Margins are box-major: box b, obstacle k at ``b * len(obstacles) + k``."""
+
+    strict = True
+
+    def __init__(self, obstacles: Sequence[Avoid]) -> None:
+        obstacles = list(obstacles)
+        if not obstacles or any(not np.array_equal(o.dims, obstacles[0].dims) for o in obstacles):
+            raise ValueError("AvoidAll: obstacles over the same dims")
+        self.obstacles = obstacles
+        self.dims = obstacles[0].dims
+        self.lower = np.array([o.lower for o in obstacles])
+        self.upper = np.array([o.upper for o in obstacles])
+
+    def check(self, n: int) -> None:
+        for o in self.obstacles:
+            o.check(n)
+
+    def __repr__(self) -> str:
+        return f"AvoidAll({self.obstacles!r})"
+
+    def margins(self, lo, hi, dlo, dhi, tau):
+        return _separations(self.lower, self.upper, self.dims, lo, hi, dlo, dhi, tau)
+
+
+def _separations(olo: F64, ohi: F64, i: F64, lo, hi, dlo, dhi, tau) -> Margins:
+    """Separation margins of every box (samples and step hulls) from every obstacle (k, d)."""
+    L, H, dL, dH = _step_hulls(lo, hi, dlo, dhi)
+    # per box and obstacle: the 2d face separations (obstacle below the box, box below it)
+    a = np.concatenate([olo[None] - H[:, None, i], L[:, None, i] - ohi[None]], axis=2)  # (B, k, 2d)
+    if tau is None:
+        return Margins(a.max(axis=2).ravel(), None)
+    g, wts = smooth_max(a, tau)  # (B, k), (B, k, 2d)
+    G = None
+    if dL is not None:
+        da = np.concatenate([-dH[:, i], dL[:, i]], axis=1)  # (B, 2d, nz)
+        G = np.einsum("bkj,bjz->bkz", wts, da).reshape(-1, da.shape[-1])
+    return Margins(g.ravel(), G)
 
 
 class FinalInAny(Constraint):

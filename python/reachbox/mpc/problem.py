@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 
 from ..box import Box
 from ..system import System, Tube
-from .constraints import Constraint
+from .constraints import Avoid, AvoidAll, Constraint
 from .costs import Cost
 
 F64 = NDArray[np.float64]
@@ -53,13 +53,16 @@ class TubeMPC:
     after an update). ``u_bounds`` is ``(lower, upper)`` (m,) each. The solver sees the smooth
     lower bounds of the margins (temperature ``tau``, in state units) and the tube's exact
     sensitivities; ``max_iter`` and ``time_limit`` (seconds, checked between iterations) bound it.
+    The solver's margins are backed off by ``backoff`` (SQP accepts small violations; the exact
+    check does not). ``restarts``: further initial plans (moves, m) tried in turn while no
+    feasible plan is found (obstacle avoidance is not convex: e.g. one start per side).
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,
                  u_bounds: tuple[ArrayLike, ArrayLike], constraints: Sequence[Constraint], cost: Cost | None = None,
                  disturbance: str = "face", solver: str = "slsqp", substeps: int = 0, method: str = "rk4",
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
-                 tol: float = 1e-6) -> None:
+                 tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = ()) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -90,11 +93,28 @@ class TubeMPC:
             if not isinstance(cost, Cost):
                 raise TypeError(f"cost must be a reachbox.mpc cost or None, got {type(cost).__name__}")
             cost.check(n)
+        # obstacles over the same coordinates are checked in one pass
+        groups: dict = {}
+        for c in constraints:
+            if isinstance(c, Avoid):
+                groups.setdefault(tuple(c.dims.tolist()), []).append(c)
+        merged = [c for c in constraints if not isinstance(c, Avoid)]
+        merged += [AvoidAll(g) if len(g) > 1 else g[0] for g in groups.values()]
+        self._checked = merged
         self.w, self.dt, self.spm, self.moves = w, float(dt), int(steps_per_move), int(moves)
         self.u_lower, self.u_upper = ul, uh
         self.constraints, self.cost = constraints, cost
         self.disturbance, self.solver, self.substeps, self.method, self.inflate = disturbance, solver, substeps, method, inflate
         self.tau, self.max_iter, self.time_limit, self.tol = float(tau), int(max_iter), time_limit, float(tol)
+        if not (isinstance(backoff, (int, float)) and backoff >= 0 and math.isfinite(backoff)):
+            raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
+        self.backoff = float(backoff)
+        self.restarts = []
+        for k, r in enumerate(restarts):
+            r = np.asarray(r, dtype=np.float64)
+            if r.shape != (self.moves, m):
+                raise ValueError(f"restarts[{k}] must have shape ({self.moves}, {m}), got {r.shape}")
+            self.restarts.append(r)
         self.steps = self.moves * self.spm
         self._counts = [0, 0]
 
@@ -126,7 +146,7 @@ class TubeMPC:
         if derivatives:
             dlo, dhi = self._move_derivatives(tube)
         tau = self.tau if smooth else None
-        parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self.constraints]
+        parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self._checked]
         g = np.concatenate([p.g for p in parts]) if parts else np.zeros(0)
         G = np.concatenate([p.G for p in parts]) if parts and derivatives else np.zeros((0, self.moves * self.system.m))
         J, dJ = 0.0, np.zeros(self.moves * self.system.m)
@@ -160,12 +180,27 @@ class TubeMPC:
     # ------------------------------------------------------------------ solve
     def solve(self, box0: Box, warm_start: ArrayLike | None = None) -> MPCResult:
         """Solve from the initial box; ``warm_start`` (moves, m), default the input bounds'
-        midpoint. A solver failure is a status, never an exception; the plan is feasible only
-        if its fresh tube passes the exact constraints."""
+        midpoint, then the ``restarts`` while no plan is feasible (the feasible one of least
+        cost, else the last try). A solver failure is a status, never an exception; the plan is
+        feasible only if its fresh tube passes the exact constraints."""
         if not isinstance(box0, Box):
             box0 = Box(*box0)
         if box0.lower.shape != (self.system.n,):
             raise ValueError(f"box0 must have {self.system.n} states, got {box0.lower.shape[0]}")
+        t0 = time.perf_counter()
+        counts = [0, 0]
+        best = None
+        for start in [warm_start] + self.restarts:
+            r = self._solve_once(box0, start)
+            counts = [counts[0] + r.tube_evaluations, counts[1] + r.sensitivity_evaluations]
+            if best is None or (r.feasible and (not best.feasible or r.cost < best.cost)):
+                best = r
+            if best.feasible:
+                break
+        best.time, best.tube_evaluations, best.sensitivity_evaluations = time.perf_counter() - t0, *counts
+        return best
+
+    def _solve_once(self, box0: Box, warm_start: ArrayLike | None) -> MPCResult:
         m = self.system.m
         nz = self.moves * m
         if warm_start is None:
@@ -200,7 +235,7 @@ class TubeMPC:
 
         def cons(z):
             r = at(z)
-            return -np.ones(ncon) if r is None else r[2]
+            return -np.ones(ncon) if r is None else r[2] - self.backoff
 
         def cons_jac(z):
             r = at(z)
@@ -223,6 +258,9 @@ class TubeMPC:
         sc = lambda v: cons(to_u(v))
         sj = lambda v: cons_jac(to_u(v)) * half
         r0 = at(z0)
+        if r0 is None and warm_start is not None:  # the shifted plan's tube blew up: start in the middle
+            z0 = mid.copy()
+            r0 = at(z0)
         status, iterations, success, z = "", 0, False, z0
         if r0 is None:
             status = "the warm start's tube is unbounded"

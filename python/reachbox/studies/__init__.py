@@ -18,11 +18,12 @@ import numpy as np
 from ..box import Box
 
 from .equilibrium import equilibrium_sequence_study
+from .icy_road import mpc_icy_road_study
 from .mixed_jacobian import mixed_jacobian_example_study
 from .multirotor import multirotor_explore_study
 from .vehicle import vehicle_reach_study
 
-__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study",
+__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study",
            "multirotor_explore_study", "vehicle_reach_study"]
 
 #: name -> (function(out_dir) -> dict of numbers, one-line description)
@@ -32,6 +33,7 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "multirotor-explore": (multirotor_explore_study, "ch. 2.6.3: multirotor exploring a wind field in invariant safety sets"),
     "mixed-jacobian-example": (mixed_jacobian_example_study,
                                "ch. 7.5.1: mixed-Jacobian tubes with and without the first-order disturbance interaction"),
+    "mpc-icy-road": (mpc_icy_road_study, "ch. 3.4.1: Algorithm 1, safe-learning tube MPC on the icy road (20 seeds)"),
 }
 
 

@@ -1,0 +1,174 @@
+"""Ch. 3.4.1: Algorithm 1 on the autonomous vehicle on an icy road (Figure 3.1).
+
+The true friction loss ``g(X, Y)`` (a GP mean through eight points, clipped to [0, 0.8]) slows the
+acceleration, ``v' = (1 - g) a`` (eq. 3.11). A GP learns g from one noisy observation per step,
+its ``mu -/+ 3 sigma`` table over (X, Y) (Lipschitz margins, intersected with [0, 0.8]) bounds the
+tube of the bicycle (``bicycle(disturbance="friction")``), and :class:`SafeLearningController`
+plans 4 moves of 7 RK4 steps (0.05 s per move): a goal plan when one is certified (run to its
+end), else exploration (eq. 3.18 with alpha = 5) ending in the safe set, else the stored plan and
+the braking safety controller ``a = -v / Ts``, ``delta = 0``.
+
+Caveat, measured rather than assumed: Algorithm 1's guarantee (Theorem 8) needs the safe set to
+be invariant under the safety controller. With eq. 3.13's |v| <= 50 it is not (braking at |a| <= 600
+on ice with g up to 0.8 takes up to 10 m); the study therefore counts, on the true plant, the true
+states inside an unsafe box and those outside the tube certified for the move being run, and
+reports how often the safety controller acted. The safety controller saturates at the input bound
+600 (the code's 1000 lies outside U).
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import time
+
+import numpy as np
+
+from ..box import Box
+from ..gp import GaussianProcess, GPBounds
+from ..models import bicycle
+from ..mpc import Avoid, CenterStd, FinalIn, GoalDistance, SafeLearningController, TubeMPC, apply_move
+from ..system import System
+from .. import trace as _t
+
+TRUE_POINTS = np.array([(-2, 0, -0.01), (0, 0, -0.01), (1, 0, 0.1), (2, 1, 0.2), (5, 0, 0.0), (5, 5, 0.2),
+                        (5, -5, -0.01), (7, 0, 0.1)])
+SF, LS, SN = 0.01, 1.5, 0.001  # signal variance, length scale, noise std (case_studies.md conventions)
+UNSAFE = [((0.5, 2.0), (2.0, 3.5)), ((0.5, -3.5), (2.0, -2.0)), ((3.0, -1.0), (4.5, 1.0)), ((-2.0, 5.0), (7.0, 6.0)),
+          ((-2.0, -6.0), (7.0, -5.0))]
+GOAL = ([5.0, -5.0, -2 * math.pi, -15.0], [7.0, 5.0, 2 * math.pi, 15.0])  # eq. 3.14
+SAFE = ([-2.0, -5.0, -2 * math.pi, -50.0], [0.0, 5.0, 2 * math.pi, 50.0])  # eq. 3.13
+TS, SPM, MOVES = 0.05, 7, 4
+U_BOUNDS = ([-600.0, -math.pi / 3], [600.0, math.pi / 3])
+
+
+def true_friction() -> tuple[GaussianProcess, System]:
+    """(the true g as a GP's mean, the true plant: eq. 3.9 with eq. 3.11)."""
+    g = GaussianProcess(LS, SF, SN ** 2).fit(TRUE_POINTS[:, :2], TRUE_POINTS[:, 2])
+    alpha, X = g._alpha.copy(), g.X.copy()
+    lr, lf = 3.3, 2.2
+
+    def f(x, u, w, t):
+        px, py, psi, v = x
+        s = 0.0
+        for a, (cx, cy) in zip(alpha, X):
+            s = s + a * SF * _t.exp(-0.5 * (((px - cx) / LS) ** 2 + ((py - cy) / LS) ** 2))
+        gval = _t.clip(s, 0.0, 0.8)
+        beta = _t.atan(lr / (lf + lr) * _t.tan(u[1]))
+        return [v * _t.cos(psi + beta), v * _t.sin(psi + beta), v / lr * _t.sin(beta), (1.0 - gval) * u[0]]
+
+    return g, System(f, n=4, m=2, name="icy_road_true")
+
+
+def g_true(gp: GaussianProcess, xy: np.ndarray) -> float:
+    return float(np.clip(gp.predict(np.atleast_2d(xy), return_std=False)[0], 0.0, 0.8))
+
+
+def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_iter: int = 40) -> dict:
+    """One closed-loop run of Algorithm 1 (seeded: observation noise, initial-state perturbation)."""
+    rng = np.random.default_rng(seed)
+    true_gp, plant = true_friction()
+    model = bicycle(disturbance="friction")
+    learn = GaussianProcess(LS, SF, SN ** 2)
+    init = np.array([(x, y) for x in (-2.0, -1.0, 0.0) for y in (0.0, -2.0, 2.0)])
+    learn.fit(init, [g_true(true_gp, p) + SN * rng.normal() for p in init])
+    grid = [np.arange(-3.0, 9.01, 0.25), np.arange(-7.0, 7.01, 0.25)]
+    gpb = GPBounds([learn], [["x0", "x1"]], [grid], sqrt_beta=3.0, clip=(0.0, 0.8), outside=(0.0, 0.8))
+    w = gpb.update()
+    avoid = [Avoid(lo, hi, dims=[0, 1]) for lo, hi in UNSAFE]
+    dt = TS / SPM
+    # obstacle avoidance is not convex: restart on either side (steering left / right)
+    sides = [np.array([[a, dl]] * MOVES) for a in (150.0, 0.0) for dl in (0.25, -0.25)]
+    kw = dict(max_iter=max_iter, restarts=sides)
+    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]), **kw)
+    explore = CenterStd(lambda c: learn.std_gradient(c), dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
+    safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)
+    brake = lambda x: np.array([float(np.clip(-x[3] / TS, -600.0, 600.0)), 0.0])
+    ctrl = SafeLearningController(goal_mpc, safe_mpc, brake)
+    x = np.array([-1.5, 0.0, 0.0, 0.0]) + rng.normal(0, [0.02, 0.02, 0.005, 0.0])
+    traj, steps, unsafe, outside, reached = [x.copy()], [], 0, 0, None
+    for k in range(max_steps):
+        d = ctrl.step(Box(x, x))
+        seg = apply_move(plant, x, d, dt=dt, steps=SPM, t0=k * TS, fine=4)
+        if d.tube is not None:
+            s = d.move * SPM
+            lo, hi = d.tube.lower[s:s + SPM + 1], d.tube.upper[s:s + SPM + 1]
+            outside += int(((seg < lo - 1e-9) | (seg > hi + 1e-9)).any(axis=1).sum())
+        for lo, hi in UNSAFE:
+            unsafe += int(((seg[:, :2] >= lo) & (seg[:, :2] <= hi)).all(axis=1).sum())
+        x = seg[-1]
+        traj.extend(seg[1:])
+        learn.add(x[None, :2], [g_true(true_gp, x[:2]) + SN * rng.normal()])
+        ctrl.set_bounds(gpb.update())
+        feas = {name: bool(r.feasible) for name, r in d.results.items()}
+        dist = float(np.linalg.norm(x[:2] - np.array([6.0, 0.0])))
+        steps.append({"step": k, "mode": d.mode, "solve_time": d.solve_time, "feasible": feas,
+                      "observations": learn.n_observations, "distance_to_goal": dist,
+                      "iterations": {n: r.iterations for n, r in d.results.items()},
+                      "sensitivity_evaluations": sum(r.sensitivity_evaluations for r in d.results.values()),
+                      "tube_evaluations": sum(r.tube_evaluations for r in d.results.values())})
+        if verbose:
+            print(f"  {k:3d} {d.mode:<10} {d.solve_time * 1e3:8.1f} ms  feasible {feas}  obs {learn.n_observations:3d}  "
+                  f"goal distance {dist:6.2f}  x {np.round(x, 2).tolist()}  {[r.status[:40] for r in d.results.values()]}")
+        in_goal = bool(np.all(x >= GOAL[0]) and np.all(x <= GOAL[1]))
+        if in_goal and d.mode in ("goal", "goal-plan") and ctrl.plan[0] is None:
+            reached = k + 1
+            break
+    times = [s["solve_time"] for s in steps]
+    return {"seed": seed, "steps_to_goal": reached, "steps": steps, "unsafe_violations": unsafe,
+            "outside_tubes": outside, "trajectory": np.array(traj), "median_step_time": float(np.median(times)),
+            "worst_step_time": float(np.max(times)), "modes": [s["mode"] for s in steps]}
+
+
+def mpc_icy_road_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20, max_steps: int = 40) -> dict:
+    t0 = time.perf_counter()
+    print("ch. 3.4.1 icy road, Algorithm 1: bicycle, GP friction loss mu +- 3 sigma, 4 moves of 7 RK4 steps")
+    runs = []
+    for s in range(seeds):
+        r = run_icy_road(s, max_steps, verbose=(s == 0))
+        runs.append(r)
+        print(f"  seed {s:2d}: steps to goal {r['steps_to_goal']}, modes "
+              f"{''.join(m[0] for m in r['modes'])}, unsafe {r['unsafe_violations']}, outside tubes "
+              f"{r['outside_tubes']}, step median {r['median_step_time'] * 1e3:.0f} ms worst {r['worst_step_time'] * 1e3:.0f} ms")
+    reached = [r["steps_to_goal"] for r in runs if r["steps_to_goal"] is not None]
+    all_times = [s["solve_time"] for r in runs for s in r["steps"]]
+    res = {"seeds": seeds, "reached": len(reached), "steps_to_goal": [r["steps_to_goal"] for r in runs],
+           "steps_to_goal_median": float(np.median(reached)) if reached else None,
+           "unsafe_violations": sum(r["unsafe_violations"] for r in runs),
+           "outside_tubes": sum(r["outside_tubes"] for r in runs),
+           "step_time_median": float(np.median(all_times)), "step_time_worst": float(np.max(all_times)),
+           "thesis_step_time": 18 * 60.0, "runs": [{k: v for k, v in r.items() if k != "trajectory"} for r in runs],
+           "wall_time": time.perf_counter() - t0}
+    res["speedup_vs_thesis_median"] = res["thesis_step_time"] / res["step_time_median"]
+    print(f"  reached the goal in {len(reached)}/{seeds} runs (median {res['steps_to_goal_median']} steps); unsafe "
+          f"violations {res['unsafe_violations']}, true states outside their tubes {res['outside_tubes']}; MPC step "
+          f"median {res['step_time_median'] * 1e3:.0f} ms, worst {res['step_time_worst'] * 1e3:.0f} ms "
+          f"(thesis ~18 min: {res['speedup_vs_thesis_median']:.0f}x)")
+    if plot:
+        res["figures"] = [_figure(runs[0], pathlib.Path(out))]
+    return res
+
+
+def _figure(run: dict, out: pathlib.Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from ..plot import save_figure
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for lo, hi in UNSAFE:
+        ax.add_patch(Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="tab:red", ls="--"))
+    ax.add_patch(Rectangle((GOAL[0][0], GOAL[0][1]), 2, 10, fc="tab:green", alpha=0.15, label="goal"))
+    ax.add_patch(Rectangle((SAFE[0][0], SAFE[0][1]), 2, 3, fc="tab:blue", alpha=0.15, label="safe"))
+    tr = run["trajectory"]
+    ax.plot(tr[:, 0], tr[:, 1], "k-", lw=1, label="true trajectory")
+    ax.set_xlim(-2.5, 8)
+    ax.set_ylim(-6.5, 6.5)
+    ax.set_xlabel("X")
+    ax.set_ylabel("Y")
+    ax.set_title("Figure 3.1: Algorithm 1 on the icy road")
+    ax.legend(fontsize=8, loc="upper left")
+    return save_figure(fig, out, "fig_3_1_icy_road.png")

@@ -248,3 +248,15 @@ def test_icy_road_run_reaches_the_goal_safely():
     assert r["unsafe_violations"] == 0 and r["outside_tubes"] == 0
     assert "explore" in r["modes"] and r["modes"][-1] in ("goal", "goal-plan")
     assert all(s["observations"] == 10 + k for k, s in enumerate(r["steps"]))
+
+
+def test_aggregated_margins_are_lower_bounds_and_solve(bike):
+    mpc = problem(bike, aggregate=True)
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        tube = mpc.tube(BOX0, np.column_stack([rng.uniform(-600, 600, 4), rng.uniform(-1, 1, 4)]), sensitivity=True)
+        _, _, g, G = mpc.evaluate(tube, smooth=True, derivatives=True)
+        exact = mpc.evaluate(tube, smooth=False)[2]
+        assert g.size == G.shape[0] <= 4 * len(mpc._checked) and g.min() <= exact.min() + 1e-12
+    res = mpc.solve(BOX0)
+    assert res.feasible and res.margin > 0

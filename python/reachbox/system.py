@@ -599,7 +599,7 @@ class System:
               inflate: bool = True, params: Mapping[str, float] | None = None,
               embedding: EmbeddingKind = "natural", reference: ArrayLike | None = None,
               feedback: ArrayLike | None = None, order: ArrayLike | None = None,
-              sensitivity: bool = False) -> Tube:
+              sensitivity: bool = False, hold: int = 1) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
         ``disturbance="box"`` bounds w over the whole box (Theorem 1, eq. 2.7); ``"face"`` over
@@ -640,14 +640,20 @@ class System:
         then the slope parameters of the bound tables, e.g. GP multipliers ``beta_lo``): forward
         mode through the embedding and the integrator (inflate widening included), the derivative
         of the active branch where the embedding is piecewise smooth (at a kink, a one-sided one).
-        The tube's values are the same bits as without.
+        The tube's values are the same bits as without. ``hold=k`` (move blocking, k dividing
+        ``steps``, ``u`` constant over each block of k steps) gives ``dlower_du`` / ``dupper_du``
+        with respect to the held values instead, shape (steps + 1, n, steps // k, m), at about
+        the cost of a tube with ``steps // k`` input values.
         """
+        if hold != 1 and sensitivity is not True:
+            raise ValueError("hold applies to sensitivity=True")
         if sensitivity is not False:
             if sensitivity is not True:
                 raise TypeError(f"sensitivity must be True or False, got {type(sensitivity).__name__}")
             if embedding != "natural" or reference is not None or feedback is not None or order is not None:
                 raise ValueError("sensitivity=True is available for embedding='natural' only")
-            return self._reach_sensitivity(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params)
+            return self._reach_sensitivity(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
+                                           hold)
         if embedding != "natural" or reference is not None or feedback is not None or order is not None:
             return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                      embedding, reference, feedback, order)
@@ -668,26 +674,33 @@ class System:
 
     def _reach_sensitivity(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                            disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
-                           params: Mapping[str, float] | None) -> Tube:
+                           params: Mapping[str, float] | None, hold: int = 1) -> Tube:
         box = self._box(box)
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         if isinstance(u, (Box, tuple)):
             raise ValueError("sensitivity=True needs point inputs u ((m,) or (steps, m)), not an interval")
         ul, _ = _input_intervals(u, self.m, steps)
+        if not isinstance(hold, (int, np.integer)) or isinstance(hold, bool) or hold < 1 or steps % hold:
+            raise ValueError(f"hold must be an integer >= 1 dividing steps = {steps}, got {hold!r}")
+        hold = int(hold)
+        sched = ul[0]
+        if hold > 1 and sched.shape[0] > 1 and (sched.reshape(steps // hold, hold, self.m) != sched[::hold, None]).any():
+            raise ValueError(f"hold={hold}: u must be constant over each block of {hold} steps")
         bounds = as_bounds(w, self.p)
         L, U, IL, IU, d = self._tape.reach_sensitivity(
             np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
             bounds._core, self._params.vector(params), dt, steps, substeps, method, disturbance, t0,
-            bool(inflate))
+            bool(inflate), hold)
         n, m = self.n, self.m
-        # the engine's directions: initial ends (2n), parameters, then the inputs by step
-        u0 = d.shape[2] - steps * m
+        # the engine's directions: initial ends (2n), parameters, then the inputs by block
+        blocks = steps // hold
+        u0 = d.shape[2] - blocks * m
         lo_d, hi_d = d[:, :n], d[:, n:]
         times, inner_t = _tube_times(t0, dt, steps, substeps)
         tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance)
         extra = {
-            "dlower_du": lo_d[:, :, u0:].reshape(steps + 1, n, steps, m),
-            "dupper_du": hi_d[:, :, u0:].reshape(steps + 1, n, steps, m),
+            "dlower_du": lo_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
+            "dupper_du": hi_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
             "dlower_dx0": lo_d[:, :, :2 * n], "dupper_dx0": hi_d[:, :, :2 * n],
             "dlower_dparams": lo_d[:, :, 2 * n:u0], "dupper_dparams": hi_d[:, :, 2 * n:u0],
             "param_names": tuple(self._params.names) + tuple(bounds._core.param_names),

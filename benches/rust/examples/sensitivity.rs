@@ -20,7 +20,7 @@ fn main() {
     let emb = Embedding::new(&tape, &bounds, &[], DisturbanceMode::Face).unwrap();
     let mut acc = 0.0;
     if mode == "ratio" {
-        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28 };
+        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 1 };
         let inputs = Inputs { lo: &u, hi: &u, rows: 28, m: 2 };
         let time = |f: &mut dyn FnMut(), reps: usize| {
             let t = std::time::Instant::now();
@@ -44,7 +44,7 @@ fn main() {
     }
     for _ in 0..count {
         if mode == "sens" {
-            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28 };
+            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 1 };
             let s = reach_sensitivity(&p, &spec).unwrap();
             acc += s.d[s.d.len() - 1] + s.tube.upper[100];
         } else {

@@ -54,7 +54,8 @@ class TubeMPC:
     lower bounds of the margins (temperature ``tau``, in state units) and the tube's exact
     sensitivities; ``max_iter`` and ``time_limit`` (seconds, checked between iterations) bound it.
     The solver's margins are backed off by ``backoff`` (SQP accepts small violations; the exact
-    check does not). ``restarts``: further initial plans (moves, m) tried in turn while no
+    check does not). ``aggregate=True`` gives the solver one smooth-min margin per constraint and
+    move (a lower bound again) instead of one per box. ``restarts``: further initial plans (moves, m) tried in turn while no
     feasible plan is found (obstacle avoidance is not convex: e.g. one start per side).
     """
 
@@ -62,7 +63,8 @@ class TubeMPC:
                  u_bounds: tuple[ArrayLike, ArrayLike], constraints: Sequence[Constraint], cost: Cost | None = None,
                  disturbance: str = "face", solver: str = "slsqp", substeps: int = 0, method: str = "rk4",
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
-                 tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = ()) -> None:
+                 tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
+                 aggregate: bool = False) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -109,6 +111,7 @@ class TubeMPC:
         if not (isinstance(backoff, (int, float)) and backoff >= 0 and math.isfinite(backoff)):
             raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
         self.backoff = float(backoff)
+        self.aggregate = bool(aggregate)
         self.restarts = []
         for k, r in enumerate(restarts):
             r = np.asarray(r, dtype=np.float64)
@@ -127,16 +130,14 @@ class TubeMPC:
     def tube(self, box0: Box, u: ArrayLike, sensitivity: bool = False) -> Tube:
         """The tube of the moves ``u`` from ``box0`` (with sensitivities if asked)."""
         self._counts[1 if sensitivity else 0] += 1
+        extra = {"sensitivity": True, "hold": self.spm} if sensitivity else {}
         return self.system.reach(box0, u=self.schedule(u), w=self.w, dt=self.dt, steps=self.steps, method=self.method,
-                                 disturbance=self.disturbance, substeps=self.substeps, inflate=self.inflate,
-                                 sensitivity=sensitivity)
+                                 disturbance=self.disturbance, substeps=self.substeps, inflate=self.inflate, **extra)
 
     def _move_derivatives(self, tube: Tube) -> tuple[F64, F64]:
-        """d box ends / d moves: (steps + 1, n, moves * m)."""
-        K, n, m = self.steps, self.system.n, self.system.m
-        dl = tube.dlower_du.reshape(K + 1, n, self.moves, self.spm, m).sum(axis=3)
-        dh = tube.dupper_du.reshape(K + 1, n, self.moves, self.spm, m).sum(axis=3)
-        return dl.reshape(K + 1, n, -1), dh.reshape(K + 1, n, -1)
+        """d box ends / d moves: (steps + 1, n, moves * m) (the engine's move-blocked directions)."""
+        K, n = self.steps, self.system.n
+        return tube.dlower_du.reshape(K + 1, n, -1), tube.dupper_du.reshape(K + 1, n, -1)
 
     def evaluate(self, tube: Tube, smooth: bool, derivatives: bool = False):
         """(cost, its gradient, margins (c,), their Jacobian (c, moves m)) of a tube; exact
@@ -147,6 +148,8 @@ class TubeMPC:
             dlo, dhi = self._move_derivatives(tube)
         tau = self.tau if smooth else None
         parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self._checked]
+        if smooth and self.aggregate:
+            parts = [_aggregate(p, self.tau, self.moves) for p in parts]
         g = np.concatenate([p.g for p in parts]) if parts else np.zeros(0)
         G = np.concatenate([p.G for p in parts]) if parts and derivatives else np.zeros((0, self.moves * self.system.m))
         J, dJ = 0.0, np.zeros(self.moves * self.system.m)
@@ -284,3 +287,19 @@ class TubeMPC:
         return MPCResult(feasible=feasible, u=plan, tube=tube, status=status, iterations=iterations,
                          time=time.perf_counter() - t_start, cost=J, margin=worst, solver_success=success,
                          tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per)
+
+
+def _aggregate(p, tau: float, moves: int):
+    """One smooth-min lower bound per block of a constraint's margins (``moves`` blocks)."""
+    from .constraints import Margins, smooth_min
+
+    g = p.g
+    k = max(1, min(moves, g.size))
+    parts = np.array_split(np.arange(g.size), k)
+    vals, rows = [], []
+    for idx in parts:
+        v, wts = smooth_min(g[idx], tau)
+        vals.append(v)
+        if p.G is not None:
+            rows.append(wts @ p.G[idx])
+    return Margins(np.array(vals), np.array(rows) if p.G is not None else None)

@@ -114,10 +114,13 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
         if in_goal and d.mode in ("goal", "goal-plan") and ctrl.plan[0] is None:
             reached = k + 1
             break
-    times = [s["solve_time"] for s in steps]
+    # MPC step times: the steps that solved (a goal plan's later moves solve nothing)
+    times = [s["solve_time"] for s in steps if s["mode"] != "goal-plan"]
     return {"seed": seed, "steps_to_goal": reached, "steps": steps, "unsafe_violations": unsafe,
             "outside_tubes": outside, "trajectory": np.array(traj), "median_step_time": float(np.median(times)),
-            "worst_step_time": float(np.max(times)), "modes": [s["mode"] for s in steps]}
+            "worst_step_time": float(np.max(times)), "modes": [s["mode"] for s in steps],
+            "fallback_steps": sum(s["mode"] == "fallback" for s in steps),
+            "safety_controller_steps": sum(d.u is None for d in ctrl.log)}
 
 
 def mpc_icy_road_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20, max_steps: int = 40) -> dict:
@@ -131,17 +134,19 @@ def mpc_icy_road_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
               f"{''.join(m[0] for m in r['modes'])}, unsafe {r['unsafe_violations']}, outside tubes "
               f"{r['outside_tubes']}, step median {r['median_step_time'] * 1e3:.0f} ms worst {r['worst_step_time'] * 1e3:.0f} ms")
     reached = [r["steps_to_goal"] for r in runs if r["steps_to_goal"] is not None]
-    all_times = [s["solve_time"] for r in runs for s in r["steps"]]
+    all_times = [s["solve_time"] for r in runs for s in r["steps"] if s["mode"] != "goal-plan"]
     res = {"seeds": seeds, "reached": len(reached), "steps_to_goal": [r["steps_to_goal"] for r in runs],
            "steps_to_goal_median": float(np.median(reached)) if reached else None,
            "unsafe_violations": sum(r["unsafe_violations"] for r in runs),
            "outside_tubes": sum(r["outside_tubes"] for r in runs),
+           "safety_controller_steps": sum(r["safety_controller_steps"] for r in runs),
            "step_time_median": float(np.median(all_times)), "step_time_worst": float(np.max(all_times)),
            "thesis_step_time": 18 * 60.0, "runs": [{k: v for k, v in r.items() if k != "trajectory"} for r in runs],
            "wall_time": time.perf_counter() - t0}
     res["speedup_vs_thesis_median"] = res["thesis_step_time"] / res["step_time_median"]
     print(f"  reached the goal in {len(reached)}/{seeds} runs (median {res['steps_to_goal_median']} steps); unsafe "
-          f"violations {res['unsafe_violations']}, true states outside their tubes {res['outside_tubes']}; MPC step "
+          f"violations {res['unsafe_violations']}, true states outside their tubes {res['outside_tubes']}, safety "
+          f"controller used {res['safety_controller_steps']} times; MPC step "
           f"median {res['step_time_median'] * 1e3:.0f} ms, worst {res['step_time_worst'] * 1e3:.0f} ms "
           f"(thesis ~18 min: {res['speedup_vs_thesis_median']:.0f}x)")
     if plot:

@@ -415,7 +415,7 @@ impl PyTape {
     /// A tube with its sensitivities (`deriv::sensitivity`): box x0 (n,), point inputs (1 or
     /// steps, m). Returns (lower, upper, inner lower, inner upper, d) with d (steps + 1, 2n, D),
     /// D = 2n + n_params + steps * m (initial lower / upper ends, parameters, input values by step).
-    #[pyo3(signature = (x0_lo, x0_hi, u, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate))]
+    #[pyo3(signature = (x0_lo, x0_hi, u, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, hold=1))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_sensitivity<'py>(
         &self,
@@ -432,6 +432,7 @@ impl PyTape {
         disturbance: &Bound<'_, PyAny>,
         t0: f64,
         inflate: bool,
+        hold: usize,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)> {
         use reachbox_core::deriv::sensitivity::{reach_sensitivity, SensitivityProblem};
         let tape = self.tape.clone();
@@ -449,7 +450,7 @@ impl PyTape {
         let bounds = bounds.bounds.clone();
         let res = py.detach(|| {
             bounds.check_coords(n, m).map_err(|e| e.to_string())?;
-            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &params, mode, x0_lo: &xl, x0_hi: &xh, u: &uv, rows };
+            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &params, mode, x0_lo: &xl, x0_hi: &xh, u: &uv, rows, hold };
             reach_sensitivity(&p, &spec).map_err(|e| e.to_string())
         });
         let s = res.map_err(verr)?;

@@ -26,9 +26,11 @@ use super::Dual;
 /// A tube and its derivatives: `d[(k * 2n + r) * dirs + e]` is the derivative of end `r` (lower
 /// ends `0..n`, upper ends `n..2n`) of sample box `k` along direction `e`. Directions: the initial
 /// lower end j is `j`, the initial upper end j `n + j`, model parameter q `2n + q`, the bounds'
-/// slope parameters ([`Bounds::param_names`]) next, then the input values by step: `(step s, input l)` is `u0 + s * m + l` ([`TubeSensitivity::input`]). Inputs
+/// slope parameters ([`Bounds::param_names`]) next, then the input values by block of `hold` steps
+/// (move blocking; `hold = 1`: by step): `(block b, input l)` is `u0 + b * m + l`
+/// ([`TubeSensitivity::input`]), the derivative along an input held over the block's steps. Inputs
 /// come last because a box depends only on the inputs before it: step k's sweeps carry only the
-/// first `u0 + (k + 1) m` directions.
+/// first `u0 + (k / hold + 1) m` directions.
 #[derive(Clone, Debug)]
 pub struct TubeSensitivity {
     pub tube: TubeData,
@@ -39,9 +41,9 @@ pub struct TubeSensitivity {
 }
 
 impl TubeSensitivity {
-    /// The direction of input `l` at step `s` (`m` inputs).
-    pub fn input(&self, s: usize, l: usize, m: usize) -> usize {
-        self.u0 + s * m + l
+    /// The direction of input `l` in block `b` (`m` inputs).
+    pub fn input(&self, b: usize, l: usize, m: usize) -> usize {
+        self.u0 + b * m + l
     }
 }
 
@@ -56,6 +58,9 @@ pub struct SensitivityProblem<'a> {
     /// Point inputs, `rows x m` with `rows` 1 (held over every step) or `steps`.
     pub u: &'a [f64],
     pub rows: usize,
+    /// Steps per input direction (move blocking, >= 1, dividing `steps`): the derivatives are
+    /// with respect to an input held over each block.
+    pub hold: usize,
 }
 
 /// Which ops each sweep evaluates (as the engine's face programs, `embed::faces`): the box sweep
@@ -333,7 +338,7 @@ impl Field<'_> {
             self.w_box[q] = self.p.bounds.eval(q, &self.x, &self.ui);
         }
         let params = self.p.params;
-        let u_dir = self.u0 + step * m;
+        let u_dir = self.u0 + (step / self.p.hold) * m;
         let p_dir = 2 * n;
         let bp_dir = p_dir + tape.n_params();
         // the box sweep
@@ -524,7 +529,11 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
         return Err(ReachError::Args("parameters or bounds do not fit the model".into()));
     }
     let u0 = 2 * n + tape.n_params() + problem.bounds.param_names().len();
-    let dirs = u0 + steps * m;
+    let hold = problem.hold;
+    if hold == 0 || steps % hold != 0 {
+        return Err(ReachError::Args(format!("hold must be >= 1 and divide steps = {steps}, got {hold}")));
+    }
+    let dirs = u0 + steps / hold * m;
     let len = 2 * n;
     let plan = Plan::new(tape, problem.bounds, problem.mode);
     let mut field = Field {
@@ -563,7 +572,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
         let u = &problem.u[r * m..(r + 1) * m];
         let tk = spec.t0 + k as f64 * spec.dt;
         // the live directions: nothing depends on later inputs yet
-        let da = u0 + (k + 1) * m;
+        let da = u0 + (k / hold + 1) * m;
         for jm in 0..micro {
             let t = tk + jm as f64 * h;
             let stages: &[(f64, f64)] = match spec.method {
@@ -705,7 +714,7 @@ mod tests {
         ] {
             let spec = ReachSpec { dt: 0.1, steps: 28, substeps, method, t0: 0.0, inflate };
             let run = |lo: &[f64], hi: &[f64], u: &[f64]| {
-                let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode, x0_lo: lo, x0_hi: hi, u, rows: 28 };
+                let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode, x0_lo: lo, x0_hi: hi, u, rows: 28, hold: 1 };
                 reach_sensitivity(&p, &spec).unwrap()
             };
             let sens = run(&lo, &hi, &u);
@@ -764,6 +773,39 @@ mod tests {
     }
 
     #[test]
+    fn held_inputs_are_the_sums_over_their_blocks() {
+        let tape = bicycle();
+        let bounds = Bounds::constant(&[Interval { lo: -0.5, hi: 0.8 }]);
+        let (lo, hi) = ([0.0, -0.3, -0.05, 10.0], [0.4, 0.3, 0.05, 10.5]);
+        let u = moves();
+        let spec = ReachSpec { dt: 0.1, steps: 28, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true };
+        let run = |hold| {
+            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold };
+            reach_sensitivity(&p, &spec).unwrap()
+        };
+        let (each, held) = (run(1), run(7));
+        assert_eq!(held.dirs, 8 + 4 * 2);
+        assert_eq!(held.tube, each.tube);
+        for k in 0..=28 {
+            for r in 0..8 {
+                let row = |s: &TubeSensitivity, e: usize| s.d[(k * 8 + r) * s.dirs + e];
+                for e in 0..8 {
+                    assert_eq!(row(&held, e), row(&each, e));
+                }
+                for b in 0..4 {
+                    for l in 0..2 {
+                        let sum: f64 = (0..7).map(|s| row(&each, each.input(7 * b + s, l, 2))).sum();
+                        let got = row(&held, held.input(b, l, 2));
+                        assert!((got - sum).abs() <= 1e-9 * sum.abs().max(1.0), "box {k} end {r} move {b} input {l}: {got} vs {sum}");
+                    }
+                }
+            }
+        }
+        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 5 };
+        assert!(reach_sensitivity(&p, &spec).is_err());
+    }
+
+    #[test]
     fn at_a_kink_one_of_the_one_sided_derivatives() {
         // x' = |x| from the box [-1, 1]: the upper end's slope is 1 = the derivative of either
         // corner; the lower end, -1's |.| = 1 at the corner... and x' = |x| + u with u at 0: from
@@ -772,7 +814,7 @@ mod tests {
         let tape = Tape::new(vec![X(0), Abs(0), U(0), Add(1, 2)], vec![3], 1, 1, 0, 0).unwrap();
         let bounds = Bounds::constant(&[]);
         let spec = ReachSpec { dt: 0.01, steps: 1, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
-        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &[0.0], x0_hi: &[0.0], u: &[0.0], rows: 1 };
+        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &[0.0], x0_hi: &[0.0], u: &[0.0], rows: 1, hold: 1 };
         let s = reach_sensitivity(&p, &spec).unwrap();
         // lower end after one step: lo + h |lo|: d/dlo = 1 + h * (+-1)
         let d = s.d[2 * s.dirs];

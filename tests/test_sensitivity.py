@@ -169,3 +169,25 @@ def test_bad_input(bike):
         bike.reach(box, u=u, w=w, dt=0.1, steps=5, sensitivity="yes")
     with pytest.raises(ValueError, match="u contains NaN"):
         bike.reach(box, u=np.full((5, 2), np.nan), w=w, dt=0.1, steps=5, sensitivity=True)
+
+
+def test_held_inputs(bike):
+    """hold=7: derivatives along each move (an input held over 7 steps) are the sums of the
+    per-step ones; non-constant blocks and non-dividing holds are errors."""
+    moves = np.array([[-1.0, 0.05], [0.5, -0.1], [-2.0, 0.08], [1.0, 0.02]])
+    u = np.repeat(moves, 7, axis=0)
+    box = rb.Box.from_center([0.0, 0.0, 0.0, 10.0], [0.2, 0.3, 0.05, 0.25])
+    w = rb.ConstantBounds([-0.5], [0.8])
+    each = bike.reach(box, u=u, w=w, dt=0.1, steps=28, sensitivity=True)
+    held = bike.reach(box, u=u, w=w, dt=0.1, steps=28, sensitivity=True, hold=7)
+    assert held.dlower_du.shape == (29, 4, 4, 2)
+    np.testing.assert_array_equal(held.lower, each.lower)
+    np.testing.assert_allclose(held.dlower_du, each.dlower_du.reshape(29, 4, 4, 7, 2).sum(axis=3), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(held.dupper_du, each.dupper_du.reshape(29, 4, 4, 7, 2).sum(axis=3), rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(held.dlower_dx0, each.dlower_dx0)
+    with pytest.raises(ValueError, match="constant over each block"):
+        bike.reach(box, u=u, w=w, dt=0.1, steps=28, sensitivity=True, hold=14)
+    with pytest.raises(ValueError, match="dividing steps"):
+        bike.reach(box, u=u, w=w, dt=0.1, steps=28, sensitivity=True, hold=5)
+    with pytest.raises(ValueError, match="hold applies"):
+        bike.reach(box, u=u, w=w, dt=0.1, steps=28, hold=7)

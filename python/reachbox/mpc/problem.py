@@ -56,7 +56,8 @@ class TubeMPC:
     The solver's margins are backed off by ``backoff`` (SQP accepts small violations; the exact
     check does not). ``aggregate=True`` gives the solver one smooth-min margin per constraint and
     move (a lower bound again) instead of one per box. ``restarts``: further initial plans (moves, m) tried in turn while no
-    feasible plan is found (obstacle avoidance is not convex: e.g. one start per side).
+    feasible plan is found (obstacle avoidance is not convex: e.g. one start per side), unless the
+    best plan so far misses its constraints by more than ``restart_margin`` (state units).
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,
@@ -64,7 +65,7 @@ class TubeMPC:
                  disturbance: str = "face", solver: str = "slsqp", substeps: int = 0, method: str = "rk4",
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
                  tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
-                 aggregate: bool = False) -> None:
+                 aggregate: bool = False, restart_margin: float = math.inf) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -112,6 +113,9 @@ class TubeMPC:
             raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
         self.backoff = float(backoff)
         self.aggregate = bool(aggregate)
+        if not (isinstance(restart_margin, (int, float)) and restart_margin >= 0):
+            raise ValueError(f"restart_margin must be a number >= 0, got {restart_margin!r}")
+        self.restart_margin = float(restart_margin)
         self.restarts = []
         for k, r in enumerate(restarts):
             r = np.asarray(r, dtype=np.float64)
@@ -198,8 +202,8 @@ class TubeMPC:
             counts = [counts[0] + r.tube_evaluations, counts[1] + r.sensitivity_evaluations]
             if best is None or (r.feasible and (not best.feasible or r.cost < best.cost)):
                 best = r
-            if best.feasible:
-                break
+            if best.feasible or best.margin < -self.restart_margin:
+                break  # (far from feasible: another start will not fix it)
         best.time, best.tube_evaluations, best.sensitivity_evaluations = time.perf_counter() - t0, *counts
         return best
 

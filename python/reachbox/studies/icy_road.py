@@ -79,14 +79,14 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
     dt = TS / SPM
     # obstacle avoidance is not convex: restart on either side (steering left / right)
     sides = [np.array([[a, dl]] * MOVES) for a in (150.0, 0.0) for dl in (0.25, -0.25)]
-    kw = dict(max_iter=max_iter, restarts=sides)
+    kw = dict(max_iter=max_iter, restarts=sides, restart_margin=1.0)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]), **kw)
     explore = CenterStd(lambda c: learn.std_gradient(c), dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)
     brake = lambda x: np.array([float(np.clip(-x[3] / TS, -600.0, 600.0)), 0.0])
     ctrl = SafeLearningController(goal_mpc, safe_mpc, brake)
     x = np.array([-1.5, 0.0, 0.0, 0.0]) + rng.normal(0, [0.02, 0.02, 0.005, 0.0])
-    traj, steps, unsafe, outside, reached = [x.copy()], [], 0, 0, None
+    traj, steps, unsafe, outside, reached, plans = [x.copy()], [], 0, 0, None, []
     for k in range(max_steps):
         d = ctrl.step(Box(x, x))
         seg = apply_move(plant, x, d, dt=dt, steps=SPM, t0=k * TS, fine=4)
@@ -96,6 +96,8 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
             outside += int(((seg < lo - 1e-9) | (seg > hi + 1e-9)).any(axis=1).sum())
         for lo, hi in UNSAFE:
             unsafe += int(((seg[:, :2] >= lo) & (seg[:, :2] <= hi)).all(axis=1).sum())
+        if d.mode in ("goal", "explore"):
+            plans.append((d.tube.lower, d.tube.upper))
         x = seg[-1]
         traj.extend(seg[1:])
         learn.add(x[None, :2], [g_true(true_gp, x[:2]) + SN * rng.normal()])
@@ -120,7 +122,7 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
             "outside_tubes": outside, "trajectory": np.array(traj), "median_step_time": float(np.median(times)),
             "worst_step_time": float(np.max(times)), "modes": [s["mode"] for s in steps],
             "fallback_steps": sum(s["mode"] == "fallback" for s in steps),
-            "safety_controller_steps": sum(d.u is None for d in ctrl.log)}
+            "safety_controller_steps": sum(d.u is None for d in ctrl.log), "plans": plans}
 
 
 def mpc_icy_road_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20, max_steps: int = 40) -> dict:
@@ -141,7 +143,8 @@ def mpc_icy_road_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
            "outside_tubes": sum(r["outside_tubes"] for r in runs),
            "safety_controller_steps": sum(r["safety_controller_steps"] for r in runs),
            "step_time_median": float(np.median(all_times)), "step_time_worst": float(np.max(all_times)),
-           "thesis_step_time": 18 * 60.0, "runs": [{k: v for k, v in r.items() if k != "trajectory"} for r in runs],
+           "thesis_step_time": 18 * 60.0,
+           "runs": [{k: v for k, v in r.items() if k not in ("trajectory", "plans")} for r in runs],
            "wall_time": time.perf_counter() - t0}
     res["speedup_vs_thesis_median"] = res["thesis_step_time"] / res["step_time_median"]
     print(f"  reached the goal in {len(reached)}/{seeds} runs (median {res['steps_to_goal_median']} steps); unsafe "
@@ -166,8 +169,12 @@ def _figure(run: dict, out: pathlib.Path) -> str:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for lo, hi in UNSAFE:
         ax.add_patch(Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="tab:red", ls="--"))
-    ax.add_patch(Rectangle((GOAL[0][0], GOAL[0][1]), 2, 10, fc="tab:green", alpha=0.15, label="goal"))
-    ax.add_patch(Rectangle((SAFE[0][0], SAFE[0][1]), 2, 3, fc="tab:blue", alpha=0.15, label="safe"))
+    for (lo, hi), color, label in ((GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")):
+        ax.add_patch(Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fc=color, alpha=0.15, label=label))
+    for k, (lo, hi) in enumerate(run["plans"]):  # the certified tubes (XY boxes at every integration step)
+        for a, b in zip(lo, hi):
+            ax.add_patch(Rectangle((a[0], a[1]), b[0] - a[0], b[1] - a[1], fill=False, ec="tab:orange", lw=0.4,
+                                   alpha=0.6, label="certified tubes" if k == 0 and a is lo[0] else None))
     tr = run["trajectory"]
     ax.plot(tr[:, 0], tr[:, 1], "k-", lw=1, label="true trajectory")
     ax.set_xlim(-2.5, 8)

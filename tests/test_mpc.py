@@ -247,7 +247,7 @@ def test_icy_road_run_reaches_the_goal_safely():
     assert r["steps_to_goal"] is not None and r["steps_to_goal"] <= 15, r["modes"]
     assert r["unsafe_violations"] == 0 and r["outside_tubes"] == 0
     assert "explore" in r["modes"] and r["modes"][-1] in ("goal", "goal-plan")
-    assert all(s["observations"] == 10 + k for k, s in enumerate(r["steps"]))
+    assert r["observations"] == 9 + len(r["steps"])
 
 
 def test_aggregated_margins_are_lower_bounds_and_solve(bike):

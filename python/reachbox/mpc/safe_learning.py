@@ -24,7 +24,7 @@ from .problem import MPCResult, TubeMPC
 
 F64 = NDArray[np.float64]
 
-__all__ = ["SafeLearningController", "Decision", "SAFETY", "apply_move"]
+__all__ = ["SafeLearningController", "Decision", "SAFETY", "apply_move", "run_closed_loop"]
 
 #: A plan entry meaning "apply the safety controller for this move".
 SAFETY = None
@@ -159,3 +159,54 @@ def apply_move(plant: Any, x: ArrayLike, decision: Decision, *, dt: float, steps
             t += h
         out.append(x)
     return np.array(out)
+
+
+def run_closed_loop(ctrl: SafeLearningController, plant: Any, x0: ArrayLike, *, max_steps: int,
+                    observe: Callable[[F64], Any], unsafe: list, goal: tuple[ArrayLike, ArrayLike],
+                    goal_center: ArrayLike, goal_dims: list[int], fine: int = 4,
+                    w: Callable[[float, F64], ArrayLike] | None = None, verbose: bool = False) -> dict:
+    """Algorithm 1 against the true ``plant`` (a :class:`reachbox.System`) from ``x0``: per move
+    ``ctrl.step`` on the point box of the true state, :func:`apply_move`, then ``observe(x)``
+    (take an observation at the new state and return the updated bounds, given to the
+    controller). Counts, on every integration step of the true trajectory, the states inside an
+    unsafe box (``unsafe``: ``(lower, upper, dims)``) and those outside the certified tube of the
+    move being run; stops when a goal plan has run to its end inside ``goal``. Returns the per-step
+    log and the counts."""
+    mp = ctrl.goal_mpc
+    spm, dt, ts = mp.spm, mp.dt, mp.spm * mp.dt
+    x = np.asarray(x0, dtype=np.float64).copy()
+    glo, ghi = (np.asarray(v, dtype=np.float64) for v in goal)
+    gc, gd = np.asarray(goal_center, dtype=np.float64), list(goal_dims)
+    traj, steps, n_unsafe, outside, reached, plans = [x.copy()], [], 0, 0, None, []
+    for k in range(max_steps):
+        d = ctrl.step(Box(x, x))
+        seg = apply_move(plant, x, d, dt=dt, steps=spm, t0=k * ts, w=w, fine=fine)
+        if d.tube is not None:
+            s = d.move * spm
+            lo, hi = d.tube.lower[s:s + spm + 1], d.tube.upper[s:s + spm + 1]
+            outside += int(((seg < lo - 1e-9) | (seg > hi + 1e-9)).any(axis=1).sum())
+        for lo, hi, dims in unsafe:
+            n_unsafe += int(((seg[:, dims] >= lo) & (seg[:, dims] <= hi)).all(axis=1).sum())
+        if d.mode in ("goal", "explore"):
+            plans.append((d.tube.lower, d.tube.upper))
+        x = seg[-1]
+        traj.extend(seg[1:])
+        ctrl.set_bounds(observe(x))
+        feas = {name: bool(r.feasible) for name, r in d.results.items()}
+        dist = float(np.linalg.norm(x[gd] - gc))
+        steps.append({"step": k, "mode": d.mode, "solve_time": d.solve_time, "feasible": feas,
+                      "distance_to_goal": dist, "iterations": {nm: r.iterations for nm, r in d.results.items()},
+                      "sensitivity_evaluations": sum(r.sensitivity_evaluations for r in d.results.values()),
+                      "tube_evaluations": sum(r.tube_evaluations for r in d.results.values())})
+        if verbose:
+            print(f"  {k:3d} {d.mode:<10} {d.solve_time * 1e3:8.1f} ms  feasible {feas}  goal distance {dist:6.2f}")
+        if d.mode in ("goal", "goal-plan") and ctrl.plan[0] is None and np.all(x >= glo) and np.all(x <= ghi):
+            reached = k + 1
+            break
+    # MPC step times: the steps that solved (a goal plan's later moves solve nothing)
+    times = [s["solve_time"] for s in steps if s["mode"] != "goal-plan"] or [0.0]
+    return {"steps_to_goal": reached, "steps": steps, "unsafe_violations": n_unsafe, "outside_tubes": outside,
+            "trajectory": np.array(traj), "median_step_time": float(np.median(times)),
+            "worst_step_time": float(np.max(times)), "modes": [s["mode"] for s in steps],
+            "fallback_steps": sum(s["mode"] == "fallback" for s in steps),
+            "safety_controller_steps": sum(dd.u is None for dd in ctrl.log), "plans": plans}

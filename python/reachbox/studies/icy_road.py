@@ -24,10 +24,9 @@ import time
 
 import numpy as np
 
-from ..box import Box
 from ..gp import GaussianProcess, GPBounds
 from ..models import bicycle
-from ..mpc import Avoid, CenterStd, FinalIn, GoalDistance, SafeLearningController, TubeMPC, apply_move
+from ..mpc import Avoid, CenterStd, FinalIn, GoalDistance, SafeLearningController, TubeMPC, run_closed_loop
 from ..system import System
 from .. import trace as _t
 
@@ -85,44 +84,18 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)
     brake = lambda x: np.array([float(np.clip(-x[3] / TS, -600.0, 600.0)), 0.0])
     ctrl = SafeLearningController(goal_mpc, safe_mpc, brake)
-    x = np.array([-1.5, 0.0, 0.0, 0.0]) + rng.normal(0, [0.02, 0.02, 0.005, 0.0])
-    traj, steps, unsafe, outside, reached, plans = [x.copy()], [], 0, 0, None, []
-    for k in range(max_steps):
-        d = ctrl.step(Box(x, x))
-        seg = apply_move(plant, x, d, dt=dt, steps=SPM, t0=k * TS, fine=4)
-        if d.tube is not None:
-            s = d.move * SPM
-            lo, hi = d.tube.lower[s:s + SPM + 1], d.tube.upper[s:s + SPM + 1]
-            outside += int(((seg < lo - 1e-9) | (seg > hi + 1e-9)).any(axis=1).sum())
-        for lo, hi in UNSAFE:
-            unsafe += int(((seg[:, :2] >= lo) & (seg[:, :2] <= hi)).all(axis=1).sum())
-        if d.mode in ("goal", "explore"):
-            plans.append((d.tube.lower, d.tube.upper))
-        x = seg[-1]
-        traj.extend(seg[1:])
+    x0 = np.array([-1.5, 0.0, 0.0, 0.0]) + rng.normal(0, [0.02, 0.02, 0.005, 0.0])
+
+    def observe(x):
         learn.add(x[None, :2], [g_true(true_gp, x[:2]) + SN * rng.normal()])
-        ctrl.set_bounds(gpb.update())
-        feas = {name: bool(r.feasible) for name, r in d.results.items()}
-        dist = float(np.linalg.norm(x[:2] - np.array([6.0, 0.0])))
-        steps.append({"step": k, "mode": d.mode, "solve_time": d.solve_time, "feasible": feas,
-                      "observations": learn.n_observations, "distance_to_goal": dist,
-                      "iterations": {n: r.iterations for n, r in d.results.items()},
-                      "sensitivity_evaluations": sum(r.sensitivity_evaluations for r in d.results.values()),
-                      "tube_evaluations": sum(r.tube_evaluations for r in d.results.values())})
-        if verbose:
-            print(f"  {k:3d} {d.mode:<10} {d.solve_time * 1e3:8.1f} ms  feasible {feas}  obs {learn.n_observations:3d}  "
-                  f"goal distance {dist:6.2f}  x {np.round(x, 2).tolist()}  {[r.status[:40] for r in d.results.values()]}")
-        in_goal = bool(np.all(x >= GOAL[0]) and np.all(x <= GOAL[1]))
-        if in_goal and d.mode in ("goal", "goal-plan") and ctrl.plan[0] is None:
-            reached = k + 1
-            break
-    # MPC step times: the steps that solved (a goal plan's later moves solve nothing)
-    times = [s["solve_time"] for s in steps if s["mode"] != "goal-plan"]
-    return {"seed": seed, "steps_to_goal": reached, "steps": steps, "unsafe_violations": unsafe,
-            "outside_tubes": outside, "trajectory": np.array(traj), "median_step_time": float(np.median(times)),
-            "worst_step_time": float(np.max(times)), "modes": [s["mode"] for s in steps],
-            "fallback_steps": sum(s["mode"] == "fallback" for s in steps),
-            "safety_controller_steps": sum(d.u is None for d in ctrl.log), "plans": plans}
+        return gpb.update()
+
+    r = run_closed_loop(ctrl, plant, x0, max_steps=max_steps, observe=observe,
+                        unsafe=[(lo, hi, [0, 1]) for lo, hi in UNSAFE], goal=GOAL, goal_center=[6.0, 0.0],
+                        goal_dims=[0, 1], fine=4, verbose=verbose)
+    r["seed"] = seed
+    r["observations"] = learn.n_observations
+    return r
 
 
 def mpc_icy_road_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20, max_steps: int = 40) -> dict:

@@ -113,9 +113,14 @@ def test_re_verification_rejects_a_violation_of_1e_9(bike, monkeypatch):
         def __init__(self, x):
             self.x, self.message, self.nit, self.success = x, "Optimization terminated successfully", 1, True
 
-    monkeypatch.setattr(P, "minimize", lambda fun, z0, **kw: Fake(res.u.ravel()))
+    # (the solver works on the inputs scaled to [-1, 1]: hand it this plan in those units)
+    lo, hi = np.tile(mpc2.u_lower, 4), np.tile(mpc2.u_upper, 4)
+    scaled = (res.u.ravel() - 0.5 * (lo + hi)) / (0.5 * (hi - lo))
+    monkeypatch.setattr(P, "minimize", lambda fun, z0, **kw: Fake(scaled))
     out = mpc2.solve(BOX0)
+    np.testing.assert_allclose(out.u, res.u, rtol=1e-12)
     assert out.solver_success and not out.feasible and "rejected by re-verification" in out.status
+    assert -2e-9 < out.margin < 0
 
 
 def test_a_solver_failure_is_a_status(bike):

@@ -98,18 +98,18 @@ class Constraint:
         raise NotImplementedError
 
 
-_HULLS: dict = {}
+_HULLS: list = [None]
 
 
 def _step_hulls(lo: F64, hi: F64, dlo: F64 | None, dhi: F64 | None):
     """Sample boxes and hulls of consecutive boxes: (2K + 1, n) ends and their derivatives
-    (computed once per tube evaluation and shared by the constraints that check them)."""
-    key = (id(lo), id(hi), id(dlo), id(dhi))
-    hit = _HULLS.get("key")
-    if hit is not None and hit[0] == key and hit[1][0] is lo:
-        return hit[2]
+    (computed once per tube evaluation and shared by the constraints that check them: the last
+    call's arrays are kept, so identity means the same tube)."""
+    last = _HULLS[0]
+    if last is not None and all(a is b for a, b in zip(last[0], (lo, hi, dlo, dhi))):
+        return last[1]
     out = _compute_hulls(lo, hi, dlo, dhi)
-    _HULLS["key"] = (key, (lo, hi, dlo, dhi), out)  # (the arrays are held, so their ids stay theirs)
+    _HULLS[0] = ((lo, hi, dlo, dhi), out)
     return out
 
 

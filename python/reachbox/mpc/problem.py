@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 
 from ..box import Box
 from ..system import System, Tube
-from .constraints import Avoid, AvoidAll, Constraint
+from .constraints import Avoid, AvoidAll, Constraint, Margins, smooth_min
 from .costs import Cost
 
 F64 = NDArray[np.float64]
@@ -169,7 +169,7 @@ class TubeMPC:
         tolerance. Returns (feasible, smallest margin, tube, margins per constraint)."""
         u = np.asarray(u, dtype=np.float64).reshape(self.moves, self.system.m)
         if (u < self.u_lower).any() or (u > self.u_upper).any():
-            return False, -math.inf, self.tube(box0, np.clip(u, self.u_lower, self.u_upper)), {"u_bounds": -math.inf}
+            return False, -math.inf, None, {"u_bounds": -math.inf}
         try:
             tube = self.tube(box0, u)
         except ValueError as e:  # the tube blew up (unbounded / left a table): not certified
@@ -210,82 +210,67 @@ class TubeMPC:
     def _solve_once(self, box0: Box, warm_start: ArrayLike | None) -> MPCResult:
         m = self.system.m
         nz = self.moves * m
+        lo_z, hi_z = np.tile(self.u_lower, self.moves), np.tile(self.u_upper, self.moves)
+        # the solver works on the inputs scaled to [-1, 1] (inputs of very different ranges, as
+        # an acceleration in [-600, 600] beside a steering angle in [-1, 1], stall SQP)
+        mid, half, fixed = 0.5 * (lo_z + hi_z), np.maximum(0.5 * (hi_z - lo_z), 1e-300), hi_z == lo_z
+        to_u = lambda v: np.where(fixed, mid, mid + half * v)
         if warm_start is None:
-            z0 = np.tile(0.5 * (self.u_lower + self.u_upper), self.moves)
+            z0 = mid.copy()
         else:
             z0 = np.asarray(warm_start, dtype=np.float64)
             if z0.shape != (self.moves, m):
                 raise ValueError(f"warm_start must have shape ({self.moves}, {m}), got {z0.shape}")
-            z0 = np.clip(z0, self.u_lower, self.u_upper).ravel()
+            z0 = np.clip(z0.ravel(), lo_z, hi_z)
         self._counts = [0, 0]
         t_start = time.perf_counter()
         cache: dict = {}
 
-        def at(z):
-            key = z.tobytes()
+        def at(v):
+            """(cost, gradient, margins, Jacobian) at the scaled point v, or None for an unbounded
+            tube (or one that left a table): then a large cost and violated margins keep the
+            solver away."""
+            key = v.tobytes()
             if key not in cache:
                 cache.clear()
                 try:
-                    tube = self.tube(box0, z, sensitivity=True)
-                    cache[key] = self.evaluate(tube, smooth=True, derivatives=True)
+                    J, dJ, g, G = self.evaluate(self.tube(box0, to_u(v), sensitivity=True), smooth=True, derivatives=True)
+                    cache[key] = (J, dJ * half, g - self.backoff, G * half)
                 except ValueError:
-                    # an unbounded tube (or one that left a table): a large cost and violated
-                    # margins keep the solver away
                     cache[key] = None
             return cache[key]
 
-        ncon = 0
-
-        def fun(z):
-            r = at(z)
-            return (1e10, np.zeros(nz)) if r is None else (r[0], r[1])
-
-        def cons(z):
-            r = at(z)
-            return -np.ones(ncon) if r is None else r[2] - self.backoff
-
-        def cons_jac(z):
-            r = at(z)
-            return np.zeros((ncon, nz)) if r is None else r[3]
-
-        class _Stop(Exception):
-            pass
-
-        def callback(zk, *a):
-            if self.time_limit is not None and time.perf_counter() - t_start > self.time_limit:
-                raise _Stop(zk.copy())
-
-        # the solver works on the inputs scaled to [-1, 1] (inputs of very different ranges, as
-        # an acceleration in [-600, 600] beside a steering angle in [-1, 1], stall SQP)
-        mid = np.tile(0.5 * (self.u_lower + self.u_upper), self.moves)
-        half = np.tile(np.maximum(0.5 * (self.u_upper - self.u_lower), 1e-300), self.moves)
-        fixed = np.tile(self.u_upper == self.u_lower, self.moves)
-        to_u = lambda v: np.where(fixed, mid, mid + half * v)
-        sf = lambda v: (lambda r: (r[0], r[1] * half))(fun(to_u(v)))
-        sc = lambda v: cons(to_u(v))
-        sj = lambda v: cons_jac(to_u(v)) * half
-        r0 = at(z0)
+        v0 = np.where(fixed, 0.0, (z0 - mid) / half)
+        r0 = at(v0)
         if r0 is None and warm_start is not None:  # the shifted plan's tube blew up: start in the middle
-            z0 = mid.copy()
-            r0 = at(z0)
-        status, iterations, success, z = "", 0, False, z0
+            v0 = np.zeros(nz)
+            r0 = at(v0)
+        status, iterations, success, z = "", 0, False, to_u(v0)
         if r0 is None:
             status = "the warm start's tube is unbounded"
         else:
             ncon = r0[2].size
-            cons_list = [{"type": "ineq", "fun": sc, "jac": sj}] if ncon else []
-            v0 = np.where(fixed, 0.0, (z0 - mid) / half)
+            fun = lambda v: (1e10, np.zeros(nz)) if at(v) is None else at(v)[:2]
+            cons = lambda v: -np.ones(ncon) if at(v) is None else at(v)[2]
+            jac = lambda v: np.zeros((ncon, nz)) if at(v) is None else at(v)[3]
+
+            class _Stop(Exception):
+                pass
+
+            def callback(vk, *a):
+                if self.time_limit is not None and time.perf_counter() - t_start > self.time_limit:
+                    raise _Stop(vk.copy())
+
             try:
-                res = minimize(sf, v0, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * nz, constraints=cons_list,
+                res = minimize(fun, v0, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * nz,
+                               constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
                                callback=callback, options={"maxiter": self.max_iter, "ftol": self.tol})
                 z, status, iterations, success = to_u(res.x), str(res.message), int(res.nit), bool(res.success)
             except _Stop as e:
                 z, status = to_u(e.args[0]), "time limit"
-        plan = np.clip(z, np.tile(self.u_lower, self.moves), np.tile(self.u_upper, self.moves)).reshape(self.moves, m)
+        plan = np.clip(z, lo_z, hi_z).reshape(self.moves, m)
         feasible, worst, tube, per = self.verify(box0, plan)
-        J = math.nan
-        if tube is not None:
-            J = self.evaluate(tube, smooth=False)[0]
+        J = math.nan if tube is None else self.evaluate(tube, smooth=False)[0]
         if success and not feasible:
             status = f"rejected by re-verification (smallest exact margin {worst:.3g}): {status}"
         return MPCResult(feasible=feasible, u=plan, tube=tube, status=status, iterations=iterations,
@@ -293,10 +278,8 @@ class TubeMPC:
                          tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per)
 
 
-def _aggregate(p, tau: float, moves: int):
+def _aggregate(p: Margins, tau: float, moves: int) -> Margins:
     """One smooth-min lower bound per block of a constraint's margins (``moves`` blocks)."""
-    from .constraints import Margins, smooth_min
-
     g = p.g
     k = max(1, min(moves, g.size))
     parts = np.array_split(np.arange(g.size), k)

@@ -443,9 +443,6 @@ impl PyTape {
         let (uv, _, rows) = input_schedule(&u, None, m, steps)?;
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
-        if !(dt.is_finite() && dt > 0.0) || !t0.is_finite() {
-            return Err(PyValueError::new_err("dt must be positive and finite, t0 finite"));
-        }
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
         let bounds = bounds.bounds.clone();
         let res = py.detach(|| {
@@ -479,10 +476,9 @@ impl PyTape {
         let mode = parse::<DisturbanceMode>(disturbance)?;
         let params = slice(&params, "params")?.to_vec();
         check_params(&self.tape, &params)?;
-        if !(dt.is_finite() && dt > 0.0) || !t0.is_finite() {
-            return Err(PyValueError::new_err("dt must be positive and finite, t0 finite"));
-        }
-        PyPrepared::new(self.tape.clone(), bounds.bounds.clone(), params, mode, ReachSpec { dt, steps, substeps, method, t0, inflate })
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        reachbox_core::integrate::check_spec(&spec).map_err(verr)?;
+        PyPrepared::new(self.tape.clone(), bounds.bounds.clone(), params, mode, spec)
     }
 
     /// A tube of the Jacobian-based embedding (eqs. 7.27 / 7.29): box x0 (n,), inputs (1 or

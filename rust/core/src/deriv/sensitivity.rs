@@ -302,6 +302,15 @@ impl Values {
     }
 }
 
+/// The tangent rows of op `i`'s two ends (to write) and those of the ops before it (to read).
+#[inline(always)]
+fn slot(t: &mut [Vec<f64>; 2], i: usize, dirs: usize) -> ([&[f64]; 2], [&mut [f64]; 2]) {
+    let [tl, th] = t;
+    let (done_lo, rest_lo) = tl.split_at_mut(i * dirs);
+    let (done_hi, rest_hi) = th.split_at_mut(i * dirs);
+    ([done_lo, done_hi], [&mut rest_lo[..dirs], &mut rest_hi[..dirs]])
+}
+
 /// The embedding (by its definition, `embed::reference`) with the ends' tangents.
 struct Field<'a> {
     p: &'a SensitivityProblem<'a>,
@@ -346,10 +355,7 @@ impl Field<'_> {
             let i = o as usize;
             let op = tape.ops()[i];
             let bx = &mut self.bx;
-            let [tl, th] = &mut bx.t;
-            let (done_lo, rest_lo) = tl.split_at_mut(i * dirs);
-            let (done_hi, rest_hi) = th.split_at_mut(i * dirs);
-            let (out_lo, out_hi) = (&mut rest_lo[..dirs], &mut rest_hi[..dirs]);
+            let ([done_lo, done_hi], [out_lo, out_hi]) = slot(&mut bx.t, i, dirs);
             let v = &mut bx.v;
             let unit = |o: &mut [f64], e: usize| {
                 o[e] = 1.0;
@@ -429,10 +435,7 @@ impl Field<'_> {
                     let j = op_i as usize;
                     let op = tape.ops()[j];
                     let fc = &mut self.fc;
-                    let [tl, th] = &mut fc.t;
-                    let (done_lo, rest_lo) = tl.split_at_mut(j * dirs);
-                    let (done_hi, rest_hi) = th.split_at_mut(j * dirs);
-                    let (out_lo, out_hi) = (&mut rest_lo[..dirs], &mut rest_hi[..dirs]);
+                    let ([done_lo, done_hi], [out_lo, out_hi]) = slot(&mut fc.t, j, dirs);
                     let spans = match op {
                         Op::X(_) => {
                             fc.v[j] = pin;
@@ -451,7 +454,7 @@ impl Field<'_> {
                             let (bx, fv, fs) = (&self.bx, &fc.v, &fc.s);
                             let fetch = |src: usize| -> (Interval, [Tv; 2]) {
                                 let (v, t0, t1, s) = if mark[src] {
-                                    (fv[src], &done_lo[..], &done_hi[..], fs)
+                                    (fv[src], done_lo, done_hi, fs)
                                 } else {
                                     (bx.v[src], &bx.t[0][..], &bx.t[1][..], &bx.s)
                                 };
@@ -528,6 +531,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
     if problem.params.len() != tape.n_params() || problem.bounds.p() != tape.p() {
         return Err(ReachError::Args("parameters or bounds do not fit the model".into()));
     }
+    crate::integrate::check_spec(spec)?;
     let u0 = 2 * n + tape.n_params() + problem.bounds.param_names().len();
     let hold = problem.hold;
     if hold == 0 || steps % hold != 0 {

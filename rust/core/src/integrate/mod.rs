@@ -103,7 +103,8 @@ pub struct TubeData {
     pub inner_upper: Vec<f64>,
 }
 
-fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
+/// `dt` positive and finite, `t0` finite.
+pub fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
     if !(spec.dt.is_finite() && spec.dt > 0.0) {
         return Err(ReachError::Args(format!("dt must be a positive finite number, got {}", spec.dt)));
     }

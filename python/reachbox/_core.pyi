@@ -42,6 +42,9 @@ class Tape:
                     steps: int, substeps: int, method: str, disturbance: str, t0: float, inflate: bool,
                     feedback: F64 | None, order: Sequence[int] | None, reference: F64,
                     natural: bool) -> tuple[F64, F64, F64, F64, F64]: ...
+    def reach_controlled(self, x0_lo: F64, x0_hi: F64, up: F64, down: F64, bounds: Bounds, params: F64, dt: float,
+                         steps: int, substeps: int, method: str, disturbance: str, t0: float, inflate: bool,
+                         reference: F64, band: F64) -> tuple[F64, F64, F64, F64]: ...
     def eval_interval(self, xlo: F64, xhi: F64, ulo: F64, uhi: F64, wlo: F64, whi: F64, t: F64,
                       params: F64) -> tuple[F64, F64]: ...
     def embedding(self, lo: F64, hi: F64, ulo: F64, uhi: F64, bounds: Bounds, params: F64, disturbance: str,

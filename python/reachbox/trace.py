@@ -339,6 +339,29 @@ class TracedModel:
     param_names: tuple[str, ...]
     param_defaults: tuple[float | None, ...]
 
+    def __call__(self, x: Any, u: Any, w: Any, t: Any) -> list:
+        """The model's expressions re-emitted on the arguments of another trace: a traced model
+        used inside another model (closed loops, references). Its parameters keep their names."""
+        names = {code: name for name, (code, _) in _OPCODES.items()}
+        args = {"x": x, "u": u, "w": w}
+        tr = _tracer_of(*(v for k in "xuw" for v in np.asarray(args[k], dtype=object).reshape(-1)), t)
+        vals: list[Expr] = []
+        for code, a, b, c in zip(self.codes.tolist(), self.a.tolist(), self.b.tolist(), self.c.tolist()):
+            op = names[code]
+            if op in args:
+                v = tr.lift(args[op][a])
+            elif op == "t":
+                v = tr.lift(t)
+            elif op == "const":
+                v = tr.lift(c)
+            elif op == "param":
+                v = Param(self.param_names[a], self.param_defaults[a])._bind(tr)
+            else:
+                arity = _OPCODES[op][1]
+                v = tr.node(op, vals[a]._id, vals[b]._id if arity == 2 else 0, c)
+            vals.append(v)
+        return [vals[o] for o in self.outputs.tolist()]
+
     def compile(self) -> "_core.Tape":
         return _core.Tape(
             self.codes.tolist(), self.a.tolist(), self.b.tolist(), self.c.tolist(),

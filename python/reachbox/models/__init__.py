@@ -9,7 +9,7 @@ from __future__ import annotations
 from ..system import System
 from ..trace import atan, cos, minimum, sin, tan
 
-__all__ = ["planar_quadrotor", "bicycle", "equilibrium_example", "traffic_chain"]
+__all__ = ["planar_quadrotor", "body_frame_multirotor", "bicycle", "equilibrium_example", "traffic_chain"]
 
 
 def planar_quadrotor(g: float = 9.81) -> System:
@@ -21,6 +21,20 @@ def planar_quadrotor(g: float = 9.81) -> System:
         return [vy, -u[0] * sin(th) + w[0], vz, u[0] * cos(th) - g + w[1], om, u[1]]
 
     return System(f, n=6, m=2, p=2, name="planar_quadrotor")
+
+
+def body_frame_multirotor(g: float = 9.81) -> System:
+    """Planar multirotor in body-frame velocities, eq. 6.17: x = [y, h, z, v, th] (h, v the
+    horizontal / vertical velocity in the vehicle's frame), u = [u1 thrust, u2 roll rate], w = [the
+    horizontal wind force] (a function of z in the case studies). Each input acts on one state
+    (v and th), as controlled-invariant tubes need (Assumption 9)."""
+
+    def f(x, u, w, t):
+        y, h, z, v, th = x
+        return [h * cos(th) - v * sin(th), -g * sin(th) + w[0] * cos(th), h * sin(th) + v * cos(th),
+                u[0] - g * cos(th) - w[0] * sin(th), u[1]]
+
+    return System(f, n=5, m=2, p=1, name="body_frame_multirotor")
 
 
 def bicycle(lr: float = 3.3, lf: float = 2.2, disturbance: str = "additive") -> System:

@@ -548,6 +548,53 @@ impl PyTape {
         Ok((a2(t.tube.lower, steps + 1), a2(t.tube.upper, steps + 1), a3(t.tube.inner_lower), a3(t.tube.inner_upper), a2(t.reference, steps + 1)))
     }
 
+    /// A controlled-invariant tube (eqs. 6.7-6.10): box x0 (n,), the inputs applied on lower /
+    /// upper faces `up` / `down` (m,), `reference` (steps + 1, n), `band` (n,) kept around it.
+    /// Returns (lower, upper, inner lower, inner upper).
+    #[pyo3(signature = (x0_lo, x0_hi, up, down, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, reference, band))]
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn reach_controlled<'py>(
+        &self,
+        py: Python<'py>,
+        x0_lo: PyReadonlyArray1<f64>,
+        x0_hi: PyReadonlyArray1<f64>,
+        up: PyReadonlyArray1<f64>,
+        down: PyReadonlyArray1<f64>,
+        bounds: PyRef<'py, PyBounds>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+        steps: usize,
+        substeps: usize,
+        method: &Bound<'_, PyAny>,
+        disturbance: &Bound<'_, PyAny>,
+        t0: f64,
+        inflate: bool,
+        reference: PyReadonlyArray2<f64>,
+        band: PyReadonlyArray1<f64>,
+    ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>)> {
+        use reachbox_core::integrate::controlled::{reach_controlled, Authority};
+        let tape = self.tape.clone();
+        let n = tape.n();
+        let method = parse::<Method>(method)?;
+        let mode = parse::<DisturbanceMode>(disturbance)?;
+        let (xl, xh) = initial_box(&x0_lo, &x0_hi, n)?;
+        let (up, down) = (slice(&up, "up")?.to_vec(), slice(&down, "down")?.to_vec());
+        let (rv, _, _) = flat2(&reference, "reference")?;
+        let band = slice(&band, "band")?.to_vec();
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&tape, &params)?;
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let bounds = bounds.bounds.clone();
+        let res = py.detach(|| -> Result<_, String> {
+            let emb = self.embedding_for(&tape, &bounds, &params, mode)?;
+            reach_controlled(&emb, &xl, &xh, &rv, &band, Authority { up: &up, down: &down }, &spec).map_err(|e| e.to_string())
+        });
+        let t = res.map_err(verr)?;
+        let a2 = |v: Vec<f64>| Array2::from_shape_vec((steps + 1, n), v).unwrap().into_pyarray(py);
+        let a3 = |v: Vec<f64>| Array3::from_shape_vec((steps, substeps, n), v).unwrap().into_pyarray(py);
+        Ok((a2(t.lower), a2(t.upper), a3(t.inner_lower), a3(t.inner_upper)))
+    }
+
     /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, steps+1, n).
     #[pyo3(signature = (x0, u, w, params, dt, steps, substeps, t0))]
     #[allow(clippy::too_many_arguments)]

@@ -262,6 +262,7 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
 }
 
 mod lockstep;
+pub mod controlled;
 pub mod mixed;
 mod record;
 mod simulate;

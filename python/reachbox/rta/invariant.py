@@ -1,0 +1,197 @@
+"""Controlled-invariant tubes around a reference and the assurance law (thesis ch. 6.3.2).
+
+The tube (eqs. 6.7-6.10) is the embedding in which the controller's full authority ``[u_lo, u_hi]``
+plays against the disturbance bounds: on the lower face of a state its inputs take the value that
+pushes it up, on the upper face the one that pushes it down; faces never cross the reference (kept
+``band`` away from it). The assurance law (eq. 6.19) drives each input from its own state's place
+in the tube, reaching full authority on the faces, so it satisfies eq. 6.11 and keeps every state
+in the tube (Theorem 10's argument, [76] Theorem 1).
+
+The construction needs each input to act on exactly one state and monotonically there
+(Assumption 9 in the form eq. 6.17 has it): checked with the interval Jacobian of ``f`` over the
+whole tube; a ValueError says which input breaks it.
+
+Eq. 6.19 as printed pushes the wrong way (at the upper face it gives ``2 u_r - u_lo``); the law here
+gives ``u_lo`` (for an input that raises its state) on the upper face and ``u_hi`` on the lower
+face, which is what eq. 6.11 asks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..bounds import _query, as_bounds
+from ..system import DisturbanceMode, Method, System, _tube_times
+from .reference import Reference, _vector
+
+__all__ = ["Authority", "ControlledTube", "controlled_tube", "authority"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Authority:
+    """Which state each input acts on (``state[k]``, -1: none) and the input values pushing that
+    state up (``up``) and down (``down``)."""
+
+    state: tuple[int, ...]
+    up: F64
+    down: F64
+
+
+def authority(system: System, lower: ArrayLike, upper: ArrayLike, u_bounds: tuple[F64, F64], w: Any) -> Authority:
+    """The :class:`Authority` of ``system`` over the box ``[lower, upper]`` (inputs over
+    ``u_bounds``, disturbances over ``w``'s bounds on the box), from the interval Jacobian ``df/du``:
+    each input must change exactly one state's derivative and with one sign over the box."""
+    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    u_lo, u_hi = u_bounds
+    b = as_bounds(w, system.p)
+    w_lo, w_hi = _query(b._core, lo, hi, u_lo, u_hi)
+    _, (mu_lo, mu_hi), _ = system.jacobian_bounds((lo, hi), (u_lo, u_hi), (w_lo[0], w_hi[0]))
+    state, up, down = [], u_hi.copy(), u_lo.copy()
+    for k in range(system.m):
+        rows = [i for i in range(system.n) if not (mu_lo[i, k] == 0.0 and mu_hi[i, k] == 0.0)]
+        if len(rows) > 1:
+            raise ValueError(f"input {k} acts on states {rows}: a controlled-invariant tube needs each input to act "
+                             "on one state only (Assumption 9, eq. 6.17's form)")
+        if not rows:
+            state.append(-1)
+            up[k] = down[k] = 0.5 * (u_lo[k] + u_hi[k])
+            continue
+        i = rows[0]
+        if mu_lo[i, k] >= 0:
+            pass
+        elif mu_hi[i, k] <= 0:
+            up[k], down[k] = u_lo[k], u_hi[k]
+        else:
+            raise ValueError(f"the effect of input {k} on state {i} changes sign over the tube (d f_{i} / d u_{k} in "
+                             f"[{mu_lo[i, k]:.3g}, {mu_hi[i, k]:.3g}])")
+        state.append(i)
+    return Authority(tuple(state), up, down)
+
+
+@dataclass(frozen=True)
+class ControlledTube:
+    """A controlled-invariant tube: boxes ``lower`` / ``upper`` (steps + 1, n) at ``times`` around
+    ``reference``, valid under :meth:`control` (eq. 6.19) with the inputs in ``u_bounds``."""
+
+    lower: F64
+    upper: F64
+    times: F64
+    reference: Reference
+    authority: Authority
+    u_bounds: tuple[F64, F64]
+    band: F64
+
+    @property
+    def steps(self) -> int:
+        return int(self.times.shape[0] - 1)
+
+    def deviation(self) -> F64:
+        """Per sample the largest distance of a tube end from the reference (steps + 1,)."""
+        x = self.reference.x
+        return np.maximum(x - self.lower, self.upper - x).max(axis=1)
+
+    def valid_until(self, eps: float) -> int:
+        """The last sample before eq. 6.13's ``t_r`` (the first sample at which an end of the tube
+        is ``eps`` or more from the reference), at least 1; ``steps`` if the tube stays within
+        ``eps`` over the whole horizon."""
+        eps = float(eps)
+        if not (np.isfinite(eps) and eps > 0):
+            raise ValueError(f"eps must be a positive number, got {eps}")
+        out = np.flatnonzero(self.deviation() >= eps)
+        return max(int(out[0]) - 1, 1) if out.size else self.steps
+
+    def first_inside(self, lower: ArrayLike, upper: ArrayLike, until: int | None = None) -> int | None:
+        """The first sample (up to ``until``) whose box lies inside ``[lower, upper]``, or None."""
+        lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        last = self.steps if until is None else until
+        ok = np.all((self.lower[: last + 1] >= lo) & (self.upper[: last + 1] <= hi), axis=1)
+        idx = np.flatnonzero(ok)
+        return int(idx[0]) if idx.size else None
+
+    def box_at(self, t: ArrayLike) -> tuple[F64, F64]:
+        """The tube's ends at times ``t`` (scalar or (N,)), linear between samples: (..., n)."""
+        tt = np.asarray(t, dtype=np.float64)
+        dt = self.times[1] - self.times[0]
+        k = np.clip(np.floor((tt - self.times[0]) / dt).astype(int), 0, self.steps - 1)
+        a = np.clip((tt - self.times[k]) / dt, 0.0, 1.0)[..., None]
+        lo = self.lower[k] + a * (self.lower[k + 1] - self.lower[k])
+        hi = self.upper[k] + a * (self.upper[k + 1] - self.upper[k])
+        return lo, hi
+
+    def control(self, t: ArrayLike, x: ArrayLike) -> F64:
+        """The assurance input (eq. 6.19, sign as in the module docs) at time ``t`` for states ``x``
+        (n,) or (N, n): ``u_r`` plus, per input, the cube of its state's fraction of the way from
+        the reference to the face it moves towards times the way to the full push back."""
+        xx = np.asarray(x, dtype=np.float64)
+        tt = np.asarray(t, dtype=np.float64)
+        ref = self.reference
+        dt = ref.dt
+        k = np.clip(np.floor((tt - ref.times[0]) / dt).astype(int), 0, ref.steps - 1)
+        a = np.clip((tt - ref.times[k]) / dt, 0.0, 1.0)[..., None]
+        xr = ref.x[k] + a * (ref.x[k + 1] - ref.x[k])
+        ur = ref.u[k]
+        lo, hi = self.box_at(tt)
+        u = np.array(np.broadcast_to(ur, xx.shape[:-1] + (ur.shape[-1],)), dtype=np.float64)
+        au = self.authority
+        for j, i in enumerate(au.state):
+            if i < 0:
+                continue
+            d = xx[..., i] - xr[..., i]
+            above, below = hi[..., i] - xr[..., i], xr[..., i] - lo[..., i]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                f_up = np.where(above > 0, d / above, np.inf)
+                f_dn = np.where(below > 0, -d / below, np.inf)
+            f_up = np.clip(np.where(d > 0, f_up, 0.0), 0.0, 1.0) ** 3
+            f_dn = np.clip(np.where(d < 0, f_dn, 0.0), 0.0, 1.0) ** 3
+            uj = u[..., j]
+            u[..., j] = uj + f_up * (au.down[j] - uj) + f_dn * (au.up[j] - uj)
+        return u
+
+
+def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayLike, ArrayLike], w: Any, *,
+                    x0: Any = None, band: ArrayLike | None = None, disturbance: DisturbanceMode = "face",
+                    method: Method = "rk4", substeps: int = 0, inflate: bool = True) -> ControlledTube:
+    """The controlled-invariant tube of ``system`` around ``reference`` (eqs. 6.7-6.10) from the box
+    ``x0`` (default: the point ``reference.x[0]``), with the inputs in ``u_bounds`` against the
+    disturbance bounds ``w``, keeping ``band`` (n,) around the reference (default 0).
+
+    The authority structure is worked out on the reference's hull and checked again on the
+    finished tube's hull (ValueError if an input stops acting on one state with one sign there)."""
+    if not isinstance(reference, Reference):
+        raise TypeError(f"reference must be a reachbox.rta.Reference, got {type(reference).__name__}")
+    n, m = system.n, system.m
+    if reference.x.shape[1] != n or reference.u.shape[1] != m:
+        raise ValueError(f"reference is for n = {reference.x.shape[1]}, m = {reference.u.shape[1]}; the system has "
+                         f"n = {n}, m = {m}")
+    u_lo, u_hi = (_vector(v, m, "u_bounds") for v in u_bounds)
+    if np.any(u_lo > u_hi):
+        raise ValueError("u_bounds must have lower <= upper")
+    if np.any(reference.u < u_lo) or np.any(reference.u > u_hi):
+        raise ValueError("the reference's inputs leave u_bounds")
+    bd = np.zeros(n) if band is None else _vector(band, n, "band")
+    if np.any(bd < 0):
+        raise ValueError("band must be >= 0")
+    if x0 is None:
+        lo0 = hi0 = reference.x[0]
+    else:
+        box = system._box(x0)
+        lo0, hi0 = box.lower, box.upper
+    bounds = as_bounds(w, system.p)
+    ub = (u_lo, u_hi)
+    first = authority(system, np.minimum(reference.x.min(0) - bd, lo0), np.maximum(reference.x.max(0) + bd, hi0), ub, bounds)
+    L, U, _, _ = system._tape.reach_controlled(
+        np.ascontiguousarray(lo0, dtype=np.float64), np.ascontiguousarray(hi0, dtype=np.float64), first.up, first.down,
+        bounds._core, system._params.vector(None), reference.dt, reference.steps, int(substeps), method, disturbance,
+        float(reference.times[0]), bool(inflate), np.ascontiguousarray(reference.x), np.ascontiguousarray(bd))
+    check = authority(system, L.min(0), U.max(0), ub, bounds)
+    if check.state != first.state or not (np.array_equal(check.up, first.up) and np.array_equal(check.down, first.down)):
+        raise ValueError("the inputs' authority structure changes over the tube (an input acts on another state or "
+                         "with another sign there); the tube would not be controlled invariant")
+    times, _ = _tube_times(float(reference.times[0]), reference.dt, reference.steps, int(substeps))
+    return ControlledTube(L, U, times, reference, first, ub, bd)

@@ -1,0 +1,263 @@
+"""Reference trajectories for runtime assurance (thesis ch. 6.4, 7.5): LQR on the linearisation,
+rolled out with the disturbance's current mean.
+
+Sign convention, used everywhere in :mod:`reachbox.rta`: ``u = u_r + K (x - x_r)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_continuous_are
+
+import math
+from typing import Any
+
+from ..bounds import LinearCoord
+from ..gp import GaussianProcess, GPBounds, GridPosterior
+from ..system import System
+from ..trace import abs, clip, exp, param
+
+__all__ = ["Reference", "lqr_gain", "LQRReference", "GPMeans"]
+
+F64 = NDArray[np.float64]
+
+
+def _matrix(v: ArrayLike, shape: tuple[int, int], name: str) -> F64:
+    a = np.asarray(v, dtype=np.float64)
+    if a.ndim == 1 and shape[0] == shape[1] and a.shape == (shape[0],):
+        a = np.diag(a)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    return a
+
+
+def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> F64:
+    """The LQR gain K (m x n) of ``u = u_r + K (x - x_r)`` for ``x' = A x + B u`` (continuous time,
+    scipy's Riccati solver): ``K = -R^-1 B^T P``. Raises ValueError when no stabilising solution
+    exists or ``A + B K`` is not Hurwitz."""
+    A = np.asarray(A, dtype=np.float64)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"A must be square, got shape {A.shape}")
+    n = A.shape[0]
+    B = np.asarray(B, dtype=np.float64)
+    if B.ndim != 2 or B.shape[0] != n:
+        raise ValueError(f"B must have shape ({n}, m), got {B.shape}")
+    m = B.shape[1]
+    Q, R = _matrix(Q, (n, n), "Q"), _matrix(R, (m, m), "R")
+    if np.any(np.linalg.eigvalsh(0.5 * (R + R.T)) <= 0):
+        raise ValueError("R must be positive definite")
+    try:
+        P = solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as e:
+        raise ValueError(f"the LQR has no stabilising solution (is (A, B) stabilisable?): {e}") from None
+    K = -np.linalg.solve(R, B.T @ P)
+    poles = np.linalg.eigvals(A + B @ K)
+    if not np.all(np.isfinite(poles)) or poles.real.max() >= 0:
+        raise ValueError(f"the LQR does not stabilise the linearisation: A + B K has an eigenvalue with real part "
+                         f"{poles.real.max():.3g} >= 0")
+    return K
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference trajectory: states ``x`` at ``times`` (steps + 1, n) and inputs ``u`` (steps,
+    m), ``u[k]`` the reference input over step k. The tube and the assurance law read ``x_r``
+    linear between the samples and ``u_r`` held over each step."""
+
+    times: F64
+    x: F64
+    u: F64
+
+    @property
+    def dt(self) -> float:
+        return float(self.times[1] - self.times[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.u.shape[0])
+
+    def at(self, t: float) -> tuple[F64, F64]:
+        """``(x_r(t), u_r(t))``: the state interpolated linearly, the input of the step holding t."""
+        k = int(np.clip(np.floor((t - self.times[0]) / self.dt), 0, self.steps - 1))
+        a = float(np.clip((t - self.times[k]) / self.dt, 0.0, 1.0))
+        return self.x[k] + a * (self.x[k + 1] - self.x[k]), self.u[k]
+
+
+class LQRReference:
+    """References from the LQR of ``system`` linearised at ``(target, u_target, w = 0)``: the closed
+    loop ``u = sat(u_target + K (x - target))`` rolled out with RK4 under the disturbance
+    ``w_mean(x)`` (e.g. the GP mean), inputs held over each step and saturated to ``u_bounds``
+    shrunk by ``reserve`` of their range on each side (the assurance law needs authority left
+    around ``u_r``)."""
+
+    def __init__(self, system: System, target: ArrayLike, u_target: ArrayLike, Q: ArrayLike, R: ArrayLike,
+                 u_bounds: tuple[ArrayLike, ArrayLike], *, reserve: float = 0.2) -> None:
+        if not isinstance(system, System):
+            raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
+        n, m = system.n, system.m
+        self.system = system
+        self.target = _vector(target, n, "target")
+        self.u_target = _vector(u_target, m, "u_target")
+        lo, hi = (_vector(v, m, "u_bounds") for v in u_bounds)
+        if np.any(lo >= hi):
+            raise ValueError("u_bounds must have lower < upper in every input")
+        if not 0 <= reserve < 0.5:
+            raise ValueError(f"reserve must be in [0, 0.5), got {reserve}")
+        self.u_bounds = (lo, hi)
+        span = hi - lo
+        self.u_sat = (lo + reserve * span, hi - reserve * span)
+        if np.any(self.u_target < self.u_sat[0]) or np.any(self.u_target > self.u_sat[1]):
+            raise ValueError("u_target must lie inside u_bounds shrunk by the reserve")
+        A, B, _ = system.jacobian(self.target, self.u_target, np.zeros(system.p))
+        self.A, self.B = A, B
+        self.K = lqr_gain(A, B, Q, R)
+        self._loops: dict[tuple[int, int], System] = {}
+
+    def policy(self, x: F64) -> F64:
+        """The saturated LQR input at states ``x`` (n,) or (N, n)."""
+        return np.clip(self.u_target + (np.asarray(x) - self.target) @ self.K.T, *self.u_sat)
+
+    def generate(self, x0: ArrayLike, *, t0: float, dt: float, steps: int,
+                 w_mean: "GPMeans | Callable[[F64], ArrayLike] | None" = None) -> Reference:
+        """The reference from ``x0`` at ``t0`` over ``steps`` steps of ``dt``: the closed loop
+        ``x' = f(x, policy(x), w_mean(x))`` (feedback and disturbance evaluated at every RK4
+        stage; ``u[k] = policy(x[k])``). With :class:`GPMeans` the roll-out runs in the engine
+        (the GP data enter as parameters of a traced closed loop, traced once per data capacity);
+        a Python callable ``w_mean(x) -> w`` runs in Python; None means ``w = 0``."""
+        n, p = self.system.n, self.system.p
+        x0 = _vector(x0, n, "x0")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be positive, got {dt}")
+        if isinstance(w_mean, GPMeans):
+            cap = w_mean.capacity()
+            loop = self._loops.get((id(w_mean), cap))
+            if loop is None:
+                loop = self._closed_loop(w_mean, cap)
+                self._loops[(id(w_mean), cap)] = loop
+            xs = loop.simulate(x0, dt=dt, steps=steps, substeps=1, t0=float(t0), params=w_mean.params(cap))
+        else:
+            wz = np.zeros(p)
+            wf = (lambda s: wz) if w_mean is None else (lambda s: np.asarray(w_mean(s), dtype=np.float64).reshape(p))
+            f = self.system.eval
+
+            def rhs(s: F64) -> F64:
+                return f(s, self.policy(s), wf(s))
+
+            x, out = x0.copy(), [x0]
+            for _ in range(steps):
+                k1 = rhs(x)
+                k2 = rhs(x + 0.5 * dt * k1)
+                k3 = rhs(x + 0.5 * dt * k2)
+                k4 = rhs(x + dt * k3)
+                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                out.append(x)
+            xs = np.array(out)
+        if not np.all(np.isfinite(xs)):
+            raise ValueError("the reference diverged (non-finite state)")
+        times = t0 + dt * np.arange(steps + 1)
+        return Reference(times, xs, self.policy(xs[:-1]))
+
+    def _closed_loop(self, means: "GPMeans", cap: int) -> System:
+        K, lo, hi = self.K, self.u_sat[0], self.u_sat[1]
+        traced, xt, ut = self.system.traced, self.target, self.u_target
+
+        def f(x, u, w, t):
+            uu = [clip(ut[i] + sum(K[i, j] * (x[j] - xt[j]) for j in range(len(xt))), lo[i], hi[i])
+                  for i in range(len(ut))]
+            return traced(x, uu, means.expressions(x, t, cap), t)
+
+        return System(f, n=self.system.n, name=f"{self.system.name}_lqr_reference")
+
+
+class GPMeans:
+    """The posterior means of a :class:`~reachbox.gp.GPBounds`' GPs (constant parts: their
+    midpoints) as traced expressions of the state and time, the GP data entering as parameters
+    (zero-padded to a capacity that doubles as observations arrive), so that a traced model can
+    use them (:meth:`LQRReference.generate`)."""
+
+    def __init__(self, bounds: GPBounds) -> None:
+        if not isinstance(bounds, GPBounds):
+            raise TypeError(f"bounds must be a reachbox.gp.GPBounds, got {type(bounds).__name__}")
+        self.parts: list[tuple[int, list, GaussianProcess]] = []
+        self.constants: dict[int, float] = {}
+        for k, part in enumerate(bounds.parts):
+            if isinstance(part[1], GridPosterior):
+                coords = list(part[0])
+                for c in coords:
+                    _coord_expr(c, None)  # checks the coordinate kind
+                self.parts.append((k, coords, part[1].gp))
+            else:
+                self.constants[k] = 0.5 * (part[0] + part[1])
+        self.p = len(bounds.parts)
+
+    def capacity(self) -> int:
+        most = max([gp.n_observations for _, _, gp in self.parts] + [1])
+        return 1 << max(2, (most - 1).bit_length())
+
+    def expressions(self, x: Any, t: Any, cap: int) -> list:
+        out: list = [0.0] * self.p
+        for k, v in self.constants.items():
+            out[k] = v
+        for k, coords, gp in self.parts:
+            q = [_coord_expr(c, x) for c in coords]
+            ls = np.broadcast_to(gp.length_scale, (len(q),))
+            s: Any = 0.0
+            for j in range(cap):
+                d2 = sum(((q[d] - param(f"gp{k}_c{j}_{d}", 0.0)) / float(ls[d])) ** 2 for d in range(len(q)))
+                term = param(f"gp{k}_a{j}", 0.0) * gp.signal_variance * exp(-0.5 * d2)
+                if gp.time_decay is not None:
+                    rate = 0.5 * math.log(1.0 - gp.time_decay)
+                    term = term * exp(rate * abs(t - param(f"gp{k}_t{j}", 0.0)))
+                s = s + term
+            out[k] = s
+        return out
+
+    def params(self, cap: int) -> dict[str, float]:
+        vals: dict[str, float] = {}
+        for k, coords, gp in self.parts:
+            nobs = gp.n_observations
+            for j in range(cap):
+                vals[f"gp{k}_a{j}"] = float(gp._alpha[j]) if j < nobs else 0.0
+                for d in range(len(coords)):
+                    vals[f"gp{k}_c{j}_{d}"] = float(gp.X[j, d]) if j < nobs else 0.0
+                if gp.time_decay is not None:
+                    vals[f"gp{k}_t{j}"] = float(gp.times[j]) if j < nobs else 0.0
+        return vals
+
+    def __call__(self, x: ArrayLike) -> F64:
+        """The means at state ``x`` (n,), evaluated with numpy (time-invariant GPs)."""
+        xa = np.asarray(x, dtype=np.float64)
+        w = np.empty(self.p)
+        for k, v in self.constants.items():
+            w[k] = v
+        for k, coords, gp in self.parts:
+            q = np.array([[float(c(xa)) if isinstance(c, LinearCoord) else xa[int(c[1:])] for c in coords]])
+            w[k] = float(gp.predict(q, return_std=False)[0])
+        return w
+
+
+def _coord_expr(c: Any, x: Any) -> Any:
+    """A GP coordinate of the state as an expression of ``x`` (None: only check the kind)."""
+    if isinstance(c, str) and c.startswith("x") and c[1:].isdigit():
+        return None if x is None else x[int(c[1:])]
+    if isinstance(c, LinearCoord):
+        return None if x is None else sum(w * x[j] for j, w in c.terms)
+    raise ValueError(f"only disturbances learned over state coordinates are supported here; {c!r} is not one")
+
+
+def _vector(v: ArrayLike, size: int, name: str) -> F64:
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be an array of {size} numbers") from None
+    if a.shape != (size,):
+        raise ValueError(f"{name} must have {size} entries, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    return a

@@ -1,0 +1,162 @@
+"""Algorithm 4 (thesis ch. 6.3): runtime assurance of reference tracking with tubes recomputed as
+the disturbance is learned.
+
+:class:`TrackingRTA` holds the current plan: a reference from the current state (LQR on the
+linearisation, rolled out with the GP means), its controlled-invariant tube from the point state,
+and the time ``t_r`` of eq. 6.13 at which the tube first reaches ``eps`` from the reference. Until
+``t_r`` the assurance law keeps the state in the tube, hence within ``eps`` of the reference
+(Theorem 10); at ``t_r`` it takes an observation of the disturbance, updates the GPs and plans
+again from the state reached. Sign convention: ``u = u_r + K (x - x_r)`` (the reference's LQR).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..bounds import LinearCoord
+from ..box import Box
+from ..gp import GPBounds
+from ..system import DisturbanceMode, System
+from .invariant import ControlledTube, controlled_tube
+from .reference import GPMeans, LQRReference, _vector
+
+__all__ = ["Plan", "TrackingRTA"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One planning of Algorithm 4: made at ``t`` from state ``x`` with ``observations`` in the
+    GPs; ``tube`` (with its reference), ``t_exit`` (the last sample before eq. 6.13's ``t_r``;
+    the horizon's end if the tube stays within eps), ``t_land`` (first tube box inside the landing box up to ``t_exit``, or None),
+    ``width`` the tube's largest width up to ``t_exit`` and ``seconds`` the time planning took."""
+
+    t: float
+    x: F64
+    observations: int
+    tube: ControlledTube
+    t_exit: float
+    t_land: float | None
+    width: float
+    seconds: float
+
+
+@dataclass
+class TrackingRTA:
+    """Runtime assurance of reference tracking (Algorithm 4).
+
+    ``system`` is the model with the unknown parts as disturbances ``w``; ``bounds`` a
+    :class:`~reachbox.gp.GPBounds` whose GPs learn them (observations are added to those GPs);
+    ``reference`` an :class:`LQRReference` towards the target; ``eps`` the tracking threshold;
+    ``land`` an optional landing box (the reference's target must lie inside it); the tube runs
+    ``horizon`` seconds in steps of ``dt`` keeping ``band`` around the reference (see
+    :func:`controlled_tube`). Ch. 7's sliding window of observations
+    sliding window) is the GPs' own ``window``.
+
+    Use :meth:`step` in the control loop: it plans when needed (taking an observation through
+    ``measure(t, x) -> w`` at every ``t_r``) and returns the assurance input."""
+
+    system: System
+    bounds: GPBounds
+    reference: LQRReference
+    eps: float
+    land: Box | None = None
+    horizon: float = 10.0
+    dt: float = 0.01
+    band: ArrayLike | None = None
+    disturbance: DisturbanceMode = "face"
+    plans: list[Plan] = field(default_factory=list, init=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.system, System):
+            raise TypeError(f"system must be a reachbox.System, got {type(self.system).__name__}")
+        if not isinstance(self.bounds, GPBounds):
+            raise TypeError(f"bounds must be a reachbox.gp.GPBounds, got {type(self.bounds).__name__}")
+        if not isinstance(self.reference, LQRReference):
+            raise TypeError(f"reference must be an LQRReference, got {type(self.reference).__name__}")
+        if self.reference.system is not self.system:
+            raise ValueError("reference must be built for the same system")
+        n = self.system.n
+        self.eps = float(self.eps)
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise ValueError(f"eps must be a positive number, got {self.eps}")
+        self.band = np.zeros(n) if self.band is None else _vector(self.band, n, "band")
+        if np.any(self.band < 0) or np.any(self.band >= self.eps):
+            raise ValueError(f"band must lie in [0, eps) = [0, {self.eps})")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        self.steps = int(round(self.horizon / self.dt))
+        if self.steps < 1:
+            raise ValueError(f"horizon must be at least one step dt, got {self.horizon}")
+        if self.land is not None:
+            if not isinstance(self.land, Box) or self.land.lower.shape != (n,):
+                raise ValueError(f"land must be a reachbox.Box of {n} states")
+            if not self.land.contains(self.reference.target):
+                raise ValueError("the landing box does not contain the reference's end (the LQR target)")
+        if len(self.bounds.parts) != self.system.p:
+            raise ValueError(f"bounds have {len(self.bounds.parts)} disturbances, the system has p = {self.system.p}")
+        self.means = GPMeans(self.bounds)
+
+    # -------------------------------------------------------------- the learned disturbance
+    @property
+    def plan(self) -> Plan | None:
+        return self.plans[-1] if self.plans else None
+
+    @property
+    def observations(self) -> int:
+        return sum(gp.n_observations for _, _, gp in self.means.parts)
+
+    def observe(self, t: float, x: ArrayLike, w: ArrayLike) -> None:
+        """Add the observed disturbance values ``w`` (p,) at state ``x`` (time ``t``) to the GPs."""
+        x = _vector(x, self.system.n, "x")
+        w = _vector(w, self.system.p, "w")
+        for k, coords, gp in self.means.parts:
+            q = np.array([[float(c(x)) if isinstance(c, LinearCoord) else x[int(c[1:])] for c in coords]])
+            gp.add(q, np.array([w[k]]), None if gp.time_decay is None else np.array([float(t)]))
+
+    # -------------------------------------------------------------- Algorithm 4
+    def replan(self, t: float, x: ArrayLike) -> Plan:
+        """A new reference from ``x`` at ``t``, its tube from the point ``x``, ``t_r`` (eq. 6.13)."""
+        start = time.perf_counter()
+        x = _vector(x, self.system.n, "x")
+        ref = self.reference.generate(x, t0=float(t), dt=self.dt, steps=self.steps, w_mean=self.means)
+        tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
+        w = self.bounds.update(float(t) if tv else None)
+        tube = controlled_tube(self.system, ref, self.reference.u_bounds, w, band=self.band,
+                               disturbance=self.disturbance)
+        k = tube.valid_until(self.eps)
+        land = None
+        if self.land is not None:
+            j = tube.first_inside(self.land.lower, self.land.upper, until=k)
+            land = None if j is None else float(tube.times[j])
+        width = float((tube.upper[: k + 1] - tube.lower[: k + 1]).max())
+        plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, time.perf_counter() - start)
+        self.plans.append(plan)
+        return plan
+
+    def due(self, t: float) -> bool:
+        """Is a new plan due at ``t`` (no plan yet, or ``t >= t_r``)?"""
+        p = self.plan
+        return p is None or (t >= p.t_exit and (p.t_land is None or p.t_land > p.t_exit))
+
+    def step(self, t: float, x: ArrayLike, measure: Callable[[float, F64], ArrayLike] | None = None) -> F64:
+        """The assurance input at ``t`` for state ``x``; at ``t_r`` (or first) an observation
+        ``measure(t, x)`` is added to the GPs and the plan is made again from ``x``."""
+        xx = _vector(x, self.system.n, "x")
+        if self.due(t):
+            if measure is not None:
+                self.observe(t, xx, measure(t, xx))
+            self.replan(t, xx)
+        return self.control(t, xx)
+
+    def control(self, t: float, x: ArrayLike) -> F64:
+        """Eq. 6.19 on the current plan's tube."""
+        if self.plan is None:
+            raise ValueError("no plan yet: call step() or replan() first")
+        return self.plan.tube.control(t, x)

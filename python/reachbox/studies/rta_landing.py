@@ -1,0 +1,205 @@
+"""Ch. 6.4: runtime assurance of a multirotor landing in a wind field (Algorithm 4, Figure 6.2).
+
+The body-frame multirotor (eq. 6.17, :func:`~reachbox.models.body_frame_multirotor`) flies from
+x0 = (y, h, z, v, th) = (-4, 0, 6, 0, 0.1) to the landing box eq. 7.46 under the wind force g(z),
+a GP mean through eight values (seed 0: case_studies.md's table; seed s > 0: the eight values
+drawn from the GP prior N(0, sf = 5)). A GP (sf = 5, l = 2, sn = 0.01) learns g from one noisy
+observation per recomputation; its ``mu -/+ 3 sigma`` table over z (Lipschitz margins) bounds the
+controlled-invariant tube (eqs. 6.7-6.10) around an LQR reference (Q = diag(1000, 20, 500, 500, 1)
+in this state order, i.e. case_studies.md's code values for (y, z, h, v, th); R = diag(20, 20))
+rolled out with the GP mean. :class:`~reachbox.rta.TrackingRTA` applies eq. 6.19 at 1 kHz
+(zero-order hold) and recomputes when the tube reaches eps = 0.3 from the reference (eq. 6.13).
+
+Deviation from the thesis, stated: the LQR target is the centre of the landing box, (0, 0, -0.5,
+0, 0): the thesis's origin lies on the box's upper z face, where no tube around a reference
+converging to it from above can ever lie inside the box.
+
+Checked on the true plant at every 1 ms step: the distance from the active reference (<= eps,
+Theorem 10) and, at every tube sample, containment in the active tube; landing: the first tube box
+inside the landing box, and the true state inside it then.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import time
+
+import numpy as np
+
+from ..box import Box
+from ..gp import GaussianProcess, GPBounds
+from ..models import body_frame_multirotor
+from ..rta import LQRReference, TrackingRTA
+
+A_G = 9.81
+NODES = np.arange(-2.0, 13.0, 2.0)
+WIND = np.array([-0.66005468347438, 1.71910828159421, -2.73909534657961, 3.76474225408493, 3.65733558594356,
+                 -0.116994810217270, 2.40224375111040, -2.86490929098228])
+SF, LS, SN = 5.0, 2.0, 0.01
+X0 = np.array([-4.0, 0.0, 6.0, 0.0, 0.1])
+TARGET = np.array([0.0, 0.0, -0.5, 0.0, 0.0])
+LAND = Box([-0.5, -0.1, -1.0, -0.1, -math.pi / 6], [0.5, 0.1, 0.0, 0.1, math.pi / 6])  # eq. 7.46
+U_BOUNDS = (np.array([-5.0, -5.0]), np.array([15.0, 5.0]))
+Q = np.diag([1000.0, 20.0, 500.0, 500.0, 1.0])
+R = np.diag([20.0, 20.0])
+EPS = 0.3
+BAND = np.array([0.0, 0.0, 0.0, 0.05, 0.01])  # around v and th, where the sampled law acts
+GRID = np.linspace(-6.0, 16.0, 881)
+OUTSIDE = 3.0 * math.sqrt(SF) + 20.0  # beyond the grid: the prior's range, generously
+SIM_DT, TUBE_DT, HORIZON, T_MAX = 0.001, 0.01, 10.0, 40.0
+
+
+def true_wind(seed: int) -> tuple[np.ndarray, callable]:
+    """(the eight node values, g(z)): the GP mean through them (seed 0: the thesis's table)."""
+    vals = WIND if seed == 0 else np.random.default_rng(1000 + seed).normal(0.0, math.sqrt(SF), NODES.size)
+    gp = GaussianProcess([LS], SF, SN ** 2).fit(NODES[:, None], vals)
+    alpha, zs = gp._alpha.copy(), gp.X[:, 0].copy()
+
+    def g(z: float) -> float:
+        return float(SF * np.dot(alpha, np.exp(-0.5 * ((z - zs) / LS) ** 2)))
+
+    return vals, g
+
+
+def _rk4(x: np.ndarray, u: np.ndarray, g, h: float) -> np.ndarray:
+    def f(s):
+        y, hh, z, v, th = s
+        c, si, w = math.cos(th), math.sin(th), g(z)
+        return np.array([hh * c - v * si, -A_G * si + w * c, hh * si + v * c, u[0] - A_G * c - w * si, u[1]])
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def make_rta(observations: int = 0) -> TrackingRTA:
+    model = body_frame_multirotor(A_G)
+    gp = GaussianProcess([LS], SF, SN ** 2)
+    bounds = GPBounds([gp], ["x2"], [GRID], sqrt_beta=3.0, outside=(-OUTSIDE, OUTSIDE))
+    ref = LQRReference(model, TARGET, [A_G, 0.0], Q, R, U_BOUNDS)
+    return TrackingRTA(model, bounds, ref, EPS, land=LAND, horizon=HORIZON, dt=TUBE_DT, band=BAND)
+
+
+def fly(seed: int, t_max: float = T_MAX) -> dict:
+    """One landing: the loop of Algorithm 4 against the true plant; the checks and the plans."""
+    _, g = true_wind(seed)
+    noise = np.random.default_rng(seed)
+    rta = make_rta()
+
+    def measure(t, x):
+        return [g(float(x[2])) + SN * noise.normal()]
+
+    x = X0.copy()
+    worst_dev, outside_tube, over_eps, i0 = 0.0, 0, 0, 0
+    landed, land_t, in_land = False, None, False
+    steps = int(round(t_max / SIM_DT))
+    per_tube = int(round(TUBE_DT / SIM_DT))
+    path = [x.copy()]
+    for i in range(steps):
+        t = i * SIM_DT
+        before = rta.plan
+        u = rta.step(t, x, measure)
+        plan = rta.plan
+        if plan is not before:
+            i0 = i
+        xr, _ = plan.tube.reference.at(t)
+        dev = float(np.abs(x - xr).max())
+        worst_dev = max(worst_dev, dev)
+        over_eps += dev > EPS
+        if (i - i0) % per_tube == 0:
+            k = (i - i0) // per_tube
+            outside_tube += bool(np.any(x < plan.tube.lower[k]) or np.any(x > plan.tube.upper[k]))
+        if plan.t_land is not None and t >= plan.t_land - 1e-12:
+            landed, land_t, in_land = True, t, bool(LAND.contains(x))
+            break
+        x = _rk4(x, u, g, SIM_DT)
+        if i % 20 == 0:
+            path.append(x.copy())
+    return {
+        "seed": seed, "landed": landed, "landing_time": land_t, "state_in_landing_box": in_land,
+        "worst_deviation": worst_dev, "steps_over_eps": int(over_eps), "tube_escapes": int(outside_tube),
+        "recomputations": [{"t": p.t, "observations": p.observations, "tube_width": p.width, "valid_until": p.t_exit,
+                            "t_land": p.t_land, "seconds": p.seconds} for p in rta.plans],
+        "_rta": rta, "_path": np.array(path),
+    }
+
+
+def rta_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20,
+                      t_max: float = T_MAX) -> dict:
+    """Algorithm 4 landings over ``seeds`` winds; prints the recomputations of seed 0 and the
+    per-seed checks, writes Figure 6.2 (seed 0)."""
+    start = time.perf_counter()
+    runs = [fly(s, t_max) for s in range(seeds)]
+    secs = [r["seconds"] for run in runs for r in run["recomputations"]]
+    first = runs[0]
+    print("seed 0 recomputations (t, observations, tube width, valid until, compute ms):")
+    for r in first["recomputations"]:
+        print(f"  t={r['t']:6.3f}  obs={r['observations']:3d}  width={r['tube_width']:.3f}  "
+              f"until={r['valid_until']:6.3f}  {1e3 * r['seconds']:.1f} ms")
+    print("seed  landed  t_land  max|x-x_r|  >eps  tube escapes  recomputations")
+    for run in runs:
+        print(f"{run['seed']:4d}  {str(run['landed']):6s}  {run['landing_time'] or float('nan'):6.2f}  "
+              f"{run['worst_deviation']:10.4f}  {run['steps_over_eps']:4d}  {run['tube_escapes']:12d}  "
+              f"{len(run['recomputations']):5d}")
+    result = {
+        "eps": EPS, "seeds": seeds,
+        "landed": sum(r["landed"] and r["state_in_landing_box"] for r in runs),
+        "steps_over_eps": sum(r["steps_over_eps"] for r in runs),
+        "tube_escapes": sum(r["tube_escapes"] for r in runs),
+        "worst_deviation": max(r["worst_deviation"] for r in runs),
+        "landing_times": [r["landing_time"] for r in runs],
+        "recomputation_seconds": {"median": float(np.median(secs)), "worst": float(np.max(secs))},
+        "runs": [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs],
+        "study_seconds": time.perf_counter() - start,
+    }
+    print(f"landed {result['landed']}/{seeds}; steps over eps {result['steps_over_eps']}; tube escapes "
+          f"{result['tube_escapes']}; worst deviation {result['worst_deviation']:.4f} (eps {EPS}); recomputation "
+          f"median {1e3 * result['recomputation_seconds']['median']:.1f} ms, worst "
+          f"{1e3 * result['recomputation_seconds']['worst']:.1f} ms")
+    if plot:
+        result["figure"] = str(_figure(first, pathlib.Path(out)))
+    return result
+
+
+def _figure(run: dict, out: pathlib.Path) -> pathlib.Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    rta: TrackingRTA = run["_rta"]
+    _, g = true_wind(run["seed"])
+    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 8), gridspec_kw={"height_ratios": [3, 1.3]})
+    for p in rta.plans:
+        k = int(round((p.t_exit - p.t) / TUBE_DT))
+        tube, ref = p.tube, p.tube.reference
+        for j in range(0, k + 1, 5):
+            a.add_patch(plt.Rectangle((tube.lower[j, 0], tube.lower[j, 2]), tube.upper[j, 0] - tube.lower[j, 0],
+                                      tube.upper[j, 2] - tube.lower[j, 2], fc="none", ec="tab:red", lw=0.4))
+        a.plot(ref.x[: k + 1, 0], ref.x[: k + 1, 2], "k--", lw=0.8)
+    path = run["_path"]
+    a.plot(path[:, 0], path[:, 2], "b", lw=1.2, label="true trajectory")
+    a.add_patch(plt.Rectangle((LAND.lower[0], LAND.lower[2]), 1.0, 1.0, fc="tab:green", alpha=0.3, label="landing box"))
+    a.set_xlabel("y")
+    a.set_ylabel("z")
+    a.legend(loc="upper right")
+    a.set_title("Algorithm 4: references (dashed) and controlled-invariant tubes")
+    zz = np.linspace(-2, 8, 300)
+    gp = rta.means.parts[0][2]
+    mu, sd = gp.predict(zz[:, None])
+    b.fill_between(zz, mu - 3 * sd, mu + 3 * sd, color="tab:blue", alpha=0.2)
+    b.plot(zz, mu, "b--", label="GP mean")
+    b.plot(zz, [g(v) for v in zz], "k", label="true wind")
+    b.plot(gp.X[:, 0], gp.y, "k.", label="observations")
+    b.set_xlabel("z")
+    b.set_ylabel("g(z)")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    path_out = out / "rta_landing.png"
+    fig.savefig(path_out, dpi=120)
+    plt.close(fig)
+    return path_out

@@ -149,8 +149,8 @@ class ControlledTube:
                 f_dn = np.where(below > 0, -d / below, np.inf)
             f_up = np.clip(np.where(d > 0, f_up, 0.0), 0.0, 1.0) ** 3
             f_dn = np.clip(np.where(d < 0, f_dn, 0.0), 0.0, 1.0) ** 3
-            uj = u[..., j]
-            u[..., j] = uj + f_up * (au.down[j] - uj) + f_dn * (au.up[j] - uj)
+            uj = u[..., j]  # (one of f_up, f_dn is 0; written so that a face gives the bound exactly)
+            u[..., j] = (1.0 - f_up - f_dn) * uj + f_up * au.down[j] + f_dn * au.up[j]
         return u
 
 

@@ -91,13 +91,20 @@ class Reference:
 
 class LQRReference:
     """References from the LQR of ``system`` linearised at ``(target, u_target, w = 0)``: the closed
-    loop ``u = sat(u_target + K (x - target))`` rolled out with RK4 under the disturbance
-    ``w_mean(x)`` (e.g. the GP mean), inputs held over each step and saturated to ``u_bounds``
-    shrunk by ``reserve`` of their range on each side (the assurance law needs authority left
-    around ``u_r``)."""
+    loop ``u = sat(u* + K clip(x - x*, -error_clip, error_clip))`` rolled out with RK4 under the
+    disturbance ``w_mean(x)`` (e.g. the GP mean), the inputs saturated to ``u_bounds`` shrunk by
+    ``reserve`` of their range on each side (the assurance law needs authority left around
+    ``u_r``).
+
+    ``(x*, u*)`` is ``(target, u_target)``, or with ``trim`` the equilibrium ``trim(w)`` for the
+    mean disturbance ``w`` at the target (e.g. the tilt and thrust that hover in a steady wind):
+    without it a steady disturbance leaves the LQR an offset. ``error_clip`` (n,) bounds the
+    deviation the LQR sees, so that far from the target it does not ask for extreme attitudes."""
 
     def __init__(self, system: System, target: ArrayLike, u_target: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                 u_bounds: tuple[ArrayLike, ArrayLike], *, reserve: float = 0.2) -> None:
+                 u_bounds: tuple[ArrayLike, ArrayLike], *, reserve: float = 0.2,
+                 trim: Callable[[F64], tuple[ArrayLike, ArrayLike]] | None = None,
+                 error_clip: ArrayLike | None = None) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         n, m = system.n, system.m
@@ -117,11 +124,32 @@ class LQRReference:
         A, B, _ = system.jacobian(self.target, self.u_target, np.zeros(system.p))
         self.A, self.B = A, B
         self.K = lqr_gain(A, B, Q, R)
+        if trim is not None and not callable(trim):
+            raise TypeError("trim must be a callable w -> (x_target, u_target)")
+        self.trim = trim
+        self.error_clip = np.full(n, np.inf) if error_clip is None else np.asarray(error_clip, dtype=np.float64)
+        if self.error_clip.shape != (n,) or np.any(np.isnan(self.error_clip)):
+            raise ValueError(f"error_clip must have {n} entries (inf: no clip), got shape {self.error_clip.shape}")
+        if np.any(~(self.error_clip > 0)):
+            raise ValueError("error_clip must be > 0")
         self._loops: dict[tuple[int, int], System] = {}
+        self._now = (self.target, self.u_target)
 
     def policy(self, x: F64) -> F64:
-        """The saturated LQR input at states ``x`` (n,) or (N, n)."""
-        return np.clip(self.u_target + (np.asarray(x) - self.target) @ self.K.T, *self.u_sat)
+        """The saturated LQR input at states ``x`` (n,) or (N, n) (towards the current trim)."""
+        xt, ut = self._now
+        e = np.clip(np.asarray(x) - xt, -self.error_clip, self.error_clip)
+        return np.clip(ut + e @ self.K.T, *self.u_sat)
+
+    def _retrim(self, w_mean: Any) -> None:
+        if self.trim is None:
+            return
+        w = np.zeros(self.system.p) if w_mean is None else np.asarray(w_mean(self.target), dtype=np.float64)
+        xt, ut = self.trim(w)
+        xt, ut = _vector(xt, self.system.n, "trim's x_target"), _vector(ut, self.system.m, "trim's u_target")
+        if np.any(ut < self.u_sat[0]) or np.any(ut > self.u_sat[1]):
+            raise ValueError(f"the trim input {ut} for the mean disturbance {w} leaves u_bounds shrunk by the reserve")
+        self._now = (xt, ut)
 
     def generate(self, x0: ArrayLike, *, t0: float, dt: float, steps: int,
                  w_mean: "GPMeans | Callable[[F64], ArrayLike] | None" = None) -> Reference:
@@ -134,13 +162,17 @@ class LQRReference:
         x0 = _vector(x0, n, "x0")
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive, got {dt}")
+        self._retrim(w_mean)
         if isinstance(w_mean, GPMeans):
             cap = w_mean.capacity()
             loop = self._loops.get((id(w_mean), cap))
             if loop is None:
                 loop = self._closed_loop(w_mean, cap)
                 self._loops[(id(w_mean), cap)] = loop
-            xs = loop.simulate(x0, dt=dt, steps=steps, substeps=1, t0=float(t0), params=w_mean.params(cap))
+            values = w_mean.params(cap)
+            values.update({f"ref_x{j}": float(v) for j, v in enumerate(self._now[0])})
+            values.update({f"ref_u{i}": float(v) for i, v in enumerate(self._now[1])})
+            xs = loop.simulate(x0, dt=dt, steps=steps, substeps=1, t0=float(t0), params=values)
         else:
             wz = np.zeros(p)
             wf = (lambda s: wz) if w_mean is None else (lambda s: np.asarray(w_mean(s), dtype=np.float64).reshape(p))
@@ -164,12 +196,13 @@ class LQRReference:
         return Reference(times, xs, self.policy(xs[:-1]))
 
     def _closed_loop(self, means: "GPMeans", cap: int) -> System:
-        K, lo, hi = self.K, self.u_sat[0], self.u_sat[1]
-        traced, xt, ut = self.system.traced, self.target, self.u_target
+        K, lo, hi, ec = self.K, self.u_sat[0], self.u_sat[1], self.error_clip
+        traced, n, m = self.system.traced, self.system.n, self.system.m
 
         def f(x, u, w, t):
-            uu = [clip(ut[i] + sum(K[i, j] * (x[j] - xt[j]) for j in range(len(xt))), lo[i], hi[i])
-                  for i in range(len(ut))]
+            e = [x[j] - param(f"ref_x{j}") for j in range(n)]
+            e = [clip(e[j], -ec[j], ec[j]) if np.isfinite(ec[j]) else e[j] for j in range(n)]
+            uu = [clip(param(f"ref_u{i}") + sum(K[i, j] * e[j] for j in range(n)), lo[i], hi[i]) for i in range(m)]
             return traced(x, uu, means.expressions(x, t, cap), t)
 
         return System(f, n=self.system.n, name=f"{self.system.name}_lqr_reference")

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..bounds import LinearCoord
+from ..bounds import GridBounds, LinearCoord
 from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
@@ -35,7 +35,8 @@ class Plan:
     """One planning of Algorithm 4: made at ``t`` from state ``x`` with ``observations`` in the
     GPs; ``tube`` (with its reference), ``t_exit`` (the last sample before eq. 6.13's ``t_r``;
     the horizon's end if the tube stays within eps), ``t_land`` (first tube box inside the landing box up to ``t_exit``, or None),
-    ``width`` the tube's largest width up to ``t_exit`` and ``seconds`` the time planning took."""
+    ``width`` the tube's largest width up to ``t_exit``, ``bounds`` the disturbance bounds the tube
+    used and ``seconds`` the time planning took."""
 
     t: float
     x: F64
@@ -44,6 +45,7 @@ class Plan:
     t_exit: float
     t_land: float | None
     width: float
+    bounds: GridBounds
     seconds: float
 
 
@@ -136,7 +138,7 @@ class TrackingRTA:
             j = tube.first_inside(self.land.lower, self.land.upper, until=k)
             land = None if j is None else float(tube.times[j])
         width = float((tube.upper[: k + 1] - tube.lower[: k + 1]).max())
-        plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, time.perf_counter() - start)
+        plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, w, time.perf_counter() - start)
         self.plans.append(plan)
         return plan
 

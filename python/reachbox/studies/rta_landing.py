@@ -3,16 +3,23 @@
 The body-frame multirotor (eq. 6.17, :func:`~reachbox.models.body_frame_multirotor`) flies from
 x0 = (y, h, z, v, th) = (-4, 0, 6, 0, 0.1) to the landing box eq. 7.46 under the wind force g(z),
 a GP mean through eight values (seed 0: case_studies.md's table; seed s > 0: the eight values
-drawn from the GP prior N(0, sf = 5)). A GP (sf = 5, l = 2, sn = 0.01) learns g from one noisy
+drawn from N(0, 1.5^2), ch. 7.5.2's redraw of the wind). A GP (sf = 5, l = 2, sn = 0.01) learns g from one noisy
 observation per recomputation; its ``mu -/+ 3 sigma`` table over z (Lipschitz margins) bounds the
 controlled-invariant tube (eqs. 6.7-6.10) around an LQR reference (Q = diag(1000, 20, 500, 500, 1)
 in this state order, i.e. case_studies.md's code values for (y, z, h, v, th); R = diag(20, 20))
 rolled out with the GP mean. :class:`~reachbox.rta.TrackingRTA` applies eq. 6.19 at 1 kHz
 (zero-order hold) and recomputes when the tube reaches eps = 0.3 from the reference (eq. 6.13).
 
-Deviation from the thesis, stated: the LQR target is the centre of the landing box, (0, 0, -0.5,
-0, 0): the thesis's origin lies on the box's upper z face, where no tube around a reference
-converging to it from above can ever lie inside the box.
+Deviations from the thesis, stated: the LQR target is the centre of the landing box (z = -0.5): the
+thesis's origin lies on the box's upper z face, where no tube around a reference converging to it
+from above can ever lie inside the box. The LQR hovers at the trim of the mean wind there (tilt
+atan(w / g), thrust |(g, w)|; without it a steady wind leaves an offset that can keep the vehicle
+out of the box) and sees the position errors clipped to 1 m (from 4 m away the plain LQR asks for
+attitudes that flip the vehicle on some winds).
+
+Theorem 10 holds where the bounds do (``mu +- 3 sigma`` is a high-probability bound, and none of
+these winds has an RKHS norm below 3): the study also counts the tube samples at which the true
+wind at the true state lay outside the bounds the active tube used.
 
 Checked on the true plant at every 1 ms step: the distance from the active reference (<= eps,
 Theorem 10) and, at every tube sample, containment in the active tube; landing: the first tube box
@@ -45,14 +52,16 @@ Q = np.diag([1000.0, 20.0, 500.0, 500.0, 1.0])
 R = np.diag([20.0, 20.0])
 EPS = 0.3
 BAND = np.array([0.0, 0.0, 0.0, 0.05, 0.01])  # around v and th, where the sampled law acts
+ERROR_CLIP = np.array([1.0, np.inf, 1.0, np.inf, np.inf])  # the LQR's view of the deviation (no extreme tilts)
 GRID = np.linspace(-6.0, 16.0, 881)
 OUTSIDE = 3.0 * math.sqrt(SF) + 20.0  # beyond the grid: the prior's range, generously
+DRAW_STD = 1.5  # seeds > 0: node values N(0, 1.5^2), ch. 7.5.2's redraw of the wind
 SIM_DT, TUBE_DT, HORIZON, T_MAX = 0.001, 0.01, 10.0, 40.0
 
 
 def true_wind(seed: int) -> tuple[np.ndarray, callable]:
     """(the eight node values, g(z)): the GP mean through them (seed 0: the thesis's table)."""
-    vals = WIND if seed == 0 else np.random.default_rng(1000 + seed).normal(0.0, math.sqrt(SF), NODES.size)
+    vals = WIND if seed == 0 else np.random.default_rng(1000 + seed).normal(0.0, DRAW_STD, NODES.size)
     gp = GaussianProcess([LS], SF, SN ** 2).fit(NODES[:, None], vals)
     alpha, zs = gp._alpha.copy(), gp.X[:, 0].copy()
 
@@ -75,11 +84,18 @@ def _rk4(x: np.ndarray, u: np.ndarray, g, h: float) -> np.ndarray:
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def make_rta(observations: int = 0) -> TrackingRTA:
+def hover_trim(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The hover equilibrium at the target in a steady wind w: tilt atan(w / g), thrust |(g, w)|."""
+    x = TARGET.copy()
+    x[4] = math.atan2(float(w[0]), A_G)
+    return x, np.array([math.hypot(A_G, float(w[0])), 0.0])
+
+
+def make_rta() -> TrackingRTA:
     model = body_frame_multirotor(A_G)
     gp = GaussianProcess([LS], SF, SN ** 2)
     bounds = GPBounds([gp], ["x2"], [GRID], sqrt_beta=3.0, outside=(-OUTSIDE, OUTSIDE))
-    ref = LQRReference(model, TARGET, [A_G, 0.0], Q, R, U_BOUNDS)
+    ref = LQRReference(model, TARGET, [A_G, 0.0], Q, R, U_BOUNDS, trim=hover_trim, error_clip=ERROR_CLIP)
     return TrackingRTA(model, bounds, ref, EPS, land=LAND, horizon=HORIZON, dt=TUBE_DT, band=BAND)
 
 
@@ -93,7 +109,7 @@ def fly(seed: int, t_max: float = T_MAX) -> dict:
         return [g(float(x[2])) + SN * noise.normal()]
 
     x = X0.copy()
-    worst_dev, outside_tube, over_eps, i0 = 0.0, 0, 0, 0
+    worst_dev, outside_tube, over_eps, wind_out, i0 = 0.0, 0, 0, 0, 0
     landed, land_t, in_land = False, None, False
     steps = int(round(t_max / SIM_DT))
     per_tube = int(round(TUBE_DT / SIM_DT))
@@ -112,6 +128,8 @@ def fly(seed: int, t_max: float = T_MAX) -> dict:
         if (i - i0) % per_tube == 0:
             k = (i - i0) // per_tube
             outside_tube += bool(np.any(x < plan.tube.lower[k]) or np.any(x > plan.tube.upper[k]))
+            lo, hi = plan.bounds.query(x, x)
+            wind_out += not (lo[0, 0] <= g(float(x[2])) <= hi[0, 0])
         if plan.t_land is not None and t >= plan.t_land - 1e-12:
             landed, land_t, in_land = True, t, bool(LAND.contains(x))
             break
@@ -121,6 +139,7 @@ def fly(seed: int, t_max: float = T_MAX) -> dict:
     return {
         "seed": seed, "landed": landed, "landing_time": land_t, "state_in_landing_box": in_land,
         "worst_deviation": worst_dev, "steps_over_eps": int(over_eps), "tube_escapes": int(outside_tube),
+        "wind_outside_bounds": int(wind_out),
         "recomputations": [{"t": p.t, "observations": p.observations, "tube_width": p.width, "valid_until": p.t_exit,
                             "t_land": p.t_land, "seconds": p.seconds} for p in rta.plans],
         "_rta": rta, "_path": np.array(path),
@@ -139,16 +158,18 @@ def rta_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds:
     for r in first["recomputations"]:
         print(f"  t={r['t']:6.3f}  obs={r['observations']:3d}  width={r['tube_width']:.3f}  "
               f"until={r['valid_until']:6.3f}  {1e3 * r['seconds']:.1f} ms")
-    print("seed  landed  t_land  max|x-x_r|  >eps  tube escapes  recomputations")
+    print("seed  landed  t_land  max|x-x_r|  >eps  tube escapes  wind outside bounds  recomputations")
     for run in runs:
         print(f"{run['seed']:4d}  {str(run['landed']):6s}  {run['landing_time'] or float('nan'):6.2f}  "
               f"{run['worst_deviation']:10.4f}  {run['steps_over_eps']:4d}  {run['tube_escapes']:12d}  "
+              f"{run['wind_outside_bounds']:19d}  "
               f"{len(run['recomputations']):5d}")
     result = {
         "eps": EPS, "seeds": seeds,
         "landed": sum(r["landed"] and r["state_in_landing_box"] for r in runs),
         "steps_over_eps": sum(r["steps_over_eps"] for r in runs),
         "tube_escapes": sum(r["tube_escapes"] for r in runs),
+        "wind_outside_bounds": sum(r["wind_outside_bounds"] for r in runs),
         "worst_deviation": max(r["worst_deviation"] for r in runs),
         "landing_times": [r["landing_time"] for r in runs],
         "recomputation_seconds": {"median": float(np.median(secs)), "worst": float(np.max(secs))},
@@ -156,7 +177,7 @@ def rta_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds:
         "study_seconds": time.perf_counter() - start,
     }
     print(f"landed {result['landed']}/{seeds}; steps over eps {result['steps_over_eps']}; tube escapes "
-          f"{result['tube_escapes']}; worst deviation {result['worst_deviation']:.4f} (eps {EPS}); recomputation "
+          f"{result['tube_escapes']}; wind samples outside their bounds {result['wind_outside_bounds']}; worst deviation {result['worst_deviation']:.4f} (eps {EPS}); recomputation "
           f"median {1e3 * result['recomputation_seconds']['median']:.1f} ms, worst "
           f"{1e3 * result['recomputation_seconds']['worst']:.1f} ms")
     if plot:

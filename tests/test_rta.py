@@ -1,0 +1,186 @@
+"""Runtime assurance (thesis ch. 6): controlled-invariant tubes (eqs. 6.7-6.10) checked by Monte
+Carlo against the true closed loop under the assurance law eq. 6.19 and worst-case disturbance
+signals inside the bounds; LQR references (engine and Python roll-outs agree); Algorithm 4's
+closed loop on a landing; bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import reachbox as rb
+from reachbox.gp import GaussianProcess, GPBounds
+from reachbox.models import body_frame_multirotor
+from reachbox.montecarlo import disturbance_signals
+from reachbox.rta import GPMeans, LQRReference, TrackingRTA, controlled_tube, lqr_gain
+from reachbox.studies import rta_landing as L
+
+G = 9.81
+
+
+def wind_setup(observations=(6.0, 5.0, 4.0)):
+    _, g = L.true_wind(0)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2)
+    z = np.array(observations)
+    gp.fit(z[:, None], [g(v) for v in z])
+    bounds = GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, outside=(-L.OUTSIDE, L.OUTSIDE))
+    return g, gp, bounds
+
+
+def body_f(x, u, w):
+    """eq. 6.17 on arrays (..., 5), (..., 2), (...,)."""
+    y, h, z, v, th = np.moveaxis(x, -1, 0)
+    c, s = np.cos(th), np.sin(th)
+    return np.stack([h * c - v * s, -G * s + w * c, h * s + v * c, u[..., 0] - G * c - w * s, u[..., 1]], -1)
+
+
+def test_controlled_tube_contains_the_true_closed_loop():
+    """10^4 true trajectories from a box under eq. 6.19 (zero-order hold at 1 ms) with disturbance
+    signals (uniform, bang-bang, vertex) inside the GP table's bounds at the true state: none
+    leaves the tube at any of its samples."""
+    _, gp, gpb = wind_setup()
+    model = body_frame_multirotor(G)
+    bounds = gpb.update()
+    ref = LQRReference(model, L.TARGET, [G, 0.0], L.Q, L.R, L.U_BOUNDS, trim=L.hover_trim, error_clip=L.ERROR_CLIP)
+    x0 = np.array([-1.0, 0.2, 5.0, -0.3, 0.05])
+    steps, dt, fine = 150, 0.01, 10
+    r = ref.generate(x0, t0=0.0, dt=dt, steps=steps, w_mean=GPMeans(gpb))
+    box = rb.Box.from_center(x0, [0.01, 0.01, 0.01, 0.02, 0.005])
+    tube = controlled_tube(model, r, L.U_BOUNDS, bounds, x0=box, band=L.BAND)
+    assert tube.authority.state == (3, 4)
+    assert np.all(tube.lower <= r.x) and np.all(r.x <= tube.upper)
+    width = tube.upper - tube.lower
+    assert width[-1, 1] > width[0, 1]  # h has no input: its faces open with the wind's uncertainty
+    count = 10_000
+    rng = np.random.default_rng(3)
+    x = box.sample(count, rng, corners=True)
+    c = disturbance_signals([0.0], [1.0], count, steps * fine, rng)[..., 0]
+    h = dt / fine
+    escapes, worst = 0, 0.0
+
+    def rhs(s, u, ck):
+        lo, hi = bounds.query(s, s)
+        return body_f(s, u, lo[:, 0] + ck * (hi[:, 0] - lo[:, 0]))
+
+    for k in range(steps * fine):
+        if k % fine == 0:
+            j = k // fine
+            gap = np.maximum(tube.lower[j] - x, x - tube.upper[j]).max()
+            worst = max(worst, float(gap))
+            escapes += int((np.maximum(tube.lower[j] - x, x - tube.upper[j]).max(axis=1) > 1e-9).sum())
+        u = tube.control(k * h, x)
+        assert np.all(u >= L.U_BOUNDS[0]) and np.all(u <= L.U_BOUNDS[1])
+        ck = c[:, k]
+        k1 = rhs(x, u, ck)
+        k2 = rhs(x + 0.5 * h * k1, u, ck)
+        k3 = rhs(x + 0.5 * h * k2, u, ck)
+        k4 = rhs(x + h * k3, u, ck)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    gap = np.maximum(tube.lower[-1] - x, x - tube.upper[-1]).max(axis=1)
+    escapes += int((gap > 1e-9).sum())
+    assert escapes == 0, f"{escapes} trajectory samples leave the tube (worst by {max(worst, gap.max()):.3e})"
+
+
+def test_assurance_law_eq_6_19():
+    _, _, gpb = wind_setup()
+    model = body_frame_multirotor(G)
+    ref = LQRReference(model, L.TARGET, [G, 0.0], L.Q, L.R, L.U_BOUNDS)
+    r = ref.generate([0.0, 0.0, 1.0, 0.0, 0.0], t0=0.0, dt=0.01, steps=50, w_mean=GPMeans(gpb))
+    tube = controlled_tube(model, r, L.U_BOUNDS, gpb.update(), band=L.BAND)
+    t = 0.2
+    lo, hi = tube.box_at(t)
+    xr, ur = r.at(t)
+    # on the reference: the reference input; on the faces of v / th: full authority pushing back
+    np.testing.assert_allclose(tube.control(t, xr), ur)
+    x = np.array([xr, xr, xr, xr])
+    x[0, 3], x[1, 3], x[2, 4], x[3, 4] = hi[3], lo[3], hi[4], lo[4]
+    u = tube.control(t, x)
+    assert u[0, 0] == L.U_BOUNDS[0][0] and u[1, 0] == L.U_BOUNDS[1][0]
+    assert u[2, 1] == L.U_BOUNDS[0][1] and u[3, 1] == L.U_BOUNDS[1][1]
+    # half way to the upper face: u_r + (1/2)^3 (u_lo - u_r)
+    x = xr.copy()
+    x[3] = xr[3] + 0.5 * (hi[3] - xr[3])
+    assert tube.control(t, x)[0] == pytest.approx(ur[0] + 0.125 * (L.U_BOUNDS[0][0] - ur[0]))
+
+
+def test_engine_reference_equals_python_rollout():
+    _, _, gpb = wind_setup()
+    model = body_frame_multirotor(G)
+    ref = LQRReference(model, L.TARGET, [G, 0.0], L.Q, L.R, L.U_BOUNDS, trim=L.hover_trim, error_clip=L.ERROR_CLIP)
+    means = GPMeans(gpb)
+    x0 = [-4.0, 0.0, 6.0, 0.0, 0.1]
+    fast = ref.generate(x0, t0=1.0, dt=0.01, steps=300, w_mean=means)
+    slow = ref.generate(x0, t0=1.0, dt=0.01, steps=300, w_mean=means.__call__)
+    np.testing.assert_allclose(fast.x, slow.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.u, slow.u, rtol=0, atol=1e-9)
+    assert fast.times[0] == 1.0 and fast.x.shape == (301, 5)
+    # the trim shifts the target with the mean wind at it: the LQR settles on the tilted hover
+    w = means(L.TARGET)
+    assert ref._now[0][4] == pytest.approx(math.atan2(w[0], G))
+    long = ref.generate([0.0, 0.0, -0.5, 0.0, 0.0], t0=0.0, dt=0.01, steps=3000, w_mean=means)
+    np.testing.assert_allclose(long.x[-1], ref._now[0], atol=1e-3)
+
+
+def test_traced_model_replay():
+    s = body_frame_multirotor(G)
+    loop = rb.System(lambda x, u, w, t: s.traced(x, [G + x[3], u[0]], [0.3 * x[2]], t), n=5, m=1)
+    x = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
+    np.testing.assert_array_equal(loop.eval(x, [0.7]), s.eval(x, [G + 0.4, 0.7], [0.3 * 0.3]))
+
+
+def test_tracking_rta_lands_within_eps():
+    """Algorithm 4 on one wind (reduced rta-landing): lands, never over eps, never out of its tube,
+    the wind always inside the bounds in force (Theorem 10's premise)."""
+    run = L.fly(1, t_max=20.0)
+    assert run["landed"] and run["state_in_landing_box"], run["landing_time"]
+    assert run["steps_over_eps"] == 0 and run["tube_escapes"] == 0 and run["wind_outside_bounds"] == 0
+    assert run["worst_deviation"] < L.EPS
+    rec = run["recomputations"]
+    assert len(rec) >= 3 and all(b["t"] > a["t"] for a, b in zip(rec, rec[1:]))
+    assert [r["observations"] for r in rec] == list(range(1, len(rec) + 1))
+    assert rec[-1]["t_land"] is not None
+
+
+def test_bad_input():
+    model = body_frame_multirotor(G)
+    _, _, gpb = wind_setup()
+    ref = LQRReference(model, L.TARGET, [G, 0.0], L.Q, L.R, L.U_BOUNDS)
+    with pytest.raises(ValueError, match="eps"):
+        TrackingRTA(model, gpb, ref, 0.0)
+    with pytest.raises(ValueError, match="eps"):
+        TrackingRTA(model, gpb, ref, -1.0)
+    with pytest.raises(ValueError, match="landing box"):
+        TrackingRTA(model, gpb, ref, 0.3, land=rb.Box([1, -1, -1, -1, -1], [2, 1, 0, 1, 1]))
+    with pytest.raises(ValueError, match="band"):
+        TrackingRTA(model, gpb, ref, 0.3, band=[0, 0, 0, 0.3, 0])
+    with pytest.raises(ValueError, match="land"):
+        TrackingRTA(model, gpb, ref, 0.3, land=rb.Box([0], [1]))
+    # an LQR that cannot stabilise: an unstable mode the input does not reach
+    with pytest.raises(ValueError, match="stabilis"):
+        lqr_gain([[1.0, 0.0], [0.0, -1.0]], [[0.0], [1.0]], [1.0, 1.0], [[1.0]])
+    with pytest.raises(ValueError, match="Q must have shape"):
+        lqr_gain(np.zeros((2, 2)), [[0.0], [1.0]], np.eye(3), [[1.0]])
+    with pytest.raises(ValueError, match="target"):
+        LQRReference(model, [0.0, 0.0], [G, 0.0], L.Q, L.R, L.U_BOUNDS)
+    with pytest.raises(ValueError, match="u_target"):
+        LQRReference(model, L.TARGET, [20.0, 0.0], L.Q, L.R, L.U_BOUNDS)
+    r = ref.generate(L.X0, t0=0.0, dt=0.01, steps=20, w_mean=GPMeans(gpb))
+    other = rb.System(lambda x, u, w, t: [u[0] + w[0]], n=1, m=1, p=1)
+    with pytest.raises(ValueError, match="reference is for"):
+        controlled_tube(other, r, ([-1.0], [1.0]), rb.ConstantBounds([-1.0], [1.0]))
+    with pytest.raises(ValueError, match="band"):
+        controlled_tube(model, r, L.U_BOUNDS, gpb.update(), band=[-1, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match="inputs leave"):
+        controlled_tube(model, r, ([0.0, -1.0], [1.0, 1.0]), gpb.update())
+    # an input acting on two states, and one whose effect changes sign over the tube
+    two = rb.System(lambda x, u, w, t: [u[0] + w[0], x[0] + 2 * u[0]], n=2, m=1, p=1)
+    flip = rb.System(lambda x, u, w, t: [x[0] * u[0] + w[0]], n=1, m=1, p=1)
+    from reachbox.rta import Reference
+    r2 = Reference(np.arange(3) * 0.1, np.zeros((3, 2)), np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="acts on states"):
+        controlled_tube(two, r2, ([-1.0], [1.0]), rb.ConstantBounds([-0.1], [0.1]))
+    r1 = Reference(np.arange(3) * 0.1, np.zeros((3, 1)), np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="changes sign"):
+        controlled_tube(flip, r1, ([-1.0], [1.0]), rb.ConstantBounds([-0.1], [0.1]), x0=rb.Box([-0.5], [0.5]))

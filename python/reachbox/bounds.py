@@ -131,7 +131,7 @@ class GridTable:
     ) -> None:
         # the argument forms are read here; the engine checks the grid and the values
         self.on = [on] if _single_coord(on) else list(on)  # type: ignore[arg-type]
-        one_axis = all(np.ndim(v) == 0 for v in grid)  # type: ignore[union-attr]
+        one_axis = (isinstance(grid, np.ndarray) and grid.ndim == 1) or all(np.ndim(v) == 0 for v in grid)  # type: ignore[union-attr]
         self.grid = [np.ascontiguousarray(ax, dtype=np.float64) for ax in ([grid] if one_axis else grid)]  # type: ignore[union-attr]
         self.lower = np.ascontiguousarray(lower, dtype=np.float64)
         self.upper = np.ascontiguousarray(upper, dtype=np.float64)

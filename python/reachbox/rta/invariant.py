@@ -25,10 +25,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..bounds import _query, as_bounds
-from ..system import DisturbanceMode, Method, System, _tube_times
+from ..system import DisturbanceMode, Method, System
 from .reference import Reference, _vector
 
-__all__ = ["Authority", "ControlledTube", "controlled_tube", "authority"]
+__all__ = ["Authority", "ControlledTube", "controlled_tube", "authority", "check_authority", "join"]
 
 F64 = NDArray[np.float64]
 
@@ -46,15 +46,22 @@ class Authority:
 def authority(system: System, lower: ArrayLike, upper: ArrayLike, u_bounds: tuple[F64, F64], w: Any) -> Authority:
     """The :class:`Authority` of ``system`` over the box ``[lower, upper]`` (inputs over
     ``u_bounds``, disturbances over ``w``'s bounds on the box), from the interval Jacobian ``df/du``:
-    each input must change exactly one state's derivative and with one sign over the box."""
+    each input must change exactly one state's derivative and with one sign over the box (for a
+    model that reads the time, at t = 0)."""
     lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     u_lo, u_hi = u_bounds
-    b = as_bounds(w, system.p)
-    w_lo, w_hi = _query(b._core, lo, hi, u_lo, u_hi)
-    _, (mu_lo, mu_hi), _ = system.jacobian_bounds((lo, hi), (u_lo, u_hi), (w_lo[0], w_hi[0]))
+    n, m = system.n, system.m
+    w_lo, w_hi = _query(as_bounds(w, system.p)._core, lo, hi, u_lo, u_hi)
+    # the core's interval Jacobian over one box of (x, u, w) (the model's time is taken as 0)
+    zlo = np.concatenate([lo, u_lo, w_lo[0]])[None]
+    zhi = np.concatenate([hi, u_hi, w_hi[0]])[None]
+    if not (np.all(np.isfinite(zlo)) and np.all(np.isfinite(zhi))):
+        raise ValueError("the authority check needs finite bounds of x, u and w over the tube")
+    mlo, mhi = system._tape.jacobian_bounds(zlo, zhi, np.zeros(1), system._params.vector(None))
+    mu_lo, mu_hi = mlo[0][:, n:n + m], mhi[0][:, n:n + m]
     state, up, down = [], u_hi.copy(), u_lo.copy()
-    for k in range(system.m):
-        rows = [i for i in range(system.n) if not (mu_lo[i, k] == 0.0 and mu_hi[i, k] == 0.0)]
+    for k in range(m):
+        rows = [i for i in range(n) if not (mu_lo[i, k] == 0.0 and mu_hi[i, k] == 0.0)]
         if len(rows) > 1:
             raise ValueError(f"input {k} acts on states {rows}: a controlled-invariant tube needs each input to act "
                              "on one state only (Assumption 9, eq. 6.17's form)")
@@ -156,13 +163,19 @@ class ControlledTube:
 
 def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayLike, ArrayLike], w: Any, *,
                     x0: Any = None, band: ArrayLike | None = None, disturbance: DisturbanceMode = "face",
-                    method: Method = "rk4", substeps: int = 0, inflate: bool = True) -> ControlledTube:
+                    method: Method = "rk4", substeps: int = 0, inflate: bool = True, stop: float | None = None,
+                    authority_: Authority | None = None, verify: bool = True) -> ControlledTube:
     """The controlled-invariant tube of ``system`` around ``reference`` (eqs. 6.7-6.10) from the box
     ``x0`` (default: the point ``reference.x[0]``), with the inputs in ``u_bounds`` against the
     disturbance bounds ``w``, keeping ``band`` (n,) around the reference (default 0).
 
-    The authority structure is worked out on the reference's hull and checked again on the
-    finished tube's hull (ValueError if an input stops acting on one state with one sign there)."""
+    ``stop=eps`` ends the tube (and its reference) at eq. 6.13's ``t_r``, the first sample at which
+    an end is ``eps`` or more from the reference.
+
+    The authority structure is worked out on the reference's hull (or given as ``authority_``) and
+    checked again on the finished tube's hull (ValueError if an input stops acting on one state
+    with one sign there; ``verify=False`` leaves that check to the caller, e.g. for a tube computed
+    in pieces: :func:`check_authority`)."""
     if not isinstance(reference, Reference):
         raise TypeError(f"reference must be a reachbox.rta.Reference, got {type(reference).__name__}")
     n, m = system.n, system.m
@@ -182,16 +195,43 @@ def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayL
     else:
         box = system._box(x0)
         lo0, hi0 = box.lower, box.upper
+    if stop is not None and not (np.isfinite(stop) and stop > 0):
+        raise ValueError(f"stop must be a positive number (eps) or None, got {stop}")
     bounds = as_bounds(w, system.p)
     ub = (u_lo, u_hi)
-    first = authority(system, np.minimum(reference.x.min(0) - bd, lo0), np.maximum(reference.x.max(0) + bd, hi0), ub, bounds)
+    first = authority_ if authority_ is not None else authority(
+        system, np.minimum(reference.x.min(0) - bd, lo0), np.maximum(reference.x.max(0) + bd, hi0), ub, bounds)
     L, U, _, _ = system._tape.reach_controlled(
         np.ascontiguousarray(lo0, dtype=np.float64), np.ascontiguousarray(hi0, dtype=np.float64), first.up, first.down,
         bounds._core, system._params.vector(None), reference.dt, reference.steps, int(substeps), method, disturbance,
-        float(reference.times[0]), bool(inflate), np.ascontiguousarray(reference.x), np.ascontiguousarray(bd))
-    check = authority(system, L.min(0), U.max(0), ub, bounds)
-    if check.state != first.state or not (np.array_equal(check.up, first.up) and np.array_equal(check.down, first.down)):
+        float(reference.times[0]), bool(inflate), np.ascontiguousarray(reference.x), np.ascontiguousarray(bd),
+        None if stop is None else float(stop))
+    k = L.shape[0] - 1
+    if k < reference.steps:
+        reference = Reference(reference.times[: k + 1], reference.x[: k + 1], reference.u[:k])
+    if verify:
+        check_authority(system, first, L, U, ub, bounds)
+    return ControlledTube(L, U, reference.times.copy(), reference, first, ub, bd)
+
+
+def check_authority(system: System, expected: Authority, lower: F64, upper: F64, u_bounds: tuple[F64, F64],
+                    w: Any) -> None:
+    """ValueError unless the authority structure over the hull of the boxes ``lower`` / ``upper``
+    (rows) is ``expected`` (the one a tube was computed with)."""
+    check = authority(system, lower.min(0), upper.max(0), u_bounds, w)
+    if check.state != expected.state or not (np.array_equal(check.up, expected.up)
+                                             and np.array_equal(check.down, expected.down)):
         raise ValueError("the inputs' authority structure changes over the tube (an input acts on another state or "
                          "with another sign there); the tube would not be controlled invariant")
-    times, _ = _tube_times(float(reference.times[0]), reference.dt, reference.steps, int(substeps))
-    return ControlledTube(L, U, times, reference, first, ub, bd)
+
+
+def join(parts: list[ControlledTube]) -> ControlledTube:
+    """Tubes computed in pieces (each starting from the last box of the one before) as one."""
+    if len(parts) == 1:
+        return parts[0]
+    a = parts[0]
+    cat = lambda xs: np.concatenate([xs[0]] + [v[1:] for v in xs[1:]])  # noqa: E731
+    ref = Reference(cat([p.reference.times for p in parts]), cat([p.reference.x for p in parts]),
+                    np.concatenate([p.reference.u for p in parts]))
+    return ControlledTube(cat([p.lower for p in parts]), cat([p.upper for p in parts]), ref.times.copy(), ref,
+                          a.authority, a.u_bounds, a.band)

@@ -152,17 +152,19 @@ class LQRReference:
         self._now = (xt, ut)
 
     def generate(self, x0: ArrayLike, *, t0: float, dt: float, steps: int,
-                 w_mean: "GPMeans | Callable[[F64], ArrayLike] | None" = None) -> Reference:
+                 w_mean: "GPMeans | Callable[[F64], ArrayLike] | None" = None, retrim: bool = True) -> Reference:
         """The reference from ``x0`` at ``t0`` over ``steps`` steps of ``dt``: the closed loop
         ``x' = f(x, policy(x), w_mean(x))`` (feedback and disturbance evaluated at every RK4
         stage; ``u[k] = policy(x[k])``). With :class:`GPMeans` the roll-out runs in the engine
         (the GP data enter as parameters of a traced closed loop, traced once per data capacity);
-        a Python callable ``w_mean(x) -> w`` runs in Python; None means ``w = 0``."""
+        a Python callable ``w_mean(x) -> w`` runs in Python; None means ``w = 0``. ``retrim=False``
+        keeps the trim of the previous call (a reference continued in pieces)."""
         n, p = self.system.n, self.system.p
         x0 = _vector(x0, n, "x0")
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive, got {dt}")
-        self._retrim(w_mean)
+        if retrim:
+            self._retrim(w_mean)
         if isinstance(w_mean, GPMeans):
             cap = w_mean.capacity()
             loop = self._loops.get((id(w_mean), cap))

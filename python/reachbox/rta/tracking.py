@@ -22,7 +22,7 @@ from ..bounds import GridBounds, LinearCoord
 from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
-from .invariant import ControlledTube, controlled_tube
+from .invariant import ControlledTube, check_authority, controlled_tube, join
 from .reference import GPMeans, LQRReference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
@@ -73,6 +73,7 @@ class TrackingRTA:
     dt: float = 0.01
     band: ArrayLike | None = None
     disturbance: DisturbanceMode = "face"
+    chunk: int = 100
     plans: list[Plan] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
@@ -96,6 +97,8 @@ class TrackingRTA:
         self.steps = int(round(self.horizon / self.dt))
         if self.steps < 1:
             raise ValueError(f"horizon must be at least one step dt, got {self.horizon}")
+        if not (isinstance(self.chunk, (int, np.integer)) and self.chunk >= 1):
+            raise ValueError(f"chunk must be a positive number of steps, got {self.chunk}")
         if self.land is not None:
             if not isinstance(self.land, Box) or self.land.lower.shape != (n,):
                 raise ValueError(f"land must be a reachbox.Box of {n} states")
@@ -127,11 +130,25 @@ class TrackingRTA:
         """A new reference from ``x`` at ``t``, its tube from the point ``x``, ``t_r`` (eq. 6.13)."""
         start = time.perf_counter()
         x = _vector(x, self.system.n, "x")
-        ref = self.reference.generate(x, t0=float(t), dt=self.dt, steps=self.steps, w_mean=self.means)
         tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
         w = self.bounds.update(float(t) if tv else None)
-        tube = controlled_tube(self.system, ref, self.reference.u_bounds, w, band=self.band,
-                               disturbance=self.disturbance)
+        # the reference and its tube in pieces of `chunk` steps, until the tube reaches eps (eq.
+        # 6.13) or the horizon ends: only what the plan uses is computed
+        parts: list[ControlledTube] = []
+        done, x_from, t_from, box = 0, x, float(t), None
+        au = self.plan.tube.authority if self.plan is not None else None  # checked again below
+        while done < self.steps:
+            k = min(self.chunk, self.steps - done)
+            ref = self.reference.generate(x_from, t0=t_from, dt=self.dt, steps=k, w_mean=self.means, retrim=not parts)
+            part = controlled_tube(self.system, ref, self.reference.u_bounds, w, x0=box, band=self.band,
+                                   disturbance=self.disturbance, stop=self.eps, authority_=au, verify=False)
+            parts.append(part)
+            au, done = part.authority, done + part.steps
+            if part.steps < k or part.deviation()[-1] >= self.eps:
+                break
+            x_from, t_from, box = ref.x[-1], float(ref.times[-1]), (part.lower[-1], part.upper[-1])
+        tube = join(parts)
+        check_authority(self.system, tube.authority, tube.lower, tube.upper, tube.u_bounds, w)
         k = tube.valid_until(self.eps)
         land = None
         if self.land is not None:

@@ -549,9 +549,10 @@ impl PyTape {
     }
 
     /// A controlled-invariant tube (eqs. 6.7-6.10): box x0 (n,), the inputs applied on lower /
-    /// upper faces `up` / `down` (m,), `reference` (steps + 1, n), `band` (n,) kept around it.
-    /// Returns (lower, upper, inner lower, inner upper).
-    #[pyo3(signature = (x0_lo, x0_hi, up, down, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, reference, band))]
+    /// upper faces `up` / `down` (m,), `reference` (steps + 1, n), `band` (n,) kept around it,
+    /// `stop`: end at the first sample `stop` or more from the reference. Returns (lower, upper,
+    /// inner lower, inner upper) with as many rows as were integrated.
+    #[pyo3(signature = (x0_lo, x0_hi, up, down, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, reference, band, stop=None))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_controlled<'py>(
         &self,
@@ -571,6 +572,7 @@ impl PyTape {
         inflate: bool,
         reference: PyReadonlyArray2<f64>,
         band: PyReadonlyArray1<f64>,
+        stop: Option<f64>,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>)> {
         use reachbox_core::integrate::controlled::{reach_controlled, Authority};
         let tape = self.tape.clone();
@@ -587,11 +589,12 @@ impl PyTape {
         let bounds = bounds.bounds.clone();
         let res = py.detach(|| -> Result<_, String> {
             let emb = self.embedding_for(&tape, &bounds, &params, mode)?;
-            reach_controlled(&emb, &xl, &xh, &rv, &band, Authority { up: &up, down: &down }, &spec).map_err(|e| e.to_string())
+            reach_controlled(&emb, &xl, &xh, &rv, &band, Authority { up: &up, down: &down }, &spec, stop).map_err(|e| e.to_string())
         });
         let t = res.map_err(verr)?;
-        let a2 = |v: Vec<f64>| Array2::from_shape_vec((steps + 1, n), v).unwrap().into_pyarray(py);
-        let a3 = |v: Vec<f64>| Array3::from_shape_vec((steps, substeps, n), v).unwrap().into_pyarray(py);
+        let done = t.lower.len() / n.max(1) - 1;
+        let a2 = |v: Vec<f64>| Array2::from_shape_vec((done + 1, n), v).unwrap().into_pyarray(py);
+        let a3 = |v: Vec<f64>| Array3::from_shape_vec((done, substeps, n), v).unwrap().into_pyarray(py);
         Ok((a2(t.lower), a2(t.upper), a3(t.inner_lower), a3(t.inner_upper)))
     }
 

@@ -72,7 +72,9 @@ impl VectorField<()> for ControlledField<'_, '_> {
 /// The controlled-invariant tube of `emb` from `[x0_lo, x0_hi]` around `reference` (`(steps + 1)
 /// x n` samples, linear between them), with the inputs of `authority` and the clamp / `band`
 /// described in the module docs. Steps, sub-steps, the `inflate` widening and the errors are those
-/// of [`reach`].
+/// of [`reach`]. With `stop = Some(eps)` the integration ends at the first sample at which an end
+/// of the box is `eps` or more from the reference (eq. 6.13's `t_r`, kept as the last row): the
+/// tube is then shorter than `steps` (its rows tell).
 pub fn reach_controlled(
     emb: &Embedding,
     x0_lo: &[f64],
@@ -81,6 +83,7 @@ pub fn reach_controlled(
     band: &[f64],
     authority: Authority,
     spec: &ReachSpec,
+    stop: Option<f64>,
 ) -> Result<TubeData, ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
@@ -167,6 +170,15 @@ pub fn reach_controlled(
         }
         tube.lower[(k + 1) * n..(k + 2) * n].copy_from_slice(&s[..n]);
         tube.upper[(k + 1) * n..(k + 2) * n].copy_from_slice(&s[n..]);
+        if let Some(eps) = stop {
+            if (0..n).any(|i| r1[i] - s[i] >= eps || s[n + i] - r1[i] >= eps) {
+                tube.lower.truncate((k + 2) * n);
+                tube.upper.truncate((k + 2) * n);
+                tube.inner_lower.truncate((k + 1) * spec.substeps * n);
+                tube.inner_upper.truncate((k + 1) * spec.substeps * n);
+                break;
+            }
+        }
     }
     Ok(tube)
 }
@@ -190,19 +202,27 @@ mod tests {
         let spec = ReachSpec { dt: 0.01, steps, substeps: 1, method: Method::Rk4, t0: 0.0, inflate: false };
         let reference = vec![0.0; (steps + 1) * 2];
         let band = [0.0, 0.05];
-        let t = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &spec).unwrap();
+        let t = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &spec, None).unwrap();
         for k in 0..=steps {
             let tk = 0.01 * k as f64;
             assert_eq!((t.lower[2 * k + 1], t.upper[2 * k + 1]), (-0.05, 0.05), "velocity at step {k}");
             assert!((t.upper[2 * k] - 0.05 * tk).abs() < 1e-12 && (t.lower[2 * k] + 0.05 * tk).abs() < 1e-12);
         }
         // too little authority (|u| <= 0.5 < |w|): the velocity's faces run away from the band
-        let weak = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[0.5], down: &[-0.5] }, &spec).unwrap();
+        let weak = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[0.5], down: &[-0.5] }, &spec, None).unwrap();
         assert!((weak.upper[2 * steps + 1] - (0.05 + 0.5 * 1.0)).abs() < 1e-9, "{}", weak.upper[2 * steps + 1]);
+        // stopped at eq. 6.13's t_r: the position's faces reach 0.1 at t = 2 (step 200 of a longer run)
+        let long = ReachSpec { steps: 400, ..spec };
+        let reference = vec![0.0; 401 * 2];
+        let t = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &long, Some(0.1)).unwrap();
+        let rows = t.lower.len() / 2;
+        assert!((199..=201).contains(&(rows - 1)), "stopped after {} steps", rows - 1);
+        assert!(t.upper[2 * (rows - 1)] >= 0.1 && t.upper[2 * (rows - 2)] < 0.1);
+        assert_eq!(t.inner_lower.len(), (rows - 1) * 2);
         // bad arguments
-        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference[..4], &band, Authority { up: &[3.0], down: &[-3.0] }, &spec);
+        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference[..4], &band, Authority { up: &[3.0], down: &[-3.0] }, &spec, None);
         assert!(matches!(bad, Err(ReachError::Args(_))));
-        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &[0.0, -1.0], Authority { up: &[3.0], down: &[-3.0] }, &spec);
+        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &[0.0, -1.0], Authority { up: &[3.0], down: &[-3.0] }, &spec, None);
         assert!(matches!(bad, Err(ReachError::Args(_))));
     }
 }

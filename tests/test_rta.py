@@ -135,7 +135,7 @@ def test_tracking_rta_lands_within_eps():
     the wind always inside the bounds in force (Theorem 10's premise)."""
     run = L.fly(1, t_max=20.0)
     assert run["landed"] and run["state_in_landing_box"], run["landing_time"]
-    assert run["steps_over_eps"] == 0 and run["tube_escapes"] == 0 and run["wind_outside_bounds"] == 0
+    assert run["steps_over_eps"] == 0 and run["tube_escapes"] == 0 and run["wind_outside_3_sigma"] == 0
     assert run["worst_deviation"] < L.EPS
     rec = run["recomputations"]
     assert len(rec) >= 3 and all(b["t"] > a["t"] for a, b in zip(rec, rec[1:]))
@@ -184,3 +184,108 @@ def test_bad_input():
     r1 = Reference(np.arange(3) * 0.1, np.zeros((3, 1)), np.zeros((2, 1)))
     with pytest.raises(ValueError, match="changes sign"):
         controlled_tube(flip, r1, ([-1.0], [1.0]), rb.ConstantBounds([-0.1], [0.1]), x0=rb.Box([-0.5], [0.5]))
+
+
+# ------------------------------------------------------------------ ch. 7: eq. 7.41 tubes, Algorithm 5
+
+def test_residual_tables_bound_sigma_and_grow_with_time():
+    """GPBounds(residual=True): the table over any point of a cell holds -/+ 3 sigma there; for a
+    time-varying GP the tables only widen after the last observation (what the pieces rely on)."""
+    _, g = L.true_wind(0)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2, window=9, time_decay=0.25)
+    z = np.array([6.0, 5.0, 4.5])
+    gp.fit(z[:, None], [g(v) for v in z], [0.0, 0.4, 0.8])
+    grid = np.linspace(-2, 10, 121)
+    b = GPBounds([gp], ["x2"], [grid], sqrt_beta=3.0, residual=True)
+    zs = np.random.default_rng(0).uniform(-2, 10, 2000)
+    X = np.zeros((zs.size, 5))
+    X[:, 2] = zs
+    prev = None
+    for t in (0.8, 1.0, 1.5, 3.0):
+        lo, hi = b.update(t).query(X, X)
+        _, sd = gp.predict(zs[:, None], t=t)
+        assert np.all(lo[:, 0] <= -3 * sd) and np.all(3 * sd <= hi[:, 0])
+        if prev is not None:
+            assert np.all(lo <= prev[0] + 1e-12) and np.all(hi >= prev[1] - 1e-12)
+        prev = (lo, hi)
+    with pytest.raises(ValueError, match="residual"):
+        GPBounds([gp], ["x2"], [grid], sqrt_beta=3.0, residual=True, clip=(0, 1))
+
+
+def test_means_in_the_model_equal_the_gp():
+    from reachbox.models import world_frame_multirotor
+    from reachbox.rta import with_means
+
+    _, g = L.true_wind(0)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2, window=9, time_decay=0.25)
+    z = np.array([6.0, 5.0, 4.5, 3.0])
+    gp.fit(z[:, None], [g(v) for v in z], [0.0, 0.4, 0.8, 1.1])
+    means = GPMeans(GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, residual=True))
+    cap = means.capacity()
+    assert cap == 9
+    base = world_frame_multirotor(G)
+    model = with_means(base, means, cap)
+    x, u = np.array([0.3, -0.2, 4.7, 0.1, 0.05]), np.array([9.0, 0.3])
+    for t in (1.1, 1.7, 4.0):
+        mu = gp.predict(np.array([[x[2]]]), return_std=False, t=t)[0]
+        np.testing.assert_allclose(model.eval(x, u, [0.2], t=t, params=means.params(cap)),
+                                   base.eval(x, u, [mu + 0.2], t=t), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(means(x, t), [mu], rtol=1e-12)
+
+
+def test_feedback_tube_contains_the_true_closed_loop():
+    """Eq. 7.41's tube of the LQR closed loop of eq. 7.45 (GP mean traced in, residual in
+    -/+ 0.3): 10^4 true trajectories driven by u = u_r + K (x - x_r) under sampled residual signals
+    stay inside it, and it is feedback_tube's tube."""
+    from reachbox.models import world_frame_multirotor
+    from reachbox.montecarlo import closed_loop_escape
+    from reachbox.rta import feedback_tube, with_means
+    from reachbox.studies import rta_tv_landing as T
+
+    _, g = L.true_wind(0)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2)
+    z = np.array([8.0, 7.0, 6.0])
+    gp.fit(z[:, None], [g(v) for v in z])
+    means = GPMeans(GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, residual=True))
+    cap = means.capacity()
+    base = world_frame_multirotor(G)
+    model = with_means(base, means, cap)
+    ref = LQRReference(base, L.TARGET, T.U0, T.Q, T.R, T.U_BOUNDS, reserve=0.25, trim=L.hover_trim,
+                       error_clip=L.ERROR_CLIP)
+    steps = 60
+    r = ref.generate(T.X0, t0=0.0, dt=0.01, steps=steps, w_mean=means)
+    resid = rb.ConstantBounds([-0.3], [0.3])
+    params = means.params(cap)
+    ft = feedback_tube(model, r, ref.K, resid, params=params)
+    box = rb.Box(T.X0, T.X0)
+    tube = model.reach(box, u=r.u, w=resid, dt=0.01, steps=steps, embedding="mixed-jacobian", feedback=ref.K,
+                       reference=r.x, params=params)
+    np.testing.assert_array_equal(ft.lower, tube.lower)
+    np.testing.assert_array_equal(ft.upper, tube.upper)
+    alpha, zs = gp._alpha.copy(), gp.X[:, 0].copy()
+
+    def true_f(x, u, w, t):
+        wind = sum(a * L.SF * rb.exp(-0.5 * ((x[2] - c) / L.LS) ** 2) for a, c in zip(alpha, zs))
+        return [x[1], -u[0] * rb.sin(x[4]) + wind + w[0], x[3], u[0] * rb.cos(x[4]) - G, u[1]]
+
+    res = closed_loop_escape(tube, true_f, box, m=2, p=1, feedback=ref.K, u=r.u,
+                             signals=lambda k, rng: disturbance_signals([-0.3], [0.3], k, steps * 10, rng),
+                             dt=0.01, fine=10, count=10_000, rng=5, tol=1e-9)
+    assert res.escapes == 0, f"{res.escapes} escapes (worst {res.worst:.3e})"
+    assert ft.valid_until(0.7) >= 1
+
+
+def test_tracking_rta_feedback_mode_lands():
+    """Algorithm 5 on one time-varying wind (reduced rta-tv-landing)."""
+    from reachbox.studies import rta_tv_landing as T
+
+    run = T.fly(0, t_max=20.0)
+    assert run["landed"] and run["state_in_landing_box"], run["landing_time"]
+    assert run["steps_over_eps"] == 0 and run["tube_escapes"] == 0 and run["wind_outside_3_sigma"] == 0
+    assert run["input_outside_bounds"] == 0 and run["worst_deviation"] < T.THRESHOLD
+    rec = run["recomputations"]
+    assert len(rec) >= 5 and max(r["observations"] for r in rec) == T.WINDOW  # the window is full and slides
+    # the truth changes every second: the GP's window keeps the last 9 observations only
+    assert run["_rta"].means.parts[0][2].n_observations == T.WINDOW
+    with pytest.raises(ValueError, match="residual"):
+        TrackingRTA(run["_rta"].system, wind_setup()[2], run["_rta"].reference, 0.7, mode="feedback")

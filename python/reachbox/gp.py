@@ -434,6 +434,10 @@ class GPBounds:
     ``clip=(lo, hi)``: the function is known to lie in ``[lo, hi]`` (e.g. a friction loss in
     [0, 0.8]); the tables are intersected with it.
 
+    ``residual=True``: tables of the residual ``g - mu`` instead, ``-s_lo sigma`` / ``s_hi sigma``
+    widened by sigma's own Lipschitz margin, for models that carry the mean themselves (eq. 7.41:
+    :func:`reachbox.rta.with_means`).
+
     With ``monotone=True`` every rebuild is intersected node by node with the previous one: the
     bounds then only tighten, as Theorem 2 needs for tubes that only shrink. This is sound because
     each table's node value bounds the function on the whole neighbourhood its margin covers (the
@@ -446,7 +450,8 @@ class GPBounds:
                  grids: Sequence[Sequence[ArrayLike] | ArrayLike | None], *, sqrt_beta: float | None = None,
                  s_lo: float | None = None, s_hi: float | None = None, margin: str | float = "lipschitz",
                  monotone: bool = False, outside: tuple[float, float] = (-np.inf, np.inf),
-                 multipliers: tuple[str, str] | None = None, clip: tuple[float, float] | None = None) -> None:
+                 multipliers: tuple[str, str] | None = None, clip: tuple[float, float] | None = None,
+                 residual: bool = False) -> None:
         if len(on) != len(gps) or len(grids) != len(gps):
             raise ValueError(f"give one entry of on and grids per GP ({len(gps)}), got {len(on)} and {len(grids)}")
         if sqrt_beta is not None:
@@ -468,6 +473,9 @@ class GPBounds:
             if not clip[0] <= clip[1]:
                 raise ValueError(f"clip must have lo <= hi, got {clip}")
         self.clip = clip
+        if residual and (clip is not None or monotone):
+            raise ValueError("residual tables take neither clip nor monotone")
+        self.residual = bool(residual)
         if isinstance(margin, str):
             if margin != "lipschitz":
                 raise ValueError(f"margin must be 'lipschitz' or a number, got {margin!r}")
@@ -509,13 +517,18 @@ class GPBounds:
             coords, post = part
             mu, sd = post.update(t)
             if self.margin == "lipschitz":
-                m_lo = lipschitz_margin(post.gp, post.axes, s_lo, s_lo)
-                m_hi = lipschitz_margin(post.gp, post.axes, s_hi, s_hi)
                 half = _half_cells(post.axes)
                 dm = float((post.gp.lipschitz_slope()[: half.size] * half).sum())
+                if self.residual:  # sigma alone: its Lipschitz constants times the level
+                    m_lo, m_hi = s_lo * dm, s_hi * dm
+                else:
+                    m_lo = lipschitz_margin(post.gp, post.axes, s_lo, s_lo)
+                    m_hi = lipschitz_margin(post.gp, post.axes, s_hi, s_hi)
             else:
                 m_lo = m_hi = float(self.margin)
                 dm = 0.0
+            if self.residual:
+                mu = np.zeros_like(mu)
             lo, hi = mu - s_lo * sd - m_lo, mu + s_hi * sd + m_hi
             keep_lo = keep_hi = np.ones(lo.shape, dtype=bool)
             if self.clip is not None:  # the function is known to lie in [clip]: intersect (sound)

@@ -711,7 +711,7 @@ class System:
     def _reach_mixed(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                      disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
                      params: Mapping[str, float] | None, embedding: Any, reference: Any, feedback: Any,
-                     order: Any) -> Tube:
+                     order: Any, stop: float | None = None) -> Tube:
         if not isinstance(embedding, str):
             raise TypeError(f"embedding must be a string, one of {', '.join(map(repr, EMBEDDINGS))}")
         if embedding not in EMBEDDINGS:
@@ -740,8 +740,8 @@ class System:
             np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
             np.ascontiguousarray(uh[0]), as_bounds(w, self.p)._core, self._params.vector(params), dt, steps,
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
-            np.ascontiguousarray(ref), embedding == "both")
-        times, inner_t = _tube_times(t0, dt, steps, substeps)
+            np.ascontiguousarray(ref), embedding == "both", stop)
+        times, inner_t = _tube_times(t0, dt, L.shape[0] - 1, substeps)
         return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, embedding, R)
 
     def prepare(self, *, dt: float, steps: int, w: Any = None, method: Method = "rk4",

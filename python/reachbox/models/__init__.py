@@ -9,7 +9,7 @@ from __future__ import annotations
 from ..system import System
 from ..trace import atan, cos, minimum, sin, tan
 
-__all__ = ["planar_quadrotor", "body_frame_multirotor", "bicycle", "equilibrium_example", "traffic_chain"]
+__all__ = ["planar_quadrotor", "body_frame_multirotor", "world_frame_multirotor", "bicycle", "equilibrium_example", "traffic_chain"]
 
 
 def planar_quadrotor(g: float = 9.81) -> System:
@@ -35,6 +35,17 @@ def body_frame_multirotor(g: float = 9.81) -> System:
                 u[0] - g * cos(th) - w[0] * sin(th), u[1]]
 
     return System(f, n=5, m=2, p=1, name="body_frame_multirotor")
+
+
+def world_frame_multirotor(g: float = 9.81) -> System:
+    """Planar multirotor without the roll rate state, eq. 7.45: x = [y, vy, z, vz, th], u = [u1
+    thrust, u2 roll rate], w = [the horizontal wind force] (a function of t and z in ch. 7.5)."""
+
+    def f(x, u, w, t):
+        y, vy, z, vz, th = x
+        return [vy, -u[0] * sin(th) + w[0], vz, u[0] * cos(th) - g, u[1]]
+
+    return System(f, n=5, m=2, p=1, name="world_frame_multirotor")
 
 
 def bicycle(lr: float = 3.3, lf: float = 2.2, disturbance: str = "additive") -> System:

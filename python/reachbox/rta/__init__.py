@@ -4,9 +4,11 @@ assurance law, and Algorithm 4's loop of tubes recomputed as the disturbance is 
 Sign convention throughout: ``u = u_r + K (x - x_r)``.
 """
 
-from .invariant import Authority, ControlledTube, authority, controlled_tube
+from .feedback import FeedbackTube, feedback_tube, with_means
+from .invariant import Authority, ControlledTube, TubeView, authority, check_authority, controlled_tube, join
 from .reference import GPMeans, LQRReference, Reference, lqr_gain
 from .tracking import Plan, TrackingRTA
 
-__all__ = ["Authority", "ControlledTube", "authority", "controlled_tube", "GPMeans", "LQRReference", "Reference", "lqr_gain",
+__all__ = ["Authority", "ControlledTube", "TubeView", "FeedbackTube", "authority", "check_authority", "controlled_tube",
+           "feedback_tube", "join", "with_means", "GPMeans", "LQRReference", "Reference", "lqr_gain",
            "Plan", "TrackingRTA"]

@@ -18,6 +18,7 @@ face, which is what eq. 6.11 asks.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,7 +29,7 @@ from ..bounds import _query, as_bounds
 from ..system import DisturbanceMode, Method, System
 from .reference import Reference, _vector
 
-__all__ = ["Authority", "ControlledTube", "controlled_tube", "authority", "check_authority", "join"]
+__all__ = ["Authority", "TubeView", "ControlledTube", "controlled_tube", "authority", "check_authority", "join"]
 
 F64 = NDArray[np.float64]
 
@@ -82,17 +83,14 @@ def authority(system: System, lower: ArrayLike, upper: ArrayLike, u_bounds: tupl
 
 
 @dataclass(frozen=True)
-class ControlledTube:
-    """A controlled-invariant tube: boxes ``lower`` / ``upper`` (steps + 1, n) at ``times`` around
-    ``reference``, valid under :meth:`control` (eq. 6.19) with the inputs in ``u_bounds``."""
+class TubeView:
+    """A tube around a reference: boxes ``lower`` / ``upper`` (steps + 1, n) at ``times``; what
+    Algorithm 4 / 5 read off it (eq. 6.13's exit, landing, the boxes between samples)."""
 
     lower: F64
     upper: F64
     times: F64
     reference: Reference
-    authority: Authority
-    u_bounds: tuple[F64, F64]
-    band: F64
 
     @property
     def steps(self) -> int:
@@ -121,29 +119,31 @@ class ControlledTube:
         idx = np.flatnonzero(ok)
         return int(idx[0]) if idx.size else None
 
-    def box_at(self, t: ArrayLike) -> tuple[F64, F64]:
+    def box_at(self, t: ArrayLike, step_of: float | None = None) -> tuple[F64, F64]:
         """The tube's ends at times ``t`` (scalar or (N,)), linear between samples: (..., n)."""
-        tt = np.asarray(t, dtype=np.float64)
-        dt = self.times[1] - self.times[0]
-        k = np.clip(np.floor((tt - self.times[0]) / dt).astype(int), 0, self.steps - 1)
-        a = np.clip((tt - self.times[k]) / dt, 0.0, 1.0)[..., None]
+        k, a = self.reference.segment(t, step_of)
         lo = self.lower[k] + a * (self.lower[k + 1] - self.lower[k])
         hi = self.upper[k] + a * (self.upper[k + 1] - self.upper[k])
         return lo, hi
 
-    def control(self, t: ArrayLike, x: ArrayLike) -> F64:
+
+@dataclass(frozen=True)
+class ControlledTube(TubeView):
+    """A controlled-invariant tube around ``reference``, valid under :meth:`control` (eq. 6.19)
+    with the inputs in ``u_bounds``."""
+
+    authority: Authority
+    u_bounds: tuple[F64, F64]
+    band: F64
+
+    def control(self, t: ArrayLike, x: ArrayLike, step_of: float | None = None) -> F64:
         """The assurance input (eq. 6.19, sign as in the module docs) at time ``t`` for states ``x``
         (n,) or (N, n): ``u_r`` plus, per input, the cube of its state's fraction of the way from
-        the reference to the face it moves towards times the way to the full push back."""
+        the reference to the face it moves towards times the way to the full push back
+        (``step_of``: see :meth:`Reference.segment`)."""
         xx = np.asarray(x, dtype=np.float64)
-        tt = np.asarray(t, dtype=np.float64)
-        ref = self.reference
-        dt = ref.dt
-        k = np.clip(np.floor((tt - ref.times[0]) / dt).astype(int), 0, ref.steps - 1)
-        a = np.clip((tt - ref.times[k]) / dt, 0.0, 1.0)[..., None]
-        xr = ref.x[k] + a * (ref.x[k + 1] - ref.x[k])
-        ur = ref.u[k]
-        lo, hi = self.box_at(tt)
+        xr, ur = self.reference.at_many(t, step_of)
+        lo, hi = self.box_at(t, step_of)
         u = np.array(np.broadcast_to(ur, xx.shape[:-1] + (ur.shape[-1],)), dtype=np.float64)
         au = self.authority
         for j, i in enumerate(au.state):
@@ -225,13 +225,13 @@ def check_authority(system: System, expected: Authority, lower: F64, upper: F64,
                          "with another sign there); the tube would not be controlled invariant")
 
 
-def join(parts: list[ControlledTube]) -> ControlledTube:
-    """Tubes computed in pieces (each starting from the last box of the one before) as one."""
+def join(parts: list) -> Any:
+    """Tubes computed in pieces (each starting from the last box of the one before) as one, of the
+    first piece's kind (its other fields taken from the first piece)."""
     if len(parts) == 1:
         return parts[0]
-    a = parts[0]
     cat = lambda xs: np.concatenate([xs[0]] + [v[1:] for v in xs[1:]])  # noqa: E731
     ref = Reference(cat([p.reference.times for p in parts]), cat([p.reference.x for p in parts]),
                     np.concatenate([p.reference.u for p in parts]))
-    return ControlledTube(cat([p.lower for p in parts]), cat([p.upper for p in parts]), ref.times.copy(), ref,
-                          a.authority, a.u_bounds, a.band)
+    return dataclasses.replace(parts[0], lower=cat([p.lower for p in parts]), upper=cat([p.upper for p in parts]),
+                               times=ref.times.copy(), reference=ref)

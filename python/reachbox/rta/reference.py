@@ -82,11 +82,24 @@ class Reference:
     def steps(self) -> int:
         return int(self.u.shape[0])
 
-    def at(self, t: float) -> tuple[F64, F64]:
-        """``(x_r(t), u_r(t))``: the state interpolated linearly, the input of the step holding t."""
-        k = int(np.clip(np.floor((t - self.times[0]) / self.dt), 0, self.steps - 1))
-        a = float(np.clip((t - self.times[k]) / self.dt, 0.0, 1.0))
+    def segment(self, t: ArrayLike, step_of: float | None = None) -> tuple[Any, Any]:
+        """The step index holding each time ``t`` (or the time ``step_of``: an integrator stage at a
+        step's end still belongs to that step) and the fraction of the step, shaped for
+        broadcasting against (..., n) rows."""
+        tt = np.asarray(t, dtype=np.float64)
+        at = tt if step_of is None else np.asarray(step_of, dtype=np.float64)
+        k = np.clip(np.floor((at - self.times[0]) / self.dt).astype(int), 0, self.steps - 1)
+        return k, np.clip((tt - self.times[k]) / self.dt, 0.0, 1.0)[..., None]
+
+    def at_many(self, t: ArrayLike, step_of: float | None = None) -> tuple[F64, F64]:
+        """``(x_r(t), u_r(t))`` at times ``t`` (scalar or (N,)): the state interpolated linearly, the
+        input of the step holding t (or ``step_of``, see :meth:`segment`)."""
+        k, a = self.segment(t, step_of)
         return self.x[k] + a * (self.x[k + 1] - self.x[k]), self.u[k]
+
+    def at(self, t: float) -> tuple[F64, F64]:
+        """``(x_r(t), u_r(t))`` at one time."""
+        return self.at_many(float(t))
 
 
 class LQRReference:
@@ -141,10 +154,13 @@ class LQRReference:
         e = np.clip(np.asarray(x) - xt, -self.error_clip, self.error_clip)
         return np.clip(ut + e @ self.K.T, *self.u_sat)
 
-    def _retrim(self, w_mean: Any) -> None:
+    def _retrim(self, w_mean: Any, t: float) -> None:
         if self.trim is None:
             return
-        w = np.zeros(self.system.p) if w_mean is None else np.asarray(w_mean(self.target), dtype=np.float64)
+        if w_mean is None:
+            w = np.zeros(self.system.p)
+        else:
+            w = np.asarray(w_mean(self.target, t) if isinstance(w_mean, GPMeans) else w_mean(self.target), dtype=np.float64)
         xt, ut = self.trim(w)
         xt, ut = _vector(xt, self.system.n, "trim's x_target"), _vector(ut, self.system.m, "trim's u_target")
         if np.any(ut < self.u_sat[0]) or np.any(ut > self.u_sat[1]):
@@ -164,7 +180,7 @@ class LQRReference:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive, got {dt}")
         if retrim:
-            self._retrim(w_mean)
+            self._retrim(w_mean, float(t0))
         if isinstance(w_mean, GPMeans):
             cap = w_mean.capacity()
             loop = self._loops.get((id(w_mean), cap))
@@ -232,31 +248,44 @@ class GPMeans:
         self.p = len(bounds.parts)
 
     def capacity(self) -> int:
+        """Observation slots of the traced expressions: a GP's window if every GP has one, else
+        the next power of two (at least 4) above the most observations."""
+        if self.parts and all(gp.window is not None for _, _, gp in self.parts):
+            return max(gp.window for _, _, gp in self.parts)
         most = max([gp.n_observations for _, _, gp in self.parts] + [1])
         return 1 << max(2, (most - 1).bit_length())
 
+    def _kernels(self, k: int, coords: list, gp: GaussianProcess, x: Any, t: Any, cap: int) -> list:
+        """The kernel values between the query (t, x) and the observation slots, as expressions."""
+        q = [_coord_expr(c, x) for c in coords]
+        ls = np.broadcast_to(gp.length_scale, (len(q),))
+        out = []
+        for j in range(cap):
+            d2 = sum(((q[d] - param(f"gp{k}_c{j}_{d}", 0.0)) / float(ls[d])) ** 2 for d in range(len(q)))
+            kj = gp.signal_variance * exp(-0.5 * d2)
+            if gp.time_decay is not None:
+                rate = 0.5 * math.log(1.0 - gp.time_decay)
+                kj = kj * exp(rate * abs(t - param(f"gp{k}_t{j}", 0.0)))
+            out.append(kj)
+        return out
+
     def expressions(self, x: Any, t: Any, cap: int) -> list:
+        """The p means at the traced state ``x`` and time ``t``."""
         out: list = [0.0] * self.p
         for k, v in self.constants.items():
             out[k] = v
         for k, coords, gp in self.parts:
-            q = [_coord_expr(c, x) for c in coords]
-            ls = np.broadcast_to(gp.length_scale, (len(q),))
-            s: Any = 0.0
-            for j in range(cap):
-                d2 = sum(((q[d] - param(f"gp{k}_c{j}_{d}", 0.0)) / float(ls[d])) ** 2 for d in range(len(q)))
-                term = param(f"gp{k}_a{j}", 0.0) * gp.signal_variance * exp(-0.5 * d2)
-                if gp.time_decay is not None:
-                    rate = 0.5 * math.log(1.0 - gp.time_decay)
-                    term = term * exp(rate * abs(t - param(f"gp{k}_t{j}", 0.0)))
-                s = s + term
-            out[k] = s
+            kk = self._kernels(k, coords, gp, x, t, cap)
+            out[k] = sum((param(f"gp{k}_a{j}", 0.0) * kk[j] for j in range(cap)), start=0.0)
         return out
 
     def params(self, cap: int) -> dict[str, float]:
+        """The parameter values of the current data."""
         vals: dict[str, float] = {}
         for k, coords, gp in self.parts:
             nobs = gp.n_observations
+            if nobs > cap:
+                raise ValueError(f"GP {k} has {nobs} observations, more than the {cap} slots")
             for j in range(cap):
                 vals[f"gp{k}_a{j}"] = float(gp._alpha[j]) if j < nobs else 0.0
                 for d in range(len(coords)):
@@ -265,15 +294,15 @@ class GPMeans:
                     vals[f"gp{k}_t{j}"] = float(gp.times[j]) if j < nobs else 0.0
         return vals
 
-    def __call__(self, x: ArrayLike) -> F64:
-        """The means at state ``x`` (n,), evaluated with numpy (time-invariant GPs)."""
+    def __call__(self, x: ArrayLike, t: float | None = None) -> F64:
+        """The means at state ``x`` (n,) (and time ``t`` for time-varying GPs), with numpy."""
         xa = np.asarray(x, dtype=np.float64)
         w = np.empty(self.p)
         for k, v in self.constants.items():
             w[k] = v
         for k, coords, gp in self.parts:
             q = np.array([[float(c(xa)) if isinstance(c, LinearCoord) else xa[int(c[1:])] for c in coords]])
-            w[k] = float(gp.predict(q, return_std=False)[0])
+            w[k] = float(gp.predict(q, return_std=False, t=None if gp.time_decay is None else t)[0])
         return w
 
 

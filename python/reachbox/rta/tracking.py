@@ -22,8 +22,9 @@ from ..bounds import GridBounds, LinearCoord
 from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
+from .feedback import FeedbackTube, feedback_tube, with_means
 from .invariant import ControlledTube, check_authority, controlled_tube, join
-from .reference import GPMeans, LQRReference, _vector
+from .reference import GPMeans, LQRReference, Reference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
 
@@ -58,8 +59,15 @@ class TrackingRTA:
     ``reference`` an :class:`LQRReference` towards the target; ``eps`` the tracking threshold;
     ``land`` an optional landing box (the reference's target must lie inside it); the tube runs
     ``horizon`` seconds in steps of ``dt`` keeping ``band`` around the reference (see
-    :func:`controlled_tube`). Ch. 7's sliding window of observations
-    sliding window) is the GPs' own ``window``.
+    :func:`controlled_tube`). Ch. 7's sliding window of observations is the GPs' own ``window``.
+
+    ``mode="controlled"`` (ch. 6, Algorithm 4): controlled-invariant tubes and the assurance law
+    eq. 6.19 on the ``mu -/+ s sigma`` tables of ``bounds``. ``mode="feedback"`` (ch. 7, Algorithm
+    5): eq. 7.41's tubes of the closed loop ``u = u_r + K (x - x_r)`` with the reference's LQR gain,
+    the GP means traced into the model (:func:`with_means`, exact in time) and ``bounds`` built
+    with ``residual=True`` (``-/+ s sigma``); for time-varying GPs the tube runs in pieces of
+    ``tv_chunk`` steps, each with the residual table at its end (sigma only grows while no
+    observation arrives, so that table holds over the piece).
 
     Use :meth:`step` in the control loop: it plans when needed (taking an observation through
     ``measure(t, x) -> w`` at every ``t_r``) and returns the assurance input."""
@@ -74,6 +82,8 @@ class TrackingRTA:
     band: ArrayLike | None = None
     disturbance: DisturbanceMode = "face"
     chunk: int = 100
+    mode: str = "controlled"
+    tv_chunk: int = 10
     plans: list[Plan] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
@@ -107,6 +117,14 @@ class TrackingRTA:
         if len(self.bounds.parts) != self.system.p:
             raise ValueError(f"bounds have {len(self.bounds.parts)} disturbances, the system has p = {self.system.p}")
         self.means = GPMeans(self.bounds)
+        if self.mode not in ("controlled", "feedback"):
+            raise ValueError(f"mode must be 'controlled' or 'feedback', got {self.mode!r}")
+        if (self.mode == "feedback") != self.bounds.residual:
+            raise ValueError("mode='feedback' needs GPBounds(..., residual=True) (the model carries the means); "
+                             "mode='controlled' needs the full mu -/+ s sigma tables")
+        if not (isinstance(self.tv_chunk, (int, np.integer)) and self.tv_chunk >= 1):
+            raise ValueError(f"tv_chunk must be a positive number of steps, got {self.tv_chunk}")
+        self._models: dict[int, System] = {}
 
     # -------------------------------------------------------------- the learned disturbance
     @property
@@ -132,10 +150,22 @@ class TrackingRTA:
         x = _vector(x, self.system.n, "x")
         tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
         w = self.bounds.update(float(t) if tv else None)
+        tube = self._controlled(x, float(t), w) if self.mode == "controlled" else self._feedback(x, float(t), w, tv)
+        k = tube.valid_until(self.eps)
+        land = None
+        if self.land is not None:
+            j = tube.first_inside(self.land.lower, self.land.upper, until=k)
+            land = None if j is None else float(tube.times[j])
+        width = float((tube.upper[: k + 1] - tube.lower[: k + 1]).max())
+        plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, w, time.perf_counter() - start)
+        self.plans.append(plan)
+        return plan
+
+    def _controlled(self, x: F64, t: float, w: Any) -> ControlledTube:
         # the reference and its tube in pieces of `chunk` steps, until the tube reaches eps (eq.
         # 6.13) or the horizon ends: only what the plan uses is computed
         parts: list[ControlledTube] = []
-        done, x_from, t_from, box = 0, x, float(t), None
+        done, x_from, t_from, box = 0, x, t, None
         au = self.plan.tube.authority if self.plan is not None else None  # checked again below
         while done < self.steps:
             k = min(self.chunk, self.steps - done)
@@ -149,15 +179,28 @@ class TrackingRTA:
             x_from, t_from, box = ref.x[-1], float(ref.times[-1]), (part.lower[-1], part.upper[-1])
         tube = join(parts)
         check_authority(self.system, tube.authority, tube.lower, tube.upper, tube.u_bounds, w)
-        k = tube.valid_until(self.eps)
-        land = None
-        if self.land is not None:
-            j = tube.first_inside(self.land.lower, self.land.upper, until=k)
-            land = None if j is None else float(tube.times[j])
-        width = float((tube.upper[: k + 1] - tube.lower[: k + 1]).max())
-        plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, w, time.perf_counter() - start)
-        self.plans.append(plan)
-        return plan
+        return tube
+
+    def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> FeedbackTube:
+        cap = self.means.capacity()
+        model = self._models.get(cap)
+        if model is None:
+            model = self._models[cap] = with_means(self.system, self.means, cap)
+        params = self.means.params(cap)
+        parts: list[FeedbackTube] = []
+        done, x_from, t_from, box = 0, x, t, None
+        while done < self.steps:
+            k = min(self.tv_chunk if tv else self.chunk, self.steps - done)
+            ref = self.reference.generate(x_from, t0=t_from, dt=self.dt, steps=k, w_mean=self.means, retrim=not parts)
+            resid = self.bounds.update(t_from + k * self.dt) if tv else w
+            part = feedback_tube(model, ref, self.reference.K, resid, x0=box, params=params,
+                                 disturbance=self.disturbance, stop=self.eps)
+            parts.append(part)
+            done += part.steps
+            if part.steps < k or part.deviation()[-1] >= self.eps:
+                break
+            x_from, t_from, box = ref.x[-1], float(ref.times[-1]), (part.lower[-1], part.upper[-1])
+        return join(parts)
 
     def due(self, t: float) -> bool:
         """Is a new plan due at ``t`` (no plan yet, or ``t >= t_r``)?"""

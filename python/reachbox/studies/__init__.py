@@ -22,10 +22,12 @@ from .icy_road import mpc_icy_road_study
 from .mixed_jacobian import mixed_jacobian_example_study
 from .multirotor import multirotor_explore_study
 from .rta_landing import rta_landing_study
+from .rta_tv_landing import rta_tv_landing_study
 from .vehicle import vehicle_reach_study
 
 __all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study",
-           "multirotor_explore_study", "rta_landing_study", "vehicle_reach_study"]
+           "multirotor_explore_study", "rta_landing_study", "rta_tv_landing_study",
+           "vehicle_reach_study"]
 
 #: name -> (function(out_dir) -> dict of numbers, one-line description)
 STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
@@ -36,6 +38,8 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
                                "ch. 7.5.1: mixed-Jacobian tubes with and without the first-order disturbance interaction"),
     "mpc-icy-road": (mpc_icy_road_study, "ch. 3.4.1: Algorithm 1, safe-learning tube MPC on the icy road (20 seeds)"),
     "rta-landing": (rta_landing_study, "ch. 6.4: Algorithm 4, runtime-assured multirotor landing in a learned wind (20 seeds)"),
+    "rta-tv-landing": (rta_tv_landing_study,
+                       "ch. 7.5.2: Algorithm 5, eq. 7.41 tubes and a time-varying GP, landing in a changing wind (20 seeds)"),
 }
 
 

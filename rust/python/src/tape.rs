@@ -485,8 +485,8 @@ impl PyTape {
     /// steps, m) lower / upper, `feedback` K (m, n) or None, `order` of the mixed Jacobian or None,
     /// `reference` (1, n) (integrated alongside from there) or (steps + 1, n) (given), `natural`:
     /// intersect with the natural embedding's field. Returns (lower, upper, inner lower, inner
-    /// upper, reference).
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural))]
+    /// upper, reference); with `stop` as many rows as were integrated (see the core's `reach_mixed`).
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural, stop=None))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_mixed<'py>(
         &self,
@@ -508,6 +508,7 @@ impl PyTape {
         order: Option<Vec<usize>>,
         reference: PyReadonlyArray2<f64>,
         natural: bool,
+        stop: Option<f64>,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr2<'py>)> {
         use reachbox_core::embed::mixed::MixedEmbedding;
         use reachbox_core::integrate::mixed::{reach_mixed, Reference};
@@ -540,12 +541,13 @@ impl PyTape {
             let nat = if natural { Some(self.embedding_for(&tape, &bounds, &params, mode)?) } else { None };
             let reference = if rr == 1 { Reference::From(&rv) } else { Reference::Given(&rv) };
             let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
-            reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec).map_err(|e| e.to_string())
+            reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop).map_err(|e| e.to_string())
         });
         let t = res.map_err(verr)?;
+        let done = t.tube.lower.len() / n.max(1) - 1;
         let a2 = |v: Vec<f64>, r: usize| Array2::from_shape_vec((r, n), v).unwrap().into_pyarray(py);
-        let a3 = |v: Vec<f64>| Array3::from_shape_vec((steps, substeps, n), v).unwrap().into_pyarray(py);
-        Ok((a2(t.tube.lower, steps + 1), a2(t.tube.upper, steps + 1), a3(t.tube.inner_lower), a3(t.tube.inner_upper), a2(t.reference, steps + 1)))
+        let a3 = |v: Vec<f64>| Array3::from_shape_vec((done, substeps, n), v).unwrap().into_pyarray(py);
+        Ok((a2(t.tube.lower, done + 1), a2(t.tube.upper, done + 1), a3(t.tube.inner_lower), a3(t.tube.inner_upper), a2(t.reference, done + 1)))
     }
 
     /// A controlled-invariant tube (eqs. 6.7-6.10): box x0 (n,), the inputs applied on lower /

@@ -102,7 +102,10 @@ fn nominal(emb: &MixedEmbedding, x0: &[f64], inputs: &Inputs, spec: &ReachSpec) 
 /// The tube of `emb` from `[x0_lo, x0_hi]` around `reference` (any trajectory: it need not stay
 /// in the box, though the tube is tightest when it runs through the middle), with `natural`, if
 /// given, intersected into the field. Steps, sub-steps, the `inflate` widening and the errors are
-/// those of [`reach`].
+/// those of [`reach`]. With `stop = Some(eps)` the integration ends at the first sample at which
+/// an end of the box is `eps` or more from the reference (kept as the last row; the tube and its
+/// reference are then shorter than `steps`).
+#[allow(clippy::too_many_arguments)]
 pub fn reach_mixed(
     emb: &MixedEmbedding,
     natural: Option<&Embedding>,
@@ -111,6 +114,7 @@ pub fn reach_mixed(
     reference: Reference,
     inputs: &Inputs,
     spec: &ReachSpec,
+    stop: Option<f64>,
 ) -> Result<MixedTube, ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
@@ -197,6 +201,17 @@ pub fn reach_mixed(
         }
         s[2 * n..].copy_from_slice(&tr[(k + 1) * n..(k + 2) * n]);
         record(&mut out, &s, k + 1);
+        if let Some(eps) = stop {
+            if (0..n).any(|i| s[2 * n + i] - s[i] >= eps || s[n + i] - s[2 * n + i] >= eps) {
+                let rows = (k + 2) * n;
+                out.tube.lower.truncate(rows);
+                out.tube.upper.truncate(rows);
+                out.reference.truncate(rows);
+                out.tube.inner_lower.truncate((k + 1) * spec.substeps * n);
+                out.tube.inner_upper.truncate((k + 1) * spec.substeps * n);
+                break;
+            }
+        }
     }
     Ok(out)
 }
@@ -221,23 +236,25 @@ mod tests {
         let inputs = Inputs { lo: &ur, hi: &ur, rows: steps, m: 1 };
         let k = [-1.0];
         // eq. 7.30
-        let tape = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Add(3, 2)], vec![4], 1, 1, 1, 0).unwrap();
+        let tape730 = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Add(3, 2)], vec![4], 1, 1, 1, 0).unwrap();
+        let tape = &tape730;
         let ax: Vec<f64> = (0..=4000).map(|i| -20.0 + 0.01 * i as f64).collect();
         let lo: Vec<f64> = ax.iter().map(|x| -x - 1.0).collect();
         let hi: Vec<f64> = ax.iter().map(|x| -x + 1.0).collect();
         let table = GridTable::new(vec![Coord::X(0)], vec![ax], &lo, &hi, Interval::ENTIRE).unwrap();
-        let bounds = Bounds::new(vec![Component::Table(table.into())]);
+        let bounds730 = Bounds::new(vec![Component::Table(table.into())]);
+        let bounds = &bounds730;
         let mut widths = vec![];
         for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
-            let emb = MixedEmbedding::new(&tape, &bounds, &[], mode, Some(&k), None).unwrap();
-            let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec).unwrap();
+            let emb = MixedEmbedding::new(tape, bounds, &[], mode, Some(&k), None).unwrap();
+            let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None).unwrap();
             widths.push(t.tube.upper[steps] - t.tube.lower[steps]);
         }
         // eq. 7.41: w = -x + d
         let tape = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Neg(0), Add(4, 2), Add(3, 5)], vec![6], 1, 1, 1, 0).unwrap();
         let bounds = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);
         let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
-        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec).unwrap();
+        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None).unwrap();
         let tight = t.tube.upper[steps] - t.tube.lower[steps];
         let exact_730 = 2.5 * 2f64.exp() - 2.0;
         let exact_741 = 2.0 - 1.5 * (-2f64).exp();
@@ -253,8 +270,15 @@ mod tests {
         assert!((0..=steps).all(|j| t.tube.lower[j] <= xr[j] && xr[j] <= t.tube.upper[j]));
         // integrated alongside from 5 it follows x_r' = u_r (held over each step): the left
         // Riemann sum of -5 e^-t, 0.0217 below 5 e^-2 at t = 2
-        let own = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::From(&[5.0]), &inputs, &spec).unwrap();
+        let own = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::From(&[5.0]), &inputs, &spec, None).unwrap();
         let riemann: f64 = 5.0 + ur.iter().map(|v| 0.01 * v).sum::<f64>();
         assert!((own.reference[steps] - riemann).abs() < 1e-9, "{} vs {riemann}", own.reference[steps]);
+        // stopped where the eq. 7.30 tube first reaches 1 from the reference (its width 2.5 e^t - 2)
+        let emb = MixedEmbedding::new(&tape730, &bounds730, &[], DisturbanceMode::Box, Some(&k), None).unwrap();
+        let cut = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, Some(1.0)).unwrap();
+        let rows = cut.tube.lower.len();
+        assert!(rows < steps + 1 && cut.reference.len() == rows);
+        assert!(xr[rows - 1] - cut.tube.lower[rows - 1] >= 1.0 || cut.tube.upper[rows - 1] - xr[rows - 1] >= 1.0);
+        assert!(cut.tube.upper[rows - 2] - xr[rows - 2] < 1.0 && xr[rows - 2] - cut.tube.lower[rows - 2] < 1.0);
     }
 }

@@ -92,6 +92,30 @@ def test_time_varying_kernel_matches_eqs_7_7_to_7_11():
         gp.predict(Q)
 
 
+def test_grid_posterior_at_later_times_scales_without_rebuild():
+    """A time-varying GP's grid posterior asked for later times (no observation since, none later
+    than the build) equals the posterior rebuilt at each time, and an earlier time or a new
+    observation rebuilds."""
+    from reachbox.gp import GridPosterior
+
+    rng = np.random.default_rng(7)
+    gp = GaussianProcess(2.0, 5.0, 1e-4, time_decay=0.25, window=9)
+    gp.fit(rng.uniform(0, 8, (5, 1)), rng.normal(size=5), np.arange(5) * 0.2)
+    axes = [np.linspace(-1, 9, 101)]
+    post = GridPosterior(gp, axes)
+    for t in (0.8, 0.9, 1.3, 2.0, 1.0, 5.0):
+        mu, sd = post.update(t)
+        fresh_mu, fresh_sd = GridPosterior(gp, axes).update(t)
+        np.testing.assert_allclose(mu, fresh_mu, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(sd, fresh_sd, rtol=1e-12, atol=1e-12)
+        exact_mu, exact_sd = gp.predict(axes[0][:, None], t=t)
+        np.testing.assert_allclose(mu, exact_mu, atol=1e-9)
+        np.testing.assert_allclose(sd, exact_sd, atol=1e-9)
+    gp.add([[3.0]], [0.5], [5.0])
+    mu, sd = post.update(5.5)
+    np.testing.assert_allclose(sd, gp.predict(axes[0][:, None], t=5.5)[1], atol=1e-9)
+
+
 def test_case_study_sanity_values():
     """Ch. 6 wind: GP mean through z = -2, 0, ..., 12 (sf = 5, l = 2, sn = 0.01)."""
     z = np.arange(-2.0, 13.0, 2.0)

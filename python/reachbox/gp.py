@@ -399,17 +399,29 @@ class GridPosterior:
         self._rows = n
 
     def update(self, t: float | None = None) -> tuple[F64, F64]:
-        """(mean, std) on the nodes, shaped like the grid."""
-        if self.gp.time_decay is not None and t != self.t:
-            self.t = t
-            self._version = -1  # the temporal factor changes every column
-        if self._version != self.gp.version:
+        """(mean, std) on the nodes, shaped like the grid.
+
+        For a time-varying GP queried later than the posterior was built, with no observation
+        since and none later than the build time, every kernel column carries the same temporal
+        factor ``c = (1 - eps)^((t - t_b) / 2)``: the mean scales by c and ``sigma^2 = sf - c^2
+        colsum(V^2)``, without a rebuild (a plan's tube pieces ask for later and later times)."""
+        gp = self.gp
+        scale = 1.0
+        if gp.time_decay is not None and t != self.t:
+            same = self._version == gp.version and self._rows == gp.n_observations
+            if (same and t is not None and self.t is not None and t > self.t
+                    and (gp.n_observations == 0 or self.t >= float(gp.times.max()))):
+                scale = (1.0 - gp.time_decay) ** ((t - self.t) / 2.0)
+            else:
+                self.t = t
+                self._version = -1  # the temporal factor changes every column
+        if self._version != gp.version:
             self._rebuild()
-        elif self._rows != self.gp.n_observations:
+        elif self._rows != gp.n_observations:
             self._append()
         r = self._rows
-        mu = self._V[:r].T @ self._w[:r] if r else np.zeros(self.nodes.shape[0])
-        sd = np.sqrt(np.maximum(self.gp.signal_variance - self.var_sum, 0.0))
+        mu = scale * (self._V[:r].T @ self._w[:r]) if r else np.zeros(self.nodes.shape[0])
+        sd = np.sqrt(np.maximum(gp.signal_variance - scale * scale * self.var_sum, 0.0))
         return mu.reshape(self.shape), sd.reshape(self.shape)
 
 

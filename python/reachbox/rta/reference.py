@@ -146,6 +146,7 @@ class LQRReference:
         if np.any(~(self.error_clip > 0)):
             raise ValueError("error_clip must be > 0")
         self._loops: dict[tuple[int, int], System] = {}
+        self._loop_data: tuple | None = None
         self._now = (self.target, self.u_target)
 
     def policy(self, x: F64) -> F64:
@@ -187,10 +188,14 @@ class LQRReference:
             if loop is None:
                 loop = self._closed_loop(w_mean, cap)
                 self._loops[(id(w_mean), cap)] = loop
-            values = w_mean.params(cap)
-            values.update({f"ref_x{j}": float(v) for j, v in enumerate(self._now[0])})
-            values.update({f"ref_u{i}": float(v) for i, v in enumerate(self._now[1])})
-            xs = loop.simulate(x0, dt=dt, steps=steps, substeps=1, t0=float(t0), params=values)
+            if retrim or self._loop_data != (id(loop), w_mean.data_version()):
+                # the GP data and the trim as the loop's parameters (validated once, not per call)
+                values = w_mean.params(cap)
+                values.update({f"ref_x{j}": float(v) for j, v in enumerate(self._now[0])})
+                values.update({f"ref_u{i}": float(v) for i, v in enumerate(self._now[1])})
+                loop.set_params(**values)
+                self._loop_data = (id(loop), w_mean.data_version())
+            xs = loop.simulate(x0, dt=dt, steps=steps, substeps=1, t0=float(t0))
         else:
             wz = np.zeros(p)
             wf = (lambda s: wz) if w_mean is None else (lambda s: np.asarray(w_mean(s), dtype=np.float64).reshape(p))
@@ -278,6 +283,10 @@ class GPMeans:
             kk = self._kernels(k, coords, gp, x, t, cap)
             out[k] = sum((param(f"gp{k}_a{j}", 0.0) * kk[j] for j in range(cap)), start=0.0)
         return out
+
+    def data_version(self) -> tuple:
+        """Changes whenever a GP's data do (a key for parameter values computed from them)."""
+        return tuple((gp.version, gp.n_observations) for _, _, gp in self.parts)
 
     def params(self, cap: int) -> dict[str, float]:
         """The parameter values of the current data."""

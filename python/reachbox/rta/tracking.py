@@ -186,14 +186,14 @@ class TrackingRTA:
         model = self._models.get(cap)
         if model is None:
             model = self._models[cap] = with_means(self.system, self.means, cap)
-        params = self.means.params(cap)
+        model.set_params(**self.means.params(cap))  # validated once per plan
         parts: list[FeedbackTube] = []
         done, x_from, t_from, box = 0, x, t, None
         while done < self.steps:
             k = min(self.tv_chunk if tv else self.chunk, self.steps - done)
             ref = self.reference.generate(x_from, t0=t_from, dt=self.dt, steps=k, w_mean=self.means, retrim=not parts)
             resid = self.bounds.update(t_from + k * self.dt) if tv else w
-            part = feedback_tube(model, ref, self.reference.K, resid, x0=box, params=params,
+            part = feedback_tube(model, ref, self.reference.K, resid, x0=box,
                                  disturbance=self.disturbance, stop=self.eps)
             parts.append(part)
             done += part.steps

@@ -289,3 +289,58 @@ def test_tracking_rta_feedback_mode_lands():
     assert run["_rta"].means.parts[0][2].n_observations == T.WINDOW
     with pytest.raises(ValueError, match="residual"):
         TrackingRTA(run["_rta"].system, wind_setup()[2], run["_rta"].reference, 0.7, mode="feedback")
+
+
+def test_feedback_tube_with_a_held_law():
+    """hold=T_s: 4000 true trajectories whose law u_r + K (x(t_i) - x_r(t_i)) is sampled every 1 ms
+    and held (RK4 over each hold) stay inside the tube, which the continuous-law tube does not
+    guarantee; a hold that does not divide the step is refused."""
+    from reachbox.models import world_frame_multirotor
+    from reachbox.rta import feedback_tube, with_means
+    from reachbox.studies import rta_tv_landing as T
+
+    _, g = L.true_wind(0)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2)
+    z = np.array([8.0, 7.0, 6.0])
+    gp.fit(z[:, None], [g(v) for v in z])
+    means = GPMeans(GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, residual=True))
+    cap = means.capacity()
+    base = world_frame_multirotor(G)
+    model = with_means(base, means, cap)
+    model.set_params(**means.params(cap))
+    ref = LQRReference(base, L.TARGET, T.U0, T.Q, T.R, T.U_BOUNDS, reserve=0.25, trim=L.hover_trim,
+                       error_clip=L.ERROR_CLIP)
+    steps, dt, fine = 40, 0.01, 10
+    r = ref.generate(T.X0, t0=0.0, dt=dt, steps=steps, w_mean=means)
+    resid = rb.ConstantBounds([-0.3], [0.3])
+    tube = feedback_tube(model, r, ref.K, resid, hold=dt / fine)
+    free = feedback_tube(model, r, ref.K, resid)
+    assert np.all(tube.lower <= free.lower) and np.all(tube.upper >= free.upper)
+    alpha, zs = gp._alpha.copy(), gp.X[:, 0].copy()
+    count = 4000
+    rng = np.random.default_rng(11)
+    d = disturbance_signals([-0.3], [0.3], count, steps * fine, rng)[..., 0]
+    x = np.repeat(T.X0[None], count, axis=0)
+    h = dt / fine
+
+    def rhs(s, u, dk):
+        wind = (alpha[None, :] * L.SF * np.exp(-0.5 * ((s[:, 2:3] - zs[None, :]) / L.LS) ** 2)).sum(1) + dk
+        return np.stack([s[:, 1], -u[:, 0] * np.sin(s[:, 4]) + wind, s[:, 3], u[:, 0] * np.cos(s[:, 4]) - G,
+                         u[:, 1]], -1)
+
+    escapes = 0
+    for k in range(steps * fine):
+        t = k * h
+        u = tube.control(t, x)  # sampled at t_i, held over the millisecond
+        dk = d[:, k]
+        k1 = rhs(x, u, dk)
+        k2 = rhs(x + 0.5 * h * k1, u, dk)
+        k3 = rhs(x + 0.5 * h * k2, u, dk)
+        k4 = rhs(x + h * k3, u, dk)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if (k + 1) % fine == 0:
+            j = (k + 1) // fine
+            escapes += int((np.maximum(tube.lower[j] - x, x - tube.upper[j]).max(axis=1) > 1e-9).sum())
+    assert escapes == 0
+    with pytest.raises(ValueError, match="hold"):
+        feedback_tube(model, r, ref.K, resid, hold=0.003)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..bounds import _query, as_bounds
 from ..system import DisturbanceMode, Method, System
 from .invariant import TubeView
 from .reference import GPMeans, Reference
@@ -51,19 +52,76 @@ def with_means(system: System, means: GPMeans, cap: int) -> System:
 
 def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: Any, *, x0: Any = None,
                   params: dict | None = None, disturbance: DisturbanceMode = "face", method: Method = "rk4",
-                  inflate: bool = True, stop: float | None = None) -> FeedbackTube:
+                  inflate: bool = True, stop: float | None = None, hold: float | None = None,
+                  rounds: int = 6) -> FeedbackTube:
     """The eq. 7.41 tube of ``model`` (typically :func:`with_means`) from the box ``x0`` (default the
     point ``reference.x[0]``) around ``reference`` under ``u = u_r + K (x - x_r)``, the residual
     disturbances bounded by ``residual``; ``stop=eps`` ends it (and its reference) at the first
-    sample ``eps`` or more from the reference."""
+    sample ``eps`` or more from the reference.
+
+    ``hold=T_s``: the law is sampled every ``T_s`` (a divisor of the step, samples on the step
+    grid) and held, ``u = u_r + K (x(t_i) - x_r(t_i))``. It differs from the continuous law by at
+    most ``|K| T_s V``, V a bound of ``|x' - x_r'|`` over the step, so the tube is computed with
+    the inputs widened by that much. V comes from the tube itself (the interval extension of f over
+    each step's boxes, inputs and times, minus the reference's slope): assumed, the tube computed,
+    measured, and repeated with the larger bound until the measured V is within the assumed one
+    (at most ``rounds``; ValueError if it does not settle, e.g. a hold too long for the gain)."""
     K = np.asarray(K, dtype=np.float64)
     if stop is not None and not (np.isfinite(stop) and stop > 0):
         raise ValueError(f"stop must be a positive number (eps) or None, got {stop}")
     box = (reference.x[0], reference.x[0]) if x0 is None else x0
-    tube = model._reach_mixed(box, reference.u, residual, reference.dt, reference.steps, method, disturbance, 0,
-                              float(reference.times[0]), inflate, params, "mixed-jacobian", reference.x, K, None,
-                              stop=None if stop is None else float(stop))
-    k = tube.lower.shape[0] - 1
-    if k < reference.steps:
-        reference = Reference(reference.times[: k + 1], reference.x[: k + 1], reference.u[:k])
-    return FeedbackTube(tube.lower, tube.upper, reference.times.copy(), reference, K)
+
+    def tube_with(delta: F64 | None) -> FeedbackTube:
+        u = reference.u if delta is None else (reference.u - delta, reference.u + delta)
+        tube = model._reach_mixed(box, u, residual, reference.dt, reference.steps, method, disturbance, 0,
+                                  float(reference.times[0]), inflate, params, "mixed-jacobian", reference.x, K, None,
+                                  stop=None if stop is None else float(stop))
+        k = tube.lower.shape[0] - 1
+        ref = reference if k == reference.steps else Reference(reference.times[: k + 1], reference.x[: k + 1],
+                                                               reference.u[:k])
+        return FeedbackTube(tube.lower, tube.upper, ref.times.copy(), ref, K)
+
+    if hold is None:
+        return tube_with(None)
+    hold = float(hold)
+    per = reference.dt / hold if hold > 0 else 0.0
+    if not (np.isfinite(hold) and hold > 0 and abs(per - round(per)) < 1e-9 and round(per) >= 1):
+        raise ValueError(f"hold must be a positive divisor of the step {reference.dt}, got {hold}")
+    tube = tube_with(None)
+    V = _rate_bound(model, tube, np.zeros_like(tube.reference.u), K, residual, params)
+    for _ in range(rounds):
+        V = np.vstack([V, np.repeat(V[-1:], reference.steps - V.shape[0], axis=0)]) if V.shape[0] < reference.steps else V
+        delta = hold * V @ np.abs(K).T  # (steps, m)
+        tube = tube_with(delta)
+        seen = _rate_bound(model, tube, delta[: tube.steps], K, residual, params)
+        if np.all(seen <= V[: tube.steps]):
+            return tube
+        V = np.maximum(V, np.vstack([seen, V[tube.steps:]])) * 1.05
+    raise ValueError(f"the hold's error bound did not settle in {rounds} rounds (hold {hold} too long for this gain?)")
+
+
+def _rate_bound(model: System, tube: FeedbackTube, delta: F64, K: F64, residual: Any, params: dict | None) -> F64:
+    """Per step a bound of ``|x' - x_r'|`` (steps, n): the interval extension of the model over the
+    hull of the step's two boxes, the closed-loop inputs over it (widened by ``delta``), the
+    residual's bounds over it and the step's time interval, against the reference's slope."""
+    lo, hi, ref = tube.lower, tube.upper, tube.reference
+    steps = tube.steps
+    if steps == 0:
+        return np.zeros((0, model.n))
+    h_lo, h_hi = np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
+    r_lo, r_hi = np.minimum(ref.x[:-1], ref.x[1:]), np.maximum(ref.x[:-1], ref.x[1:])
+    d_lo, d_hi = h_lo - r_hi, h_hi - r_lo  # x - x_r over the step
+    Kp, Km = np.maximum(K, 0.0), np.minimum(K, 0.0)
+    u_lo = ref.u - delta + d_lo @ Kp.T + d_hi @ Km.T
+    u_hi = ref.u + delta + d_hi @ Kp.T + d_lo @ Km.T
+    w = as_bounds(residual, model.p)
+    w_lo, w_hi = _query(w._core, h_lo, h_hi, u_lo, u_hi)
+    f_lo, f_hi = model._tape.eval_interval(
+        np.ascontiguousarray(h_lo), np.ascontiguousarray(h_hi), np.ascontiguousarray(u_lo), np.ascontiguousarray(u_hi),
+        np.ascontiguousarray(w_lo), np.ascontiguousarray(w_hi), np.ascontiguousarray(ref.times[:-1]),
+        model._params.vector(params), np.ascontiguousarray(ref.times[1:]))
+    slope = np.diff(ref.x, axis=0) / ref.dt
+    V = np.maximum(f_hi - slope, slope - f_lo)
+    if not np.all(np.isfinite(V)):
+        raise ValueError("the hold's error bound is not finite on this tube")
+    return V

@@ -67,7 +67,9 @@ class TrackingRTA:
     the GP means traced into the model (:func:`with_means`, exact in time) and ``bounds`` built
     with ``residual=True`` (``-/+ s sigma``); for time-varying GPs the tube runs in pieces of
     ``tv_chunk`` steps, each with the residual table at its end (sigma only grows while no
-    observation arrives, so that table holds over the piece).
+    observation arrives, so that table holds over the piece). ``hold=T_s``: the controller samples
+    the state every ``T_s`` and holds its input; the tubes then cover the hold's error too (see
+    :func:`feedback_tube`); without it they assume the law acts continuously.
 
     Use :meth:`step` in the control loop: it plans when needed (taking an observation through
     ``measure(t, x) -> w`` at every ``t_r``) and returns the assurance input."""
@@ -84,6 +86,7 @@ class TrackingRTA:
     chunk: int = 100
     mode: str = "controlled"
     tv_chunk: int = 10
+    hold: float | None = None
     plans: list[Plan] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
@@ -193,8 +196,8 @@ class TrackingRTA:
             k = min(self.tv_chunk if tv else self.chunk, self.steps - done)
             ref = self.reference.generate(x_from, t0=t_from, dt=self.dt, steps=k, w_mean=self.means, retrim=not parts)
             resid = self.bounds.update(t_from + k * self.dt) if tv else w
-            part = feedback_tube(model, ref, self.reference.K, resid, x0=box,
-                                 disturbance=self.disturbance, stop=self.eps)
+            part = feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
+                                 stop=self.eps, hold=self.hold)
             parts.append(part)
             done += part.steps
             if part.steps < k or part.deviation()[-1] >= self.eps:

@@ -15,10 +15,10 @@ at the piece's end) and recomputes when the tube reaches 0.7 from the reference 
 threshold). Inputs u0 +- 10 (the reference saturates 5 inside them, as the thesis code did).
 
 Same deviations as rta-landing (target the box centre, hover trim, clipped position errors; Q
-mapped to this state order). Eq. 7.41 assumes the feedback acts continuously, so the true plant is
-simulated with ``u_r + K (x - x_r)`` evaluated at every RK4 stage (a 1 kHz zero-order hold leaves
-the tube by about 1e-6 in vz, whose tube has no width of its own: a sampled controller needs the
-hold's error as an input interval, which the study does not add). Checked at every 1 ms step: distance from the active reference
+mapped to this state order). The controller runs at 1 kHz with a zero-order hold, and the tubes
+cover the hold's error (``TrackingRTA(hold=0.001)``: inputs widened by ``|K| T_s`` times a bound of
+``|x' - x_r'|`` measured on the tube; without it a sampled loop leaves eq. 7.41's tube by about 1e-6
+in vz, whose tube has no width of its own). Checked at every 1 ms step: distance from the active reference
 (<= 0.7), containment in the active tube at its samples, the true wind within 3 sigma of the GP
 the plan used, the applied input within u0 +- 10.
 """
@@ -34,8 +34,8 @@ import numpy as np
 from ..gp import GaussianProcess, GPBounds
 from ..models import world_frame_multirotor
 from ..rta import LQRReference, TrackingRTA
-from .rta_landing import (A_G, ERROR_CLIP, GRID, LAND, LS, NODES, OUTSIDE, SF, SN, TARGET, WIND, _figure,
-                          hover_trim, report, run_landing)
+from .rta_landing import (A_G, ERROR_CLIP, GRID, LAND, LS, NODES, OUTSIDE, SF, SIM_DT, SN, TARGET, WIND,
+                          _figure, hover_trim, report, run_landing)
 
 H0 = np.array([2.80494480741922, -1.65967058757266, -2.21529178685802, -2.41828274757721, -0.976879063072681,
                -2.89172701466510, -3.91337304908981, -3.33944976072828])
@@ -94,13 +94,12 @@ def make_rta() -> TrackingRTA:
     gp = GaussianProcess([LS], SF, SN ** 2, window=WINDOW, time_decay=DECAY)
     bounds = GPBounds([gp], ["x2"], [GRID], sqrt_beta=3.0, outside=(-OUTSIDE, OUTSIDE), residual=True)
     ref = LQRReference(model, TARGET, U0, Q, R, U_BOUNDS, reserve=0.25, trim=hover_trim, error_clip=ERROR_CLIP)
-    return TrackingRTA(model, bounds, ref, THRESHOLD, land=LAND, mode="feedback")
+    return TrackingRTA(model, bounds, ref, THRESHOLD, land=LAND, mode="feedback", hold=SIM_DT)
 
 
 def fly(seed: int, t_max: float = T_MAX) -> dict:
     """One landing in the time-varying wind of ``seed`` (Algorithm 5)."""
-    return run_landing(make_rta(), TimeVaryingWind(seed), world_rhs, X0, seed, t_max, u_bounds=U_BOUNDS,
-                       continuous=True)
+    return run_landing(make_rta(), TimeVaryingWind(seed), world_rhs, X0, seed, t_max, u_bounds=U_BOUNDS)
 
 
 def rta_tv_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20,

@@ -182,8 +182,10 @@ impl PyTape {
         derivatives::mixed(py, &self.tape, rows, cv, order, params)
     }
 
-    /// Interval evaluation of the outputs on boxes: (N, n) x bounds, (N, m) u, (N, p) w.
+    /// Interval evaluation of the outputs on boxes: (N, n) x bounds, (N, m) u, (N, p) w, times
+    /// (N,) (or the intervals [t, t_hi]).
     #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (xlo, xhi, ulo, uhi, wlo, whi, t, params, t_hi=None))]
     fn eval_interval<'py>(
         &self,
         py: Python<'py>,
@@ -195,6 +197,7 @@ impl PyTape {
         whi: PyReadonlyArray2<f64>,
         t: PyReadonlyArray1<f64>,
         params: PyReadonlyArray1<f64>,
+        t_hi: Option<PyReadonlyArray1<f64>>,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>)> {
         let tape = &self.tape;
         let (n, m, p) = (tape.n(), tape.m(), tape.p());
@@ -205,6 +208,13 @@ impl PyTape {
         let (wl, _, cp) = flat2(&wlo, "wlo")?;
         let (wh, _, _) = flat2(&whi, "whi")?;
         let ts = t.as_array().to_vec();
+        let th = match &t_hi {
+            Some(a) => a.as_array().to_vec(),
+            None => ts.clone(),
+        };
+        if th.len() != ts.len() {
+            return Err(PyValueError::new_err("eval_interval: t and t_hi must have the same length"));
+        }
         if c != n || cm != m || cp != p || xh.len() != xl.len() || ul.len() != rows * m || uh.len() != ul.len()
             || wl.len() != rows * p || wh.len() != wl.len() || ts.len() != rows
         {
@@ -220,7 +230,8 @@ impl PyTape {
         let (mut ol, mut oh) = (vec![0.0; rows * n], vec![0.0; rows * n]);
         for r in 0..rows {
             let (x, u, w) = (mk(&xl, &xh, r, n)?, mk(&ul, &uh, r, m)?, mk(&wl, &wh, r, p)?);
-            tape.eval(&x, &u, &w, Interval::point(ts[r]), &params, &mut v);
+            let tr = Interval::new(ts[r], th[r]).map_err(verr)?;
+            tape.eval(&x, &u, &w, tr, &params, &mut v);
             for (i, &o) in tape.outputs().iter().enumerate() {
                 ol[r * n + i] = v[o as usize].lo;
                 oh[r * n + i] = v[o as usize].hi;

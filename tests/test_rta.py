@@ -37,9 +37,9 @@ def body_f(x, u, w):
 
 
 def test_controlled_tube_contains_the_true_closed_loop():
-    """10^4 true trajectories from a box under eq. 6.19 (zero-order hold at 1 ms) with disturbance
-    signals (uniform, bang-bang, vertex) inside the GP table's bounds at the true state: none
-    leaves the tube at any of its samples."""
+    """10^4 true trajectories from a box under eq. 6.19 sampled every 1 ms and held (the tube's
+    hold margins) with disturbance signals (uniform, bang-bang, vertex) inside the GP table's
+    bounds at the true state: none leaves the tube at any of its samples."""
     _, gp, gpb = wind_setup()
     model = body_frame_multirotor(G)
     bounds = gpb.update()
@@ -48,8 +48,13 @@ def test_controlled_tube_contains_the_true_closed_loop():
     steps, dt, fine = 150, 0.01, 10
     r = ref.generate(x0, t0=0.0, dt=dt, steps=steps, w_mean=GPMeans(gpb))
     box = rb.Box.from_center(x0, [0.01, 0.01, 0.01, 0.02, 0.005])
-    tube = controlled_tube(model, r, L.U_BOUNDS, bounds, x0=box, band=L.BAND)
+    h = dt / fine
+    tube = controlled_tube(model, r, L.U_BOUNDS, bounds, x0=box, band=L.BAND, hold=h)
     assert tube.authority.state == (3, 4)
+    assert np.all(tube.margin[[3, 4]] > 0) and np.all(tube.margin[[0, 1, 2]] == 0)
+    assert np.all(tube.margin < np.maximum(L.BAND, 1e-300))
+    with pytest.raises(ValueError, match="not below its band"):
+        controlled_tube(model, r, L.U_BOUNDS, bounds, x0=box, band=[0, 0, 0, 0.05, 0.004], hold=h)
     assert np.all(tube.lower <= r.x) and np.all(r.x <= tube.upper)
     width = tube.upper - tube.lower
     assert width[-1, 1] > width[0, 1]  # h has no input: its faces open with the wind's uncertainty
@@ -57,7 +62,6 @@ def test_controlled_tube_contains_the_true_closed_loop():
     rng = np.random.default_rng(3)
     x = box.sample(count, rng, corners=True)
     c = disturbance_signals([0.0], [1.0], count, steps * fine, rng)[..., 0]
-    h = dt / fine
     escapes, worst = 0, 0.0
 
     def rhs(s, u, ck):

@@ -5,10 +5,11 @@ Sign convention throughout: ``u = u_r + K (x - x_r)``.
 """
 
 from .feedback import FeedbackTube, feedback_tube, with_means
-from .invariant import Authority, ControlledTube, TubeView, authority, check_authority, controlled_tube, join
+from .invariant import (Authority, ControlledTube, TubeView, authority, check_authority, controlled_tube, hold_margin,
+                        join)
 from .reference import GPMeans, LQRReference, Reference, lqr_gain
 from .tracking import Plan, TrackingRTA
 
 __all__ = ["Authority", "ControlledTube", "TubeView", "FeedbackTube", "authority", "check_authority", "controlled_tube",
-           "feedback_tube", "join", "with_means", "GPMeans", "LQRReference", "Reference", "lqr_gain",
+           "feedback_tube", "hold_margin", "join", "with_means", "GPMeans", "LQRReference", "Reference", "lqr_gain",
            "Plan", "TrackingRTA"]

@@ -29,7 +29,8 @@ from ..bounds import _query, as_bounds
 from ..system import DisturbanceMode, Method, System
 from .reference import Reference, _vector
 
-__all__ = ["Authority", "TubeView", "ControlledTube", "controlled_tube", "authority", "check_authority", "join"]
+__all__ = ["Authority", "TubeView", "ControlledTube", "controlled_tube", "authority", "check_authority", "hold_margin",
+           "join"]
 
 F64 = NDArray[np.float64]
 
@@ -135,12 +136,15 @@ class ControlledTube(TubeView):
     authority: Authority
     u_bounds: tuple[F64, F64]
     band: F64
+    #: per state, the distance from a face within which the law already pushes with full authority
+    #: (a sampled law: see :func:`hold_margin`); zeros for the continuous law
+    margin: F64 | None = None
 
     def control(self, t: ArrayLike, x: ArrayLike, step_of: float | None = None) -> F64:
         """The assurance input (eq. 6.19, sign as in the module docs) at time ``t`` for states ``x``
         (n,) or (N, n): ``u_r`` plus, per input, the cube of its state's fraction of the way from
-        the reference to the face it moves towards times the way to the full push back
-        (``step_of``: see :meth:`Reference.segment`)."""
+        the reference to the face it moves towards (less ``margin``) times the way to the full
+        push back (``step_of``: see :meth:`Reference.segment`)."""
         xx = np.asarray(x, dtype=np.float64)
         xr, ur = self.reference.at_many(t, step_of)
         lo, hi = self.box_at(t, step_of)
@@ -150,7 +154,8 @@ class ControlledTube(TubeView):
             if i < 0:
                 continue
             d = xx[..., i] - xr[..., i]
-            above, below = hi[..., i] - xr[..., i], xr[..., i] - lo[..., i]
+            m_i = 0.0 if self.margin is None else float(self.margin[i])
+            above, below = hi[..., i] - m_i - xr[..., i], xr[..., i] - m_i - lo[..., i]
             with np.errstate(divide="ignore", invalid="ignore"):
                 f_up = np.where(above > 0, d / above, np.inf)
                 f_dn = np.where(below > 0, -d / below, np.inf)
@@ -164,7 +169,8 @@ class ControlledTube(TubeView):
 def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayLike, ArrayLike], w: Any, *,
                     x0: Any = None, band: ArrayLike | None = None, disturbance: DisturbanceMode = "face",
                     method: Method = "rk4", substeps: int = 0, inflate: bool = True, stop: float | None = None,
-                    authority_: Authority | None = None, verify: bool = True) -> ControlledTube:
+                    authority_: Authority | None = None, verify: bool = True,
+                    hold: float | None = None) -> ControlledTube:
     """The controlled-invariant tube of ``system`` around ``reference`` (eqs. 6.7-6.10) from the box
     ``x0`` (default: the point ``reference.x[0]``), with the inputs in ``u_bounds`` against the
     disturbance bounds ``w``, keeping ``band`` (n,) around the reference (default 0).
@@ -175,7 +181,8 @@ def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayL
     The authority structure is worked out on the reference's hull (or given as ``authority_``) and
     checked again on the finished tube's hull (ValueError if an input stops acting on one state
     with one sign there; ``verify=False`` leaves that check to the caller, e.g. for a tube computed
-    in pieces: :func:`check_authority`)."""
+    in pieces: :func:`check_authority`). ``hold=T_s``: the law will be sampled every ``T_s`` and held;
+    the tube carries the margins of :func:`hold_margin`."""
     if not isinstance(reference, Reference):
         raise TypeError(f"reference must be a reachbox.rta.Reference, got {type(reference).__name__}")
     n, m = system.n, system.m
@@ -211,7 +218,52 @@ def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayL
         reference = Reference(reference.times[: k + 1], reference.x[: k + 1], reference.u[:k])
     if verify:
         check_authority(system, first, L, U, ub, bounds)
-    return ControlledTube(L, U, reference.times.copy(), reference, first, ub, bd)
+    tube = ControlledTube(L, U, reference.times.copy(), reference, first, ub, bd)
+    return tube if hold is None else hold_margin(system, tube, hold, bounds)
+
+
+def hold_margin(system: System, tube: ControlledTube, hold: float, w: Any) -> ControlledTube:
+    """The tube with the margins that make eq. 6.19 sound when it is sampled every ``hold`` seconds
+    and held: within ``margin_i = hold V_i`` of a face the law pushes with full authority, where
+    ``V_i`` bounds how fast state i and its faces move apart: both velocities lie in the range of
+    ``f_i`` over each step's boxes, all inputs in ``u_bounds`` and the disturbance bounds (a clamped
+    face moves with the reference's slope), so V_i is that range's width (with 1 % slack for the
+    integrator's stages).
+    Farther from a face at a sample, the state cannot reach it within the hold; nearer, the held
+    input is the full push, and since an actuated ``f_i`` must not depend on ``x_i`` itself (checked)
+    the state then moves no faster than the face. ValueError if a margin is not below the band
+    (the law needs room between the reference and the saturation zones)."""
+    hold = float(hold)
+    if not (np.isfinite(hold) and hold > 0):
+        raise ValueError(f"hold must be a positive number of seconds, got {hold}")
+    n = system.n
+    lo, hi, ref = tube.lower, tube.upper, tube.reference
+    u_lo, u_hi = tube.u_bounds
+    h_lo, h_hi = np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
+    k = h_lo.shape[0]
+    U_lo, U_hi = np.broadcast_to(u_lo, (k, system.m)).copy(), np.broadcast_to(u_hi, (k, system.m)).copy()
+    w_lo, w_hi = _query(as_bounds(w, system.p)._core, h_lo, h_hi, U_lo, U_hi)
+    params = system._params.vector(None)
+    f_lo, f_hi = system._tape.eval_interval(np.ascontiguousarray(h_lo), np.ascontiguousarray(h_hi), U_lo, U_hi,
+                                            w_lo, w_hi, np.ascontiguousarray(ref.times[:-1]), params,
+                                            np.ascontiguousarray(ref.times[1:]))
+    slope = np.diff(ref.x, axis=0) / ref.dt
+    speed = np.maximum(f_hi, slope) - np.minimum(f_lo, slope)
+    if not np.all(np.isfinite(speed)):
+        raise ValueError("the hold margin needs finite bounds of f over the tube")
+    margin = np.zeros(n)
+    zlo = np.concatenate([h_lo.min(0), u_lo, w_lo.min(0)])[None]
+    zhi = np.concatenate([h_hi.max(0), u_hi, w_hi.max(0)])[None]
+    mlo, mhi = system._tape.jacobian_bounds(zlo, zhi, np.zeros(1), params)
+    for i in sorted({i for i in tube.authority.state if i >= 0}):
+        if not (mlo[0, i, i] == 0.0 and mhi[0, i, i] == 0.0):
+            raise ValueError(f"a sampled assurance law needs the derivative of actuated state {i} not to depend on "
+                             f"x_{i} itself (d f_{i} / d x_{i} in [{mlo[0, i, i]:.3g}, {mhi[0, i, i]:.3g}])")
+        margin[i] = hold * float(speed[:, i].max()) * 1.01
+        if not margin[i] < tube.band[i]:
+            raise ValueError(f"the hold's margin {margin[i]:.3g} of state {i} is not below its band {tube.band[i]:.3g}: "
+                             "widen the band or shorten the hold")
+    return dataclasses.replace(tube, margin=margin)
 
 
 def check_authority(system: System, expected: Authority, lower: F64, upper: F64, u_bounds: tuple[F64, F64],

@@ -23,7 +23,7 @@ from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, feedback_tube, with_means
-from .invariant import ControlledTube, check_authority, controlled_tube, join
+from .invariant import ControlledTube, check_authority, controlled_tube, hold_margin, join
 from .reference import GPMeans, LQRReference, Reference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
@@ -68,8 +68,9 @@ class TrackingRTA:
     with ``residual=True`` (``-/+ s sigma``); for time-varying GPs the tube runs in pieces of
     ``tv_chunk`` steps, each with the residual table at its end (sigma only grows while no
     observation arrives, so that table holds over the piece). ``hold=T_s``: the controller samples
-    the state every ``T_s`` and holds its input; the tubes then cover the hold's error too (see
-    :func:`feedback_tube`); without it they assume the law acts continuously.
+    the state every ``T_s`` and holds its input; the plans then cover the hold too (ch. 7: inputs
+    widened by the hold's error, :func:`feedback_tube`; ch. 6: the law saturates a hold's travel
+    before the faces, :func:`hold_margin`); without it they assume the law acts continuously.
 
     Use :meth:`step` in the control loop: it plans when needed (taking an observation through
     ``measure(t, x) -> w`` at every ``t_r``) and returns the assurance input."""
@@ -182,7 +183,7 @@ class TrackingRTA:
             x_from, t_from, box = ref.x[-1], float(ref.times[-1]), (part.lower[-1], part.upper[-1])
         tube = join(parts)
         check_authority(self.system, tube.authority, tube.lower, tube.upper, tube.u_bounds, w)
-        return tube
+        return tube if self.hold is None else hold_margin(self.system, tube, self.hold, w)
 
     def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> FeedbackTube:
         cap = self.means.capacity()

@@ -8,7 +8,9 @@ observation per recomputation; its ``mu -/+ 3 sigma`` table over z (Lipschitz ma
 controlled-invariant tube (eqs. 6.7-6.10) around an LQR reference (Q = diag(1000, 20, 500, 500, 1)
 in this state order, i.e. case_studies.md's code values for (y, z, h, v, th); R = diag(20, 20))
 rolled out with the GP mean. :class:`~reachbox.rta.TrackingRTA` applies eq. 6.19 at 1 kHz
-(zero-order hold) and recomputes when the tube reaches eps = 0.3 from the reference (eq. 6.13).
+(zero-order hold; the law saturates a hold's travel before the faces, ``hold=0.001``, which makes
+the held law keep the state in the tube) and recomputes when the tube reaches eps = 0.3 from the
+reference (eq. 6.13).
 
 Deviations from the thesis, stated: the LQR target is the centre of the landing box (z = -0.5): the
 thesis's origin lies on the box's upper z face, where no tube around a reference converging to it
@@ -53,7 +55,7 @@ U_BOUNDS = (np.array([-5.0, -5.0]), np.array([15.0, 5.0]))
 Q = np.diag([1000.0, 20.0, 500.0, 500.0, 1.0])
 R = np.diag([20.0, 20.0])
 EPS = 0.3
-BAND = np.array([0.0, 0.0, 0.0, 0.05, 0.01])  # around v and th, where the sampled law acts
+BAND = np.array([0.0, 0.0, 0.0, 0.05, 0.02])  # around v and th, where the sampled law acts
 ERROR_CLIP = np.array([1.0, np.inf, 1.0, np.inf, np.inf])  # the LQR's view of the deviation (no extreme tilts)
 GRID = np.linspace(-6.0, 16.0, 881)
 OUTSIDE = 3.0 * math.sqrt(SF) + 20.0  # beyond the grid: the prior's range, generously
@@ -162,7 +164,7 @@ def make_rta() -> TrackingRTA:
     gp = GaussianProcess([LS], SF, SN ** 2)
     bounds = GPBounds([gp], ["x2"], [GRID], sqrt_beta=3.0, outside=(-OUTSIDE, OUTSIDE))
     ref = LQRReference(model, TARGET, [A_G, 0.0], Q, R, U_BOUNDS, trim=hover_trim, error_clip=ERROR_CLIP)
-    return TrackingRTA(model, bounds, ref, EPS, land=LAND, horizon=HORIZON, dt=TUBE_DT, band=BAND)
+    return TrackingRTA(model, bounds, ref, EPS, land=LAND, horizon=HORIZON, dt=TUBE_DT, band=BAND, hold=SIM_DT)
 
 
 def fly(seed: int, t_max: float = T_MAX) -> dict:

@@ -145,6 +145,9 @@ def test_tracking_rta_lands_within_eps():
     assert len(rec) >= 3 and all(b["t"] > a["t"] for a, b in zip(rec, rec[1:]))
     assert [r["observations"] for r in rec] == list(range(1, len(rec) + 1))
     assert rec[-1]["t_land"] is not None
+    rta = run["_rta"]
+    last = rta.plan
+    assert not rta.due(last.t_land) and rta.due(last.t_exit)  # a landed plan still ends at its t_r
 
 
 def test_bad_input():

@@ -207,9 +207,11 @@ class TrackingRTA:
         return join(parts)
 
     def due(self, t: float) -> bool:
-        """Is a new plan due at ``t`` (no plan yet, or ``t >= t_r``)?"""
+        """Is a new plan due at ``t`` (no plan yet, or ``t`` past the plan's last sample before
+        t_r)? A plan that certifies a landing also ends there: the vehicle is expected to have
+        touched down by ``t_land``; flying on plans again."""
         p = self.plan
-        return p is None or (t >= p.t_exit and (p.t_land is None or p.t_land > p.t_exit))
+        return p is None or t >= p.t_exit
 
     def step(self, t: float, x: ArrayLike, measure: Callable[[float, F64], ArrayLike] | None = None) -> F64:
         """The assurance input at ``t`` for state ``x``; at ``t_r`` (or first) an observation

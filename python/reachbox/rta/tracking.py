@@ -23,7 +23,7 @@ from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, feedback_tube, with_means
-from .invariant import ControlledTube, check_authority, controlled_tube, hold_margin, join
+from .invariant import ControlledTube, TubeView, check_authority, controlled_tube, hold_margin, join
 from .reference import GPMeans, LQRReference, Reference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
@@ -33,16 +33,17 @@ F64 = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Plan:
-    """One planning of Algorithm 4: made at ``t`` from state ``x`` with ``observations`` in the
-    GPs; ``tube`` (with its reference), ``t_exit`` (the last sample before eq. 6.13's ``t_r``;
-    the horizon's end if the tube stays within eps), ``t_land`` (first tube box inside the landing box up to ``t_exit``, or None),
-    ``width`` the tube's largest width up to ``t_exit``, ``bounds`` the disturbance bounds the tube
-    used and ``seconds`` the time planning took."""
+    """One planning of Algorithm 4 / 5: made at ``t`` from state ``x`` with ``observations`` in
+    the GPs; ``tube`` (a :class:`ControlledTube` or :class:`FeedbackTube`, with its reference),
+    ``t_exit`` (the last sample before eq. 6.13's ``t_r``; the horizon's end if the tube stays
+    within eps), ``t_land`` (the first tube box inside the landing box up to ``t_exit``, or None),
+    ``width`` the tube's largest width up to ``t_exit``, ``bounds`` the disturbance bounds at the
+    planning time (for ``mode="feedback"`` the residual's) and ``seconds`` the time planning took."""
 
     t: float
     x: F64
     observations: int
-    tube: ControlledTube
+    tube: TubeView
     t_exit: float
     t_land: float | None
     width: float
@@ -52,7 +53,7 @@ class Plan:
 
 @dataclass
 class TrackingRTA:
-    """Runtime assurance of reference tracking (Algorithm 4).
+    """Runtime assurance of reference tracking (Algorithms 4 and 5).
 
     ``system`` is the model with the unknown parts as disturbances ``w``; ``bounds`` a
     :class:`~reachbox.gp.GPBounds` whose GPs learn them (observations are added to those GPs);

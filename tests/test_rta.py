@@ -240,13 +240,12 @@ def test_means_in_the_model_equal_the_gp():
         np.testing.assert_allclose(means(x, t), [mu], rtol=1e-12)
 
 
-def test_feedback_tube_contains_the_true_closed_loop():
-    """Eq. 7.41's tube of the LQR closed loop of eq. 7.45 (GP mean traced in, residual in
-    -/+ 0.3): 10^4 true trajectories driven by u = u_r + K (x - x_r) under sampled residual signals
-    stay inside it, and it is feedback_tube's tube."""
+def world_setup(steps: int):
+    """Eq. 7.45 with a GP (time-invariant) of the ch. 6 wind from three observations, its mean
+    traced into the model (parameters set), the LQR reference of rta-tv-landing over ``steps``
+    steps of 0.01 s, and the residual bounds -/+ 0.3."""
     from reachbox.models import world_frame_multirotor
-    from reachbox.montecarlo import closed_loop_escape
-    from reachbox.rta import feedback_tube, with_means
+    from reachbox.rta import with_means
     from reachbox.studies import rta_tv_landing as T
 
     _, g = L.true_wind(0)
@@ -257,16 +256,27 @@ def test_feedback_tube_contains_the_true_closed_loop():
     cap = means.capacity()
     base = world_frame_multirotor(G)
     model = with_means(base, means, cap)
+    model.set_params(**means.params(cap))
     ref = LQRReference(base, L.TARGET, T.U0, T.Q, T.R, T.U_BOUNDS, reserve=0.25, trim=L.hover_trim,
                        error_clip=L.ERROR_CLIP)
-    steps = 60
     r = ref.generate(T.X0, t0=0.0, dt=0.01, steps=steps, w_mean=means)
-    resid = rb.ConstantBounds([-0.3], [0.3])
-    params = means.params(cap)
-    ft = feedback_tube(model, r, ref.K, resid, params=params)
+    return gp, model, ref, r, rb.ConstantBounds([-0.3], [0.3])
+
+
+def test_feedback_tube_contains_the_true_closed_loop():
+    """Eq. 7.41's tube of the LQR closed loop of eq. 7.45 (GP mean traced in, residual in
+    -/+ 0.3): 10^4 true trajectories driven by u = u_r + K (x - x_r) under sampled residual signals
+    stay inside it, and it is feedback_tube's tube."""
+    from reachbox.montecarlo import closed_loop_escape
+    from reachbox.rta import feedback_tube
+    from reachbox.studies import rta_tv_landing as T
+
+    steps = 60
+    gp, model, ref, r, resid = world_setup(steps)
+    ft = feedback_tube(model, r, ref.K, resid)
     box = rb.Box(T.X0, T.X0)
     tube = model.reach(box, u=r.u, w=resid, dt=0.01, steps=steps, embedding="mixed-jacobian", feedback=ref.K,
-                       reference=r.x, params=params)
+                       reference=r.x)
     np.testing.assert_array_equal(ft.lower, tube.lower)
     np.testing.assert_array_equal(ft.upper, tube.upper)
     alpha, zs = gp._alpha.copy(), gp.X[:, 0].copy()
@@ -302,24 +312,11 @@ def test_feedback_tube_with_a_held_law():
     """hold=T_s: 4000 true trajectories whose law u_r + K (x(t_i) - x_r(t_i)) is sampled every 1 ms
     and held (RK4 over each hold) stay inside the tube, which the continuous-law tube does not
     guarantee; a hold that does not divide the step is refused."""
-    from reachbox.models import world_frame_multirotor
-    from reachbox.rta import feedback_tube, with_means
+    from reachbox.rta import feedback_tube
     from reachbox.studies import rta_tv_landing as T
 
-    _, g = L.true_wind(0)
-    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2)
-    z = np.array([8.0, 7.0, 6.0])
-    gp.fit(z[:, None], [g(v) for v in z])
-    means = GPMeans(GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, residual=True))
-    cap = means.capacity()
-    base = world_frame_multirotor(G)
-    model = with_means(base, means, cap)
-    model.set_params(**means.params(cap))
-    ref = LQRReference(base, L.TARGET, T.U0, T.Q, T.R, T.U_BOUNDS, reserve=0.25, trim=L.hover_trim,
-                       error_clip=L.ERROR_CLIP)
     steps, dt, fine = 40, 0.01, 10
-    r = ref.generate(T.X0, t0=0.0, dt=dt, steps=steps, w_mean=means)
-    resid = rb.ConstantBounds([-0.3], [0.3])
+    gp, model, ref, r, resid = world_setup(steps)
     tube = feedback_tube(model, r, ref.K, resid, hold=dt / fine)
     free = feedback_tube(model, r, ref.K, resid)
     assert np.all(tube.lower <= free.lower) and np.all(tube.upper >= free.upper)

@@ -45,22 +45,30 @@ class Authority:
     down: F64
 
 
+def _jacobian_over(system: System, lower: ArrayLike, upper: ArrayLike, u_bounds: tuple[F64, F64],
+                   w: Any) -> tuple[F64, F64]:
+    """The core's interval Jacobian ``(lower, upper)``, n x (n + m + p), over the state box, all
+    inputs in ``u_bounds`` and ``w``'s bounds on the box (the model's time taken as 0)."""
+    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    u_lo, u_hi = u_bounds
+    w_lo, w_hi = _query(as_bounds(w, system.p)._core, lo, hi, u_lo, u_hi)
+    zlo = np.concatenate([lo, u_lo, w_lo[0]])[None]
+    zhi = np.concatenate([hi, u_hi, w_hi[0]])[None]
+    if not (np.all(np.isfinite(zlo)) and np.all(np.isfinite(zhi))):
+        raise ValueError("the check needs finite bounds of x, u and w over the tube")
+    mlo, mhi = system._tape.jacobian_bounds(zlo, zhi, np.zeros(1), system._params.vector(None))
+    return mlo[0], mhi[0]
+
+
 def authority(system: System, lower: ArrayLike, upper: ArrayLike, u_bounds: tuple[F64, F64], w: Any) -> Authority:
     """The :class:`Authority` of ``system`` over the box ``[lower, upper]`` (inputs over
     ``u_bounds``, disturbances over ``w``'s bounds on the box), from the interval Jacobian ``df/du``:
     each input must change exactly one state's derivative and with one sign over the box (for a
     model that reads the time, at t = 0)."""
-    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     u_lo, u_hi = u_bounds
     n, m = system.n, system.m
-    w_lo, w_hi = _query(as_bounds(w, system.p)._core, lo, hi, u_lo, u_hi)
-    # the core's interval Jacobian over one box of (x, u, w) (the model's time is taken as 0)
-    zlo = np.concatenate([lo, u_lo, w_lo[0]])[None]
-    zhi = np.concatenate([hi, u_hi, w_hi[0]])[None]
-    if not (np.all(np.isfinite(zlo)) and np.all(np.isfinite(zhi))):
-        raise ValueError("the authority check needs finite bounds of x, u and w over the tube")
-    mlo, mhi = system._tape.jacobian_bounds(zlo, zhi, np.zeros(1), system._params.vector(None))
-    mu_lo, mu_hi = mlo[0][:, n:n + m], mhi[0][:, n:n + m]
+    mlo, mhi = _jacobian_over(system, lower, upper, u_bounds, w)
+    mu_lo, mu_hi = mlo[:, n:n + m], mhi[:, n:n + m]
     state, up, down = [], u_hi.copy(), u_lo.copy()
     for k in range(m):
         rows = [i for i in range(n) if not (mu_lo[i, k] == 0.0 and mu_hi[i, k] == 0.0)]
@@ -252,13 +260,11 @@ def hold_margin(system: System, tube: ControlledTube, hold: float, w: Any) -> Co
     if not np.all(np.isfinite(speed)):
         raise ValueError("the hold margin needs finite bounds of f over the tube")
     margin = np.zeros(n)
-    zlo = np.concatenate([h_lo.min(0), u_lo, w_lo.min(0)])[None]
-    zhi = np.concatenate([h_hi.max(0), u_hi, w_hi.max(0)])[None]
-    mlo, mhi = system._tape.jacobian_bounds(zlo, zhi, np.zeros(1), params)
+    mlo, mhi = _jacobian_over(system, lo.min(0), hi.max(0), tube.u_bounds, w)
     for i in sorted({i for i in tube.authority.state if i >= 0}):
-        if not (mlo[0, i, i] == 0.0 and mhi[0, i, i] == 0.0):
+        if not (mlo[i, i] == 0.0 and mhi[i, i] == 0.0):
             raise ValueError(f"a sampled assurance law needs the derivative of actuated state {i} not to depend on "
-                             f"x_{i} itself (d f_{i} / d x_{i} in [{mlo[0, i, i]:.3g}, {mhi[0, i, i]:.3g}])")
+                             f"x_{i} itself (d f_{i} / d x_{i} in [{mlo[i, i]:.3g}, {mhi[i, i]:.3g}])")
         margin[i] = hold * float(speed[:, i].max()) * 1.01
         if not margin[i] < tube.band[i]:
             raise ValueError(f"the hold's margin {margin[i]:.3g} of state {i} is not below its band {tube.band[i]:.3g}: "

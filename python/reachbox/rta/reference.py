@@ -310,9 +310,14 @@ class GPMeans:
         for k, v in self.constants.items():
             w[k] = v
         for k, coords, gp in self.parts:
-            q = np.array([[float(c(xa)) if isinstance(c, LinearCoord) else xa[int(c[1:])] for c in coords]])
+            q = np.array([[coord_value(c, xa) for c in coords]])
             w[k] = float(gp.predict(q, return_std=False, t=None if gp.time_decay is None else t)[0])
         return w
+
+
+def coord_value(c: Any, x: F64) -> float:
+    """A GP coordinate (``"x<j>"`` or a :class:`LinearCoord`) at the state ``x``."""
+    return float(c(x)) if isinstance(c, LinearCoord) else float(x[int(c[1:])])
 
 
 def _coord_expr(c: Any, x: Any) -> Any:

@@ -18,13 +18,13 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..bounds import GridBounds, LinearCoord
+from ..bounds import GridBounds
 from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, feedback_tube, with_means
 from .invariant import ControlledTube, TubeView, check_authority, controlled_tube, hold_margin, join
-from .reference import GPMeans, LQRReference, Reference, _vector
+from .reference import GPMeans, LQRReference, _vector, coord_value
 
 __all__ = ["Plan", "TrackingRTA"]
 
@@ -145,7 +145,7 @@ class TrackingRTA:
         x = _vector(x, self.system.n, "x")
         w = _vector(w, self.system.p, "w")
         for k, coords, gp in self.means.parts:
-            q = np.array([[float(c(x)) if isinstance(c, LinearCoord) else x[int(c[1:])] for c in coords]])
+            q = np.array([[coord_value(c, x) for c in coords]])
             gp.add(q, np.array([w[k]]), None if gp.time_decay is None else np.array([float(t)]))
 
     # -------------------------------------------------------------- Algorithm 4
@@ -166,23 +166,34 @@ class TrackingRTA:
         self.plans.append(plan)
         return plan
 
-    def _controlled(self, x: F64, t: float, w: Any) -> ControlledTube:
-        # the reference and its tube in pieces of `chunk` steps, until the tube reaches eps (eq.
-        # 6.13) or the horizon ends: only what the plan uses is computed
-        parts: list[ControlledTube] = []
+    def _pieces(self, x: F64, t: float, size: int, piece: Callable[..., Any]) -> Any:
+        """The reference and its tube in pieces of ``size`` steps, each from the last box of the
+        one before, until the tube reaches eps (eq. 6.13) or the horizon ends: only what the plan
+        uses is computed. ``piece(ref, box, t_from, steps)`` computes one piece's tube."""
+        parts: list = []
         done, x_from, t_from, box = 0, x, t, None
-        au = self.plan.tube.authority if self.plan is not None else None  # checked again below
         while done < self.steps:
-            k = min(self.chunk, self.steps - done)
+            k = min(size, self.steps - done)
             ref = self.reference.generate(x_from, t0=t_from, dt=self.dt, steps=k, w_mean=self.means, retrim=not parts)
-            part = controlled_tube(self.system, ref, self.reference.u_bounds, w, x0=box, band=self.band,
-                                   disturbance=self.disturbance, stop=self.eps, authority_=au, verify=False)
+            part = piece(ref, box, t_from, k)
             parts.append(part)
-            au, done = part.authority, done + part.steps
+            done += part.steps
             if part.steps < k or part.deviation()[-1] >= self.eps:
                 break
             x_from, t_from, box = ref.x[-1], float(ref.times[-1]), (part.lower[-1], part.upper[-1])
-        tube = join(parts)
+        return join(parts)
+
+    def _controlled(self, x: F64, t: float, w: Any) -> ControlledTube:
+        # the previous plan's authority structure, checked again on the whole tube below
+        au = [self.plan.tube.authority if self.plan is not None else None]
+
+        def piece(ref, box, t_from, k):
+            part = controlled_tube(self.system, ref, self.reference.u_bounds, w, x0=box, band=self.band,
+                                   disturbance=self.disturbance, stop=self.eps, authority_=au[0], verify=False)
+            au[0] = part.authority
+            return part
+
+        tube = self._pieces(x, t, self.chunk, piece)
         check_authority(self.system, tube.authority, tube.lower, tube.upper, tube.u_bounds, w)
         return tube if self.hold is None else hold_margin(self.system, tube, self.hold, w)
 
@@ -192,20 +203,13 @@ class TrackingRTA:
         if model is None:
             model = self._models[cap] = with_means(self.system, self.means, cap)
         model.set_params(**self.means.params(cap))  # validated once per plan
-        parts: list[FeedbackTube] = []
-        done, x_from, t_from, box = 0, x, t, None
-        while done < self.steps:
-            k = min(self.tv_chunk if tv else self.chunk, self.steps - done)
-            ref = self.reference.generate(x_from, t0=t_from, dt=self.dt, steps=k, w_mean=self.means, retrim=not parts)
+
+        def piece(ref, box, t_from, k):
             resid = self.bounds.update(t_from + k * self.dt) if tv else w
-            part = feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
+            return feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
                                  stop=self.eps, hold=self.hold)
-            parts.append(part)
-            done += part.steps
-            if part.steps < k or part.deviation()[-1] >= self.eps:
-                break
-            x_from, t_from, box = ref.x[-1], float(ref.times[-1]), (part.lower[-1], part.upper[-1])
-        return join(parts)
+
+        return self._pieces(x, t, self.tv_chunk if tv else self.chunk, piece)
 
     def due(self, t: float) -> bool:
         """Is a new plan due at ``t`` (no plan yet, or ``t`` past the plan's last sample before

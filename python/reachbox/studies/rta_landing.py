@@ -63,16 +63,22 @@ DRAW_STD = 1.5  # seeds > 0: node values N(0, 1.5^2), ch. 7.5.2's redraw of the 
 SIM_DT, TUBE_DT, HORIZON, T_MAX = 0.001, 0.01, 10.0, 40.0
 
 
-def true_wind(seed: int) -> tuple[np.ndarray, callable]:
-    """(the eight node values, g(z)): the GP mean through them (seed 0: the thesis's table)."""
-    vals = WIND if seed == 0 else np.random.default_rng(1000 + seed).normal(0.0, DRAW_STD, NODES.size)
+def node_mean(vals: np.ndarray):
+    """g(z): the mean of the case studies' GP (sf = 5, l = 2, sn = 0.01) through ``vals`` at the
+    nodes z = -2, 0, ..., 12 (how case_studies.md defines the true winds)."""
     gp = GaussianProcess([LS], SF, SN ** 2).fit(NODES[:, None], vals)
     alpha, zs = gp._alpha.copy(), gp.X[:, 0].copy()
 
     def g(z: float) -> float:
         return float(SF * np.dot(alpha, np.exp(-0.5 * ((z - zs) / LS) ** 2)))
 
-    return vals, g
+    return g
+
+
+def true_wind(seed: int) -> tuple[np.ndarray, callable]:
+    """(the eight node values, g(z)): the GP mean through them (seed 0: the thesis's table)."""
+    vals = WIND if seed == 0 else np.random.default_rng(1000 + seed).normal(0.0, DRAW_STD, NODES.size)
+    return vals, node_mean(vals)
 
 
 def body_rhs(x: np.ndarray, u: np.ndarray, w: float) -> np.ndarray:

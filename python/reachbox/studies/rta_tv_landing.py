@@ -35,7 +35,7 @@ from ..gp import GaussianProcess, GPBounds
 from ..models import world_frame_multirotor
 from ..rta import LQRReference, TrackingRTA
 from .rta_landing import (A_G, ERROR_CLIP, GRID, LAND, LS, NODES, OUTSIDE, SF, SIM_DT, SN, TARGET, WIND,
-                          _figure, hover_trim, report, run_landing)
+                          _figure, hover_trim, node_mean, report, run_landing)
 
 H0 = np.array([2.80494480741922, -1.65967058757266, -2.21529178685802, -2.41828274757721, -0.976879063072681,
                -2.89172701466510, -3.91337304908981, -3.33944976072828])
@@ -61,8 +61,7 @@ class TimeVaryingWind:
     def _mean(self, key: tuple, vals: np.ndarray):
         fit = self._fits.get(key)
         if fit is None:
-            gp = GaussianProcess([LS], SF, SN ** 2).fit(NODES[:, None], vals)
-            fit = self._fits[key] = (gp._alpha.copy(), gp.X[:, 0].copy())
+            fit = self._fits[key] = node_mean(vals)
         return fit
 
     def _epoch(self, e: int) -> tuple:
@@ -73,9 +72,8 @@ class TimeVaryingWind:
         return self._mean(("f", e), self.f_nodes[e]), self._mean(("h", e), self.h_nodes[e])
 
     def _value(self, e: int, tau: float, z: float) -> float:
-        (af, zf), (ah, zh) = self._epoch(e)
-        f = SF * float(np.dot(af, np.exp(-0.5 * ((z - zf) / LS) ** 2)))
-        h = SF * float(np.dot(ah, np.exp(-0.5 * ((z - zh) / LS) ** 2)))
+        fe, he = self._epoch(e)
+        f, h = fe(z), he(z)
         return (1 - tau) * f + tau * (math.sqrt(1 - DECAY) * f + math.sqrt(DECAY) * h)
 
     def __call__(self, t: float, z: float) -> float:

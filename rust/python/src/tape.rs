@@ -32,6 +32,16 @@ pub(crate) struct PyTape {
 /// Plans kept per tape.
 pub(crate) const PLAN_CACHE: usize = 8;
 
+/// A tube's arrays as numpy, `(rows, n)` sample ends and `(rows - 1, substeps, n)` inner ends,
+/// with as many rows as were integrated (tubes stopped at eq. 6.13's exit are shorter).
+#[allow(clippy::type_complexity)]
+fn tube_arrays(py: Python<'_>, t: integrate::TubeData, n: usize, substeps: usize) -> (Arr2<'_>, Arr2<'_>, Arr3<'_>, Arr3<'_>) {
+    let rows = t.lower.len() / n.max(1);
+    let a2 = |v: Vec<f64>| Array2::from_shape_vec((rows, n), v).unwrap().into_pyarray(py);
+    let a3 = |v: Vec<f64>| Array3::from_shape_vec((rows.saturating_sub(1), substeps, n), v).unwrap().into_pyarray(py);
+    (a2(t.lower), a2(t.upper), a3(t.inner_lower), a3(t.inner_upper))
+}
+
 impl PyTape {
     fn from_tape(tape: Tape) -> PyTape {
         PyTape { tape: Arc::new(tape), plans: Mutex::new(Vec::new()) }
@@ -555,10 +565,10 @@ impl PyTape {
             reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop).map_err(|e| e.to_string())
         });
         let t = res.map_err(verr)?;
-        let done = t.tube.lower.len() / n.max(1) - 1;
-        let a2 = |v: Vec<f64>, r: usize| Array2::from_shape_vec((r, n), v).unwrap().into_pyarray(py);
-        let a3 = |v: Vec<f64>| Array3::from_shape_vec((done, substeps, n), v).unwrap().into_pyarray(py);
-        Ok((a2(t.tube.lower, done + 1), a2(t.tube.upper, done + 1), a3(t.tube.inner_lower), a3(t.tube.inner_upper), a2(t.reference, done + 1)))
+        let rows = t.reference.len() / n.max(1);
+        let reference = Array2::from_shape_vec((rows, n), t.reference).unwrap().into_pyarray(py);
+        let (lo, hi, il, ih) = tube_arrays(py, t.tube, n, substeps);
+        Ok((lo, hi, il, ih, reference))
     }
 
     /// A controlled-invariant tube (eqs. 6.7-6.10): box x0 (n,), the inputs applied on lower /
@@ -605,10 +615,7 @@ impl PyTape {
             reach_controlled(&emb, &xl, &xh, &rv, &band, Authority { up: &up, down: &down }, &spec, stop).map_err(|e| e.to_string())
         });
         let t = res.map_err(verr)?;
-        let done = t.lower.len() / n.max(1) - 1;
-        let a2 = |v: Vec<f64>| Array2::from_shape_vec((done + 1, n), v).unwrap().into_pyarray(py);
-        let a3 = |v: Vec<f64>| Array3::from_shape_vec((done, substeps, n), v).unwrap().into_pyarray(py);
-        Ok((a2(t.lower), a2(t.upper), a3(t.inner_lower), a3(t.inner_upper)))
+        Ok(tube_arrays(py, t, n, substeps))
     }
 
     /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, steps+1, n).

@@ -658,20 +658,8 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
                     }
                 }
             }
-            for i in 0..n {
-                let (lo, hi) = (s[i], s[n + i]);
-                if !(lo.is_finite() && hi.is_finite()) {
-                    return Err(ReachError::Unbounded { step: k + 1, state: i });
-                }
-                if lo > hi {
-                    return Err(ReachError::Inverted { step: k + 1, state: i, lo, hi });
-                }
-            }
-            if jm + 1 < micro {
-                let at = (k * spec.substeps + jm) * n;
-                tube.inner_lower[at..at + n].copy_from_slice(&s[..n]);
-                tube.inner_upper[at..at + n].copy_from_slice(&s[n..]);
-            }
+            crate::integrate::check_box(&s, n, k + 1)?;
+            tube.record_inner(&s, n, k, jm, spec);
         }
         record(&mut tube, &mut d, &s, &ts, k + 1);
     }

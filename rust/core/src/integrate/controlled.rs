@@ -153,31 +153,14 @@ pub fn reach_controlled(
             }
             let a = (jm + 1) as f64 / micro as f64;
             clamp(&mut s, &|i| if jm + 1 == micro { r1[i] } else { r0[i] + a * (r1[i] - r0[i]) });
-            for i in 0..n {
-                let (lo, hi) = (s[i], s[n + i]);
-                if !(lo.is_finite() && hi.is_finite()) {
-                    return Err(ReachError::Unbounded { step: k + 1, state: i });
-                }
-                if lo > hi {
-                    return Err(ReachError::Inverted { step: k + 1, state: i, lo, hi });
-                }
-            }
-            if jm + 1 < micro {
-                let at = (k * spec.substeps + jm) * n;
-                tube.inner_lower[at..at + n].copy_from_slice(&s[..n]);
-                tube.inner_upper[at..at + n].copy_from_slice(&s[n..]);
-            }
+            check_box(&s, n, k + 1)?;
+            tube.record_inner(&s, n, k, jm, spec);
         }
         tube.lower[(k + 1) * n..(k + 2) * n].copy_from_slice(&s[..n]);
         tube.upper[(k + 1) * n..(k + 2) * n].copy_from_slice(&s[n..]);
-        if let Some(eps) = stop {
-            if (0..n).any(|i| r1[i] - s[i] >= eps || s[n + i] - r1[i] >= eps) {
-                tube.lower.truncate((k + 2) * n);
-                tube.upper.truncate((k + 2) * n);
-                tube.inner_lower.truncate((k + 1) * spec.substeps * n);
-                tube.inner_upper.truncate((k + 1) * spec.substeps * n);
-                break;
-            }
+        if stop.is_some_and(|eps| leaves(&s, r1, eps)) {
+            tube.truncate(k + 1, n, spec.substeps);
+            break;
         }
     }
     Ok(tube)

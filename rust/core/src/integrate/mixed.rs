@@ -184,33 +184,18 @@ pub fn reach_mixed(
                     s[n + i] += eh;
                 }
             }
-            for i in 0..n {
-                let (lo, hi) = (s[i], s[n + i]);
-                if !(lo.is_finite() && hi.is_finite() && s[2 * n + i].is_finite()) {
-                    return Err(ReachError::Unbounded { step: k + 1, state: i });
-                }
-                if lo > hi {
-                    return Err(ReachError::Inverted { step: k + 1, state: i, lo, hi });
-                }
+            if let Some(i) = (0..n).find(|&i| !s[2 * n + i].is_finite()) {
+                return Err(ReachError::Unbounded { step: k + 1, state: i });
             }
-            if jm + 1 < micro {
-                let at = (k * spec.substeps + jm) * n;
-                out.tube.inner_lower[at..at + n].copy_from_slice(&s[..n]);
-                out.tube.inner_upper[at..at + n].copy_from_slice(&s[n..2 * n]);
-            }
+            check_box(&s, n, k + 1)?;
+            out.tube.record_inner(&s, n, k, jm, spec);
         }
         s[2 * n..].copy_from_slice(&tr[(k + 1) * n..(k + 2) * n]);
         record(&mut out, &s, k + 1);
-        if let Some(eps) = stop {
-            if (0..n).any(|i| s[2 * n + i] - s[i] >= eps || s[n + i] - s[2 * n + i] >= eps) {
-                let rows = (k + 2) * n;
-                out.tube.lower.truncate(rows);
-                out.tube.upper.truncate(rows);
-                out.reference.truncate(rows);
-                out.tube.inner_lower.truncate((k + 1) * spec.substeps * n);
-                out.tube.inner_upper.truncate((k + 1) * spec.substeps * n);
-                break;
-            }
+        if stop.is_some_and(|eps| leaves(&s, &s[2 * n..], eps)) {
+            out.tube.truncate(k + 1, n, spec.substeps);
+            out.reference.truncate((k + 2) * n);
+            break;
         }
     }
     Ok(out)

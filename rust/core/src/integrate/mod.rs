@@ -161,6 +161,46 @@ impl TubeData {
     pub fn as_out(&mut self) -> TubeOut<'_> {
         TubeOut { lower: &mut self.lower, upper: &mut self.upper, inner_lower: &mut self.inner_lower, inner_upper: &mut self.inner_upper }
     }
+
+    /// Keep the first `steps` steps (`steps + 1` samples) of a tube of `n` states.
+    pub fn truncate(&mut self, steps: usize, n: usize, substeps: usize) {
+        self.lower.truncate((steps + 1) * n);
+        self.upper.truncate((steps + 1) * n);
+        self.inner_lower.truncate(steps * substeps * n);
+        self.inner_upper.truncate(steps * substeps * n);
+    }
+
+    /// Record the box `s = [lo (n), hi (n), ...]` after micro-step `jm` of step `k` when it is an
+    /// inner box (not the step's last micro-step).
+    pub(crate) fn record_inner(&mut self, s: &[f64], n: usize, k: usize, jm: usize, spec: &ReachSpec) {
+        if jm < spec.substeps {
+            let at = (k * spec.substeps + jm) * n;
+            self.inner_lower[at..at + n].copy_from_slice(&s[..n]);
+            self.inner_upper[at..at + n].copy_from_slice(&s[n..2 * n]);
+        }
+    }
+}
+
+/// The errors of a box `s = [lo (n), hi (n), ...]` entering `step`: an end not finite, or the ends
+/// crossed.
+pub(crate) fn check_box(s: &[f64], n: usize, step: usize) -> Result<(), ReachError> {
+    for i in 0..n {
+        let (lo, hi) = (s[i], s[n + i]);
+        if !(lo.is_finite() && hi.is_finite()) {
+            return Err(ReachError::Unbounded { step, state: i });
+        }
+        if lo > hi {
+            return Err(ReachError::Inverted { step, state: i, lo, hi });
+        }
+    }
+    Ok(())
+}
+
+/// Is an end of the box `s = [lo (n), hi (n), ...]` `eps` or more from the reference `xr` (eq.
+/// 6.13's exit)?
+pub(crate) fn leaves(s: &[f64], xr: &[f64], eps: f64) -> bool {
+    let n = xr.len();
+    (0..n).any(|i| xr[i] - s[i] >= eps || s[n + i] - xr[i] >= eps)
 }
 
 /// One tube problem: initial box and inputs.

@@ -145,7 +145,7 @@ class LQRReference:
             raise ValueError(f"error_clip must have {n} entries (inf: no clip), got shape {self.error_clip.shape}")
         if np.any(~(self.error_clip > 0)):
             raise ValueError("error_clip must be > 0")
-        self._loops: dict[tuple[int, int], System] = {}
+        self._loops: dict[tuple[GPMeans, int], System] = {}
         self._loop_data: tuple | None = None
         self._now = (self.target, self.u_target)
 
@@ -184,10 +184,11 @@ class LQRReference:
             self._retrim(w_mean, float(t0))
         if isinstance(w_mean, GPMeans):
             cap = w_mean.capacity()
-            loop = self._loops.get((id(w_mean), cap))
+            # keyed by the object itself (kept alive here, so a later one cannot reuse its id)
+            loop = self._loops.get((w_mean, cap))
             if loop is None:
                 loop = self._closed_loop(w_mean, cap)
-                self._loops[(id(w_mean), cap)] = loop
+                self._loops[(w_mean, cap)] = loop
             if retrim or self._loop_data != (id(loop), w_mean.data_version()):
                 # the GP data and the trim as the loop's parameters (validated once, not per call)
                 values = w_mean.params(cap)

@@ -9,6 +9,8 @@ traced model. See the README for a tour; the public names are:
 * the traceable functions of the engine's op table (listed in ``OP_FUNCTIONS``: ``sin``,
   ``minimum``, ...), :func:`clip` and :func:`param`
 * the oriented decompositions :func:`d_sin`, :func:`d_cos`, :func:`d_mul`
+* long calls (:mod:`reachbox.long_calls`): :func:`recorded_steps`, :func:`result_limit`,
+  :func:`set_result_limit`, :class:`ResultTooLarge`
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from numpy.typing import ArrayLike as _ArrayLike
 from . import _core
 from .bounds import ConstantBounds, GridBounds, GridTable, LinearCoord
 from .box import Box
+from .long_calls import ResultTooLarge, recorded_steps, result_limit, set_result_limit
 from .system import System, Tube, TubeBatch
 from . import trace as _trace
 from .trace import OP_FUNCTIONS, clip, param
@@ -30,7 +33,8 @@ __version__ = _core.__version__
 __all__ = [
     "Box", "System", "Tube", "TubeBatch", "ConstantBounds", "GridBounds", "GridTable", "LinearCoord",
     *OP_FUNCTIONS, "OP_FUNCTIONS", "clip", "param",
-    "d_sin", "d_cos", "d_mul", "__version__",
+    "d_sin", "d_cos", "d_mul", "recorded_steps", "result_limit", "set_result_limit", "ResultTooLarge",
+    "__version__",
 ]
 
 

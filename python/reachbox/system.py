@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from .bounds import ConstantBounds, GridBounds, as_bounds
 from .box import Box
+from .long_calls import (Progress, Record, check_result_size, note_partial_out, progress_callback, record_code)
 from .trace import TracedModel, trace
 
 __all__ = ["System", "PreparedReach", "Tube", "TubeBatch", "Method", "DisturbanceMode", "EmbeddingKind", "METHODS", "DISTURBANCE_MODES",
@@ -201,25 +202,42 @@ class _TubeFields:
     dlower_dparams: F64 | None = None
     dupper_dparams: F64 | None = None
     param_names: tuple[str, ...] = ()
+    #: with ``record`` other than ``"all"``: the integration step (0..steps) of each row, whose
+    #: time is ``times`` (None: the rows are the steps 0, 1, ...)
+    sample_steps: NDArray[np.int64] | None = None
 
 
 @functools.lru_cache(maxsize=128)
-def _sample_times(t0: float, dt: float, steps: int, substeps: int) -> tuple[F64, F64]:
-    """Sample and inner-box times, shared (read-only) by the tubes of the same schedule."""
-    times = t0 + dt * np.arange(steps + 1)
+def _sample_times(t0: float, dt: float, steps: int, substeps: int, record: int = 1) -> tuple[F64, F64, Any]:
+    """Sample and inner-box times and the steps kept (None: all), shared (read-only) by the tubes
+    of the same schedule."""
+    kept = None if record == 1 else np.asarray(_core.recorded_steps(steps, record), dtype=np.int64)
+    at = np.arange(steps + 1) if kept is None else kept
+    times = t0 + dt * at
+    # (the inner boxes of a step go with the sample that ends it)
+    inner_steps = at[at >= 1] - 1
     if substeps:
-        inner = t0 + dt * np.arange(steps)[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :]
+        inner = t0 + dt * inner_steps[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :]
     else:
-        inner = np.empty((steps, 0))
-    times.setflags(write=False)
-    inner.setflags(write=False)
-    return times, inner
+        inner = np.empty((inner_steps.size, 0))
+    for a in (times, inner, kept):
+        if a is not None:
+            a.setflags(write=False)
+    return times, inner, kept
 
 
-def _tube_times(t0: float, dt: float, steps: int, substeps: int) -> tuple[F64, F64]:
+def _tube_times(t0: float, dt: float, steps: int, substeps: int, record: int = 1) -> tuple[F64, F64, Any]:
     if steps * (substeps + 1) <= 100_000:
-        return _sample_times(t0, dt, steps, substeps)
-    return _sample_times.__wrapped__(t0, dt, steps, substeps)
+        return _sample_times(t0, dt, steps, substeps, record)
+    return _sample_times.__wrapped__(t0, dt, steps, substeps, record)
+
+
+def _tube_bytes(b: int, n: int, steps: int, substeps: int, record: int) -> int:
+    """Bytes of the result arrays of b tubes (both ends, sample and inner boxes)."""
+    kept = _core.recorded_steps(steps, record) if record != 1 else range(steps + 1)
+    rows = len(kept)
+    inner = rows - (1 if kept[0] == 0 else 0)
+    return 16 * b * n * (rows + inner * substeps)
 
 
 @dataclass(frozen=True)
@@ -230,6 +248,9 @@ class Tube(_TubeFields):
 
     @property
     def steps(self) -> int:
+        """Integration steps of the tube (its rows minus one, unless ``record`` kept fewer)."""
+        if self.sample_steps is not None:
+            return int(self.sample_steps[-1])
         return int(self.lower.shape[0] - 1)
 
     @property
@@ -247,20 +268,20 @@ class Tube(_TubeFields):
             yield self.box(k)
 
     def dense(self) -> tuple[F64, F64, F64]:
-        """All boxes in time order, sample and inner: (times, lower, upper)."""
+        """All boxes held in time order, sample and inner: (times, lower, upper)."""
         n = self.lower.shape[1]
         s = self.inner_lower.shape[1] if self.inner_lower.ndim == 3 else 0
         if s == 0:
             return self.times, self.lower, self.upper
-        steps = self.steps
-        lo = np.empty((steps * (s + 1) + 1, n))
-        hi = np.empty_like(lo)
-        t = np.empty(lo.shape[0])
-        lo[0], hi[0], t[0] = self.lower[0], self.upper[0], self.times[0]
-        body_lo = np.concatenate([self.inner_lower, self.lower[1:, None, :]], axis=1)
-        body_hi = np.concatenate([self.inner_upper, self.upper[1:, None, :]], axis=1)
-        body_t = np.concatenate([self.inner_times, self.times[1:, None]], axis=1)
-        lo[1:], hi[1:], t[1:] = body_lo.reshape(-1, n), body_hi.reshape(-1, n), body_t.reshape(-1)
+        # every sample but the initial one comes after the inner boxes of the step it ends
+        first = 1 if self.sample_steps is None or self.sample_steps[0] == 0 else 0
+        body_lo = np.concatenate([self.inner_lower, self.lower[first:, None, :]], axis=1)
+        body_hi = np.concatenate([self.inner_upper, self.upper[first:, None, :]], axis=1)
+        body_t = np.concatenate([self.inner_times, self.times[first:, None]], axis=1)
+        head = slice(0, first)
+        lo = np.concatenate([self.lower[head], body_lo.reshape(-1, n)])
+        hi = np.concatenate([self.upper[head], body_hi.reshape(-1, n)])
+        t = np.concatenate([self.times[head], body_t.reshape(-1)])
         return t, lo, hi
 
     def escape(self, trajectories: ArrayLike) -> float:
@@ -281,8 +302,8 @@ class TubeBatch(_TubeFields):
         return int(self.lower.shape[0])
 
     def __getitem__(self, i: int) -> Tube:
-        return Tube(self.lower[i], self.upper[i], self.times, self.inner_lower[i], self.inner_upper[i],
-                    self.inner_times, self.method, self.disturbance)
+        return _built(Tube, self.lower[i], self.upper[i], self.times, self.inner_lower[i], self.inner_upper[i],
+                      self.inner_times, self.method, self.disturbance, sample_steps=self.sample_steps)
 
     def __iter__(self) -> Iterator[Tube]:
         for i in range(len(self)):
@@ -292,11 +313,13 @@ class TubeBatch(_TubeFields):
 _TUBE_FIELDS = tuple(f.name for f in fields(_TubeFields))
 
 
-def _built(cls: type, *values: Any) -> Any:
+def _built(cls: type, *values: Any, sample_steps: Any = None) -> Any:
     """A Tube / TubeBatch from already validated arrays, without the frozen dataclass's
     field-by-field __init__ (a tenth of a short tube's call)."""
     obj = object.__new__(cls)
     obj.__dict__.update(zip(_TUBE_FIELDS, values))
+    if sample_steps is not None:
+        obj.__dict__["sample_steps"] = sample_steps
     return obj
 
 
@@ -315,14 +338,16 @@ class PreparedReach:
 
     def __init__(self, system: "System", *, dt: float, steps: int, w: Any, method: Method,
                  disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
-                 params: Mapping[str, float] | None) -> None:
+                 params: Mapping[str, float] | None, record: Record = "all") -> None:
         self.system = system
         self.dt, self.steps, self.substeps, self.t0 = _spec(dt, steps, substeps, t0, inflate)
         self.method, self.disturbance = method, disturbance
         self._n, self._m = system.n, system.m
+        code = record_code(record)
+        check_result_size(_tube_bytes(1, system.n, self.steps, self.substeps, code), "prepare")
         self._core = system._tape.prepare(as_bounds(w, system.p)._core, system._params.vector(params), self.dt,
-                                          self.steps, self.substeps, method, disturbance, self.t0, bool(inflate))
-        self._times = _tube_times(self.t0, self.dt, self.steps, self.substeps)
+                                          self.steps, self.substeps, method, disturbance, self.t0, bool(inflate), code)
+        self._times = _tube_times(self.t0, self.dt, self.steps, self.substeps, code)
 
     def __repr__(self) -> str:
         return (f"PreparedReach({self.system.name!r}, dt={self.dt}, steps={self.steps}, method={self.method!r}, "
@@ -346,8 +371,8 @@ class PreparedReach:
             ul, uh = _input_intervals(u, self._m, self.steps)
             ul, uh = ul[0], uh[0]
         L, U, IL, IU = self._core(lower, upper, ul, uh)
-        times, inner_t = self._times
-        return _built(Tube, L, U, times, IL, IU, inner_t, self.method, self.disturbance)
+        times, inner_t, kept = self._times
+        return _built(Tube, L, U, times, IL, IU, inner_t, self.method, self.disturbance, sample_steps=kept)
 
 
 class System:
@@ -599,7 +624,8 @@ class System:
               inflate: bool = True, params: Mapping[str, float] | None = None,
               embedding: EmbeddingKind = "natural", reference: ArrayLike | None = None,
               feedback: ArrayLike | None = None, order: ArrayLike | None = None,
-              sensitivity: bool = False, hold: int = 1) -> Tube:
+              sensitivity: bool = False, hold: int = 1, record: Record = "all",
+              progress: Progress = None) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
         ``disturbance="box"`` bounds w over the whole box (Theorem 1, eq. 2.7); ``"face"`` over
@@ -644,7 +670,20 @@ class System:
         ``steps``, ``u`` constant over each block of k steps) gives ``dlower_du`` / ``dupper_du``
         with respect to the held values instead, shape (steps + 1, n, steps // k, m), at about
         the cost of a tube with ``steps // k`` input values.
+
+        ``record`` picks the boxes kept (natural embedding): ``"all"`` (default), ``"final"`` (the
+        last box only), or k (every k-th box from the first, plus the last); a step's inner boxes
+        are kept with the sample that ends it. The boxes kept are the same bits as in the full
+        tube; ``tube.times`` and ``tube.sample_steps`` say which they are. A result above
+        :func:`reachbox.result_limit` raises :class:`reachbox.ResultTooLarge` before anything is
+        allocated. ``progress`` (True, or ``progress(done, total)``) reports the steps done; long
+        calls stop at Ctrl-C (see :mod:`reachbox.long_calls`).
         """
+        if not (isinstance(record, str) and record == "all") or progress is not None:
+            if sensitivity is not False or embedding != "natural" or reference is not None or feedback is not None \
+                    or order is not None:
+                raise ValueError("record and progress apply to the natural embedding's tubes "
+                                 "(without sensitivity)")
         if hold != 1 and sensitivity is not True:
             raise ValueError("hold applies to sensitivity=True")
         if sensitivity is not False:
@@ -659,7 +698,7 @@ class System:
                                      embedding, reference, feedback, order)
         box = self._box(box)
         return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
-                           inflate, params, batch=False)
+                           inflate, params, batch=False, record=record, progress=progress)
 
     def _box(self, box: Any) -> Box:
         """The box of a single tube: an rb.Box or a (lower, upper) pair with n entries."""
@@ -696,7 +735,7 @@ class System:
         blocks = steps // hold
         u0 = d.shape[2] - blocks * m
         lo_d, hi_d = d[:, :n], d[:, n:]
-        times, inner_t = _tube_times(t0, dt, steps, substeps)
+        times, inner_t, _ = _tube_times(t0, dt, steps, substeps)
         tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance)
         extra = {
             "dlower_du": lo_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
@@ -741,23 +780,23 @@ class System:
             np.ascontiguousarray(uh[0]), as_bounds(w, self.p)._core, self._params.vector(params), dt, steps,
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
             np.ascontiguousarray(ref), embedding == "both", stop)
-        times, inner_t = _tube_times(t0, dt, L.shape[0] - 1, substeps)
+        times, inner_t, _ = _tube_times(t0, dt, L.shape[0] - 1, substeps)
         return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, embedding, R)
 
     def prepare(self, *, dt: float, steps: int, w: Any = None, method: Method = "rk4",
                 disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0, inflate: bool = True,
-                params: Mapping[str, float] | None = None) -> "PreparedReach":
+                params: Mapping[str, float] | None = None, record: Record = "all") -> "PreparedReach":
         """:meth:`reach` with everything but the box and the inputs fixed, for control loops: the
         fixed arguments are validated (and the embedding planned) once here; each call
         ``step(lower, upper, u)`` checks only the box and the inputs. The bounds ``w`` and the
         parameter values are taken as they are now (build a new prepared call when they change)."""
         return PreparedReach(self, dt=dt, steps=steps, w=w, method=method, disturbance=disturbance,
-                             substeps=substeps, t0=t0, inflate=inflate, params=params)
+                             substeps=substeps, t0=t0, inflate=inflate, params=params, record=record)
 
     def reach_batch(self, lower0: ArrayLike, upper0: ArrayLike, u: Any = None, w: Any = None, *, dt: float,
                     steps: int, method: Method = "rk4", disturbance: DisturbanceMode = "face", substeps: int = 0,
                     t0: float = 0.0, inflate: bool = True, params: Mapping[str, float] | None = None,
-                    out: TubeBatch | None = None) -> TubeBatch:
+                    out: TubeBatch | None = None, record: Record = "all", progress: Progress = None) -> TubeBatch:
         """B tubes in parallel (Rust threads, GIL released). ``lower0``, ``upper0``: (B, n).
         ``u``: shared as in :meth:`reach`, or per problem (B, steps or 1, m) (also as a (lo, hi)
         tuple). ``w``: one bounds object, or a list of B.
@@ -769,23 +808,28 @@ class System:
         array still referenced, or a view of it, is never reused. Batches of 16 MiB of tubes or
         more are written with non-temporal stores (they would not stay in the caches anyway).
 
-        ``out``: a :class:`TubeBatch` of an earlier call with the same B, steps and substeps; its
-        arrays are overwritten with the new tubes and returned in the new batch (for a loop that
-        keeps its previous result alive). If the call raises, their contents are unspecified."""
+        ``out``: a :class:`TubeBatch` of an earlier call with the same B, steps, substeps and
+        record; its arrays are overwritten with the new tubes and returned in the new batch (for a
+        loop that keeps its previous result alive). If the call raises (a failing problem, or an
+        interrupt: the exception carries a note saying so), they hold the rows written so far and
+        old contents elsewhere.
+
+        ``record`` and ``progress`` as for :meth:`reach` (progress counts problem-steps, B x
+        steps in all): ``record="final"`` keeps B boxes, whatever the horizon."""
         lo = _float_array(lower0, "lower0")
         hi = _float_array(upper0, "upper0")
         if lo.ndim != 2 or lo.shape != hi.shape or lo.shape[1] != self.n:
             raise ValueError(f"lower0 and upper0 must have shape (B, {self.n}), got {lo.shape} and {hi.shape}")
         return self._reach(lo, hi, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params, batch=True,
-                           out=out)
+                           out=out, record=record, progress=progress)
 
-    def _out_arrays(self, out: Any, b: int, steps: int, substeps: int) -> tuple[F64, F64, F64, F64]:
+    def _out_arrays(self, out: Any, b: int, rows: int, inner: int, substeps: int) -> tuple[F64, F64, F64, F64]:
         """The arrays of ``out`` as the engine writes them: (B, rows, n), float64, C-contiguous."""
         if not isinstance(out, TubeBatch):
             raise TypeError(f"out must be a TubeBatch of an earlier reach_batch call, got {type(out).__name__}")
         n = self.n
-        want = {"lower": (b, steps + 1, n), "upper": (b, steps + 1, n),
-                "inner_lower": (b, steps, substeps, n), "inner_upper": (b, steps, substeps, n)}
+        want = {"lower": (b, rows, n), "upper": (b, rows, n),
+                "inner_lower": (b, inner, substeps, n), "inner_upper": (b, inner, substeps, n)}
         arrays = []
         for name, shape in want.items():
             a = getattr(out, name)
@@ -799,8 +843,9 @@ class System:
 
     def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: Method, disturbance: DisturbanceMode,
                substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool,
-               out: Any = None) -> Any:
+               out: Any = None, record: Any = "all", progress: Progress = None) -> Any:
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
+        code = 1 if type(record) is str and record == "all" else record_code(record)
         # a single reach gets a validated Box (ordered, no NaN; finiteness is checked in Rust)
         if batch and (lo > hi).any():
             raise ValueError("lower0 has an entry above upper0")
@@ -810,28 +855,41 @@ class System:
             raise ValueError(f"u has {ul.shape[0]} problems, expected {b}")
         bounds = _bounds_list(w, self.p, b) if batch else [as_bounds(w, self.p)._core]
         pv = self._params.vector(params)
-        arrays = None if out is None else self._out_arrays(out, b, steps, substeps)
-        # the arrays come in their final shapes: (B, steps + 1, n) and (B, steps, substeps, n),
+        times, inner_t, kept = _tube_times(t0, dt, steps, substeps, code)
+        arrays = None if out is None else self._out_arrays(out, b, times.shape[0], inner_t.shape[0], substeps)
+        if out is None:
+            check_result_size(_tube_bytes(b, self.n, steps, substeps, code), "reach_batch" if batch else "reach")
+        # the arrays come in their final shapes: (B, rows, n) and (B, inner rows, substeps, n),
         # without the leading axis for a single reach
-        L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
-                                        np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv,
-                                        dt, steps, substeps, method, disturbance, t0, bool(inflate), arrays, not batch)
-        times, inner_t = _tube_times(t0, dt, steps, substeps)
+        with progress_callback(progress, "reach_batch" if batch else "reach") as report:
+            try:
+                L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
+                                                np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv, dt,
+                                                steps, substeps, method, disturbance, t0, bool(inflate), arrays,
+                                                not batch, code, report)
+            except BaseException as e:
+                if out is not None:
+                    note_partial_out(e, "reach_batch")
+                raise
         if out is not None:
             # written in place: the batch holds out's own arrays
             L, U, IL, IU = out.lower, out.upper, out.inner_lower, out.inner_upper
-        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, disturbance)
+        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, disturbance,
+                      sample_steps=kept)
 
     # ------------------------------------------------------------------ simulation
 
     def simulate(self, x0: ArrayLike, u: ArrayLike | None = None, w: ArrayLike | None = None, *, dt: float,
                  steps: int, substeps: int = 10, t0: float = 0.0,
-                 params: Mapping[str, float] | None = None) -> F64:
+                 params: Mapping[str, float] | None = None, record: Record = "all",
+                 progress: Progress = None) -> F64:
         """Point trajectories of the true system with RK4 (``substeps`` RK4 steps per ``dt``,
         inputs and disturbances held over each ``dt``).
 
         ``x0``: (n,) or (B, n). ``u``: (m,), (steps, m) or (B, steps or 1, m). ``w``: disturbance
         values, (p,), (steps, p) or (B, steps or 1, p). Returns (steps + 1, n) or (B, steps + 1, n).
+        ``record`` keeps fewer samples, as for :meth:`reach` (the rows are the steps
+        ``reachbox.recorded_steps(steps, record)``); ``progress`` reports trajectory-steps done.
         """
         dt = _positive(dt, "dt")
         steps = _count(steps, "steps")
@@ -853,6 +911,10 @@ class System:
         for name, a in (("u", ua), ("w", wa)):
             if a.shape[0] not in (1, x.shape[0]):
                 raise ValueError(f"{name} has {a.shape[0]} trajectories, x0 has {x.shape[0]}")
-        out = self._tape.simulate(np.ascontiguousarray(x), np.ascontiguousarray(ua), np.ascontiguousarray(wa),
-                                  self._params.vector(params), dt, steps, substeps, t0)
+        code = record_code(record)
+        rows = steps + 1 if code == 1 else len(_core.recorded_steps(steps, code))
+        check_result_size(8 * x.shape[0] * rows * self.n, "simulate")
+        with progress_callback(progress, "simulate") as report:
+            out = self._tape.simulate(np.ascontiguousarray(x), np.ascontiguousarray(ua), np.ascontiguousarray(wa),
+                                      self._params.vector(params), dt, steps, substeps, t0, code, report)
         return out[0] if single else out

@@ -7,7 +7,7 @@ use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criteri
 use reachbox_bench::{bicycle, quadrotor, traffic};
 use reachbox_core::bounds::{Bounds, Component, Coord, GridTable};
 use reachbox_core::decomp::{d_cos, d_mul, d_sin};
-use reachbox_core::integrate::{reach, reach_lanes, simulate, Inputs, Method, Problem, ReachSpec, TubeData, LANES};
+use reachbox_core::integrate::{reach, reach_lanes, simulate, Inputs, Method, Problem, ReachSpec, TubeData, LANES, Record, Watch};
 use reachbox_core::{DisturbanceMode, Embedding, Interval};
 
 fn lcg(seed: &mut u64) -> f64 {
@@ -33,7 +33,7 @@ fn decompositions(c: &mut Criterion) {
 }
 
 fn spec(steps: usize, inflate: bool) -> ReachSpec {
-    ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate }
+    ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate, record: Record::All }
 }
 
 fn embedding_and_rollouts(c: &mut Criterion) {
@@ -112,7 +112,7 @@ fn batches(c: &mut Criterion) {
             for chunk in problems.chunks(LANES) {
                 let mut tubes: Vec<TubeData> = chunk.iter().map(|_| TubeData::zeros(6, &sp)).collect();
                 let outs = tubes.iter_mut().map(|t| t.as_out()).collect();
-                reach_lanes(&emb, chunk, &sp, outs).into_iter().for_each(|r| r.unwrap());
+                reach_lanes(&emb, chunk, &sp, outs, Watch::idle()).into_iter().for_each(|r| r.unwrap());
                 acc += tubes[0].upper[600];
             }
             acc
@@ -216,11 +216,11 @@ fn mixed_tubes(c: &mut Criterion) {
     let xr0 = [0.0; 5];
     let u = [9.81, 0.0];
     let inputs = Inputs::constant(&u, &u);
-    let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
+    let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false, record: Record::All };
     let mut g = c.benchmark_group("mixed-jacobian tube, body-frame quadrotor, 1000 Euler steps");
     g.sample_size(20);
     g.bench_function("mixed-jacobian", |b| {
-        b.iter(|| reach_mixed(&emb, None, black_box(&lo), &hi, Reference::From(&xr0), &inputs, &spec, None).unwrap())
+        b.iter(|| reach_mixed(&emb, None, black_box(&lo), &hi, Reference::From(&xr0), &inputs, &spec, None, Watch::idle()).unwrap())
     });
     g.bench_function("natural (same problem, open loop)", |b| {
         b.iter(|| reach(&nat, black_box(&lo), &hi, &inputs, &spec).unwrap())

@@ -3,7 +3,7 @@
 //! `cargo run --release -p reachbox-bench --example batch [reps] [threads]`
 use rayon::prelude::*;
 use reachbox_bench::quadrotor;
-use reachbox_core::integrate::{reach, reach_batch, BatchItem, Inputs, Method, Problem, ReachSpec};
+use reachbox_core::integrate::{reach, reach_batch, BatchItem, Inputs, Method, Problem, ReachSpec, Record};
 use reachbox_core::{Bounds, DisturbanceMode, Embedding, Interval};
 use std::time::Instant;
 
@@ -14,7 +14,7 @@ fn main() {
     let tape = quadrotor();
     let b = Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }, Interval { lo: -0.5, hi: 0.5 }]);
     let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
-    let spec = ReachSpec { dt: 0.01, steps: 100, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
+    let spec = ReachSpec { dt: 0.01, steps: 100, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
     // 4 x 4 x 4 x 4 x 4 x 4 partition of [-0.1, 0.1]^4 x [-0.05, 0.05]^2
     let (lo0, hi0) = ([-0.1, -0.1, -0.1, -0.1, -0.05, -0.05], [0.1, 0.1, 0.1, 0.1, 0.05, 0.05]);
     let boxes: Vec<([f64; 6], [f64; 6])> = (0..4096)

@@ -5,7 +5,7 @@
 //! (`mixed`: this file's RK4 loop around the engine's embedding evaluation.)
 use reachbox_bench::quadrotor;
 use reachbox_core::embed::Workspace;
-use reachbox_core::integrate::{reach, Inputs, Method, ReachSpec};
+use reachbox_core::integrate::{reach, Inputs, Method, ReachSpec, Record};
 use reachbox_core::{Bounds, DisturbanceMode, Embedding, Interval};
 
 const WIND: [Interval; 2] = [Interval { lo: -0.5, hi: 0.5 }; 2];
@@ -66,7 +66,7 @@ fn main() {
     let hi = vec![0.1, 0.1, 0.1, 0.1, 0.05, 0.05];
     let u: Vec<f64> = (0..steps).flat_map(|k| [9.81 + 0.5 * t(k).sin(), 0.3 * (2.0 * t(k)).cos()]).collect();
     let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
-    let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
+    let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
     let inputs = Inputs { lo: &u, hi: &u, rows: steps, m: 2 };
     let engine_field = |ws: &mut Workspace, s: &[f64; 12], u: &[Interval; 2], d: &mut [f64; 12]| {
         let (dl, dh) = d.split_at_mut(6);

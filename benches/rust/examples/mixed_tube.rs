@@ -4,7 +4,7 @@ use reachbox_bench::body_frame_quadrotor;
 use reachbox_core::bounds::Bounds;
 use reachbox_core::embed::mixed::MixedEmbedding;
 use reachbox_core::integrate::mixed::{reach_mixed, Reference};
-use reachbox_core::integrate::{Inputs, Method, ReachSpec};
+use reachbox_core::integrate::{Inputs, Method, ReachSpec, Record, Watch};
 use reachbox_core::{DisturbanceMode, Interval};
 
 fn main() {
@@ -14,10 +14,10 @@ fn main() {
     let k = [0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0, 0.0, 0.0, -2.0];
     let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
     let (lo, hi, xr0, u) = ([-0.01; 5], [0.01; 5], [0.0; 5], [9.81, 0.0]);
-    let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
+    let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false, record: Record::All };
     let mut w = 0.0;
     for _ in 0..count {
-        let t = reach_mixed(&emb, None, &lo, &hi, Reference::From(&xr0), &Inputs::constant(&u, &u), &spec, None).unwrap();
+        let t = reach_mixed(&emb, None, &lo, &hi, Reference::From(&xr0), &Inputs::constant(&u, &u), &spec, None, Watch::idle()).unwrap();
         w += t.tube.upper[5000] - t.tube.lower[5000];
     }
     println!("{w}");

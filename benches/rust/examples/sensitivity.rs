@@ -5,7 +5,7 @@ use reachbox_bench::bicycle;
 use reachbox_core::bounds::Bounds;
 use reachbox_core::deriv::sensitivity::{reach_sensitivity, SensitivityProblem};
 use reachbox_core::embed::Embedding;
-use reachbox_core::integrate::{reach, Inputs, Method, ReachSpec};
+use reachbox_core::integrate::{reach, Inputs, Method, ReachSpec, Record, Watch};
 use reachbox_core::{DisturbanceMode, Interval};
 
 fn main() {
@@ -16,7 +16,7 @@ fn main() {
     let mv = [[-1.0, 0.05], [0.5, -0.1], [-2.0, 0.08], [1.0, 0.02]];
     let u: Vec<f64> = (0..28).flat_map(|k| mv[k / 7]).collect();
     let (lo, hi) = ([-0.2, -0.3, -0.05, 9.75], [0.2, 0.3, 0.05, 10.25]);
-    let spec = ReachSpec { dt: 0.1, steps: 28, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
+    let spec = ReachSpec { dt: 0.1, steps: 28, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
     let emb = Embedding::new(&tape, &bounds, &[], DisturbanceMode::Face).unwrap();
     let mut acc = 0.0;
     if mode == "ratio" {
@@ -32,7 +32,7 @@ fn main() {
         let (mut a, mut b) = (vec![], vec![]);
         for _ in 0..count.max(5) {
             a.push(time(&mut || acc += reach(&emb, &lo, &hi, &inputs, &spec).unwrap().upper[100], 200));
-            b.push(time(&mut || acc += reach_sensitivity(&p, &spec).unwrap().d[7], 20));
+            b.push(time(&mut || acc += reach_sensitivity(&p, &spec, Watch::idle()).unwrap().d[7], 20));
         }
         let med = |v: &mut Vec<f64>| {
             v.sort_by(f64::total_cmp);
@@ -45,7 +45,7 @@ fn main() {
     for _ in 0..count {
         if mode == "sens" {
             let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 1 };
-            let s = reach_sensitivity(&p, &spec).unwrap();
+            let s = reach_sensitivity(&p, &spec, Watch::idle()).unwrap();
             acc += s.d[s.d.len() - 1] + s.tube.upper[100];
         } else {
             let t = reach(&emb, &lo, &hi, &Inputs { lo: &u, hi: &u, rows: 28, m: 2 }, &spec).unwrap();

@@ -2,7 +2,7 @@
 //! profiles and instruction counts.
 //! `cargo run --release -p reachbox-bench --example tube [quad|bike] [reps]`
 use reachbox_bench::{bicycle, quadrotor};
-use reachbox_core::integrate::{reach, Inputs, Method, ReachSpec};
+use reachbox_core::integrate::{reach, Inputs, Method, ReachSpec, Record};
 use reachbox_core::{Bounds, DisturbanceMode, Embedding, Interval};
 
 fn main() {
@@ -29,7 +29,7 @@ fn main() {
         other => panic!("unknown model {other}: quad or bike"),
     };
     let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
-    let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
+    let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
     let inputs = Inputs { lo: &u, hi: &u, rows: steps, m: 2 };
     let start = std::time::Instant::now();
     let mut acc = 0.0;

@@ -25,6 +25,6 @@ mod testing;
 
 pub use bounds::{Bounds, Component, Coord, GridTable};
 pub use embed::{DisturbanceMode, Embedding};
-pub use integrate::{reach, reach_batch, reach_lanes, simulate, BatchItem, Inputs, Method, Problem, ReachSpec, TubeData};
+pub use integrate::{reach, reach_batch, reach_lanes, simulate, BatchItem, Inputs, Method, Problem, ReachSpec, Record, TubeData, Watch};
 pub use interval::Interval;
 pub use tape::{Op, Tape};

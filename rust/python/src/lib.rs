@@ -17,6 +17,7 @@ mod intervals;
 mod pool;
 mod prepared;
 mod tape;
+mod watch;
 
 use bounds::{PyBounds, PyCoord, PyTable};
 use intervals::{d_cos, d_mul, d_sin, interval_op};
@@ -39,6 +40,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(d_cos, m)?)?;
     m.add_function(wrap_pyfunction!(d_mul, m)?)?;
     m.add_function(wrap_pyfunction!(interval_op, m)?)?;
+    m.add_function(wrap_pyfunction!(tape::recorded_steps, m)?)?;
     let codes = PyDict::new(m.py());
     for (name, code, arity) in OPCODES {
         codes.set_item(*name, (*code, *arity))?;

@@ -58,34 +58,36 @@ impl PyPrepared {
             return Err(PyValueError::new_err(format!("lower and upper must have {n} entries, got {} and {}", xl.len(), xh.len())));
         }
         check_box(&xl, &xh, "box")?;
-        let (rows, cols) = (ulo.shape()[0], ulo.shape()[1]);
+        let (u_rows, cols) = (ulo.shape()[0], ulo.shape()[1]);
         let steps = self.spec.steps;
-        if cols != m || uhi.shape() != ulo.shape() || (rows != 1 && rows != steps) {
+        if cols != m || uhi.shape() != ulo.shape() || (u_rows != 1 && u_rows != steps) {
             return Err(PyValueError::new_err(format!("u must have shape (1 or {steps}, {m}), got {:?}", ulo.shape())));
         }
         // SAFETY: as `values`
         let ul = unsafe { ulo.as_slice() }.map_err(|_| PyValueError::new_err("u must be contiguous"))?.to_vec();
         let uh = unsafe { uhi.as_slice() }.map_err(|_| PyValueError::new_err("u must be contiguous"))?.to_vec();
-        check_inputs(&ul, &uh, [1, rows, m])?;
+        check_inputs(&ul, &uh, [1, u_rows, m])?;
         let sub = self.spec.substeps;
-        let lower = PyArray2::<f64>::zeros(py, [steps + 1, n], false);
-        let upper = PyArray2::<f64>::zeros(py, [steps + 1, n], false);
-        let inner_lower = PyArray3::<f64>::zeros(py, [steps, sub, n], false);
-        let inner_upper = PyArray3::<f64>::zeros(py, [steps, sub, n], false);
+        let (rows, inner) = (self.spec.record.rows(steps), self.spec.record.inner_rows(steps));
+        let lower = PyArray2::<f64>::zeros(py, [rows, n], false);
+        let upper = PyArray2::<f64>::zeros(py, [rows, n], false);
+        let inner_lower = PyArray3::<f64>::zeros(py, [inner, sub, n], false);
+        let inner_upper = PyArray3::<f64>::zeros(py, [inner, sub, n], false);
         // SAFETY: the four arrays were just made here and no other reference to them exists
         // until they are returned: writing them without borrow bookkeeping is exclusive.
         let (l, u, il, iu) = unsafe {
             (lower.as_slice_mut(), upper.as_slice_mut(), inner_lower.as_slice_mut(), inner_upper.as_slice_mut())
         };
         let (l, u, il, iu) = (l.expect("contiguous"), u.expect("contiguous"), il.expect("contiguous"), iu.expect("contiguous"));
-        let res = py.detach(|| {
+        let ns = crate::watch::tube_ns(&self.tape, 1, &self.spec);
+        let res = crate::watch::run(py, ns, None, steps, |w| {
             let emb = Embedding::with_plan(&self.tape, &self.bounds, &self.params, self.mode, self.plan.clone())
                 .map_err(|e| e.to_string())?
                 .expect("the plan was made for these");
-            let problem = Problem { x0_lo: &xl, x0_hi: &xh, inputs: Inputs { lo: &ul, hi: &uh, rows, m } };
+            let problem = Problem { x0_lo: &xl, x0_hi: &xh, inputs: Inputs { lo: &ul, hi: &uh, rows: u_rows, m } };
             let out = TubeOut { lower: l, upper: u, inner_lower: il, inner_upper: iu };
-            integrate::reach_lanes(&emb, &[problem], &self.spec, vec![out]).pop().expect("one result").map_err(|e| e.to_string())
-        });
+            integrate::reach_lanes(&emb, &[problem], &self.spec, vec![out], w).pop().expect("one result").map_err(|e| e.to_string())
+        })?;
         res.map_err(PyValueError::new_err)?;
         Ok((lower, upper, inner_lower, inner_upper))
     }

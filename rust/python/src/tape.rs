@@ -6,7 +6,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use reachbox_core::bounds::Bounds;
 use reachbox_core::embed::{DisturbanceMode, Embedding, Plan};
-use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, TubeOut};
+use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, Record, TubeOut};
 use reachbox_core::interval::Interval;
 use reachbox_core::tape::Tape;
 
@@ -18,6 +18,7 @@ use crate::bounds::PyBounds;
 use crate::derivatives;
 use crate::prepared::PyPrepared;
 use crate::pool;
+use crate::watch;
 
 /// A compiled model tape.
 #[pyclass(name = "Tape", module = "reachbox._core", frozen)]
@@ -27,6 +28,22 @@ pub(crate) struct PyTape {
     /// structure, the parameter values and the mode, so a control loop that calls reach with
     /// updated tables of the same shape skips the per-call analysis (~90 us for 100 states).
     plans: Mutex<Vec<Arc<Plan>>>,
+}
+
+/// The wire form of a record (`reachbox.system._record` makes it): 0 keeps the last box only,
+/// k >= 1 every k-th box and the last (1: all).
+pub(crate) fn record_of(code: usize) -> Record {
+    match code {
+        0 => Record::Final,
+        1 => Record::All,
+        k => Record::Every(k),
+    }
+}
+
+/// The sample indices a record keeps of `steps` steps (the times a tube or trajectory holds).
+#[pyfunction]
+pub(crate) fn recorded_steps(steps: usize, record: usize) -> Vec<usize> {
+    record_of(record).samples(steps)
 }
 
 /// Plans kept per tape.
@@ -295,8 +312,9 @@ impl PyTape {
     /// problem or one shared. Returns (lower, upper) of shape (B, steps + 1, n) and inner boxes
     /// (B, steps, substeps, n); with `single` (B = 1) without the leading axis. With `out`, the
     /// tubes are written into its four arrays (B, rows, n), which are returned. The GIL is
-    /// released; problems run in parallel.
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, out=None, single=false))]
+    /// released; problems run in parallel. `record` (see `record_of`) picks the rows kept;
+    /// `progress(done, total)` is called with the problem-steps done (see `watch`).
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, out=None, single=false, record=1, progress=None))]
     #[allow(clippy::too_many_arguments)]
     fn reach<'py>(
         &self,
@@ -316,6 +334,8 @@ impl PyTape {
         inflate: bool,
         out: Option<(Arr3<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)>,
         single: bool,
+        record: usize,
+        progress: Option<Bound<'py, PyAny>>,
     ) -> PyResult<(ArrD<'py>, ArrD<'py>, ArrD<'py>, ArrD<'py>)> {
         let tape = self.tape.clone();
         let n = tape.n();
@@ -342,12 +362,13 @@ impl PyTape {
         }
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
-        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: record_of(record) };
         let bounds: Vec<Arc<Bounds>> = bounds.iter().map(|bd| bd.bounds.clone()).collect();
         // the tubes are written straight into the result arrays (no per-tube copies): recycled
         // ones (`pool`), or the caller's `out`
-        let k = steps * substeps;
-        let rows = [steps + 1, steps + 1, k, k];
+        let (samples, inner_rows) = (spec.record.rows(steps), spec.record.inner_rows(steps));
+        let k = inner_rows * substeps;
+        let rows = [samples, samples, k, k];
         if single && out.is_some() {
             return Err(PyValueError::new_err("single and out exclude each other (out is a batch's arrays)"));
         }
@@ -358,8 +379,8 @@ impl PyTape {
             None => {
                 // the shapes the Python layer hands out (no reshapes, views or copies there)
                 let batch: &[usize] = if single { &[] } else { &[b] };
-                let ends = [batch, &[steps + 1, n]].concat();
-                let inner = [batch, &[steps, substeps, n]].concat();
+                let ends = [batch, &[samples, n]].concat();
+                let inner = [batch, &[inner_rows, substeps, n]].concat();
                 [pool::array(py, &ends)?, pool::array(py, &ends)?, pool::array(py, &inner)?, pool::array(py, &inner)?]
             }
             Some((a, b_, c, d)) => {
@@ -384,7 +405,8 @@ impl PyTape {
         let mut slices = borrows.iter_mut().map(|w| w.as_slice_mut().expect("checked contiguous"));
         let (lo_all, hi_all, ilo_all, ihi_all) =
             (slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap());
-        let result = py.detach(move || -> Result<(), String> {
+        let ns = watch::tube_ns(&tape, b, &spec);
+        let result = watch::run(py, ns, progress.as_ref(), b * steps, move |w| -> Result<(), String> {
             let embs = bounds
                 .iter()
                 .map(|bd| self.embedding_for(&tape, bd, &params, mode))
@@ -410,7 +432,7 @@ impl PyTape {
                     all.chunks_mut(len).collect()
                 }
             }
-            let (rows, inner) = ((steps + 1) * n, k * n);
+            let (rows, inner) = spec.sizes(n);
             let outs: Vec<TubeOut> = per_problem(lo_all, b, rows)
                 .into_iter()
                 .zip(per_problem(hi_all, b, rows))
@@ -418,15 +440,15 @@ impl PyTape {
                 .map(|((lower, upper), (inner_lower, inner_upper))| TubeOut { lower, upper, inner_lower, inner_upper })
                 .collect();
             let res = if b == 1 {
-                integrate::reach_lanes(&embs[0], &[items[0].problem], &spec, outs)
+                integrate::reach_lanes(&embs[0], &[items[0].problem], &spec, outs, w)
             } else {
-                integrate::reach_batch_into(&embs, &items, &spec, outs)
+                integrate::reach_batch_into(&embs, &items, &spec, outs, w)
             };
             for (i, r) in res.into_iter().enumerate() {
                 r.map_err(|e| if b == 1 { e.to_string() } else { format!("problem {i}: {e}") })?;
             }
             Ok(())
-        });
+        })?;
         result.map_err(PyValueError::new_err)?;
         drop(borrows);
         let [lower, upper, inner_lower, inner_upper] = arrays;
@@ -464,13 +486,14 @@ impl PyTape {
         let (uv, _, rows) = input_schedule(&u, None, m, steps)?;
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
-        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: Record::All };
         let bounds = bounds.bounds.clone();
-        let res = py.detach(|| {
+        let ns = watch::tube_ns(&tape, 2 * n + params.len() + steps / hold.max(1) * m, &spec);
+        let res = watch::run(py, ns, None, steps, |w| {
             bounds.check_coords(n, m).map_err(|e| e.to_string())?;
             let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &params, mode, x0_lo: &xl, x0_hi: &xh, u: &uv, rows, hold };
-            reach_sensitivity(&p, &spec).map_err(|e| e.to_string())
-        });
+            reach_sensitivity(&p, &spec, w).map_err(|e| e.to_string())
+        })?;
         let s = res.map_err(verr)?;
         let a2 = |v: Vec<f64>| Array2::from_shape_vec((steps + 1, n), v).unwrap().into_pyarray(py);
         let a3 = |v: Vec<f64>| Array3::from_shape_vec((steps, substeps, n), v).unwrap().into_pyarray(py);
@@ -479,7 +502,7 @@ impl PyTape {
     }
 
     /// A prepared tube call (see `prepared.rs`): bounds, parameters, spec and mode fixed.
-    #[pyo3(signature = (bounds, params, dt, steps, substeps, method, disturbance, t0, inflate))]
+    #[pyo3(signature = (bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, record=1))]
     #[allow(clippy::too_many_arguments)]
     fn prepare(
         &self,
@@ -492,12 +515,13 @@ impl PyTape {
         disturbance: &Bound<'_, PyAny>,
         t0: f64,
         inflate: bool,
+        record: usize,
     ) -> PyResult<PyPrepared> {
         let method = parse::<Method>(method)?;
         let mode = parse::<DisturbanceMode>(disturbance)?;
         let params = slice(&params, "params")?.to_vec();
         check_params(&self.tape, &params)?;
-        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: record_of(record) };
         reachbox_core::integrate::check_spec(&spec).map_err(verr)?;
         PyPrepared::new(self.tape.clone(), bounds.bounds.clone(), params, mode, spec)
     }
@@ -555,15 +579,17 @@ impl PyTape {
         }
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
-        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: Record::All };
         let bounds = bounds.bounds.clone();
-        let res = py.detach(|| -> Result<_, String> {
+        // (a mixed-Jacobian step costs about n + m + p natural ones)
+        let ns = watch::tube_ns(&tape, n + m + tape.p(), &spec);
+        let res = watch::run(py, ns, None, steps, |w| -> Result<_, String> {
             let emb = MixedEmbedding::new(&tape, &bounds, &params, mode, k.as_deref(), order.as_deref())?;
             let nat = if natural { Some(self.embedding_for(&tape, &bounds, &params, mode)?) } else { None };
             let reference = if rr == 1 { Reference::From(&rv) } else { Reference::Given(&rv) };
             let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
-            reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop).map_err(|e| e.to_string())
-        });
+            reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop, w).map_err(|e| e.to_string())
+        })?;
         let t = res.map_err(verr)?;
         let rows = t.reference.len() / n.max(1);
         let reference = Array2::from_shape_vec((rows, n), t.reference).unwrap().into_pyarray(py);
@@ -608,18 +634,20 @@ impl PyTape {
         let band = slice(&band, "band")?.to_vec();
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
-        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate };
+        let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: Record::All };
         let bounds = bounds.bounds.clone();
-        let res = py.detach(|| -> Result<_, String> {
+        let ns = watch::tube_ns(&tape, 2, &spec);
+        let res = watch::run(py, ns, None, steps, |w| -> Result<_, String> {
             let emb = self.embedding_for(&tape, &bounds, &params, mode)?;
-            reach_controlled(&emb, &xl, &xh, &rv, &band, Authority { up: &up, down: &down }, &spec, stop).map_err(|e| e.to_string())
-        });
+            reach_controlled(&emb, &xl, &xh, &rv, &band, Authority { up: &up, down: &down }, &spec, stop, w).map_err(|e| e.to_string())
+        })?;
         let t = res.map_err(verr)?;
         Ok(tube_arrays(py, t, n, substeps))
     }
 
-    /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, steps+1, n).
-    #[pyo3(signature = (x0, u, w, params, dt, steps, substeps, t0))]
+    /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, rows kept,
+    /// n) (`record` as for `reach`; `progress(done, total)` with the trajectory-steps done).
+    #[pyo3(signature = (x0, u, w, params, dt, steps, substeps, t0, record=1, progress=None))]
     #[allow(clippy::too_many_arguments)]
     fn simulate<'py>(
         &self,
@@ -632,7 +660,9 @@ impl PyTape {
         steps: usize,
         substeps: usize,
         t0: f64,
-    ) -> PyResult<Arr3<'py>> {
+        record: usize,
+        progress: Option<Bound<'py, PyAny>>,
+    ) -> PyResult<ArrD<'py>> {
         let tape = self.tape.clone();
         let (n, m, p) = (tape.n(), tape.m(), tape.p());
         let (xs, b, c) = flat2(&x0, "x0")?;
@@ -655,29 +685,36 @@ impl PyTape {
         }
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
-        let res = py.detach(move || -> Result<Vec<f64>, String> {
+        let record = record_of(record);
+        let rows = record.rows(steps);
+        // written in place, trajectory by trajectory, into one (recycled) array
+        let array = pool::array(py, &[b, rows, n])?;
+        let mut borrow = array.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let all = borrow.as_slice_mut().expect("a fresh contiguous array");
+        let ns = watch::estimate_ns(&tape, b, steps, substeps);
+        let res = watch::run(py, ns, progress.as_ref(), b * steps, move |watch| -> Result<(), String> {
             let (up, wp) = (ush[1] * m, wsh[1] * p);
-            let rows: Vec<Result<Vec<f64>, String>> = (0..b)
-                .into_par_iter()
-                .map(|i| {
+            let chunk = (rows * n).max(1);
+            let failed: Vec<String> = all
+                .par_chunks_mut(chunk)
+                .enumerate()
+                .filter_map(|(i, out)| {
                     let ui = if ush[0] == 1 { 0 } else { i };
                     let wi = if wsh[0] == 1 { 0 } else { i };
-                    integrate::simulate(
+                    integrate::simulate_into(
                         &tape, &params, &xs[i * n..i * n + n],
                         &us[ui * up..ui * up + up], ush[1],
                         &wsv[wi * wp..wi * wp + wp], wsh[1],
-                        dt, steps, substeps, t0,
+                        dt, steps, substeps, t0, record, out, watch,
                     )
-                    .map_err(|e| format!("trajectory {i}: {e}"))
+                    .err()
+                    .map(|e| format!("trajectory {i}: {e}"))
                 })
                 .collect();
-            let mut all = Vec::with_capacity(b * (steps + 1) * n);
-            for r in rows {
-                all.extend(r?);
-            }
-            Ok(all)
-        });
-        let all = res.map_err(PyValueError::new_err)?;
-        Ok(Array3::from_shape_vec((b, steps + 1, n), all).unwrap().into_pyarray(py))
+            failed.into_iter().next().map_or(Ok(()), Err)
+        })?;
+        res.map_err(PyValueError::new_err)?;
+        drop(borrow);
+        Ok(array)
     }
 }

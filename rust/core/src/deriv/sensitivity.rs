@@ -16,7 +16,7 @@
 
 use crate::bounds::Bounds;
 use crate::embed::DisturbanceMode;
-use crate::integrate::{Method, ReachError, ReachSpec, TubeData};
+use crate::integrate::{Method, ReachError, ReachSpec, TubeData, Watch};
 use crate::interval::Interval;
 use crate::ops::{apply, Op};
 use crate::tape::Tape;
@@ -494,31 +494,31 @@ fn axpy_rows(out: &mut [f64], a: &[f64], c: f64, b: &[f64], dirs: usize, da: usi
 /// The tube of `problem` under `spec` and its derivatives ([`TubeSensitivity`]). The tangent
 /// loops run in a copy compiled for the widest vector instruction set of the CPU (same bits in
 /// every copy: no FMA contraction).
-pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
+pub fn reach_sensitivity(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Watch) -> Result<TubeSensitivity, ReachError> {
     #[cfg(target_arch = "x86_64")]
     match crate::simd::level() {
         // SAFETY: the CPU has the instruction set (checked by `level`).
-        crate::simd::Level::Avx512 => return unsafe { sensitivity_avx512(problem, spec) },
-        crate::simd::Level::Avx2 => return unsafe { sensitivity_avx2(problem, spec) },
+        crate::simd::Level::Avx512 => return unsafe { sensitivity_avx512(problem, spec, watch) },
+        crate::simd::Level::Avx2 => return unsafe { sensitivity_avx2(problem, spec, watch) },
         crate::simd::Level::Baseline => {}
     }
-    sensitivity_inline(problem, spec)
+    sensitivity_inline(problem, spec, watch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn sensitivity_avx2(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
-    sensitivity_inline(problem, spec)
+unsafe fn sensitivity_avx2(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Watch) -> Result<TubeSensitivity, ReachError> {
+    sensitivity_inline(problem, spec, watch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,avx512f,avx512dq,avx512vl")]
-unsafe fn sensitivity_avx512(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
-    sensitivity_inline(problem, spec)
+unsafe fn sensitivity_avx512(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Watch) -> Result<TubeSensitivity, ReachError> {
+    sensitivity_inline(problem, spec, watch)
 }
 
 #[inline(always)]
-fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<TubeSensitivity, ReachError> {
+fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Watch) -> Result<TubeSensitivity, ReachError> {
     let tape = problem.tape;
     let (n, m) = (tape.n(), tape.m());
     let steps = spec.steps;
@@ -532,6 +532,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
         return Err(ReachError::Args("parameters or bounds do not fit the model".into()));
     }
     crate::integrate::check_spec(spec)?;
+    crate::integrate::check_records_all(spec, "a tube with sensitivities")?;
     let u0 = 2 * n + tape.n_params() + problem.bounds.param_names().len();
     let hold = problem.hold;
     if hold == 0 || steps % hold != 0 {
@@ -572,6 +573,9 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
     let mut tks: Vec<Vec<f64>> = vec![vec![0.0; len * dirs]; 5];
     let (mut st, mut tst) = (vec![0.0; len], vec![0.0; len * dirs]);
     for k in 0..steps {
+        if watch.stopped() {
+            return Err(ReachError::Interrupted);
+        }
         let r = if problem.rows == 1 { 0 } else { k };
         let u = &problem.u[r * m..(r + 1) * m];
         let tk = spec.t0 + k as f64 * spec.dt;
@@ -670,7 +674,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec) -> Result<
 mod tests {
     use super::*;
     use crate::embed::Embedding;
-    use crate::integrate::{reach, Inputs};
+    use crate::integrate::{reach, Inputs, Record};
     use crate::tape::Op::*;
 
     fn bicycle() -> Tape {
@@ -704,10 +708,10 @@ mod tests {
             (DisturbanceMode::Box, Method::Rk4, false, 1),
             (DisturbanceMode::Face, Method::Euler, false, 0),
         ] {
-            let spec = ReachSpec { dt: 0.1, steps: 28, substeps, method, t0: 0.0, inflate };
+            let spec = ReachSpec { dt: 0.1, steps: 28, substeps, method, t0: 0.0, inflate, record: Record::All };
             let run = |lo: &[f64], hi: &[f64], u: &[f64]| {
                 let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode, x0_lo: lo, x0_hi: hi, u, rows: 28, hold: 1 };
-                reach_sensitivity(&p, &spec).unwrap()
+                reach_sensitivity(&p, &spec, Watch::idle()).unwrap()
             };
             let sens = run(&lo, &hi, &u);
             let emb = Embedding::new(&tape, &bounds, &[], mode).unwrap();
@@ -770,10 +774,10 @@ mod tests {
         let bounds = Bounds::constant(&[Interval { lo: -0.5, hi: 0.8 }]);
         let (lo, hi) = ([0.0, -0.3, -0.05, 10.0], [0.4, 0.3, 0.05, 10.5]);
         let u = moves();
-        let spec = ReachSpec { dt: 0.1, steps: 28, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true };
+        let spec = ReachSpec { dt: 0.1, steps: 28, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::All };
         let run = |hold| {
             let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold };
-            reach_sensitivity(&p, &spec).unwrap()
+            reach_sensitivity(&p, &spec, Watch::idle()).unwrap()
         };
         let (each, held) = (run(1), run(7));
         assert_eq!(held.dirs, 8 + 4 * 2);
@@ -794,7 +798,7 @@ mod tests {
             }
         }
         let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 5 };
-        assert!(reach_sensitivity(&p, &spec).is_err());
+        assert!(reach_sensitivity(&p, &spec, Watch::idle()).is_err());
     }
 
     #[test]
@@ -805,9 +809,9 @@ mod tests {
         // is one of the one-sided ones (+1 or -1 times the flow)
         let tape = Tape::new(vec![X(0), Abs(0), U(0), Add(1, 2)], vec![3], 1, 1, 0, 0).unwrap();
         let bounds = Bounds::constant(&[]);
-        let spec = ReachSpec { dt: 0.01, steps: 1, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
+        let spec = ReachSpec { dt: 0.01, steps: 1, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false, record: Record::All };
         let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &[0.0], x0_hi: &[0.0], u: &[0.0], rows: 1, hold: 1 };
-        let s = reach_sensitivity(&p, &spec).unwrap();
+        let s = reach_sensitivity(&p, &spec, Watch::idle()).unwrap();
         // lower end after one step: lo + h |lo|: d/dlo = 1 + h * (+-1)
         let d = s.d[2 * s.dirs];
         let (right, left) = (1.0 + 0.01, 1.0 - 0.01);

@@ -84,10 +84,12 @@ pub fn reach_controlled(
     authority: Authority,
     spec: &ReachSpec,
     stop: Option<f64>,
+    watch: &Watch,
 ) -> Result<TubeData, ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
     check_spec(spec)?;
+    check_records_all(spec, "the controlled-invariant tube")?;
     check_problem(tape, &Problem { x0_lo, x0_hi, inputs: Inputs::constant(authority.up, authority.down) }, spec)?;
     if authority.up.len() != m || authority.down.len() != m || authority.up.iter().chain(authority.down).any(|v| !v.is_finite()) {
         return Err(ReachError::Args(format!("the inputs pushing up and down must be {m} finite values each")));
@@ -130,6 +132,9 @@ pub fn reach_controlled(
     let mut prev = s.clone();
     let mut sc = Rk4Scratch::new(2 * n);
     for k in 0..spec.steps {
+        if watch.stopped() {
+            return Err(ReachError::Interrupted);
+        }
         let tk = spec.t0 + k as f64 * spec.dt;
         let (r0, r1) = (&reference[k * n..(k + 1) * n], &reference[(k + 1) * n..(k + 2) * n]);
         field.r0.copy_from_slice(r0);
@@ -182,30 +187,30 @@ mod tests {
         let b = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
         let steps = 100;
-        let spec = ReachSpec { dt: 0.01, steps, substeps: 1, method: Method::Rk4, t0: 0.0, inflate: false };
+        let spec = ReachSpec { dt: 0.01, steps, substeps: 1, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
         let reference = vec![0.0; (steps + 1) * 2];
         let band = [0.0, 0.05];
-        let t = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &spec, None).unwrap();
+        let t = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &spec, None, Watch::idle()).unwrap();
         for k in 0..=steps {
             let tk = 0.01 * k as f64;
             assert_eq!((t.lower[2 * k + 1], t.upper[2 * k + 1]), (-0.05, 0.05), "velocity at step {k}");
             assert!((t.upper[2 * k] - 0.05 * tk).abs() < 1e-12 && (t.lower[2 * k] + 0.05 * tk).abs() < 1e-12);
         }
         // too little authority (|u| <= 0.5 < |w|): the velocity's faces run away from the band
-        let weak = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[0.5], down: &[-0.5] }, &spec, None).unwrap();
+        let weak = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[0.5], down: &[-0.5] }, &spec, None, Watch::idle()).unwrap();
         assert!((weak.upper[2 * steps + 1] - (0.05 + 0.5 * 1.0)).abs() < 1e-9, "{}", weak.upper[2 * steps + 1]);
         // stopped at eq. 6.13's t_r: the position's faces reach 0.1 at t = 2 (step 200 of a longer run)
         let long = ReachSpec { steps: 400, ..spec };
         let reference = vec![0.0; 401 * 2];
-        let t = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &long, Some(0.1)).unwrap();
+        let t = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &long, Some(0.1), Watch::idle()).unwrap();
         let rows = t.lower.len() / 2;
         assert!((199..=201).contains(&(rows - 1)), "stopped after {} steps", rows - 1);
         assert!(t.upper[2 * (rows - 1)] >= 0.1 && t.upper[2 * (rows - 2)] < 0.1);
         assert_eq!(t.inner_lower.len(), (rows - 1) * 2);
         // bad arguments
-        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference[..4], &band, Authority { up: &[3.0], down: &[-3.0] }, &spec, None);
+        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference[..4], &band, Authority { up: &[3.0], down: &[-3.0] }, &spec, None, Watch::idle());
         assert!(matches!(bad, Err(ReachError::Args(_))));
-        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &[0.0, -1.0], Authority { up: &[3.0], down: &[-3.0] }, &spec, None);
+        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &[0.0, -1.0], Authority { up: &[3.0], down: &[-3.0] }, &spec, None, Watch::idle());
         assert!(matches!(bad, Err(ReachError::Args(_))));
     }
 }

@@ -39,7 +39,7 @@ impl VectorField<[Interval]> for Field<'_, '_> {
 pub(super) const STREAM_BYTES: usize = 16 << 20;
 
 /// [`reach_lanes`], writing the tubes with non-temporal stores if `stream`.
-pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>, stream: bool) -> Vec<Result<(), ReachError>> {
+pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>, stream: bool, watch: &Watch) -> Vec<Result<(), ReachError>> {
     assert_eq!(outs.len(), problems.len(), "one output per problem");
     let tape = emb.tape();
     let n = tape.n();
@@ -47,14 +47,14 @@ pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, out
         .iter()
         .zip(&outs)
         .map(|(p, o)| {
-            let sized = o.lower.len() == (spec.steps + 1) * n
-                && o.upper.len() == o.lower.len()
-                && o.inner_lower.len() == spec.steps * spec.substeps * n
-                && o.inner_upper.len() == o.inner_lower.len();
+            let (rows, inner) = spec.sizes(n);
+            let sized = o.lower.len() == rows && o.upper.len() == rows && o.inner_lower.len() == inner && o.inner_upper.len() == inner;
             assert!(sized, "tube output not sized for n = {n} and the spec");
             check_spec(spec).and_then(|_| check_problem(tape, p, spec)).err().map(Err)
         })
         .collect();
+    // (problems refused before stepping count as done for progress)
+    watch.add(spec.steps * results.iter().filter(|r| r.is_some()).count());
     let mut lane_problems = Vec::new();
     let mut lane_outs = Vec::new();
     let mut live = Vec::new();
@@ -66,41 +66,41 @@ pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, out
         }
     }
     if !live.is_empty() {
-        for (i, r) in live.into_iter().zip(lockstep(emb, &lane_problems, spec, &mut lane_outs, stream)) {
+        for (i, r) in live.into_iter().zip(lockstep(emb, &lane_problems, spec, &mut lane_outs, stream, watch)) {
             results[i] = Some(r);
         }
     }
     results.into_iter().map(|r| r.expect("every problem has a result")).collect()
 }
 
-pub(super) fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
+pub(super) fn lockstep(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool, watch: &Watch) -> Vec<Result<(), ReachError>> {
     // the widest build for batches (the RK4 stages over 2 n lanes elements vectorize); a single
     // problem's scalar code gains from AVX2's shorter encodings but nothing from AVX-512 (measured),
     // so it keeps to AVX2, which never lowers the clock
     #[cfg(target_arch = "x86_64")]
     match crate::simd::level() {
         // SAFETY: the CPU has the instruction set (checked by `level`).
-        crate::simd::Level::Avx512 if problems.len() > 1 => return unsafe { lockstep_avx512(emb, problems, spec, outs, stream) },
-        crate::simd::Level::Avx512 | crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs, stream) },
+        crate::simd::Level::Avx512 if problems.len() > 1 => return unsafe { lockstep_avx512(emb, problems, spec, outs, stream, watch) },
+        crate::simd::Level::Avx512 | crate::simd::Level::Avx2 => return unsafe { lockstep_avx2(emb, problems, spec, outs, stream, watch) },
         crate::simd::Level::Baseline => {}
     }
-    lockstep_inline(emb, problems, spec, outs, stream)
+    lockstep_inline(emb, problems, spec, outs, stream, watch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-pub(super) unsafe fn lockstep_avx2(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
-    lockstep_inline(emb, problems, spec, outs, stream)
+pub(super) unsafe fn lockstep_avx2(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool, watch: &Watch) -> Vec<Result<(), ReachError>> {
+    lockstep_inline(emb, problems, spec, outs, stream, watch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,avx512f,avx512dq,avx512vl")]
-pub(super) unsafe fn lockstep_avx512(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
-    lockstep_inline(emb, problems, spec, outs, stream)
+pub(super) unsafe fn lockstep_avx512(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool, watch: &Watch) -> Vec<Result<(), ReachError>> {
+    lockstep_inline(emb, problems, spec, outs, stream, watch)
 }
 
 #[inline(always)]
-pub(super) fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool) -> Vec<Result<(), ReachError>> {
+pub(super) fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &ReachSpec, outs: &mut [TubeOut], stream: bool, watch: &Watch) -> Vec<Result<(), ReachError>> {
     let tape = emb.tape();
     let (n, m, l) = (tape.n(), tape.m(), problems.len());
     let nl = n * l;
@@ -119,20 +119,29 @@ pub(super) fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &Rea
     let mut res: Vec<Result<(), ReachError>> = vec![Ok(()); l];
     // boxes are collected state-major for a block of steps, then written problem by problem:
     // one output stream at a time instead of 2 x lanes interleaved ones
-    let mut samples = Recorder::new(2 * nl, spec.steps + 1, false, stream);
-    let mut inner = Recorder::new(2 * nl, spec.steps * spec.substeps, true, stream);
+    let (steps, rec) = (spec.steps, spec.record);
+    let mut samples = Recorder::new(2 * nl, rec.rows(steps), false, stream);
+    let mut inner = Recorder::new(2 * nl, rec.inner_rows(steps) * spec.substeps, true, stream);
     let record = |rec: &mut Recorder, outs: &mut [TubeOut], res: &[Result<(), ReachError>], s: &[f64], at: usize| {
         rec.push(s, at);
         if rec.full() {
             rec.flush(outs, res, n, l);
         }
     };
-    record(&mut samples, outs, &res, &s, 0);
+    if rec.keeps(0, steps) {
+        record(&mut samples, outs, &res, &s, 0);
+    }
     let mut alive = l;
+    let mut tally = Tally::new(watch, l);
     let mut scratch = Rk4Scratch::new(2 * nl);
     let mut prev = s.clone();
     let mut finite = vec![true; l];
     for k in 0..spec.steps {
+        if watch.stopped() {
+            res.iter_mut().for_each(|r| *r = Err(ReachError::Interrupted));
+            return res;
+        }
+        let inner_row = if spec.substeps > 0 { rec.inner_row(k, steps) } else { None };
         for (q, p) in problems.iter().enumerate() {
             // (constant inputs are gathered once)
             if k == 0 || p.inputs.rows > 1 {
@@ -201,12 +210,16 @@ pub(super) fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &Rea
                     }
                 }
             }
-            if jm + 1 < micro {
-                record(&mut inner, outs, &res, &s, k * spec.substeps + jm);
+            if let (true, Some(r)) = (jm + 1 < micro, inner_row) {
+                record(&mut inner, outs, &res, &s, r * spec.substeps + jm);
             }
         }
-        record(&mut samples, outs, &res, &s, k + 1);
+        if let Some(r) = rec.row(k + 1, steps) {
+            record(&mut samples, outs, &res, &s, r);
+        }
+        tally.step();
         if alive == 0 {
+            tally.skip(steps - k - 1);
             break;
         }
     }

@@ -115,10 +115,12 @@ pub fn reach_mixed(
     inputs: &Inputs,
     spec: &ReachSpec,
     stop: Option<f64>,
+    watch: &Watch,
 ) -> Result<MixedTube, ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
     check_spec(spec)?;
+    check_records_all(spec, "the Jacobian-based embedding")?;
     check_problem(tape, &Problem { x0_lo, x0_hi, inputs: *inputs }, spec)?;
     let own;
     let tr = match reference {
@@ -164,6 +166,9 @@ pub fn reach_mixed(
     };
     record(&mut out, &s, 0);
     for k in 0..spec.steps {
+        if watch.stopped() {
+            return Err(ReachError::Interrupted);
+        }
         inputs.row(k, &mut u);
         for j in 0..n {
             field.slope[j] = (tr[(k + 1) * n + j] - tr[k * n + j]) / spec.dt;
@@ -215,7 +220,7 @@ mod tests {
     #[test]
     fn first_order_disturbance_interaction_keeps_the_tube_tight() {
         let steps = 200;
-        let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
+        let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
         let xr: Vec<f64> = (0..=steps).map(|k| 5.0 * (-0.01 * k as f64).exp()).collect();
         let ur: Vec<f64> = xr[..steps].iter().map(|v| -v).collect();
         let inputs = Inputs { lo: &ur, hi: &ur, rows: steps, m: 1 };
@@ -232,14 +237,14 @@ mod tests {
         let mut widths = vec![];
         for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
             let emb = MixedEmbedding::new(tape, bounds, &[], mode, Some(&k), None).unwrap();
-            let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None).unwrap();
+            let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, Watch::idle()).unwrap();
             widths.push(t.tube.upper[steps] - t.tube.lower[steps]);
         }
         // eq. 7.41: w = -x + d
         let tape = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Neg(0), Add(4, 2), Add(3, 5)], vec![6], 1, 1, 1, 0).unwrap();
         let bounds = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);
         let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
-        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None).unwrap();
+        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, Watch::idle()).unwrap();
         let tight = t.tube.upper[steps] - t.tube.lower[steps];
         let exact_730 = 2.5 * 2f64.exp() - 2.0;
         let exact_741 = 2.0 - 1.5 * (-2f64).exp();
@@ -255,12 +260,12 @@ mod tests {
         assert!((0..=steps).all(|j| t.tube.lower[j] <= xr[j] && xr[j] <= t.tube.upper[j]));
         // integrated alongside from 5 it follows x_r' = u_r (held over each step): the left
         // Riemann sum of -5 e^-t, 0.0217 below 5 e^-2 at t = 2
-        let own = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::From(&[5.0]), &inputs, &spec, None).unwrap();
+        let own = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::From(&[5.0]), &inputs, &spec, None, Watch::idle()).unwrap();
         let riemann: f64 = 5.0 + ur.iter().map(|v| 0.01 * v).sum::<f64>();
         assert!((own.reference[steps] - riemann).abs() < 1e-9, "{} vs {riemann}", own.reference[steps]);
         // stopped where the eq. 7.30 tube first reaches 1 from the reference (its width 2.5 e^t - 2)
         let emb = MixedEmbedding::new(&tape730, &bounds730, &[], DisturbanceMode::Box, Some(&k), None).unwrap();
-        let cut = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, Some(1.0)).unwrap();
+        let cut = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, Some(1.0), Watch::idle()).unwrap();
         let rows = cut.tube.lower.len();
         assert!(rows < steps + 1 && cut.reference.len() == rows);
         assert!(xr[rows - 1] - cut.tube.lower[rows - 1] >= 1.0 || cut.tube.upper[rows - 1] - xr[rows - 1] >= 1.0);

@@ -53,6 +53,63 @@ pub struct ReachSpec {
     pub t0: f64,
     /// Widen every step outward by an estimate of its truncation error (see [`reach`]).
     pub inflate: bool,
+    /// Which boxes the tube keeps (the integration is the same whichever).
+    pub record: Record,
+}
+
+/// Which sample boxes a tube keeps: every one, every k-th (from the first, plus the last), or the
+/// last only. The inner boxes of a step are kept when the sample that ends it is, so a tube's
+/// rows are a subsequence of the full tube's, bit for bit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Record {
+    All,
+    Every(usize),
+    Final,
+}
+
+impl Record {
+    /// Is sample `k` of a tube of `steps` steps kept?
+    #[inline]
+    pub fn keeps(self, k: usize, steps: usize) -> bool {
+        match self {
+            Record::All => true,
+            Record::Every(e) => k % e == 0 || k == steps,
+            Record::Final => k == steps,
+        }
+    }
+    /// The row of sample `k`, if kept.
+    #[inline]
+    pub fn row(self, k: usize, steps: usize) -> Option<usize> {
+        match self {
+            Record::All => Some(k),
+            Record::Every(e) if k % e == 0 => Some(k / e),
+            Record::Every(e) if k == steps => Some(steps / e + 1),
+            Record::Final if k == steps => Some(0),
+            _ => None,
+        }
+    }
+    /// The inner row of step `k` (between samples k and k + 1), if kept.
+    #[inline]
+    pub fn inner_row(self, k: usize, steps: usize) -> Option<usize> {
+        let first = self.keeps(0, steps) as usize;
+        self.row(k + 1, steps).map(|r| r - first)
+    }
+    /// Sample rows kept of a tube of `steps` steps.
+    pub fn rows(self, steps: usize) -> usize {
+        match self {
+            Record::All => steps + 1,
+            Record::Every(e) => steps / e + 1 + (steps % e != 0) as usize,
+            Record::Final => 1,
+        }
+    }
+    /// Steps whose inner boxes are kept.
+    pub fn inner_rows(self, steps: usize) -> usize {
+        self.rows(steps) - self.keeps(0, steps) as usize
+    }
+    /// The sample indices kept, in order.
+    pub fn samples(self, steps: usize) -> Vec<usize> {
+        (0..=steps).filter(|&k| self.keeps(k, steps)).collect()
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -64,6 +121,8 @@ pub enum ReachError {
     Unbounded { step: usize, state: usize },
     /// The bounds of disturbance `disturbance` were infinite on the box entering `step`.
     DisturbanceUnbounded { step: usize, disturbance: usize },
+    /// The call was stopped through its [`Watch`] before it finished.
+    Interrupted,
     Args(String),
 }
 
@@ -87,6 +146,7 @@ impl fmt::Display for ReachError {
                  are infinite on the box entering that step (the box left the grid of its table; \
                  widen the grid or give finite 'outside' bounds)"
             ),
+            ReachError::Interrupted => write!(f, "interrupted"),
             ReachError::Args(s) => write!(f, "{s}"),
         }
     }
@@ -94,13 +154,21 @@ impl fmt::Display for ReachError {
 
 impl std::error::Error for ReachError {}
 
-/// A computed tube: row-major `(steps + 1, n)` sample boxes and `(steps, substeps, n)` inner boxes.
+/// A computed tube: row-major `(rows, n)` sample boxes and `(inner rows, substeps, n)` inner boxes
+/// (`(steps + 1, n)` and `(steps, substeps, n)` when every box is kept, see [`Record`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TubeData {
     pub lower: Vec<f64>,
     pub upper: Vec<f64>,
     pub inner_lower: Vec<f64>,
     pub inner_upper: Vec<f64>,
+}
+
+impl ReachSpec {
+    /// Sample and inner ends of one tube end of `n` states as `record` keeps them.
+    pub fn sizes(&self, n: usize) -> (usize, usize) {
+        (self.record.rows(self.steps) * n, self.record.inner_rows(self.steps) * self.substeps * n)
+    }
 }
 
 /// `dt` positive and finite, `t0` finite.
@@ -110,6 +178,18 @@ pub fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
     }
     if !spec.t0.is_finite() {
         return Err(ReachError::Args(format!("t0 must be finite, got {}", spec.t0)));
+    }
+    if spec.record == Record::Every(0) {
+        return Err(ReachError::Args("record: every k-th box needs k >= 1".into()));
+    }
+    Ok(())
+}
+
+/// The integrators that keep every box (the Jacobian-based, controlled and sensitivity tubes)
+/// refuse other records.
+pub(crate) fn check_records_all(spec: &ReachSpec, what: &str) -> Result<(), ReachError> {
+    if spec.record != Record::All {
+        return Err(ReachError::Args(format!("{what} keeps every box: record must be all")));
     }
     Ok(())
 }
@@ -139,7 +219,7 @@ pub fn reach(
     let problem = Problem { x0_lo, x0_hi, inputs: *inputs };
     let mut tube = TubeData::zeros(emb.tape().n(), spec);
     let out = tube.as_out();
-    reach_lanes(emb, &[problem], spec, vec![out]).pop().expect("one result per problem")?;
+    reach_lanes(emb, &[problem], spec, vec![out], Watch::idle()).pop().expect("one result per problem")?;
     Ok(tube)
 }
 
@@ -155,7 +235,7 @@ pub struct TubeOut<'a> {
 impl TubeData {
     /// A tube of zeros of the size `spec` gives for `n` states.
     pub fn zeros(n: usize, spec: &ReachSpec) -> TubeData {
-        let (rows, inner) = ((spec.steps + 1) * n, spec.steps * spec.substeps * n);
+        let (rows, inner) = spec.sizes(n);
         TubeData { lower: vec![0.0; rows], upper: vec![0.0; rows], inner_lower: vec![0.0; inner], inner_upper: vec![0.0; inner] }
     }
     pub fn as_out(&mut self) -> TubeOut<'_> {
@@ -234,16 +314,19 @@ pub fn reach_batch(
         .map(|it| TubeData::zeros(embeddings.get(it.embedding).map_or(0, |e| e.tape().n()), spec))
         .collect();
     let outs = tubes.iter_mut().map(|t| t.as_out()).collect();
-    let res = reach_batch_into(embeddings, items, spec, outs);
+    let res = reach_batch_into(embeddings, items, spec, outs, Watch::idle());
     res.into_iter().zip(tubes).map(|(r, t)| r.map(|_| t)).collect()
 }
 
-/// [`reach_batch`] writing each tube into `outs[i]` (sized for its embedding's n and `spec`).
+/// [`reach_batch`] writing each tube into `outs[i]` (sized for its embedding's n and `spec`),
+/// stopped and counted through `watch` (after a stop every unfinished problem is
+/// [`ReachError::Interrupted`] and its output holds the rows written so far).
 pub fn reach_batch_into(
     embeddings: &[Embedding],
     items: &[BatchItem],
     spec: &ReachSpec,
     outs: Vec<TubeOut>,
+    watch: &Watch,
 ) -> Vec<Result<(), ReachError>> {
     assert_eq!(outs.len(), items.len(), "one output per problem");
     let mut outs: Vec<Option<TubeOut>> = outs.into_iter().map(Some).collect();
@@ -261,7 +344,7 @@ pub fn reach_batch_into(
         .into_par_iter()
         .map(|(e, ix, o)| {
             let problems: Vec<Problem> = ix.iter().map(|&i| items[i].problem).collect();
-            let res = lanes(&embeddings[e], &problems, spec, o, stream);
+            let res = lanes(&embeddings[e], &problems, spec, o, stream, watch);
             (ix, res)
         })
         .collect();
@@ -296,9 +379,9 @@ fn check_problem(tape: &crate::tape::Tape, p: &Problem, spec: &ReachSpec) -> Res
 /// Tubes of several problems of one embedding, integrated in lock-step (the state is stored
 /// state-major over the problems, so RK4 and the widening below are the single-problem
 /// expressions per element), written to `outs`. A problem that fails stops being recorded and is
-/// held at its last box; the others go on.
-pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>) -> Vec<Result<(), ReachError>> {
-    lanes(emb, problems, spec, outs, false)
+/// held at its last box; the others go on. `watch` stops and counts them (see [`Watch`]).
+pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>, watch: &Watch) -> Vec<Result<(), ReachError>> {
+    lanes(emb, problems, spec, outs, false, watch)
 }
 
 mod lockstep;
@@ -307,9 +390,11 @@ pub mod mixed;
 mod record;
 mod simulate;
 mod step;
+mod watch;
 
 use lockstep::*;
-pub use simulate::{simulate, SimError};
+pub use simulate::{simulate, simulate_into, SimError};
+pub use watch::{Tally, Watch};
 
 #[cfg(test)]
 mod tests {
@@ -325,7 +410,7 @@ mod tests {
         let tape = Tape::new(vec![X(0), W(0), Neg(0), Add(2, 1)], vec![3], 1, 0, 1, 0).unwrap();
         let b = Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
-        let spec = ReachSpec { dt: 0.01, steps: 100, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false };
+        let spec = ReachSpec { dt: 0.01, steps: 100, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
         let tube = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &spec).unwrap();
         let e = (-1.0f64).exp();
         assert!((tube.lower[100] - (-0.5 + 1.5 * e)).abs() < 1e-9);
@@ -347,7 +432,7 @@ mod tests {
         let tape = Tape::new(vec![X(0), Const(-300.0), Mul(1, 0)], vec![2], 1, 0, 0, 0).unwrap();
         let b = Bounds::constant(&[]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
-        let spec = ReachSpec { dt: 0.1, steps: 10, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false };
+        let spec = ReachSpec { dt: 0.1, steps: 10, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false, record: Record::All };
         let r = reach(&emb, &[-1.0], &[1.0], &Inputs::constant(&[], &[]), &spec);
         assert!(matches!(r, Err(ReachError::Inverted { .. })));
         let tape = Tape::new(vec![X(0), Sqrt(0)], vec![1], 1, 0, 0, 0).unwrap();
@@ -362,6 +447,98 @@ mod tests {
         let tr = simulate(&tape, &[], &[1.0, 0.0], &[], 1, &[], 1, 0.01, 100, 4, 0.0).unwrap();
         assert!((tr[200] - 1.0f64.cos()).abs() < 1e-12);
         assert!((tr[201] + 1.0f64.sin()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn records_keep_rows_of_the_full_tube_bit_for_bit() {
+        // the pendulum with an interval input, single and batched (streamed and not), with
+        // substeps, for every kind of record; simulate's rows the same way
+        let tape = Tape::new(vec![X(0), X(1), U(0), Sin(0), Const(-4.0), Mul(4, 3), Add(5, 2)], vec![1, 6], 2, 1, 0, 0).unwrap();
+        let b = Bounds::constant(&[]);
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
+        let (u_lo, u_hi) = ([-0.1], [0.1]);
+        let problem = |i: usize| Problem { x0_lo: &X0[i], x0_hi: &X1[i], inputs: Inputs::constant(&u_lo, &u_hi) };
+        const X0: [[f64; 2]; 40] = { let mut a = [[0.0; 2]; 40]; let mut i = 0; while i < 40 { a[i] = [0.02 * i as f64, -0.1]; i += 1; } a };
+        const X1: [[f64; 2]; 40] = { let mut a = [[0.0; 2]; 40]; let mut i = 0; while i < 40 { a[i] = [0.02 * i as f64 + 0.05, 0.1]; i += 1; } a };
+        for (steps, substeps) in [(37, 2), (40, 0), (1, 1), (0, 0)] {
+            let all = ReachSpec { dt: 0.01, steps, substeps, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::All };
+            let full: Vec<TubeData> = (0..40).map(|i| { let p = problem(i); reach(&emb, p.x0_lo, p.x0_hi, &p.inputs, &all).unwrap() }).collect();
+            let traj = simulate(&tape, &[], &X0[3], &[0.05], 1, &[], 0, 0.01, steps, 3, 0.0).unwrap();
+            for record in [Record::Final, Record::Every(1), Record::Every(4), Record::Every(5), Record::Every(100)] {
+                let spec = ReachSpec { record, ..all };
+                let kept = record.samples(steps);
+                assert_eq!(kept.len(), record.rows(steps));
+                assert_eq!(*kept.last().unwrap(), steps, "the last sample is always kept");
+                let check = |t: &TubeData, f: &TubeData| {
+                    for (r, &k) in kept.iter().enumerate() {
+                        assert_eq!(t.lower[r * 2..r * 2 + 2], f.lower[k * 2..k * 2 + 2], "{record:?} row {r}");
+                        assert_eq!(t.upper[r * 2..r * 2 + 2], f.upper[k * 2..k * 2 + 2]);
+                    }
+                    let inner: Vec<usize> = (0..steps).filter(|&k| record.inner_row(k, steps).is_some()).collect();
+                    assert_eq!(inner.len(), record.inner_rows(steps));
+                    let w = substeps * 2;
+                    for (r, &k) in inner.iter().enumerate() {
+                        assert_eq!(record.inner_row(k, steps), Some(r));
+                        assert!(record.keeps(k + 1, steps), "a step's inner boxes go with the sample ending it");
+                        assert_eq!(t.inner_lower[r * w..(r + 1) * w], f.inner_lower[k * w..(k + 1) * w]);
+                        assert_eq!(t.inner_upper[r * w..(r + 1) * w], f.inner_upper[k * w..(k + 1) * w]);
+                    }
+                    assert_eq!((t.lower.len(), t.inner_lower.len()), spec.sizes(2));
+                };
+                let items: Vec<BatchItem> = (0..40).map(|i| BatchItem { embedding: 0, problem: problem(i) }).collect();
+                let batch = reach_batch(std::slice::from_ref(&emb), &items, &spec);
+                let mut streamed: Vec<TubeData> = (0..40).map(|_| TubeData::zeros(2, &spec)).collect();
+                let problems: Vec<Problem> = (0..40).map(problem).collect();
+                for (c, t) in problems.chunks(LANES).zip(streamed.chunks_mut(LANES)) {
+                    lanes(&emb, c, &spec, t.iter_mut().map(|t| t.as_out()).collect(), true, Watch::idle()).into_iter().for_each(|r| r.unwrap());
+                }
+                for i in 0..40 {
+                    check(batch[i].as_ref().unwrap(), &full[i]);
+                    check(&streamed[i], &full[i]);
+                }
+                let p = problem(7);
+                check(&reach(&emb, p.x0_lo, p.x0_hi, &p.inputs, &spec).unwrap(), &full[7]);
+                let mut rows = vec![0.0; record.rows(steps) * 2];
+                simulate_into(&tape, &[], &X0[3], &[0.05], 1, &[], 0, 0.01, steps, 3, 0.0, record, &mut rows, Watch::idle()).unwrap();
+                for (r, &k) in kept.iter().enumerate() {
+                    assert_eq!(rows[r * 2..r * 2 + 2], traj[k * 2..k * 2 + 2]);
+                }
+            }
+        }
+        let bad = ReachSpec { dt: 0.01, steps: 3, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::Every(0) };
+        assert!(matches!(check_spec(&bad), Err(ReachError::Args(_))));
+    }
+
+    #[test]
+    fn a_stopped_watch_interrupts_and_a_counting_one_reaches_its_total() {
+        let tape = Tape::new(vec![X(0), X(1), Neg(0)], vec![1, 2], 2, 0, 0, 0).unwrap();
+        let b = Bounds::constant(&[]);
+        let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
+        let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 1, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::All };
+        let p = Problem { x0_lo: &[0.0, 0.0], x0_hi: &[0.1, 0.1], inputs: Inputs::constant(&[], &[]) };
+        let items: Vec<BatchItem> = (0..70).map(|_| BatchItem { embedding: 0, problem: p }).collect();
+        let mut tubes: Vec<TubeData> = items.iter().map(|_| TubeData::zeros(2, &spec)).collect();
+        let counting = Watch::new(true);
+        let res = reach_batch_into(std::slice::from_ref(&emb), &items, &spec, tubes.iter_mut().map(|t| t.as_out()).collect(), &counting);
+        assert!(res.iter().all(|r| r.is_ok()));
+        assert_eq!(counting.done(), 70 * 1000, "every problem-step counted once");
+        assert_eq!(tubes[69], reach(&emb, p.x0_lo, p.x0_hi, &p.inputs, &spec).unwrap(), "watched tubes are the same bits");
+        let stopped = Watch::new(false);
+        stopped.stop();
+        let res = reach_batch_into(std::slice::from_ref(&emb), &items, &spec, tubes.iter_mut().map(|t| t.as_out()).collect(), &stopped);
+        assert!(res.iter().all(|r| *r == Err(ReachError::Interrupted)));
+        let mut out = vec![0.0; 1001 * 2];
+        let r = simulate_into(&tape, &[], &[1.0, 0.0], &[], 1, &[], 1, 0.01, 1000, 2, 0.0, Record::All, &mut out, &stopped);
+        assert_eq!(r, Err(SimError::Interrupted));
+        let counting = Watch::new(true);
+        simulate_into(&tape, &[], &[1.0, 0.0], &[], 1, &[], 1, 0.01, 1000, 2, 0.0, Record::All, &mut out, &counting).unwrap();
+        assert_eq!(counting.done(), 1000);
+        // a failing problem's remaining steps count as done
+        let blow = Tape::new(vec![X(0), Mul(0, 0)], vec![1], 1, 0, 0, 0).unwrap();
+        let counting = Watch::new(true);
+        let mut one = vec![0.0; 1001];
+        assert!(simulate_into(&blow, &[], &[1.0], &[], 1, &[], 1, 0.01, 1000, 2, 0.0, Record::All, &mut one, &counting).is_err());
+        assert_eq!(counting.done(), 1000);
     }
 
     #[test]
@@ -407,7 +584,7 @@ mod tests {
         for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
             let emb = Embedding::new(&tape, &bounds, &params, mode).unwrap();
             for (method, substeps, inflate) in [(Method::Rk4, 0, true), (Method::Rk4, 2, false), (Method::Euler, 1, true)] {
-                let spec = ReachSpec { dt: 0.02, steps, substeps, method, t0: 0.5, inflate };
+                let spec = ReachSpec { dt: 0.02, steps, substeps, method, t0: 0.5, inflate, record: Record::All };
                 let items: Vec<BatchItem> = x0
                     .iter()
                     .enumerate()
@@ -426,7 +603,7 @@ mod tests {
                 let problems: Vec<Problem> = items.iter().map(|it| it.problem).collect();
                 let mut streamed: Vec<TubeData> = items.iter().map(|_| TubeData::zeros(2, &spec)).collect();
                 for (ci, (c, t)) in problems.chunks(LANES).zip(streamed.chunks_mut(LANES)).enumerate() {
-                    let res = lanes(&emb, c, &spec, t.iter_mut().map(|t| t.as_out()).collect(), true);
+                    let res = lanes(&emb, c, &spec, t.iter_mut().map(|t| t.as_out()).collect(), true, Watch::idle());
                     for (r, (tube, b)) in res.iter().zip(t.iter().zip(&batch[ci * LANES..])) {
                         assert_eq!(r.is_ok(), b.is_ok());
                         if let Ok(b) = b {
@@ -454,7 +631,7 @@ mod tests {
         }
         // bad problems get their own errors without stopping the others
         let emb = Embedding::new(&tape, &bounds, &params, DisturbanceMode::Face).unwrap();
-        let spec = ReachSpec { dt: 0.02, steps: 5, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true };
+        let spec = ReachSpec { dt: 0.02, steps: 5, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::All };
         let good = Problem { x0_lo: &[0.0, 0.0], x0_hi: &[0.1, 0.1], inputs: Inputs::constant(&[0.0], &[0.0]) };
         let short = Problem { x0_lo: &[0.0], x0_hi: &[0.1], ..good };
         let items: Vec<BatchItem> = [good, short, good].iter().map(|&problem| BatchItem { embedding: 0, problem }).collect();

@@ -6,6 +6,8 @@ use super::*;
 #[derive(Clone, Debug, PartialEq)]
 pub enum SimError {
     NotFinite { step: usize, state: usize },
+    /// Stopped through its [`Watch`].
+    Interrupted,
     Args(String),
 }
 
@@ -17,6 +19,7 @@ impl fmt::Display for SimError {
                 "the trajectory became NaN or infinite in state {state} at step {step} \
                  (a function outside its domain, a division by 0, or a diverging system)"
             ),
+            SimError::Interrupted => write!(f, "interrupted"),
             SimError::Args(s) => write!(f, "{s}"),
         }
     }
@@ -41,6 +44,31 @@ pub fn simulate(
     substeps: usize,
     t0: f64,
 ) -> Result<Vec<f64>, SimError> {
+    let mut out = vec![0.0; (steps + 1) * tape.n()];
+    simulate_into(tape, params, x0, u, u_rows, w, w_rows, dt, steps, substeps, t0, Record::All, &mut out, Watch::idle())?;
+    Ok(out)
+}
+
+/// [`simulate`] keeping the samples `record` names, written to `out` (`record.rows(steps) * n`
+/// values), stopped and counted through `watch` (stopped: [`SimError::Interrupted`], `out` holds
+/// the rows written so far).
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_into(
+    tape: &Tape,
+    params: &[f64],
+    x0: &[f64],
+    u: &[f64],
+    u_rows: usize,
+    w: &[f64],
+    w_rows: usize,
+    dt: f64,
+    steps: usize,
+    substeps: usize,
+    t0: f64,
+    record: Record,
+    out: &mut [f64],
+    watch: &Watch,
+) -> Result<(), SimError> {
     let (n, m, p) = (tape.n(), tape.m(), tape.p());
     if params.len() != tape.n_params() {
         return Err(SimError::Args(format!("expected {} parameter values, got {}", tape.n_params(), params.len())));
@@ -51,14 +79,25 @@ pub fn simulate(
     if !(dt.is_finite() && dt > 0.0) || substeps == 0 {
         return Err(SimError::Args(format!("dt must be positive and substeps >= 1, got dt = {dt}, substeps = {substeps}")));
     }
+    if record == Record::Every(0) || out.len() != record.rows(steps) * n {
+        return Err(SimError::Args("simulate: out is not sized for the record".into()));
+    }
     let h = dt / substeps as f64;
     let mut v = vec![0.0; tape.len()];
     let mut s = x0.to_vec();
     let mut next = s.clone();
-    let mut out = Vec::with_capacity((steps + 1) * n);
-    out.extend_from_slice(&s);
+    let mut keep = |k: usize, s: &[f64]| {
+        if let Some(r) = record.row(k, steps) {
+            out[r * n..r * n + n].copy_from_slice(s);
+        }
+    };
+    keep(0, &s);
     let mut sc = Rk4Scratch::new(n);
+    let mut tally = Tally::new(watch, 1);
     for k in 0..steps {
+        if watch.stopped() {
+            return Err(SimError::Interrupted);
+        }
         let ur = if u_rows <= 1 { 0 } else { k.min(u_rows - 1) };
         let wr = if w_rows <= 1 { 0 } else { k.min(w_rows - 1) };
         let uk = &u[ur * m..ur * m + m];
@@ -71,9 +110,11 @@ pub fn simulate(
             rk4_step(&mut field, &next, &mut s, t0 + k as f64 * dt + j as f64 * h, h, &(), &mut sc);
         }
         if let Some(i) = s.iter().position(|x| !x.is_finite()) {
+            tally.skip(steps - k);
             return Err(SimError::NotFinite { step: k + 1, state: i });
         }
-        out.extend_from_slice(&s);
+        keep(k + 1, &s);
+        tally.step();
     }
-    Ok(out)
+    Ok(())
 }

@@ -1,6 +1,6 @@
 """Type stub of the compiled module ``reachbox._core`` (checked against the module in tests)."""
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,7 +37,7 @@ class Tape:
                           substeps: int, method: str, disturbance: str, t0: float,
                           inflate: bool, hold: int = 1) -> tuple[F64, F64, F64, F64, F64]: ...
     def prepare(self, bounds: Bounds, params: F64, dt: float, steps: int, substeps: int, method: str,
-                disturbance: str, t0: float, inflate: bool) -> Prepared: ...
+                disturbance: str, t0: float, inflate: bool, record: int = 1) -> Prepared: ...
     def reach_mixed(self, x0_lo: F64, x0_hi: F64, u_lo: F64, u_hi: F64, bounds: Bounds, params: F64, dt: float,
                     steps: int, substeps: int, method: str, disturbance: str, t0: float, inflate: bool,
                     feedback: F64 | None, order: Sequence[int] | None, reference: F64,
@@ -52,9 +52,10 @@ class Tape:
     def reach(self, x0_lo: F64, x0_hi: F64, u_lo: F64, u_hi: F64, bounds: Sequence[Bounds], params: F64,
               dt: float, steps: int, substeps: int, method: str, disturbance: str,
               t0: float, inflate: bool,
-              out: tuple[F64, F64, F64, F64] | None = None, single: bool = False) -> tuple[F64, F64, F64, F64]: ...
+              out: tuple[F64, F64, F64, F64] | None = None, single: bool = False, record: int = 1,
+              progress: Callable[[int, int], object] | None = None) -> tuple[F64, F64, F64, F64]: ...
     def simulate(self, x0: F64, u: F64, w: F64, params: F64, dt: float, steps: int, substeps: int,
-                 t0: float) -> F64: ...
+                 t0: float, record: int = 1, progress: Callable[[int, int], object] | None = None) -> F64: ...
 
 class Coord:
     @staticmethod
@@ -79,6 +80,7 @@ def d_cos(x: F64, xhat: F64) -> F64: ...
 def d_mul(b1: F64, b2: F64, bh1: F64, bh2: F64) -> F64: ...
 def interval_op(name: str, lo: F64, hi: F64, lo2: F64 | None = None, hi2: F64 | None = None,
                 k: float = 0.0) -> tuple[F64, F64]: ...
+def recorded_steps(steps: int, record: int) -> list[int]: ...
 
 
 class Prepared:

@@ -202,8 +202,8 @@ class _TubeFields:
     dlower_dparams: F64 | None = None
     dupper_dparams: F64 | None = None
     param_names: tuple[str, ...] = ()
-    #: with ``record`` other than ``"all"``: the integration step (0..steps) of each row, whose
-    #: time is ``times`` (None: the rows are the steps 0, 1, ...)
+    #: the integration step (0..steps) of each row, at ``times`` (0, 1, ..., steps unless
+    #: ``record`` kept fewer)
     sample_steps: NDArray[np.int64] | None = None
 
 
@@ -211,8 +211,7 @@ class _TubeFields:
 def _sample_times(t0: float, dt: float, steps: int, substeps: int, record: int = 1) -> tuple[F64, F64, Any]:
     """Sample and inner-box times and the steps kept (None: all), shared (read-only) by the tubes
     of the same schedule."""
-    kept = None if record == 1 else np.asarray(_core.recorded_steps(steps, record), dtype=np.int64)
-    at = np.arange(steps + 1) if kept is None else kept
+    at = np.arange(steps + 1) if record == 1 else np.asarray(_core.recorded_steps(steps, record), dtype=np.int64)
     times = t0 + dt * at
     # (the inner boxes of a step go with the sample that ends it)
     inner_steps = at[at >= 1] - 1
@@ -220,10 +219,9 @@ def _sample_times(t0: float, dt: float, steps: int, substeps: int, record: int =
         inner = t0 + dt * inner_steps[:, None] + dt / (substeps + 1) * np.arange(1, substeps + 1)[None, :]
     else:
         inner = np.empty((inner_steps.size, 0))
-    for a in (times, inner, kept):
-        if a is not None:
-            a.setflags(write=False)
-    return times, inner, kept
+    for a in (times, inner, at):
+        a.setflags(write=False)
+    return times, inner, at
 
 
 def _tube_times(t0: float, dt: float, steps: int, substeps: int, record: int = 1) -> tuple[F64, F64, Any]:
@@ -274,7 +272,7 @@ class Tube(_TubeFields):
         if s == 0:
             return self.times, self.lower, self.upper
         # every sample but the initial one comes after the inner boxes of the step it ends
-        first = 1 if self.sample_steps is None or self.sample_steps[0] == 0 else 0
+        first = 1 if self.sample_steps is None or (self.sample_steps.size and self.sample_steps[0] == 0) else 0
         body_lo = np.concatenate([self.inner_lower, self.lower[first:, None, :]], axis=1)
         body_hi = np.concatenate([self.inner_upper, self.upper[first:, None, :]], axis=1)
         body_t = np.concatenate([self.inner_times, self.times[first:, None]], axis=1)
@@ -735,8 +733,8 @@ class System:
         blocks = steps // hold
         u0 = d.shape[2] - blocks * m
         lo_d, hi_d = d[:, :n], d[:, n:]
-        times, inner_t, _ = _tube_times(t0, dt, steps, substeps)
-        tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance)
+        times, inner_t, kept = _tube_times(t0, dt, steps, substeps)
+        tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, sample_steps=kept)
         extra = {
             "dlower_du": lo_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
             "dupper_du": hi_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
@@ -780,8 +778,8 @@ class System:
             np.ascontiguousarray(uh[0]), as_bounds(w, self.p)._core, self._params.vector(params), dt, steps,
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
             np.ascontiguousarray(ref), embedding == "both", stop)
-        times, inner_t, _ = _tube_times(t0, dt, L.shape[0] - 1, substeps)
-        return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, embedding, R)
+        times, inner_t, kept = _tube_times(t0, dt, L.shape[0] - 1, substeps)
+        return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, embedding, R, sample_steps=kept)
 
     def prepare(self, *, dt: float, steps: int, w: Any = None, method: Method = "rk4",
                 disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0, inflate: bool = True,

@@ -799,6 +799,12 @@ mod tests {
         }
         let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 5 };
         assert!(reach_sensitivity(&p, &spec, Watch::idle()).is_err());
+        let p = SensitivityProblem { hold: 4, ..p };
+        let stopped = Watch::new(false);
+        stopped.stop();
+        assert!(matches!(reach_sensitivity(&p, &spec, &stopped), Err(ReachError::Interrupted)));
+        let final_only = ReachSpec { record: Record::Final, ..spec };
+        assert!(matches!(reach_sensitivity(&p, &final_only, Watch::idle()), Err(ReachError::Args(_))));
     }
 
     #[test]

@@ -212,5 +212,13 @@ mod tests {
         assert!(matches!(bad, Err(ReachError::Args(_))));
         let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &[0.0, -1.0], Authority { up: &[3.0], down: &[-3.0] }, &spec, None, Watch::idle());
         assert!(matches!(bad, Err(ReachError::Args(_))));
+        let final_only = ReachSpec { record: Record::Final, ..long };
+        let bad = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &final_only, None, Watch::idle());
+        assert!(matches!(&bad, Err(ReachError::Args(e)) if e.contains("record")), "keeps every box: {bad:?}");
+        // a stopped watch interrupts
+        let stopped = Watch::new(false);
+        stopped.stop();
+        let r = reach_controlled(&emb, &[0.0, 0.0], &[0.0, 0.0], &reference, &band, Authority { up: &[3.0], down: &[-3.0] }, &long, None, &stopped);
+        assert_eq!(r, Err(ReachError::Interrupted));
     }
 }

@@ -270,5 +270,12 @@ mod tests {
         assert!(rows < steps + 1 && cut.reference.len() == rows);
         assert!(xr[rows - 1] - cut.tube.lower[rows - 1] >= 1.0 || cut.tube.upper[rows - 1] - xr[rows - 1] >= 1.0);
         assert!(cut.tube.upper[rows - 2] - xr[rows - 2] < 1.0 && xr[rows - 2] - cut.tube.lower[rows - 2] < 1.0);
+        let stopped = Watch::new(false);
+        stopped.stop();
+        let r = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, &stopped);
+        assert!(matches!(r, Err(ReachError::Interrupted)));
+        let every = ReachSpec { record: Record::Every(3), ..spec };
+        let r = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &every, None, Watch::idle());
+        assert!(matches!(r, Err(ReachError::Args(_))), "keeps every box");
     }
 }

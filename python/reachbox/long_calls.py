@@ -66,7 +66,7 @@ class ResultTooLarge(MemoryError):
 
 _LIMIT: int | None = None
 #: Results smaller than this are never checked (reading the available memory costs a system call).
-_UNCHECKED = 64 << 20
+RESULT_UNCHECKED = 64 << 20
 
 
 def _available_bytes() -> int | None:
@@ -112,7 +112,7 @@ def _size(nbytes: float) -> str:
 
 def check_result_size(nbytes: int, what: str) -> None:
     """Raise :class:`ResultTooLarge` before a call allocates ``nbytes`` of results above the limit."""
-    if nbytes < _UNCHECKED:
+    if nbytes < RESULT_UNCHECKED:
         return
     limit = result_limit()
     if limit is not None and nbytes > limit:

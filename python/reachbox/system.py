@@ -15,7 +15,8 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from .bounds import ConstantBounds, GridBounds, as_bounds
 from .box import Box
-from .long_calls import (Progress, Record, check_result_size, note_partial_out, progress_callback, record_code)
+from .long_calls import (RESULT_UNCHECKED, Progress, Record, check_result_size, note_partial_out, progress_callback,
+                         record_code)
 from .trace import TracedModel, trace
 
 __all__ = ["System", "PreparedReach", "Tube", "TubeBatch", "Method", "DisturbanceMode", "EmbeddingKind", "METHODS", "DISTURBANCE_MODES",
@@ -855,20 +856,24 @@ class System:
         pv = self._params.vector(params)
         times, inner_t, kept = _tube_times(t0, dt, steps, substeps, code)
         arrays = None if out is None else self._out_arrays(out, b, times.shape[0], inner_t.shape[0], substeps)
-        if out is None:
-            check_result_size(_tube_bytes(b, self.n, steps, substeps, code), "reach_batch" if batch else "reach")
+        what = "reach_batch" if batch else "reach"
+        if out is None and 16 * b * self.n * (steps + 1) * (substeps + 1) >= RESULT_UNCHECKED:
+            check_result_size(_tube_bytes(b, self.n, steps, substeps, code), what)
         # the arrays come in their final shapes: (B, rows, n) and (B, inner rows, substeps, n),
         # without the leading axis for a single reach
-        with progress_callback(progress, "reach_batch" if batch else "reach") as report:
-            try:
-                L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
-                                                np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv, dt,
-                                                steps, substeps, method, disturbance, t0, bool(inflate), arrays,
-                                                not batch, code, report)
-            except BaseException as e:
-                if out is not None:
-                    note_partial_out(e, "reach_batch")
-                raise
+        args = (np.ascontiguousarray(lo), np.ascontiguousarray(hi), np.ascontiguousarray(ul),
+                np.ascontiguousarray(uh), bounds, pv, dt, steps, substeps, method, disturbance, t0, bool(inflate),
+                arrays, not batch, code)
+        try:
+            if progress is None:  # (a control loop's call: no context manager to enter)
+                L, U, IL, IU = self._tape.reach(*args)
+            else:
+                with progress_callback(progress, what) as report:
+                    L, U, IL, IU = self._tape.reach(*args, report)
+        except BaseException as e:
+            if out is not None:
+                note_partial_out(e, what)
+            raise
         if out is not None:
             # written in place: the batch holds out's own arrays
             L, U, IL, IU = out.lower, out.upper, out.inner_lower, out.inner_upper

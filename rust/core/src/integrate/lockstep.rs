@@ -132,95 +132,100 @@ pub(super) fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &Rea
         record(&mut samples, outs, &res, &s, 0);
     }
     let mut alive = l;
-    let mut tally = Tally::new(watch, l);
     let mut scratch = Rk4Scratch::new(2 * nl);
     let mut prev = s.clone();
     let mut finite = vec![true; l];
-    for k in 0..spec.steps {
-        if watch.stopped() {
-            res.iter_mut().for_each(|r| *r = Err(ReachError::Interrupted));
-            return res;
-        }
-        let inner_row = if spec.substeps > 0 { rec.inner_row(k, steps) } else { None };
-        for (q, p) in problems.iter().enumerate() {
-            // (constant inputs are gathered once)
-            if k == 0 || p.inputs.rows > 1 {
-                p.inputs.row(k, &mut row);
-                for j in 0..m {
-                    u[j * l + q] = row[j];
-                }
+    let mut blocks = Blocks::new(watch, steps, l);
+    'steps: loop {
+        let block = match blocks.next_block() {
+            Ok(Some(block)) => block,
+            Ok(None) => break,
+            Err(Stopped) => {
+                res.iter_mut().for_each(|r| *r = Err(ReachError::Interrupted));
+                return res;
             }
-        }
-        let tk = spec.t0 + k as f64 * spec.dt;
-        for jm in 0..micro {
-            let t = tk + jm as f64 * h;
-            // the step writes the new state beside the old one, which stays as `prev`
-            std::mem::swap(&mut prev, &mut s);
-            match spec.method {
-                Method::Euler => euler_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
-                Method::Rk4 => rk4_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
-            }
-            // the common case, every end finite, checked in one pass
-            let all_finite = s.iter().fold(true, |ok, v| ok & v.is_finite());
-            if all_finite {
-                finite.fill(true);
-            } else {
-                for (q, fin) in finite.iter_mut().enumerate() {
-                    *fin = (0..2 * n).all(|j| s[j * l + q].is_finite());
-                }
-            }
-            if spec.inflate && finite.iter().any(|&x| x) {
-                field.eval(&s, t + h, &u, &mut scratch.tmp);
-                let sc = &scratch;
-                let err = |i: usize| truncation_estimate(spec.method, h, sc, i);
-                if all_finite {
-                    for i in 0..nl {
-                        let (el, eh) = (err(i), err(nl + i));
-                        s[i] -= el;
-                        s[nl + i] += eh;
+        };
+        for k in block {
+            let inner_row = if spec.substeps > 0 { rec.inner_row(k, steps) } else { None };
+            for (q, p) in problems.iter().enumerate() {
+                // (constant inputs are gathered once)
+                if k == 0 || p.inputs.rows > 1 {
+                    p.inputs.row(k, &mut row);
+                    for j in 0..m {
+                        u[j * l + q] = row[j];
                     }
+                }
+            }
+            let tk = spec.t0 + k as f64 * spec.dt;
+            for jm in 0..micro {
+                let t = tk + jm as f64 * h;
+                // the step writes the new state beside the old one, which stays as `prev`
+                std::mem::swap(&mut prev, &mut s);
+                match spec.method {
+                    Method::Euler => euler_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
+                    Method::Rk4 => rk4_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
+                }
+                // the common case, every end finite, checked in one pass
+                let all_finite = s.iter().fold(true, |ok, v| ok & v.is_finite());
+                if all_finite {
+                    finite.fill(true);
                 } else {
-                    for (q, _) in finite.iter().enumerate().filter(|(_, &x)| x) {
-                        for j in 0..n {
-                            let i = j * l + q;
+                    for (q, fin) in finite.iter_mut().enumerate() {
+                        *fin = (0..2 * n).all(|j| s[j * l + q].is_finite());
+                    }
+                }
+                if spec.inflate && finite.iter().any(|&x| x) {
+                    field.eval(&s, t + h, &u, &mut scratch.tmp);
+                    let sc = &scratch;
+                    let err = |i: usize| truncation_estimate(spec.method, h, sc, i);
+                    if all_finite {
+                        for i in 0..nl {
                             let (el, eh) = (err(i), err(nl + i));
                             s[i] -= el;
                             s[nl + i] += eh;
                         }
+                    } else {
+                        for (q, _) in finite.iter().enumerate().filter(|(_, &x)| x) {
+                            for j in 0..n {
+                                let i = j * l + q;
+                                let (el, eh) = (err(i), err(nl + i));
+                                s[i] -= el;
+                                s[nl + i] += eh;
+                            }
+                        }
                     }
                 }
-            }
-            let ordered = s[..nl].iter().zip(&s[nl..]).fold(true, |ok, (a, b)| ok & (a <= b));
-            // (the widening can overflow an end: then finiteness is checked again)
-            let still_finite = all_finite && (!spec.inflate || s.iter().fold(true, |ok, v| ok & v.is_finite()));
-            if !(alive == l && ordered && still_finite) {
-                for q in 0..l {
-                    if res[q].is_err() {
-                        continue;
+                let ordered = s[..nl].iter().zip(&s[nl..]).fold(true, |ok, (a, b)| ok & (a <= b));
+                // (the widening can overflow an end: then finiteness is checked again)
+                let still_finite = all_finite && (!spec.inflate || s.iter().fold(true, |ok, v| ok & v.is_finite()));
+                if !(alive == l && ordered && still_finite) {
+                    for q in 0..l {
+                        if res[q].is_err() {
+                            continue;
+                        }
+                        if let Some(e) = check_box(emb, &s, &prev, &u, k, q, l) {
+                            res[q] = Err(e);
+                            alive -= 1;
+                        }
                     }
-                    if let Some(e) = check_box(emb, &s, &prev, &u, k, q, l) {
-                        res[q] = Err(e);
-                        alive -= 1;
+                    for q in (0..l).filter(|&q| res[q].is_err()) {
+                        // hold a failed problem at a finite box so that it cannot disturb the others
+                        for j in 0..2 * n {
+                            s[j * l + q] = prev[j * l + q];
+                        }
                     }
                 }
-                for q in (0..l).filter(|&q| res[q].is_err()) {
-                    // hold a failed problem at a finite box so that it cannot disturb the others
-                    for j in 0..2 * n {
-                        s[j * l + q] = prev[j * l + q];
-                    }
+                if let (true, Some(r)) = (jm + 1 < micro, inner_row) {
+                    record(&mut inner, outs, &res, &s, r * spec.substeps + jm);
                 }
             }
-            if let (true, Some(r)) = (jm + 1 < micro, inner_row) {
-                record(&mut inner, outs, &res, &s, r * spec.substeps + jm);
+            if let Some(r) = rec.row(k + 1, steps) {
+                record(&mut samples, outs, &res, &s, r);
             }
-        }
-        if let Some(r) = rec.row(k + 1, steps) {
-            record(&mut samples, outs, &res, &s, r);
-        }
-        tally.step();
-        if alive == 0 {
-            tally.skip(steps - k - 1);
-            break;
+            if alive == 0 {
+                blocks.finish();
+                break 'steps;
+            }
         }
     }
     samples.flush(outs, &res, n, l);

@@ -394,7 +394,7 @@ mod watch;
 
 use lockstep::*;
 pub use simulate::{simulate, simulate_into, SimError};
-pub use watch::{Tally, Watch};
+pub use watch::{Blocks, Stopped, Watch};
 
 #[cfg(test)]
 mod tests {

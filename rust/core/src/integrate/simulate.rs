@@ -93,28 +93,26 @@ pub fn simulate_into(
     };
     keep(0, &s);
     let mut sc = Rk4Scratch::new(n);
-    let mut tally = Tally::new(watch, 1);
-    for k in 0..steps {
-        if watch.stopped() {
-            return Err(SimError::Interrupted);
+    let mut blocks = Blocks::new(watch, steps, 1);
+    while let Some(block) = blocks.next_block().map_err(|_| SimError::Interrupted)? {
+        for k in block {
+            let ur = if u_rows <= 1 { 0 } else { k.min(u_rows - 1) };
+            let wr = if w_rows <= 1 { 0 } else { k.min(w_rows - 1) };
+            let uk = &u[ur * m..ur * m + m];
+            let wk = &w[wr * p..wr * p + p];
+            let mut field = |st: &[f64], t: f64, _: &(), ds: &mut [f64]| {
+                tape.eval_point_outputs(st, uk, wk, t, params, &mut v, ds);
+            };
+            for j in 0..substeps {
+                std::mem::swap(&mut s, &mut next);
+                rk4_step(&mut field, &next, &mut s, t0 + k as f64 * dt + j as f64 * h, h, &(), &mut sc);
+            }
+            if let Some(i) = s.iter().position(|x| !x.is_finite()) {
+                blocks.finish();
+                return Err(SimError::NotFinite { step: k + 1, state: i });
+            }
+            keep(k + 1, &s);
         }
-        let ur = if u_rows <= 1 { 0 } else { k.min(u_rows - 1) };
-        let wr = if w_rows <= 1 { 0 } else { k.min(w_rows - 1) };
-        let uk = &u[ur * m..ur * m + m];
-        let wk = &w[wr * p..wr * p + p];
-        let mut field = |st: &[f64], t: f64, _: &(), ds: &mut [f64]| {
-            tape.eval_point_outputs(st, uk, wk, t, params, &mut v, ds);
-        };
-        for j in 0..substeps {
-            std::mem::swap(&mut s, &mut next);
-            rk4_step(&mut field, &next, &mut s, t0 + k as f64 * dt + j as f64 * h, h, &(), &mut sc);
-        }
-        if let Some(i) = s.iter().position(|x| !x.is_finite()) {
-            tally.skip(steps - k);
-            return Err(SimError::NotFinite { step: k + 1, state: i });
-        }
-        keep(k + 1, &s);
-        tally.step();
     }
     Ok(())
 }

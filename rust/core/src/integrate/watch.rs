@@ -17,7 +17,8 @@ pub struct Watch {
 /// The watch of calls no one watches: never stopped, not counted.
 static IDLE: Watch = Watch::new(false);
 
-/// Steps a problem accumulates before adding them to the shared counter.
+/// Steps between two looks at the stop flag and two adds to the counter: 64 steps of the
+/// cheapest tube (a 4-state model, ~0.5 us a step) are 30 us, far below a signal's patience.
 pub const COUNT_BLOCK: usize = 64;
 
 impl Watch {
@@ -51,38 +52,44 @@ impl Watch {
     }
 }
 
-/// A problem's steps, added to a [`Watch`] every [`COUNT_BLOCK`] steps and when it ends.
-pub struct Tally<'w> {
+/// The steps of a loop in blocks of [`COUNT_BLOCK`]: the stop flag is read and the counter
+/// advanced between blocks only. (Not a closure API: an atomic access inside the step loop, or
+/// the step body as a closure, costs the loop its registers or its vector instruction set: 4-7 %
+/// on small tubes, measured.)
+pub struct Blocks<'w> {
     watch: &'w Watch,
-    pending: usize,
-    /// Problems stepped together (lanes).
+    next: usize,
+    counted: usize,
+    steps: usize,
     per_step: usize,
 }
 
-impl<'w> Tally<'w> {
-    pub fn new(watch: &'w Watch, per_step: usize) -> Tally<'w> {
-        Tally { watch, pending: 0, per_step }
-    }
-    /// One step of every problem done.
-    #[inline(always)]
-    pub fn step(&mut self) {
-        if self.watch.counting() {
-            self.pending += 1;
-            if self.pending == COUNT_BLOCK {
-                self.watch.add(self.pending * self.per_step);
-                self.pending = 0;
-            }
-        }
-    }
-    /// The steps a problem did not take (it failed or stopped early) count as done: progress
-    /// reaches its total.
-    pub fn skip(&mut self, steps: usize) {
-        self.watch.add(steps * self.per_step);
-    }
-}
+/// The watch was stopped.
+#[derive(Debug)]
+pub struct Stopped;
 
-impl Drop for Tally<'_> {
-    fn drop(&mut self) {
-        self.watch.add(self.pending * self.per_step);
+impl<'w> Blocks<'w> {
+    pub fn new(watch: &'w Watch, steps: usize, per_step: usize) -> Blocks<'w> {
+        Blocks { watch, next: 0, counted: 0, steps, per_step }
+    }
+    /// The next block of steps (the one before counted as done), `None` after the last.
+    #[inline(always)]
+    pub fn next_block(&mut self) -> Result<Option<std::ops::Range<usize>>, Stopped> {
+        self.watch.add((self.next - self.counted) * self.per_step);
+        self.counted = self.next;
+        if self.next >= self.steps {
+            return Ok(None);
+        }
+        if self.watch.stopped() {
+            return Err(Stopped);
+        }
+        let block = self.next..(self.next + COUNT_BLOCK).min(self.steps);
+        self.next = block.end;
+        Ok(Some(block))
+    }
+    /// The loop ends early: the steps it did not take count as done (progress reaches its total).
+    pub fn finish(&mut self) {
+        self.watch.add((self.steps - self.counted) * self.per_step);
+        self.counted = self.steps;
     }
 }

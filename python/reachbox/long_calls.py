@@ -14,8 +14,7 @@ from __future__ import annotations
 import numbers
 import os
 import sys
-from contextlib import contextmanager
-from typing import Any, Callable, Iterator, Literal, Union
+from typing import Any, Callable, Literal, Union
 
 import numpy as np
 
@@ -140,23 +139,20 @@ class _Lines:
             print(f"{self.desc}: {done}/{total} steps ({pct:.0f}%)", file=sys.stderr, flush=True)
 
 
-@contextmanager
-def progress_callback(progress: Progress, desc: str) -> Iterator[Callable[[int, int], Any] | None]:
-    """The engine's ``progress(done, total)`` for a call's ``progress`` argument (None for none)."""
+def progress_reporter(progress: Progress, desc: str) -> tuple[Callable[[int, int], Any] | None, Callable[[], Any] | None]:
+    """The engine's ``progress(done, total)`` for a call's ``progress`` argument and what to call
+    when the call ends (None, None for no progress)."""
     if progress is None or progress is False:
-        yield None
-        return
+        return None, None
     if callable(progress):
-        yield progress
-        return
+        return progress, None
     if progress is not True:
         raise TypeError(f"progress must be True, False, None or a callable progress(done, total), "
                         f"got {type(progress).__name__}")
     try:
         from tqdm.auto import tqdm
     except ImportError:
-        yield _Lines(desc)
-        return
+        return _Lines(desc), None
     bar = tqdm(desc=desc, unit="step", unit_scale=True)
 
     def update(done: int, total: int) -> None:
@@ -164,10 +160,7 @@ def progress_callback(progress: Progress, desc: str) -> Iterator[Callable[[int, 
             bar.total = total
         bar.update(done - bar.n)
 
-    try:
-        yield update
-    finally:
-        bar.close()
+    return update, bar.close
 
 
 def note_partial_out(error: BaseException, what: str) -> None:

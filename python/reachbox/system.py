@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from .bounds import ConstantBounds, GridBounds, as_bounds
 from .box import Box
-from .long_calls import (RESULT_UNCHECKED, Progress, Record, check_result_size, note_partial_out, progress_callback,
+from .long_calls import (RESULT_UNCHECKED, Progress, Record, check_result_size, note_partial_out, progress_reporter,
                          record_code)
 from .trace import TracedModel, trace
 
@@ -42,6 +42,8 @@ def theorem(disturbance: DisturbanceMode, claim: Literal["reach", "invariance"] 
                          f"{', '.join(map(repr, DISTURBANCE_MODES))} and 'reach' or 'invariance'") from None
 
 F64 = NDArray[np.float64]
+#: the default ``record`` (tested by identity on the hot path, then by value)
+_ALL: Any = "all"
 
 
 def _count(v: Any, name: str, minimum: int = 0) -> int:
@@ -188,6 +190,9 @@ class _TubeFields:
     inner_times: F64
     method: Method
     disturbance: DisturbanceMode
+    #: the integration step (0..steps) of each row, at ``times`` (0, 1, ..., steps unless
+    #: ``record`` kept fewer)
+    sample_steps: NDArray[np.int64] | None = None
     #: ``"natural"``, ``"mixed-jacobian"`` or ``"both"`` (see :meth:`System.reach`)
     embedding: str = "natural"
     #: the reference trajectory x_r (steps + 1, n) of a mixed-Jacobian tube (None otherwise)
@@ -203,9 +208,6 @@ class _TubeFields:
     dlower_dparams: F64 | None = None
     dupper_dparams: F64 | None = None
     param_names: tuple[str, ...] = ()
-    #: the integration step (0..steps) of each row, at ``times`` (0, 1, ..., steps unless
-    #: ``record`` kept fewer)
-    sample_steps: NDArray[np.int64] | None = None
 
 
 @functools.lru_cache(maxsize=128)
@@ -302,7 +304,7 @@ class TubeBatch(_TubeFields):
 
     def __getitem__(self, i: int) -> Tube:
         return _built(Tube, self.lower[i], self.upper[i], self.times, self.inner_lower[i], self.inner_upper[i],
-                      self.inner_times, self.method, self.disturbance, sample_steps=self.sample_steps)
+                      self.inner_times, self.method, self.disturbance, self.sample_steps)
 
     def __iter__(self) -> Iterator[Tube]:
         for i in range(len(self)):
@@ -312,13 +314,11 @@ class TubeBatch(_TubeFields):
 _TUBE_FIELDS = tuple(f.name for f in fields(_TubeFields))
 
 
-def _built(cls: type, *values: Any, sample_steps: Any = None) -> Any:
+def _built(cls: type, *values: Any) -> Any:
     """A Tube / TubeBatch from already validated arrays, without the frozen dataclass's
     field-by-field __init__ (a tenth of a short tube's call)."""
     obj = object.__new__(cls)
     obj.__dict__.update(zip(_TUBE_FIELDS, values))
-    if sample_steps is not None:
-        obj.__dict__["sample_steps"] = sample_steps
     return obj
 
 
@@ -371,7 +371,7 @@ class PreparedReach:
             ul, uh = ul[0], uh[0]
         L, U, IL, IU = self._core(lower, upper, ul, uh)
         times, inner_t, kept = self._times
-        return _built(Tube, L, U, times, IL, IU, inner_t, self.method, self.disturbance, sample_steps=kept)
+        return _built(Tube, L, U, times, IL, IU, inner_t, self.method, self.disturbance, kept)
 
 
 class System:
@@ -678,7 +678,8 @@ class System:
         allocated. ``progress`` (True, or ``progress(done, total)``) reports the steps done; long
         calls stop at Ctrl-C (see :mod:`reachbox.long_calls`).
         """
-        if not (isinstance(record, str) and record == "all") or progress is not None:
+        # (the default record object first: reach is called in control loops)
+        if record is not _ALL and not (isinstance(record, str) and record == "all") or progress is not None:
             if sensitivity is not False or embedding != "natural" or reference is not None or feedback is not None \
                     or order is not None:
                 raise ValueError("record and progress apply to the natural embedding's tubes "
@@ -697,7 +698,7 @@ class System:
                                      embedding, reference, feedback, order)
         box = self._box(box)
         return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
-                           inflate, params, batch=False, record=record, progress=progress)
+                           inflate, params, False, None, record, progress)
 
     def _box(self, box: Any) -> Box:
         """The box of a single tube: an rb.Box or a (lower, upper) pair with n entries."""
@@ -735,7 +736,7 @@ class System:
         u0 = d.shape[2] - blocks * m
         lo_d, hi_d = d[:, :n], d[:, n:]
         times, inner_t, kept = _tube_times(t0, dt, steps, substeps)
-        tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, sample_steps=kept)
+        tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept)
         extra = {
             "dlower_du": lo_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
             "dupper_du": hi_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
@@ -780,7 +781,7 @@ class System:
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
             np.ascontiguousarray(ref), embedding == "both", stop)
         times, inner_t, kept = _tube_times(t0, dt, L.shape[0] - 1, substeps)
-        return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, embedding, R, sample_steps=kept)
+        return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept, embedding, R)
 
     def prepare(self, *, dt: float, steps: int, w: Any = None, method: Method = "rk4",
                 disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0, inflate: bool = True,
@@ -844,7 +845,7 @@ class System:
                substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool,
                out: Any = None, record: Any = "all", progress: Progress = None) -> Any:
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
-        code = 1 if type(record) is str and record == "all" else record_code(record)
+        code = 1 if record is _ALL else record_code(record)
         # a single reach gets a validated Box (ordered, no NaN; finiteness is checked in Rust)
         if batch and (lo > hi).any():
             raise ValueError("lower0 has an entry above upper0")
@@ -857,28 +858,27 @@ class System:
         times, inner_t, kept = _tube_times(t0, dt, steps, substeps, code)
         arrays = None if out is None else self._out_arrays(out, b, times.shape[0], inner_t.shape[0], substeps)
         what = "reach_batch" if batch else "reach"
-        if out is None and 16 * b * self.n * (steps + 1) * (substeps + 1) >= RESULT_UNCHECKED:
-            check_result_size(_tube_bytes(b, self.n, steps, substeps, code), what)
+        if out is None and 16 * b * lo.shape[1] * (steps + 1) * (substeps + 1) >= RESULT_UNCHECKED:
+            check_result_size(_tube_bytes(b, lo.shape[1], steps, substeps, code), what)
         # the arrays come in their final shapes: (B, rows, n) and (B, inner rows, substeps, n),
         # without the leading axis for a single reach
-        args = (np.ascontiguousarray(lo), np.ascontiguousarray(hi), np.ascontiguousarray(ul),
-                np.ascontiguousarray(uh), bounds, pv, dt, steps, substeps, method, disturbance, t0, bool(inflate),
-                arrays, not batch, code)
+        report, close = (None, None) if progress is None else progress_reporter(progress, what)
         try:
-            if progress is None:  # (a control loop's call: no context manager to enter)
-                L, U, IL, IU = self._tape.reach(*args)
-            else:
-                with progress_callback(progress, what) as report:
-                    L, U, IL, IU = self._tape.reach(*args, report)
+            L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
+                                            np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv, dt,
+                                            steps, substeps, method, disturbance, t0, bool(inflate), arrays,
+                                            not batch, code, report)
         except BaseException as e:
             if out is not None:
                 note_partial_out(e, what)
             raise
+        finally:
+            if close is not None:
+                close()
         if out is not None:
             # written in place: the batch holds out's own arrays
             L, U, IL, IU = out.lower, out.upper, out.inner_lower, out.inner_upper
-        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, disturbance,
-                      sample_steps=kept)
+        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept)
 
     # ------------------------------------------------------------------ simulation
 
@@ -917,7 +917,11 @@ class System:
         code = record_code(record)
         rows = steps + 1 if code == 1 else len(_core.recorded_steps(steps, code))
         check_result_size(8 * x.shape[0] * rows * self.n, "simulate")
-        with progress_callback(progress, "simulate") as report:
+        report, close = progress_reporter(progress, "simulate")
+        try:
             out = self._tape.simulate(np.ascontiguousarray(x), np.ascontiguousarray(ua), np.ascontiguousarray(wa),
                                       self._params.vector(params), dt, steps, substeps, t0, code, report)
+        finally:
+            if close is not None:
+                close()
         return out[0] if single else out

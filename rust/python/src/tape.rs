@@ -488,7 +488,8 @@ impl PyTape {
         check_params(&tape, &params)?;
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: Record::All };
         let bounds = bounds.bounds.clone();
-        let ns = watch::tube_ns(&tape, 2 * n + params.len() + steps / hold.max(1) * m, &spec);
+        // (forward mode: one lane per direction)
+        let ns = watch::estimate_ns(&tape, 2 * n + params.len() + steps / hold.max(1) * m, steps, substeps + 1, watch::LANE_NS);
         let res = watch::run(py, ns, None, steps, |w| {
             bounds.check_coords(n, m).map_err(|e| e.to_string())?;
             let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &params, mode, x0_lo: &xl, x0_hi: &xh, u: &uv, rows, hold };
@@ -582,7 +583,7 @@ impl PyTape {
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: Record::All };
         let bounds = bounds.bounds.clone();
         // (a mixed-Jacobian step costs about n + m + p natural ones)
-        let ns = watch::tube_ns(&tape, n + m + tape.p(), &spec);
+        let ns = watch::estimate_ns(&tape, n + m + tape.p(), steps, substeps + 1, watch::SINGLE_NS);
         let res = watch::run(py, ns, None, steps, |w| -> Result<_, String> {
             let emb = MixedEmbedding::new(&tape, &bounds, &params, mode, k.as_deref(), order.as_deref())?;
             let nat = if natural { Some(self.embedding_for(&tape, &bounds, &params, mode)?) } else { None };
@@ -636,7 +637,7 @@ impl PyTape {
         check_params(&tape, &params)?;
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: Record::All };
         let bounds = bounds.bounds.clone();
-        let ns = watch::tube_ns(&tape, 2, &spec);
+        let ns = watch::estimate_ns(&tape, 2, steps, substeps + 1, watch::SINGLE_NS);
         let res = watch::run(py, ns, None, steps, |w| -> Result<_, String> {
             let emb = self.embedding_for(&tape, &bounds, &params, mode)?;
             reach_controlled(&emb, &xl, &xh, &rv, &band, Authority { up: &up, down: &down }, &spec, stop, w).map_err(|e| e.to_string())
@@ -691,7 +692,7 @@ impl PyTape {
         let array = pool::array(py, &[b, rows, n])?;
         let mut borrow = array.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
         let all = borrow.as_slice_mut().expect("a fresh contiguous array");
-        let ns = watch::estimate_ns(&tape, b, steps, substeps);
+        let ns = watch::estimate_ns(&tape, b, steps, substeps, watch::POINT_NS);
         let res = watch::run(py, ns, progress.as_ref(), b * steps, move |watch| -> Result<(), String> {
             let (up, wp) = (ush[1] * m, wsh[1] * p);
             let chunk = (rows * n).max(1);

@@ -21,20 +21,26 @@ use std::time::{Duration, Instant};
 pub(crate) const POLL: Duration = Duration::from_millis(5);
 /// How often it reports progress.
 pub(crate) const REPORT: Duration = Duration::from_millis(100);
-/// Calls estimated to take less (nanoseconds) run unwatched.
+/// Calls estimated to take less (nanoseconds of one thread) run unwatched.
 pub(crate) const WATCHED_NS: f64 = 20e6;
 
-/// A rough time in nanoseconds of `problems` tubes or trajectories of `spec`'s steps on `tape`
-/// (calibrated on the test models: about 0.1 ns per op of the tape per state per micro-step,
-/// at least a nanosecond per state; it only decides whether a call is watched).
-pub(crate) fn estimate_ns(tape: &Tape, problems: usize, steps: usize, micro: usize) -> f64 {
-    let per_step = (0.1 * tape.len() as f64 * tape.n() as f64).max(tape.n() as f64);
-    problems as f64 * steps as f64 * micro as f64 * per_step
+/// A rough time in nanoseconds of `problems` tubes of `steps` steps of `micro` micro-steps on
+/// `tape`, `lanes` when they run in lock-step lanes (it only decides whether a call is watched).
+/// One thread's time, measured on the planar quadrotor (17 ops, 6 states): a single tube ~7 ns,
+/// a lane of a batch ~1.7 ns, a point trajectory (`simulate`) ~2 ns per op, state and micro-step.
+pub(crate) fn estimate_ns(tape: &Tape, problems: usize, steps: usize, micro: usize, per_op_state: f64) -> f64 {
+    problems as f64 * steps as f64 * micro as f64 * per_op_state * (tape.len() * tape.n()).max(1) as f64
 }
+
+/// Nanoseconds per op, state and micro-step: a single tube, a lane of a batch, a point trajectory.
+pub(crate) const SINGLE_NS: f64 = 7.0;
+pub(crate) const LANE_NS: f64 = 1.7;
+pub(crate) const POINT_NS: f64 = 2.0;
 
 /// [`estimate_ns`] for tubes of `spec`.
 pub(crate) fn tube_ns(tape: &Tape, problems: usize, spec: &ReachSpec) -> f64 {
-    estimate_ns(tape, problems, spec.steps, spec.substeps + 1)
+    let per = if problems == 1 { SINGLE_NS } else { LANE_NS };
+    estimate_ns(tape, problems, spec.steps, spec.substeps + 1, per)
 }
 
 /// Is this the interpreter's main thread (the only one that runs signal handlers)?

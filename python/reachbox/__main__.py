@@ -21,6 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     st = sub.add_parser("study", help="run a case study: prints its numbers, writes PNG figures")
     st.add_argument("name", choices=sorted(STUDIES), help="study name (see `list`)")
     st.add_argument("--out", default="out", help="directory for the figures and NAME.json (default: out)")
+    st.add_argument("--trials", type=int, default=None, help="Monte Carlo trials (studies with a campaign)")
+    st.add_argument("--executor", default=None,
+                    help="where a study's campaign runs: serial, process, thread or dask (a LocalCluster)")
     d = sub.add_parser("demo", help="planar quadrotor tube: prints the final box, writes a PNG")
     d.add_argument("--out", default="out", help="directory for the figure (default: out)")
     d.add_argument("--trajectories", type=int, default=2000, help="Monte Carlo trajectories to check")
@@ -29,7 +32,11 @@ def main(argv: list[str] | None = None) -> int:
         for name, (_, doc) in sorted(STUDIES.items()):
             print(f"{name:24s} {doc}")
     elif args.cmd == "study":
-        run(args.name, args.out)
+        options = {k: v for k, v in (("trials", args.trials), ("executor", args.executor)) if v is not None}
+        try:
+            run(args.name, args.out, **options)
+        except ValueError as e:
+            ap.error(str(e))
     elif args.cmd == "demo":
         from .demo import run
 

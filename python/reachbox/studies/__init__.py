@@ -21,12 +21,13 @@ from .equilibrium import equilibrium_sequence_study
 from .icy_road import mpc_icy_road_study
 from .mixed_jacobian import mixed_jacobian_example_study
 from .multirotor import multirotor_explore_study
+from .quantile import quantile_oneshot_study
 from .rta_landing import rta_landing_study
 from .rta_tv_landing import rta_tv_landing_study
 from .vehicle import vehicle_reach_study
 
 __all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study",
-           "multirotor_explore_study", "rta_landing_study", "rta_tv_landing_study",
+           "multirotor_explore_study", "quantile_oneshot_study", "rta_landing_study", "rta_tv_landing_study",
            "vehicle_reach_study"]
 
 #: name -> (function(out_dir) -> dict of numbers, one-line description)
@@ -37,6 +38,8 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "mixed-jacobian-example": (mixed_jacobian_example_study,
                                "ch. 7.5.1: mixed-Jacobian tubes with and without the first-order disturbance interaction"),
     "mpc-icy-road": (mpc_icy_road_study, "ch. 3.4.1: Algorithm 1, safe-learning tube MPC on the icy road (20 seeds)"),
+    "quantile-oneshot": (quantile_oneshot_study,
+                         "ch. 5.5.1: Table 5.1, one-shot multi-quantile plans (Full / Conservative / Reckless), 1000 true runs"),
     "rta-landing": (rta_landing_study, "ch. 6.4: Algorithm 4, runtime-assured multirotor landing in a learned wind (20 seeds)"),
     "rta-tv-landing": (rta_tv_landing_study,
                        "ch. 7.5.2: Algorithm 5, eq. 7.41 tubes and a time-varying GP, landing in a changing wind (20 seeds)"),
@@ -76,12 +79,20 @@ def to_json(v: Any) -> Any:
 _SKIP = object()
 
 
-def run(name: str, out: str | pathlib.Path = "out") -> dict:
+def run(name: str, out: str | pathlib.Path = "out", **options: Any) -> dict:
     """Run study ``name`` (printing its table, writing its figures into ``out``) and write its
-    numbers to ``out/NAME.json``; returns the study's result."""
+    numbers to ``out/NAME.json``; returns the study's result. ``options`` (e.g. ``trials``,
+    ``executor``) go to the studies that take them."""
     if name not in STUDIES:
         raise ValueError(f"unknown study {name!r}: expected one of {', '.join(sorted(STUDIES))}")
-    res = STUDIES[name][0](out)
+    fn = STUDIES[name][0]
+    import inspect
+    takes = inspect.signature(fn).parameters
+    for k in options:
+        if k not in takes:
+            raise ValueError(f"study {name!r} has no option {k!r} (it takes: "
+                             f"{', '.join(p for p in takes if p not in ('out', 'plot')) or 'none'})")
+    res = fn(out, **options)
     path = pathlib.Path(out)
     path.mkdir(parents=True, exist_ok=True)
     doc = {"study": name, "description": STUDIES[name][1], "results": to_json(res)}

@@ -1,0 +1,175 @@
+"""Ch. 5.5.1: one-shot multi-quantile plans for the bicycle on an uncertain friction (Table 5.1).
+
+Three plans from the same initial box, each minimising eq. 5.9 over its levels' tubes: Full
+(rho = 0.25, 0.5, 0.75, 1.0), Conservative (1.0 only), Reckless (0.25 only). Each plan is then
+run open loop on the true system (the thesis's forward-Euler discretisation, dt = 0.1) in a
+seeded campaign: per trial an initial state in the box and a friction mu from the known density
+(5 on [0.1, 0.2), 1.25 on [0.2, 0.6)); goal hit: a sample in X [3.9, 4.9] x Y [-0.5, 0.5];
+obstacle hit: a sample with X > 5 (the code's rule; the obstacle is X [5, 6] x Y [-5, 5]).
+Soundness check: every trajectory whose mu lies in a level's bounds stays in that level's tube.
+"""
+
+from __future__ import annotations
+
+import functools
+import pathlib
+import time
+from typing import Any
+
+import numpy as np
+
+from .. import campaign
+from ..bounds import ConstantBounds
+from ..box import Box
+from ..models import bicycle
+from ..mpc.quantile import QuantileMPC
+
+LEVELS = (0.25, 0.5, 0.75, 1.0)
+MU_LOWER = (0.175, 0.15, 0.125, 0.1)
+MU_UPPER = (0.3, 0.4, 0.5, 0.6)
+STRATEGIES = {"Conservative": (1.0,), "Reckless": (0.25,), "Full": LEVELS}
+BOX0 = ([1.0, -2.01, 0.0, 0.0], [1.01, -2.0, 0.0, 0.0])  # the code's (the text: (0.5, -2.51)...)
+GOAL = ([3.9, -0.5], [4.9, 0.5])
+UNSAFE = ([5.0, -5.0], [6.0, 5.0])
+DT, MOVES = 0.1, 15
+U_BOUNDS = ([-10.0, -1.5], [10.0, 1.5])
+#: Table 5.1 (1000 runs): goal hits, obstacle hits, seconds per plan
+THESIS = {"Conservative": (580, 0, 162.0), "Reckless": (719, 256, 154.0), "Full": (651, 0, 527.0)}
+
+_MODEL = None
+
+
+def _model():
+    global _MODEL
+    if _MODEL is None:
+        _MODEL = bicycle(disturbance="friction")
+    return _MODEL
+
+
+def level_bounds(rho: float) -> ConstantBounds:
+    k = LEVELS.index(rho)
+    return ConstantBounds([MU_LOWER[k]], [MU_UPPER[k]])
+
+
+def planner(levels: tuple[float, ...]) -> QuantileMPC:
+    return QuantileMPC(_model(), levels, [level_bounds(r) for r in levels], dt=DT, moves=MOVES, u_bounds=U_BOUNDS,
+                       goal=GOAL, unsafe=UNSAFE)
+
+
+def draw_mu(rng: np.random.Generator) -> float:
+    """The known density of eq. 5.13: half the mass on [0.1, 0.2), half on [0.2, 0.6)."""
+    return float(rng.uniform(0.1, 0.2) if rng.random() < 0.5 else rng.uniform(0.2, 0.6))
+
+
+def euler_run(u: np.ndarray, x0: np.ndarray, mu: float) -> np.ndarray:
+    """The true discrete-time system x+ = x + dt f(x, u, mu): the samples (MOVES + 1, 4)."""
+    sys_ = _model()
+    xs = [np.asarray(x0, dtype=float)]
+    for k in range(MOVES):
+        xs.append(xs[-1] + DT * sys_.eval(xs[-1], u[k], [mu]))
+    return np.array(xs)
+
+
+def trial(seed: int, plans: dict[str, list], tubes: dict[str, dict]) -> dict[str, Any]:
+    """One Monte Carlo trial of every plan: the same initial state and friction for all three."""
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(BOX0[0], BOX0[1])
+    mu = draw_mu(rng)
+    out: dict[str, Any] = {"mu": mu}
+    for name, u in plans.items():
+        xs = euler_run(np.asarray(u), x0, mu)
+        X, Y = xs[:, 0], xs[:, 1]
+        out[f"{name}_goal"] = bool(((X >= GOAL[0][0]) & (X <= GOAL[1][0]) & (Y >= GOAL[0][1]) & (Y <= GOAL[1][1])).any())
+        out[f"{name}_obstacle"] = bool((X > UNSAFE[0][0]).any())
+        out[f"{name}_obstacle_box"] = bool(((X >= UNSAFE[0][0]) & (X <= UNSAFE[1][0]) & (Y >= UNSAFE[0][1])
+                                            & (Y <= UNSAFE[1][1])).any())
+        # soundness: inside every level's tube whose bounds hold mu
+        escapes = 0
+        for rho, t in tubes[name].items():
+            k = LEVELS.index(float(rho))
+            if MU_LOWER[k] <= mu <= MU_UPPER[k]:
+                lo, hi = np.asarray(t["lower"]), np.asarray(t["upper"])
+                escapes += int(((xs < lo) | (xs > hi)).any())
+        out[f"{name}_tube_escapes"] = escapes
+    return out
+
+
+def quantile_oneshot_study(out: str | pathlib.Path = "out", plot: bool = True, trials: int = 1000,
+                           executor: Any = "serial") -> dict:
+    """Table 5.1: the three plans, their solve times, and ``trials`` Monte Carlo runs of each (a
+    campaign through ``executor``: "serial", "process", "dask", an Executor or a dask Client)."""
+    start = time.perf_counter()
+    box0 = Box(*BOX0)
+    plans, results = {}, {}
+    for name, levels in STRATEGIES.items():
+        r = planner(levels).solve(box0)
+        plans[name] = r
+        results[name] = {"levels": list(levels), "cost": r.cost, "plan_seconds": r.time, "iterations": r.iterations,
+                         "status": r.status, "cost_evaluations": r.evaluations, "u": r.u,
+                         "parts": {str(k): v for k, v in r.parts.items()}}
+    tubes = {name: {str(rho): {"lower": r.tubes.lower[k].tolist(), "upper": r.tubes.upper[k].tolist()}
+                    for k, rho in enumerate(STRATEGIES[name])} for name, r in plans.items()}
+    job = functools.partial(trial, plans={k: v.u.tolist() for k, v in plans.items()}, tubes=tubes)
+    mc = campaign.run(job, range(trials), executor=executor, progress=False, name="quantile-oneshot")
+    rows = list(mc.ok.values())
+    if mc.errors or len(rows) != trials:
+        raise RuntimeError(f"quantile-oneshot: {len(mc.errors)} trials failed: {list(mc.errors.items())[:1]}")
+    print(f"Table 5.1 ({trials} Monte Carlo runs of each one-shot plan; thesis in brackets):")
+    print("strategy      goal hits        obstacle hits (X > 5)   in the obstacle box   tube escapes   plan time")
+    for name in STRATEGIES:
+        g = sum(r[f"{name}_goal"] for r in rows)
+        o = sum(r[f"{name}_obstacle"] for r in rows)
+        ob = sum(r[f"{name}_obstacle_box"] for r in rows)
+        esc = sum(r[f"{name}_tube_escapes"] for r in rows)
+        tg, to, tt = THESIS[name]
+        results[name].update(goal_hits=g, obstacle_hits=o, obstacle_box_hits=ob, tube_escapes=esc,
+                             thesis={"goal_hits": tg, "obstacle_hits": to, "plan_seconds": tt})
+        print(f"{name:12s}  {g:4d} [{tg:4d}]      {o:4d} [{to:4d}]              {ob:4d}                 {esc:4d}        "
+              f"{results[name]['plan_seconds']:.2f} s [{tt:.0f} s]  ({results[name]['iterations']} iterations)")
+    res = {"trials": trials, "strategies": results, "campaign_seconds": mc.seconds,
+           "ordering": {
+               "reckless_most_goals": results["Reckless"]["goal_hits"] >= max(results["Full"]["goal_hits"],
+                                                                               results["Conservative"]["goal_hits"]),
+               "reckless_hits_obstacle": results["Reckless"]["obstacle_hits"] > 0,
+               "full_beats_conservative": results["Full"]["goal_hits"] > results["Conservative"]["goal_hits"],
+               "full_and_conservative_safe": results["Full"]["obstacle_hits"] == 0
+               and results["Conservative"]["obstacle_hits"] == 0},
+           "tube_escapes": sum(results[n]["tube_escapes"] for n in STRATEGIES)}
+    print("ordering (thesis: Reckless most goals but hits the obstacle; Full more goals than Conservative, both "
+          f"safe): {res['ordering']}; tube escapes {res['tube_escapes']}")
+    res["study_seconds"] = time.perf_counter() - start
+    if plot:
+        res["figure"] = str(_figure(plans, pathlib.Path(out)))
+    return res
+
+
+def _figure(plans: dict, out: pathlib.Path) -> pathlib.Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.patches as patches
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
+    rng = np.random.default_rng(0)
+    for ax, (name, r) in zip(axes, plans.items()):
+        for (lo, hi), color in ((GOAL, "tab:green"), (UNSAFE, "tab:red")):
+            ax.add_patch(patches.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color=color, alpha=0.3))
+        for k, rho in enumerate(STRATEGIES[name]):
+            L, U = r.tubes.lower[k], r.tubes.upper[k]
+            for d in range(L.shape[0]):
+                ax.add_patch(patches.Rectangle((L[d, 0], L[d, 1]), U[d, 0] - L[d, 0], U[d, 1] - L[d, 1], fill=False,
+                                               lw=0.6, color=plt.cm.viridis(rho)))
+        for _ in range(30):
+            xs = euler_run(r.u, rng.uniform(BOX0[0], BOX0[1]), draw_mu(rng))
+            ax.plot(xs[:, 0], xs[:, 1], lw=0.4, color="k", alpha=0.5)
+        ax.set_title(f"{name} (levels {', '.join(map(str, STRATEGIES[name]))})", fontsize=9)
+        ax.set_xlabel("X")
+        ax.set_xlim(0.5, 6.5)
+        ax.set_ylim(-2.5, 2.5)
+    axes[0].set_ylabel("Y")
+    fig.suptitle("Fig. 5.2: one-shot plans, their quantile tubes (colour = level) and true runs", fontsize=10)
+    fig.tight_layout()
+    path = out / "fig_5_2_quantile_oneshot.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

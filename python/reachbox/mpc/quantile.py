@@ -146,11 +146,14 @@ class QuantileMPC:
         if self.dims.shape != (2,) or not np.issubdtype(self.dims.dtype, np.integer) or (self.dims < 0).any() \
                 or (self.dims >= n).any() or self.dims[0] == self.dims[1]:
             raise ValueError(f"dims must be two distinct state indices below n = {n}, got {dims!r}")
-        self.goal = Box(*goal)
-        self.unsafe = Box(*unsafe)
-        for name, bx in (("goal", self.goal), ("unsafe", self.unsafe)):
+        for name, pair in (("goal", goal), ("unsafe", unsafe)):
+            try:
+                bx = Box(*pair)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"{name} must be a box (lower, upper) over the two dims: {e}") from None
             if bx.n != 2:
                 raise ValueError(f"{name} must be a box over the two dims, got {bx.n} coordinates")
+            setattr(self, name, bx)
         if solver not in ("L-BFGS-B", "SLSQP"):
             raise ValueError(f"solver must be 'L-BFGS-B' or 'SLSQP', got {solver!r}")
         if not (isinstance(tau, (int, float)) and tau > 0):

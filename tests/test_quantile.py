@@ -1,0 +1,108 @@
+"""Multi-quantile tubes and MPC (thesis ch. 5): nested levels give nested tubes (Proposition 2),
+each level's tube holds the true runs whose friction lies in its bounds, the cost's gradient is
+the finite differences', and the one-shot study reproduces Table 5.1's ordering."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import reachbox as rb
+from reachbox.mpc.quantile import QuantileMPC, _overlap
+from reachbox.studies import quantile as q
+
+
+@pytest.fixture(scope="module")
+def full():
+    return q.planner(q.LEVELS)
+
+
+def test_nested_levels_give_nested_tubes_and_each_holds_its_true_runs(full):
+    box0 = rb.Box(*q.BOX0)
+    rng = np.random.default_rng(3)
+    u = np.column_stack([rng.uniform(-10, 10, q.MOVES), rng.uniform(-1.5, 1.5, q.MOVES)])
+    tubes = full.tubes(box0, u)
+    for k in range(1, len(q.LEVELS)):  # Proposition 2: a higher level's tube contains the lower's
+        assert (tubes.lower[k] <= tubes.lower[k - 1]).all() and (tubes.upper[k] >= tubes.upper[k - 1]).all()
+    escapes, inside = np.zeros(4, int), np.zeros(4, int)
+    for _ in range(2000):
+        x0, mu = rng.uniform(*q.BOX0), q.draw_mu(rng)
+        xs = q.euler_run(u, x0, mu)
+        for k in range(4):
+            if q.MU_LOWER[k] <= mu <= q.MU_UPPER[k]:
+                inside[k] += 1
+                escapes[k] += int(((xs < tubes.lower[k]) | (xs > tubes.upper[k])).any())
+    assert escapes.tolist() == [0, 0, 0, 0] and inside[-1] == 2000
+    # the levels are probabilities of the friction's bounds (eq. 5.13's density)
+    assert np.allclose(inside / 2000, q.LEVELS, atol=0.04)
+
+
+def test_the_cost_gradient_is_the_finite_differences(full):
+    box0 = rb.Box(*q.BOX0)
+    # (no input exactly 0: (1 - mu) u1 has a kink there, where the derivative is one-sided)
+    u = np.column_stack([np.linspace(8, -6.3, q.MOVES), 0.4 * np.sin(np.arange(q.MOVES))])
+    J, g, _ = full.cost(box0, u, smooth=True, gradient=True)
+    fd = np.zeros(g.size)
+    for k in range(g.size):
+        e = np.zeros(g.size)
+        e[k] = 1e-6
+        fd[k] = (full.cost(box0, u + e.reshape(u.shape), smooth=True)[0]
+                 - full.cost(box0, u - e.reshape(u.shape), smooth=True)[0]) / 2e-6
+    assert np.abs(g - fd).max() <= 1e-5 * np.abs(fd).max()
+    # the exact and smooth costs agree as the temperature goes to 0
+    exact = full.cost(box0, u)[0]
+    full.tau = 1e-5
+    try:
+        assert abs(full.cost(box0, u, smooth=True)[0] - exact) < 1e-2
+    finally:
+        full.tau = 0.02
+
+
+def test_overlap_fractions():
+    glo, ghi = np.array([0.0, 0.0]), np.array([1.0, 1.0])
+    lo = np.array([[0.5, 0.0], [2.0, 2.0], [0.25, 0.25], [-1.0, -1.0]])
+    hi = np.array([[1.5, 1.0], [3.0, 3.0], [0.75, 0.75], [2.0, 2.0]])
+    frac, dl, dh = _overlap(lo, hi, glo, ghi, None)
+    assert np.allclose(frac, [0.5, 0.0, 1.0, 1.0 / 9.0])
+    # derivative of the half-in box in its lower X end: d/dlo (1 - lo) / (1.5 - lo) at lo = 0.5
+    assert np.isclose(dl[0, 0], (-(1.0) * 1.0 + 0.5) / 1.0)
+
+
+def test_study_reproduces_table_5_1_ordering_the_same_on_a_process_pool():
+    serial = q.quantile_oneshot_study(plot=False, trials=300, executor="serial")
+    assert serial["tube_escapes"] == 0
+    o = serial["ordering"]
+    assert o["reckless_most_goals"] and o["reckless_hits_obstacle"] and o["full_beats_conservative"] \
+        and o["full_and_conservative_safe"]
+    for name in q.STRATEGIES:
+        assert serial["strategies"][name]["plan_seconds"] < 10.0
+    pooled = q.quantile_oneshot_study(plot=False, trials=300, executor="process")
+    for name in q.STRATEGIES:
+        for key in ("goal_hits", "obstacle_hits", "tube_escapes"):
+            assert pooled["strategies"][name][key] == serial["strategies"][name][key]
+
+
+def test_bad_input():
+    sys_ = q._model()
+    b = [rb.ConstantBounds([0.175], [0.3]), rb.ConstantBounds([0.1], [0.6])]
+    kw = dict(dt=0.1, moves=5, u_bounds=q.U_BOUNDS, goal=q.GOAL, unsafe=q.UNSAFE)
+    with pytest.raises(ValueError, match=r"levels must lie in \(0, 1\]"):
+        QuantileMPC(sys_, (0.0, 1.0), b, **kw)
+    with pytest.raises(ValueError, match=r"levels must lie in \(0, 1\]"):
+        QuantileMPC(sys_, (0.5, 1.2), b, **kw)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        QuantileMPC(sys_, (1.0, 0.25), b[::-1], **kw)
+    with pytest.raises(ValueError, match="not nested"):
+        QuantileMPC(sys_, (0.25, 1.0), [b[1], b[0]], **kw)
+    with pytest.raises(ValueError, match="one bounds object per level"):
+        QuantileMPC(sys_, (0.25, 0.5, 1.0), b, **kw)
+    with pytest.raises(ValueError, match="dims"):
+        QuantileMPC(sys_, (0.25, 1.0), b, dims=(0, 7), **kw)
+    with pytest.raises(ValueError, match="goal must be a box.*above"):
+        QuantileMPC(sys_, (0.25, 1.0), b, **{**kw, "goal": ([1.0, 0.0], [0.0, 1.0])})
+    with pytest.raises(ValueError, match="u_bounds"):
+        QuantileMPC(sys_, (0.25, 1.0), b, **{**kw, "u_bounds": ([0.0], [1.0])})
+    with pytest.raises(ValueError, match="unknown executor"):
+        q.quantile_oneshot_study(plot=False, trials=2, executor="grid")
+    with pytest.raises(ValueError, match="has no option 'trials'"):
+        rb.studies.run("vehicle-reach", "/tmp/never", trials=3)

@@ -106,3 +106,15 @@ def test_bad_input():
         q.quantile_oneshot_study(plot=False, trials=2, executor="grid")
     with pytest.raises(ValueError, match="has no option 'trials'"):
         rb.studies.run("vehicle-reach", "/tmp/never", trials=3)
+
+
+def test_closed_loop_reaches_the_goal_safely_and_inside_its_predictions():
+    # one friction inside every level's bounds (0.2) and one outside the Reckless level's (0.485,
+    # Fig. 5.3's): every strategy reaches the goal, no obstacle hit, no true state outside the
+    # predicted box of a level whose bounds hold mu
+    for mu in (0.2, 0.485):
+        for name, levels in q.STRATEGIES.items():
+            r = q.mpc_run(levels, mu)
+            assert r["steps"] is not None and r["steps"] <= 25, (name, mu, r["steps"])
+            assert r["obstacle_hits"] == 0 and r["outside_predicted"] == 0
+            assert q._in(q.GOAL, *r["states"][-1, :2])

@@ -21,13 +21,13 @@ from .equilibrium import equilibrium_sequence_study
 from .icy_road import mpc_icy_road_study
 from .mixed_jacobian import mixed_jacobian_example_study
 from .multirotor import multirotor_explore_study
-from .quantile import quantile_oneshot_study
+from .quantile import quantile_mpc_study, quantile_oneshot_study
 from .rta_landing import rta_landing_study
 from .rta_tv_landing import rta_tv_landing_study
 from .vehicle import vehicle_reach_study
 
 __all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study",
-           "multirotor_explore_study", "quantile_oneshot_study", "rta_landing_study", "rta_tv_landing_study",
+           "multirotor_explore_study", "quantile_mpc_study", "quantile_oneshot_study", "rta_landing_study", "rta_tv_landing_study",
            "vehicle_reach_study"]
 
 #: name -> (function(out_dir) -> dict of numbers, one-line description)
@@ -40,6 +40,8 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "mpc-icy-road": (mpc_icy_road_study, "ch. 3.4.1: Algorithm 1, safe-learning tube MPC on the icy road (20 seeds)"),
     "quantile-oneshot": (quantile_oneshot_study,
                          "ch. 5.5.1: Table 5.1, one-shot multi-quantile plans (Full / Conservative / Reckless), 1000 true runs"),
+    "quantile-mpc": (quantile_mpc_study,
+                     "ch. 5.5.2: Table 5.2, multi-quantile MPC in closed loop (Full / Conservative / Reckless), 10 frictions"),
     "rta-landing": (rta_landing_study, "ch. 6.4: Algorithm 4, runtime-assured multirotor landing in a learned wind (20 seeds)"),
     "rta-tv-landing": (rta_tv_landing_study,
                        "ch. 7.5.2: Algorithm 5, eq. 7.41 tubes and a time-varying GP, landing in a changing wind (20 seeds)"),

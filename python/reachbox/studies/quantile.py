@@ -1,4 +1,5 @@
-"""Ch. 5.5.1: one-shot multi-quantile plans for the bicycle on an uncertain friction (Table 5.1).
+"""Ch. 5.5: multi-quantile plans for the bicycle on an uncertain friction: one-shot (5.5.1,
+Table 5.1) and in closed loop (5.5.2, Table 5.2).
 
 Three plans from the same initial box, each minimising eq. 5.9 over its levels' tubes: Full
 (rho = 0.25, 0.5, 0.75, 1.0), Conservative (1.0 only), Reckless (0.25 only). Each plan is then
@@ -7,6 +8,11 @@ seeded campaign: per trial an initial state in the box and a friction mu from th
 (5 on [0.1, 0.2), 1.25 on [0.2, 0.6)); goal hit: a sample in X [3.9, 4.9] x Y [-0.5, 0.5];
 obstacle hit: a sample with X > 5 (the code's rule; the obstacle is X [5, 6] x Y [-5, 5]).
 Soundness check: every trajectory whose mu lies in a level's bounds stays in that level's tube.
+
+Closed loop (Table 5.2): from x0 = [1, 2, 0, 0] (a box of +-0.005 around the measured state at
+every step), obstacle X [5, 6] x Y [-10, 10], the plan re-solved at every step (warm start: the
+previous plan shifted) and its first move applied to the true system, until the state is in the
+goal; per trial a friction mu from the density, the same for the three strategies.
 """
 
 from __future__ import annotations
@@ -35,6 +41,12 @@ DT, MOVES = 0.1, 15
 U_BOUNDS = ([-10.0, -1.5], [10.0, 1.5])
 #: Table 5.1 (1000 runs): goal hits, obstacle hits, seconds per plan
 THESIS = {"Conservative": (580, 0, 162.0), "Reckless": (719, 256, 154.0), "Full": (651, 0, 527.0)}
+MPC_X0 = np.array([1.0, 2.0, 0.0, 0.0])
+MPC_HALF = 0.005
+MPC_UNSAFE = ([5.0, -10.0], [6.0, 10.0])
+MPC_MAX_STEPS = 40
+#: Table 5.2 (10 runs): steps to the goal, total acceleration, seconds per step
+THESIS_MPC = {"Conservative": (16.2, 40.15, 11.6), "Reckless": (13.9, 57.38, 21.0), "Full": (12.3, 63.02, 75.3)}
 
 _MODEL = None
 
@@ -51,9 +63,14 @@ def level_bounds(rho: float) -> ConstantBounds:
     return ConstantBounds([MU_LOWER[k]], [MU_UPPER[k]])
 
 
-def planner(levels: tuple[float, ...]) -> QuantileMPC:
+def planner(levels: tuple[float, ...], unsafe=UNSAFE, **solver: Any) -> QuantileMPC:
     return QuantileMPC(_model(), levels, [level_bounds(r) for r in levels], dt=DT, moves=MOVES, u_bounds=U_BOUNDS,
-                       goal=GOAL, unsafe=UNSAFE)
+                       goal=GOAL, unsafe=unsafe, **solver)
+
+
+#: the closed loop's solver settings: warm-started steps need fewer iterations (the same steps to
+#: the goal as tol 1e-9 / 300 iterations in 4 frictions, a third of the time)
+MPC_SOLVER = {"tol": 1e-7, "max_iter": 100}
 
 
 def draw_mu(rng: np.random.Generator) -> float:
@@ -170,6 +187,124 @@ def _figure(plans: dict, out: pathlib.Path) -> pathlib.Path:
     fig.suptitle("Fig. 5.2: one-shot plans, their quantile tubes (colour = level) and true runs", fontsize=10)
     fig.tight_layout()
     path = out / "fig_5_2_quantile_oneshot.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _in(box: tuple, X: float, Y: float) -> bool:
+    return bool(box[0][0] <= X <= box[1][0] and box[0][1] <= Y <= box[1][1])
+
+
+def mpc_run(levels: tuple[float, ...], mu: float, x0: np.ndarray = MPC_X0, max_steps: int = MPC_MAX_STEPS) -> dict:
+    """One closed loop of the multi-quantile MPC against the true (Euler) system with friction
+    ``mu``: steps to the goal (None if not reached), the applied accelerations, the solve
+    times, obstacle hits, and the true states outside the first move's predicted boxes."""
+    mpc = planner(levels, MPC_UNSAFE, **MPC_SOLVER)
+    sys_ = _model()
+    x, warm = np.asarray(x0, dtype=float), None
+    states, accel, secs, outside = [x], [], [], 0
+    reached = None
+    for k in range(max_steps):
+        if _in(GOAL, x[0], x[1]):
+            reached = k
+            break
+        box = Box(x - MPC_HALF, x + MPC_HALF)
+        r = mpc.solve(box, warm_start=warm)
+        secs.append(r.time)
+        u = r.u[0]
+        x_next = x + DT * sys_.eval(x, u, [mu])
+        # the levels whose bounds hold mu must hold the next state in their box of step 1
+        for j, rho in enumerate(levels):
+            kk = LEVELS.index(rho)
+            if MU_LOWER[kk] <= mu <= MU_UPPER[kk]:
+                outside += int(((x_next < r.tubes.lower[j, 1]) | (x_next > r.tubes.upper[j, 1])).any())
+        accel.append(float(u[0]))
+        warm = np.vstack([r.u[1:], np.zeros((1, r.u.shape[1]))])
+        x = x_next
+        states.append(x)
+    else:
+        if _in(GOAL, x[0], x[1]):
+            reached = max_steps
+    xs = np.array(states)
+    return {"steps": reached, "total_acceleration": float(np.sum(accel)), "step_seconds": secs,
+            "obstacle_hits": int(sum(_in(MPC_UNSAFE, a, b) for a, b in xs[:, :2])),
+            "outside_predicted": outside, "states": xs}
+
+
+def mpc_trial(seed: int) -> dict[str, Any]:
+    """One Table 5.2 instance: a friction from the density, the three strategies' closed loops."""
+    mu = draw_mu(np.random.default_rng(10_000 + seed))
+    out: dict[str, Any] = {"mu": mu}
+    for name, levels in STRATEGIES.items():
+        r = mpc_run(levels, mu)
+        out[name] = {k: v for k, v in r.items() if k != "states"}
+        out[name]["path"] = r["states"][:, :2].tolist()
+    return out
+
+
+def quantile_mpc_study(out: str | pathlib.Path = "out", plot: bool = True, trials: int = 10,
+                       executor: Any = "serial") -> dict:
+    """Table 5.2: ``trials`` closed loops of each strategy (a campaign through ``executor``)."""
+    start = time.perf_counter()
+    mc = campaign.run(mpc_trial, range(trials), executor=executor, progress=False, name="quantile-mpc")
+    if mc.errors or len(mc.ok) != trials:
+        raise RuntimeError(f"quantile-mpc: {len(mc.errors)} trials failed: {list(mc.errors.items())[:1]}")
+    rows = list(mc.ok.values())
+    results = {}
+    print(f"Table 5.2 ({trials} closed loops per strategy; thesis in brackets):")
+    print("strategy      reached  steps to goal   total acceleration   step time median / worst   obstacle hits  "
+          "outside predicted")
+    for name in STRATEGIES:
+        runs = [r[name] for r in rows]
+        reached = [r["steps"] for r in runs if r["steps"] is not None]
+        secs = [s for r in runs for s in r["step_seconds"]]
+        ts, ta, tt = THESIS_MPC[name]
+        results[name] = {"reached": len(reached), "steps_mean": float(np.mean(reached)) if reached else None,
+                         "total_acceleration_mean": float(np.mean([r["total_acceleration"] for r in runs])),
+                         "step_seconds": {"median": float(np.median(secs)), "worst": float(np.max(secs)),
+                                          "mean": float(np.mean(secs))},
+                         "obstacle_hits": sum(r["obstacle_hits"] for r in runs),
+                         "outside_predicted": sum(r["outside_predicted"] for r in runs),
+                         "thesis": {"steps": ts, "total_acceleration": ta, "step_seconds": tt}}
+        rr = results[name]
+        print(f"{name:12s}  {rr['reached']:3d}/{trials}   {rr['steps_mean'] or float('nan'):5.1f} [{ts:4.1f}]    "
+              f"{rr['total_acceleration_mean']:7.2f} [{ta:6.2f}]      {1e3 * rr['step_seconds']['median']:6.0f} / "
+              f"{1e3 * rr['step_seconds']['worst']:5.0f} ms [{tt:.1f} s]   {rr['obstacle_hits']:5d}          "
+              f"{rr['outside_predicted']:5d}")
+    steps = {n: results[n]["steps_mean"] for n in STRATEGIES}
+    res = {"trials": trials, "strategies": results, "campaign_seconds": mc.seconds,
+           "full_fewest_steps": all(steps["Full"] is not None and (steps[n] is None or steps["Full"] <= steps[n])
+                                    for n in STRATEGIES),
+           "obstacle_hits": sum(results[n]["obstacle_hits"] for n in STRATEGIES),
+           "runs": rows}
+    print(f"Full needs the fewest steps: {res['full_fewest_steps']}; obstacle hits {res['obstacle_hits']}")
+    res["study_seconds"] = time.perf_counter() - start
+    if plot:
+        res["figure"] = str(_mpc_figure(rows[0], pathlib.Path(out)))
+    return res
+
+
+def _mpc_figure(row: dict, out: pathlib.Path) -> pathlib.Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.patches as patches
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for (lo, hi), color in ((GOAL, "tab:green"), (MPC_UNSAFE, "tab:red")):
+        ax.add_patch(patches.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color=color, alpha=0.3))
+    for name, color in zip(STRATEGIES, ("tab:blue", "tab:orange", "tab:purple")):
+        p = np.asarray(row[name]["path"])
+        ax.plot(p[:, 0], p[:, 1], ".-", color=color, label=f"{name} ({row[name]['steps']} steps)")
+    ax.set_xlim(0.5, 6.5)
+    ax.set_ylim(-2.5, 3)
+    ax.set_xlabel("X")
+    ax.set_ylabel("Y")
+    ax.legend(fontsize=8)
+    ax.set_title(f"Fig. 5.3: closed loops, mu = {row['mu']:.3f}", fontsize=10)
+    fig.tight_layout()
+    path = out / "fig_5_3_quantile_mpc.png"
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -1,0 +1,215 @@
+"""Cost-aware tube MPC with optimised confidence levels (thesis ch. 4, Algorithms 2 and 3).
+
+The disturbance bounds are GP tables ``mu - beta_lo sigma`` / ``mu + beta_hi sigma``
+(:class:`reachbox.gp.GPBounds` with ``multipliers``): the multipliers are decision variables in
+``[0, beta_max]``, constant over the horizon, under the probability constraint
+``Phi(beta_hi) - Phi(-beta_lo) >= p`` (optimism: the bounds need only hold with probability p).
+The pessimistic controller (Algorithm 2) fixes them at ``beta_max``. The tube's derivatives with
+respect to the multipliers come from the engine (the tables' slopes), so the solver gets exact
+gradients for inputs and multipliers alike; every plan is re-verified on a fresh tube at the
+chosen multipliers with the exact margins and the exact probability constraint.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize
+from scipy.stats import norm
+
+from ..box import Box
+from ..gp import GPBounds
+from ..system import System, Tube
+from .constraints import Constraint
+from .costs import Cost
+from .problem import TubeMPC
+
+F64 = NDArray[np.float64]
+
+__all__ = ["ForceL1", "OptimisticMPC", "OptimisticResult", "coverage"]
+
+
+def coverage(beta_lo: float, beta_hi: float) -> float:
+    """``Phi(beta_hi) - Phi(-beta_lo)``: the probability a Gaussian lies in ``[mu - beta_lo sigma,
+    mu + beta_hi sigma]``."""
+    return float(norm.cdf(beta_hi) - norm.cdf(-beta_lo))
+
+
+class ForceL1:
+    """Ch. 4.5's input cost: ``sum over moves of ||A^-1 u||_1`` (the rotor forces ``[F1, F2] =
+    A^-1 [u1, u2]``); the solver sees ``sqrt(x^2 + eps^2)`` for ``|x|``, the result the exact value.
+    Summed over the moves and multiplied by the move duration ``scale`` (default 1)."""
+
+    def __init__(self, A: ArrayLike, eps: float = 1e-3, scale: float = 1.0) -> None:
+        A = np.asarray(A, dtype=np.float64)
+        if A.ndim != 2 or A.shape[0] != A.shape[1] or not np.isfinite(A).all():
+            raise ValueError(f"ForceL1: A must be a finite square matrix, got shape {A.shape}")
+        self.Ainv = np.linalg.inv(A)
+        self.eps, self.scale = float(eps), float(scale)
+
+    def value(self, u: F64, smooth: bool) -> tuple[float, F64]:
+        F = u @ self.Ainv.T  # (moves, m)
+        a = np.sqrt(F * F + self.eps ** 2) if smooth else np.abs(F)
+        dF = F / a if smooth else np.sign(F)
+        return self.scale * float(a.sum()), self.scale * (dF @ self.Ainv).ravel()
+
+
+@dataclass
+class OptimisticResult:
+    """One solve: ``u`` (moves, m), the multipliers ``beta`` (lo, hi) and their ``probability``,
+    ``feasible`` decided on a fresh tube at those multipliers (exact margins, zero tolerance) and
+    the exact probability constraint."""
+    feasible: bool
+    u: F64
+    beta: tuple[float, float]
+    probability: float
+    tube: Tube | None
+    cost: float
+    status: str
+    iterations: int
+    time: float
+    margin: float
+    solver_success: bool
+    margins: dict = field(default_factory=dict)
+
+
+class OptimisticMPC:
+    """Algorithm 3 (``p`` given: optimistic) or Algorithm 2 (``p=None``: pessimistic, the
+    multipliers fixed at ``beta_max``) over the tube of ``system`` with the GP tables of
+    ``bounds`` (a :class:`GPBounds` with two distinct ``multipliers``; its current observations).
+
+    ``constraints`` and ``cost`` (over the tube's boxes) are those of :class:`TubeMPC`;
+    ``input_cost`` (e.g. :class:`ForceL1`) is a cost of the moves themselves. Other arguments as
+    for :class:`TubeMPC`."""
+
+    def __init__(self, system: System, bounds: GPBounds, dt: float, steps_per_move: int, moves: int,
+                 u_bounds: tuple[ArrayLike, ArrayLike], constraints: Sequence[Constraint], p: float | None,
+                 cost: Cost | None = None, input_cost: ForceL1 | None = None, beta_max: float = 3.0,
+                 tau: float = 0.01, max_iter: int = 100, tol: float = 1e-6, backoff: float = 1e-6, **tube: Any) -> None:
+        if not isinstance(bounds, GPBounds) or bounds.multipliers is None:
+            raise ValueError("bounds must be a GPBounds with multipliers=(lower name, upper name)")
+        if bounds.multipliers[0] == bounds.multipliers[1]:
+            raise ValueError("bounds: the two multipliers need distinct names (one per side)")
+        if not (isinstance(beta_max, (int, float)) and math.isfinite(beta_max) and beta_max > 0):
+            raise ValueError(f"beta_max must be a positive number, got {beta_max!r}")
+        if p is not None:
+            if not (isinstance(p, (int, float)) and 0.0 < p <= 1.0):
+                raise ValueError(f"p must lie in (0, 1], got {p!r}")
+            if p > coverage(beta_max, beta_max):
+                raise ValueError(f"p = {p} is above what beta_max = {beta_max} allows "
+                                 f"({coverage(beta_max, beta_max):.6f}): no multipliers satisfy it")
+        if input_cost is not None and not isinstance(input_cost, ForceL1):
+            raise TypeError(f"input_cost must be a ForceL1 or None, got {type(input_cost).__name__}")
+        self.bounds, self.p, self.beta_max, self.input_cost = bounds, p, float(beta_max), input_cost
+        self.mpc = TubeMPC(system, bounds.update(s_lo=beta_max, s_hi=beta_max), dt, steps_per_move, moves, u_bounds,
+                           constraints, cost, tau=tau, max_iter=max_iter, tol=tol, backoff=backoff, **tube)
+        self.system = system
+
+    # the NLP's pieces at a point (inputs (moves, m), multipliers)
+    def _tube(self, box0: Box, u: F64, beta: tuple[float, float], sensitivity: bool) -> Tube:
+        self.mpc.w = self.bounds.update(s_lo=beta[0], s_hi=beta[1])
+        return self.mpc.tube(box0, u, sensitivity=sensitivity)
+
+    def evaluate(self, box0: Box, u: F64, beta: tuple[float, float], smooth: bool = True):
+        """(J, dJ, g, G) of the NLP at ``u``, ``beta``: cost and margins with their derivatives
+        w.r.t. ``[moves * m inputs, beta_lo, beta_hi]``; the probability constraint is the last
+        margin (with ``p``)."""
+        t = self._tube(box0, u, beta, sensitivity=True)
+        mpc = self.mpc
+        dlo_u, dhi_u = mpc._move_derivatives(t)
+        cols = [t.param_names.index(name) for name in self.bounds.multipliers]
+        dlo = np.concatenate([dlo_u, t.dlower_dparams[:, :, cols]], axis=2)
+        dhi = np.concatenate([dhi_u, t.dupper_dparams[:, :, cols]], axis=2)
+        tau = mpc.tau if smooth else None
+        parts = [c.margins(t.lower, t.upper, dlo, dhi, tau) for c in mpc._checked]
+        nz = dlo.shape[2]
+        g = np.concatenate([q.g for q in parts]) if parts else np.zeros(0)
+        G = np.concatenate([q.G for q in parts]) if parts else np.zeros((0, nz))
+        J, dJ = 0.0, np.zeros(nz)
+        if mpc.cost is not None:
+            b = np.arange(0, mpc.steps + 1, mpc.spm)
+            J, dJ = mpc.cost.value(t.lower[b], t.upper[b], dlo[b], dhi[b])
+        if self.input_cost is not None:
+            ji, dji = self.input_cost.value(u, smooth)
+            J, dJ = J + ji, dJ + np.concatenate([dji, np.zeros(2)])
+        if self.p is not None:
+            bl, bh = beta
+            g = np.append(g, coverage(bl, bh) - self.p)
+            G = np.vstack([G, np.concatenate([np.zeros(nz - 2), [norm.pdf(bl), norm.pdf(bh)]])])
+        return J, dJ, g, G
+
+    def solve(self, box0: Box | tuple[ArrayLike, ArrayLike], warm_start: ArrayLike | None = None,
+              beta0: tuple[float, float] | None = None) -> OptimisticResult:
+        """Solve from ``box0`` (inputs from ``warm_start`` (moves, m), default the bounds' midpoint;
+        multipliers from ``beta0``, default ``beta_max``). A solver failure is a status."""
+        box0 = box0 if isinstance(box0, Box) else Box(*box0)
+        mpc, m = self.mpc, self.system.m
+        lo_z, hi_z = np.tile(mpc.u_lower, mpc.moves), np.tile(mpc.u_upper, mpc.moves)
+        mid, half = 0.5 * (lo_z + hi_z), np.maximum(0.5 * (hi_z - lo_z), 1e-300)
+        z0 = mid.copy() if warm_start is None else np.clip(np.asarray(warm_start, dtype=np.float64).ravel(), lo_z, hi_z)
+        if z0.size != lo_z.size:
+            raise ValueError(f"warm_start must have shape ({mpc.moves}, {m})")
+        fixed_beta = self.p is None
+        b0 = (self.beta_max, self.beta_max) if fixed_beta or beta0 is None else tuple(map(float, beta0))
+        t0 = time.perf_counter()
+        cache: dict = {}
+
+        def split(v):
+            return mid + half * v[:-2], (float(v[-2]), float(v[-1]))
+
+        def at(v):
+            key = v.tobytes()
+            if key not in cache:
+                cache.clear()
+                u, beta = split(v)
+                try:
+                    J, dJ, g, G = self.evaluate(box0, u.reshape(mpc.moves, m), beta)
+                    scale = np.concatenate([half, [1.0, 1.0]])
+                    # (SQP accepts small violations, the exact checks do not: margins backed off,
+                    # the probability by 1e-9)
+                    back = np.full(g.size, mpc.backoff)
+                    if self.p is not None:
+                        back[-1] = 1e-9
+                    cache[key] = (J, dJ * scale, g - back, G * scale)
+                except ValueError:
+                    cache[key] = None
+            return cache[key]
+
+        v0 = np.concatenate([(z0 - mid) / half, b0])
+        bounds = [(-1.0, 1.0)] * lo_z.size + ([(self.beta_max, self.beta_max)] * 2 if fixed_beta
+                                               else [(0.0, self.beta_max)] * 2)
+        r0 = at(v0)
+        status, iterations, success, v = "the warm start's tube is unbounded", 0, False, v0
+        if r0 is not None:
+            ncon = r0[2].size
+            nz = v0.size
+            fun = lambda v: (1e10, np.zeros(nz)) if at(v) is None else at(v)[:2]
+            cons = lambda v: -np.ones(ncon) if at(v) is None else at(v)[2]
+            jac = lambda v: np.zeros((ncon, nz)) if at(v) is None else at(v)[3]
+            res = minimize(fun, v0, jac=True, method="SLSQP", bounds=bounds,
+                           constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
+                           options={"maxiter": mpc.max_iter, "ftol": mpc.tol})
+            v, status, iterations, success = res.x, str(res.message), int(res.nit), bool(res.success)
+        u, beta = split(v)
+        plan = np.clip(u, lo_z, hi_z).reshape(mpc.moves, m)
+        beta = (float(np.clip(beta[0], 0.0, self.beta_max)), float(np.clip(beta[1], 0.0, self.beta_max)))
+        prob = coverage(*beta)
+        mpc.w = self.bounds.update(s_lo=beta[0], s_hi=beta[1])
+        feasible, worst, tube, per = mpc.verify(box0, plan)
+        if self.p is not None and prob < self.p:
+            feasible, per["probability"] = False, prob - self.p
+        J = math.nan
+        if tube is not None:
+            J = mpc.evaluate(tube, smooth=False)[0]
+            if self.input_cost is not None:
+                J += self.input_cost.value(plan, smooth=False)[0]
+        if success and not feasible:
+            status = f"rejected by re-verification (smallest exact margin {worst:.3g}): {status}"
+        return OptimisticResult(feasible=feasible, u=plan, beta=beta, probability=prob, tube=tube, cost=J,
+                                status=status, iterations=iterations, time=time.perf_counter() - t0, margin=worst,
+                                solver_success=success, margins=per)

@@ -129,3 +129,15 @@ def test_bad_input(setting):
         OptimisticMPC(q, same, 0.1, 2, 7, U_BOUNDS, [GOAL], 0.5)
     with pytest.raises(ValueError, match="square"):
         ForceL1(np.ones((2, 3)))
+
+
+def test_a_feasibility_phase_certifies_the_first_step_of_table_4_1(setting):
+    # from x0 = [-4.5, 0, 3, ...] the first plan must end in the goal: SQP from a tilting warm
+    # start ends infeasible, the feasibility phase finds a certified plan at p = 0.2
+    q, gpb, _ = setting
+    x0 = np.array([-4.5, 0.0, 3.0, 0.0, 0.0, 0.0])
+    box0 = rb.Box(x0 - 1e-3, x0 + 1e-3)
+    warm = np.column_stack([np.full(7, 12.0), np.array([-1.5, 0, 0, 1.5, 1.5, 0, -1.5])])
+    r = _mpc(setting, 0.2, max_iter=300).solve(box0, warm_start=warm, beta0=(1.0, 1.0))
+    assert r.feasible and r.margin >= 0 and r.probability >= 0.2
+    assert GOAL.margins(r.tube.lower, r.tube.upper, None, None, None).g.min() >= 0

@@ -31,6 +31,11 @@ from .problem import TubeMPC
 
 F64 = NDArray[np.float64]
 
+#: what the solver's probability constraint keeps above p (SLSQP's accepted violations are ~1e-7)
+PROBABILITY_BACKOFF = 1e-6
+#: the margin a feasibility phase aims at (a little inside, so that the cost phase starts feasible)
+PHASE1_TARGET = 1e-3
+
 __all__ = ["ForceL1", "OptimisticMPC", "OptimisticResult", "coverage"]
 
 
@@ -170,11 +175,11 @@ class OptimisticMPC:
                 try:
                     J, dJ, g, G = self.evaluate(box0, u.reshape(mpc.moves, m), beta)
                     scale = np.concatenate([half, [1.0, 1.0]])
-                    # (SQP accepts small violations, the exact checks do not: margins backed off,
-                    # the probability by 1e-9)
+                    # (SQP accepts small violations, the exact checks do not: margins and the
+                    # probability backed off)
                     back = np.full(g.size, mpc.backoff)
                     if self.p is not None:
-                        back[-1] = 1e-9
+                        back[-1] = PROBABILITY_BACKOFF
                     cache[key] = (J, dJ * scale, g - back, G * scale)
                 except ValueError:
                     cache[key] = None
@@ -191,10 +196,31 @@ class OptimisticMPC:
             fun = lambda v: (1e10, np.zeros(nz)) if at(v) is None else at(v)[:2]
             cons = lambda v: -np.ones(ncon) if at(v) is None else at(v)[2]
             jac = lambda v: np.zeros((ncon, nz)) if at(v) is None else at(v)[3]
+            opts = {"maxiter": mpc.max_iter, "ftol": mpc.tol}
             res = minimize(fun, v0, jac=True, method="SLSQP", bounds=bounds,
-                           constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
-                           options={"maxiter": mpc.max_iter, "ftol": mpc.tol})
+                           constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [], options=opts)
             v, status, iterations, success = res.x, str(res.message), int(res.nit), bool(res.success)
+            if ncon and (not success or cons(v).min() < 0):
+                # no feasible point found (SQP's linearisations were incompatible): a feasibility
+                # phase maximises the smallest margin t (capped a little above 0), then the cost
+                # phase starts from its point
+                g0 = cons(v0)
+                vt0 = np.append(v0, min(float(g0.min()), PHASE1_TARGET))
+                f1 = lambda vt: (-vt[-1], np.append(np.zeros(nz), -1.0))
+                c1 = lambda vt: cons(vt[:-1]) - vt[-1]
+                j1 = lambda vt: np.hstack([jac(vt[:-1]), -np.ones((ncon, 1))])
+                r1 = minimize(f1, vt0, jac=True, method="SLSQP", bounds=bounds + [(None, PHASE1_TARGET)],
+                              constraints=[{"type": "ineq", "fun": c1, "jac": j1}], options=opts)
+                iterations += int(r1.nit)
+                if cons(r1.x[:-1]).min() >= 0:
+                    res = minimize(fun, r1.x[:-1], jac=True, method="SLSQP", bounds=bounds,
+                                   constraints=[{"type": "ineq", "fun": cons, "jac": jac}], options=opts)
+                    iterations += int(res.nit)
+                    v, status, success = res.x, f"after a feasibility phase: {res.message}", bool(res.success)
+                    if cons(v).min() < 0:  # the cost phase lost feasibility: keep the feasible point
+                        v, status = r1.x[:-1], f"the feasibility phase's point ({res.message})"
+                else:
+                    status = f"no feasible point (feasibility phase: {r1.message}; smallest margin {cons(r1.x[:-1]).min():.3g})"
         u, beta = split(v)
         plan = np.clip(u, lo_z, hi_z).reshape(mpc.moves, m)
         beta = (float(np.clip(beta[0], 0.0, self.beta_max)), float(np.clip(beta[1], 0.0, self.beta_max)))

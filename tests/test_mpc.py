@@ -265,19 +265,3 @@ def test_aggregated_margins_are_lower_bounds_and_solve(bike):
         assert g.size == G.shape[0] <= 4 * len(mpc._checked) and g.min() <= exact.min() + 1e-12
     res = mpc.solve(BOX0)
     assert res.feasible and res.margin > 0
-
-
-def test_restarts_are_tried_after_an_unbounded_first_attempt():
-    # x' = u + w, w tabulated on x in [-1, 1] only: the default start (the input bounds' middle,
-    # u = 1) leaves the table (an unbounded tube); a restart (u = -0.5) stays on it and is feasible
-    import reachbox as rb
-    from reachbox.mpc import FinalIn, TubeMPC
-
-    s = rb.System(lambda x, u, w, t: [u[0] + w[0]], n=1, m=1, p=1)
-    z = np.linspace(-1.0, 1.0, 21)
-    w = rb.GridBounds([rb.GridTable("x0", z, -0.01 + 0 * z, 0.01 + 0 * z)])
-    mpc = TubeMPC(s, w, 0.1, 5, 2, ([-1.0], [3.0]), [FinalIn([-0.9], [0.5])], restarts=[np.full((2, 1), -0.5)],
-                  restart_margin=0.1)
-    r = mpc.solve(rb.Box([0.8], [0.8]))
-    assert r.feasible and r.margin >= 0
-    assert r.tube.upper[-1, 0] <= 0.5

@@ -202,8 +202,8 @@ class TubeMPC:
             counts = [counts[0] + r.tube_evaluations, counts[1] + r.sensitivity_evaluations]
             if best is None or (r.feasible and (not best.feasible or r.cost < best.cost)):
                 best = r
-            if best.feasible or -math.inf < best.margin < -self.restart_margin:
-                break  # (far from feasible: another start will not fix it; an unbounded tube says nothing)
+            if best.feasible or best.margin < -self.restart_margin:
+                break  # (far from feasible: another start will not fix it)
         best.time, best.tube_evaluations, best.sensitivity_evaluations = time.perf_counter() - t0, *counts
         return best
 

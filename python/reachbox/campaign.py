@@ -33,6 +33,7 @@ import sys
 import tempfile
 import time
 import traceback
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
@@ -132,7 +133,7 @@ def _seeds(seeds: Iterable[int]) -> list[int]:
         if isinstance(s, bool) or not isinstance(s, (numbers.Integral, np.integer)):
             raise ValueError(f"seeds must be integers, got {s!r}")
         out.append(int(s))
-    dup = {s for s in out if out.count(s) > 1} if len(set(out)) != len(out) else set()
+    dup = [s for s, c in Counter(out).items() if c > 1]
     if dup:
         raise ValueError(f"seeds must be distinct; repeated: {sorted(dup)[:10]}")
     return out

@@ -233,12 +233,10 @@ def _tube_times(t0: float, dt: float, steps: int, substeps: int, record: int = 1
     return _sample_times.__wrapped__(t0, dt, steps, substeps, record)
 
 
-def _tube_bytes(b: int, n: int, steps: int, substeps: int, record: int) -> int:
-    """Bytes of the result arrays of b tubes (both ends, sample and inner boxes)."""
-    kept = _core.recorded_steps(steps, record) if record != 1 else range(steps + 1)
-    rows = len(kept)
-    inner = rows - (1 if kept[0] == 0 else 0)
-    return 16 * b * n * (rows + inner * substeps)
+def _tube_bytes(b: int, n: int, times: F64, inner_times: F64) -> int:
+    """Bytes of the result arrays of b tubes (both ends) holding the samples ``times`` and the
+    inner boxes ``inner_times`` (steps kept, substeps)."""
+    return 16 * b * n * (times.shape[0] + inner_times.size)
 
 
 @dataclass(frozen=True)
@@ -343,10 +341,10 @@ class PreparedReach:
         self.method, self.disturbance = method, disturbance
         self._n, self._m = system.n, system.m
         code = record_code(record)
-        check_result_size(_tube_bytes(1, system.n, self.steps, self.substeps, code), "prepare")
+        self._times = _tube_times(self.t0, self.dt, self.steps, self.substeps, code)
+        check_result_size(_tube_bytes(1, system.n, *self._times[:2]), "prepare")
         self._core = system._tape.prepare(as_bounds(w, system.p)._core, system._params.vector(params), self.dt,
                                           self.steps, self.substeps, method, disturbance, self.t0, bool(inflate), code)
-        self._times = _tube_times(self.t0, self.dt, self.steps, self.substeps, code)
 
     def __repr__(self) -> str:
         return (f"PreparedReach({self.system.name!r}, dt={self.dt}, steps={self.steps}, method={self.method!r}, "
@@ -859,7 +857,7 @@ class System:
         arrays = None if out is None else self._out_arrays(out, b, times.shape[0], inner_t.shape[0], substeps)
         what = "reach_batch" if batch else "reach"
         if out is None and 16 * b * lo.shape[1] * (steps + 1) * (substeps + 1) >= RESULT_UNCHECKED:
-            check_result_size(_tube_bytes(b, lo.shape[1], steps, substeps, code), what)
+            check_result_size(_tube_bytes(b, lo.shape[1], times, inner_t), what)
         # the arrays come in their final shapes: (B, rows, n) and (B, inner rows, substeps, n),
         # without the leading axis for a single reach
         report, close = (None, None) if progress is None else progress_reporter(progress, what)

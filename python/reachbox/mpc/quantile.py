@@ -212,12 +212,13 @@ class QuantileMPC:
                 J, G = J + j, G + g
                 parts.append(p)
         else:
-            tb = self.tubes(box0, u)
-            for k, rho in enumerate(self.levels):
-                j, _, p = self._cost(tb.lower[k], tb.upper[k], None, None, rho, tau)
-                J += j
-                parts.append(p)
+            J, parts = self._exact(self.tubes(box0, u), tau)
         return J, G, parts
+
+    def _exact(self, tubes: TubeBatch, tau: float | None = None) -> tuple[float, list]:
+        """Eq. 5.9 (smooth with tau) of the K tubes of a batch, and its parts per level."""
+        parts = [self._cost(tubes.lower[k], tubes.upper[k], None, None, rho, tau) for k, rho in enumerate(self.levels)]
+        return sum(j for j, _, _ in parts), [p for _, _, p in parts]
 
     def solve(self, box0: Box | tuple[ArrayLike, ArrayLike], warm_start: ArrayLike | None = None) -> QuantileResult:
         """The plan of least smooth cost from ``warm_start`` (moves, m; default zero inputs clipped to
@@ -247,8 +248,8 @@ class QuantileMPC:
         res = minimize(fun, (z0 - mid) / half, jac=True, method=self.solver, bounds=[(-1.0, 1.0)] * lo_z.size,
                        options=opts)
         u = np.clip(mid + half * res.x, lo_z, hi_z).reshape(self.moves, m)
-        J, _, parts = self.cost(box0, u)
         tubes = self.tubes(box0, u)
+        J, parts = self._exact(tubes)
         return QuantileResult(u=u, tubes=tubes, cost=float(J),
                               parts={rho: p for rho, p in zip(self.levels, parts)}, status=str(res.message),
                               iterations=int(res.nit), time=time.perf_counter() - t0,

@@ -24,7 +24,7 @@ __all__ = ["System", "PreparedReach", "Tube", "TubeBatch", "Method", "Disturbanc
 
 # The engine owns the option names and checks them (its message names the argument and lists the
 # names); these are their static types for type checkers (a test keeps them equal to the engine's).
-Method = Literal["rk4", "euler"]
+Method = Literal["rk4", "euler", "validated"]
 DisturbanceMode = Literal["face", "box"]
 EmbeddingKind = Literal["natural", "mixed-jacobian", "both"]
 EMBEDDINGS: tuple[str, ...] = ("natural", "mixed-jacobian", "both")
@@ -208,6 +208,11 @@ class _TubeFields:
     dlower_dparams: F64 | None = None
     dupper_dparams: F64 | None = None
     param_names: tuple[str, ...] = ()
+    #: ``method="validated"``: the hull of the boxes over each whole step, (steps, n) (rows as
+    #: the inner boxes' when ``record`` keeps fewer): between two samples every true trajectory
+    #: is inside it, so obstacle checks between samples are exact. None for other methods.
+    step_lower: F64 | None = None
+    step_upper: F64 | None = None
 
 
 @functools.lru_cache(maxsize=128)
@@ -301,8 +306,11 @@ class TubeBatch(_TubeFields):
         return int(self.lower.shape[0])
 
     def __getitem__(self, i: int) -> Tube:
-        return _built(Tube, self.lower[i], self.upper[i], self.times, self.inner_lower[i], self.inner_upper[i],
+        tube = _built(Tube, self.lower[i], self.upper[i], self.times, self.inner_lower[i], self.inner_upper[i],
                       self.inner_times, self.method, self.disturbance, self.sample_steps)
+        if self.step_lower is not None:
+            tube.__dict__["step_lower"], tube.__dict__["step_upper"] = self.step_lower[i], self.step_upper[i]
+        return tube
 
     def __iter__(self) -> Iterator[Tube]:
         for i in range(len(self)):
@@ -638,6 +646,15 @@ class System:
         branch), and there the plain tube can miss a true trajectory by ~1e-7; the widening costs
         about 1e-6 of width at dt = 0.01. ``inflate=False`` gives the plain RK4 / Euler tube.
 
+        ``method="validated"`` (natural embedding, here and in :meth:`reach_batch`) proves every
+        box instead of estimating: each step's box and its hull over the whole step
+        (``tube.step_lower`` / ``step_upper``) contain every true trajectory, in floating point, by
+        a comparison argument checked over the step (see ``rust/core/src/integrate/validated.rs``;
+        ``inflate`` is not used). Its boxes are wider than RK4's by O(dt^2) (about dt^2 / 4 |x''|
+        per unit time). A step the check cannot prove is halved (up to 4 times); past that the
+        call raises a ValueError naming the step (a function not Lipschitz there: a square root
+        or a division at 0, a pole of tan): never an unproven box.
+
         ``embedding="mixed-jacobian"`` is the Jacobian-based embedding of thesis ch. 7.4 (eq. 7.27)
         around a reference trajectory x_r: on each face F of the box the field is ``f(c) + (Mx +
         Mu K)(F - x_r) + Mu (u - u_r) + Mw (W_F - w_r)`` with ``[Mx Mu Mw]`` the mixed Jacobian
@@ -862,7 +879,7 @@ class System:
         # without the leading axis for a single reach
         report, close = (None, None) if progress is None else progress_reporter(progress, what)
         try:
-            L, U, IL, IU = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
+            L, U, IL, IU, steps_hull = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
                                             np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv, dt,
                                             steps, substeps, method, disturbance, t0, bool(inflate), arrays,
                                             not batch, code, report)
@@ -876,7 +893,10 @@ class System:
         if out is not None:
             # written in place: the batch holds out's own arrays
             L, U, IL, IU = out.lower, out.upper, out.inner_lower, out.inner_upper
-        return _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept)
+        tube = _built(TubeBatch if batch else Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept)
+        if steps_hull is not None:
+            tube.__dict__["step_lower"], tube.__dict__["step_upper"] = steps_hull
+        return tube
 
     # ------------------------------------------------------------------ simulation
 

@@ -29,7 +29,7 @@ pub trait Named: Sized + Copy + PartialEq + 'static {
 
 impl Named for crate::integrate::Method {
     const WHAT: &'static str = "method";
-    const ALL: &'static [(&'static str, Self)] = &[("rk4", Self::Rk4), ("euler", Self::Euler)];
+    const ALL: &'static [(&'static str, Self)] = &[("rk4", Self::Rk4), ("euler", Self::Euler), ("validated", Self::Validated)];
 }
 
 impl Named for crate::embed::DisturbanceMode {
@@ -51,7 +51,7 @@ mod tests {
         for &(n, v) in DisturbanceMode::ALL {
             assert_eq!((DisturbanceMode::from_name(n), v.name()), (Ok(v), n));
         }
-        assert_eq!(Method::from_name("rk2"), Err("unknown method 'rk2': expected one of 'rk4', 'euler'".to_string()));
+        assert_eq!(Method::from_name("rk2"), Err("unknown method 'rk2': expected one of 'rk4', 'euler', 'validated'".to_string()));
         assert!(DisturbanceMode::from_name("Face").unwrap_err().contains("'face', 'box'"));
     }
 }

@@ -72,6 +72,10 @@ impl OpList {
     pub fn is_empty(&self) -> bool {
         self.ops.is_empty()
     }
+    /// The op indices, ascending.
+    pub fn ops(&self) -> &[u32] {
+        &self.ops
+    }
 }
 
 /// A box sweep made ready for repeated evaluation ([`Tape::sweep`], [`Tape::eval_sweep`]): leaves

@@ -26,6 +26,11 @@ pub(crate) struct PyPrepared {
 impl PyPrepared {
     /// Validated by the caller (`Tape.prepare`): the embedding was built once from these.
     pub(crate) fn new(tape: Arc<Tape>, bounds: Arc<Bounds>, params: Vec<f64>, mode: DisturbanceMode, spec: ReachSpec) -> PyResult<PyPrepared> {
+        if spec.method == integrate::Method::Validated {
+            return Err(pyo3::exceptions::PyValueError::new_err(
+                "method='validated' is not available for prepared calls: use System.reach(..., method='validated')",
+            ));
+        }
         let plan = Embedding::new(&tape, &bounds, &params, mode).map_err(crate::errors::verr)?.plan();
         Ok(PyPrepared { tape, bounds, params, mode, spec, plan })
     }
@@ -85,7 +90,7 @@ impl PyPrepared {
                 .map_err(|e| e.to_string())?
                 .expect("the plan was made for these");
             let problem = Problem { x0_lo: &xl, x0_hi: &xh, inputs: Inputs { lo: &ul, hi: &uh, rows: u_rows, m } };
-            let out = TubeOut { lower: l, upper: u, inner_lower: il, inner_upper: iu };
+            let out = TubeOut { lower: l, upper: u, inner_lower: il, inner_upper: iu, step_lower: &mut [], step_upper: &mut [] };
             integrate::reach_lanes(&emb, &[problem], &self.spec, vec![out], w).pop().expect("one result").map_err(|e| e.to_string())
         })?;
         res.map_err(PyValueError::new_err)?;

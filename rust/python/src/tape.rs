@@ -336,7 +336,7 @@ impl PyTape {
         single: bool,
         record: usize,
         progress: Option<Bound<'py, PyAny>>,
-    ) -> PyResult<(ArrD<'py>, ArrD<'py>, ArrD<'py>, ArrD<'py>)> {
+    ) -> PyResult<(ArrD<'py>, ArrD<'py>, ArrD<'py>, ArrD<'py>, Option<(ArrD<'py>, ArrD<'py>)>)> {
         let tape = self.tape.clone();
         let n = tape.n();
         let method = parse::<Method>(&method)?;
@@ -405,6 +405,22 @@ impl PyTape {
         let mut slices = borrows.iter_mut().map(|w| w.as_slice_mut().expect("checked contiguous"));
         let (lo_all, hi_all, ilo_all, ihi_all) =
             (slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap(), slices.next().unwrap());
+        // validated tubes: the step enclosures (B, inner rows, n), always in fresh arrays
+        let step_arrays = if method == Method::Validated {
+            let shape = if single { vec![inner_rows, n] } else { vec![b, inner_rows, n] };
+            Some((pool::array(py, &shape)?, pool::array(py, &shape)?))
+        } else {
+            None
+        };
+        let mut step_borrows = Vec::with_capacity(2);
+        if let Some((a, c)) = &step_arrays {
+            for arr in [a, c] {
+                step_borrows.push(arr.try_readwrite().map_err(|e| PyValueError::new_err(format!("step enclosure: {e}")))?);
+            }
+        }
+        let mut step_slices = step_borrows.iter_mut().map(|w| w.as_slice_mut().expect("fresh arrays are contiguous"));
+        let (slo_all, shi_all): (&mut [f64], &mut [f64]) =
+            (step_slices.next().unwrap_or(&mut []), step_slices.next().unwrap_or(&mut []));
         let ns = watch::tube_ns(&tape, b, &spec);
         let result = watch::run(py, ns, progress.as_ref(), b * steps, move |w| -> Result<(), String> {
             let embs = bounds
@@ -433,11 +449,20 @@ impl PyTape {
                 }
             }
             let (rows, inner) = spec.sizes(n);
+            let st = spec.step_size(n);
             let outs: Vec<TubeOut> = per_problem(lo_all, b, rows)
                 .into_iter()
                 .zip(per_problem(hi_all, b, rows))
                 .zip(per_problem(ilo_all, b, inner).into_iter().zip(per_problem(ihi_all, b, inner)))
-                .map(|((lower, upper), (inner_lower, inner_upper))| TubeOut { lower, upper, inner_lower, inner_upper })
+                .zip(per_problem(slo_all, b, st).into_iter().zip(per_problem(shi_all, b, st)))
+                .map(|(((lower, upper), (inner_lower, inner_upper)), (step_lower, step_upper))| TubeOut {
+                    lower,
+                    upper,
+                    inner_lower,
+                    inner_upper,
+                    step_lower,
+                    step_upper,
+                })
                 .collect();
             let res = if b == 1 {
                 integrate::reach_lanes(&embs[0], &[items[0].problem], &spec, outs, w)
@@ -451,8 +476,9 @@ impl PyTape {
         })?;
         result.map_err(PyValueError::new_err)?;
         drop(borrows);
+        drop(step_borrows);
         let [lower, upper, inner_lower, inner_upper] = arrays;
-        Ok((lower, upper, inner_lower, inner_upper))
+        Ok((lower, upper, inner_lower, inner_upper, step_arrays))
     }
 
     /// A tube with its sensitivities (`deriv::sensitivity`): box x0 (n,), point inputs (1 or

@@ -586,7 +586,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Wa
             let stages: &[(f64, f64)] = match spec.method {
                 Method::Euler => &[(0.0, 0.0)],
                 // (stage offset of the state, time offset): the classic RK4 tableau, as `rk4_step`
-                Method::Rk4 => &[(0.0, 0.0), (0.5 * h, 0.5 * h), (0.5 * h, 0.5 * h), (h, h)],
+                Method::Rk4 | Method::Validated => &[(0.0, 0.0), (0.5 * h, 0.5 * h), (0.5 * h, 0.5 * h), (h, h)],
             };
             for (q, &(c, dt_off)) in stages.iter().enumerate() {
                 if q == 0 {
@@ -612,7 +612,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Wa
                         }
                     }
                 }
-                Method::Rk4 => {
+                Method::Rk4 | Method::Validated => {
                     let c = h / 6.0;
                     for e in 0..len {
                         s[e] += c * (ks[0][e] + 2.0 * ks[1][e] + 2.0 * ks[2][e] + ks[3][e]);
@@ -635,7 +635,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Wa
                     let row = |q: usize| &tks[q][e * dirs..e * dirs + da];
                     let (a, b) = match spec.method {
                         Method::Euler => (h * (ks[0][e] - ks[4][e]), 0.0),
-                        Method::Rk4 => (h / 6.0 * (ks[3][e] - ks[4][e]), h / 12.0 * (ks[0][e] - ks[1][e] - ks[2][e] + ks[4][e])),
+                        Method::Rk4 | Method::Validated => (h / 6.0 * (ks[3][e] - ks[4][e]), h / 12.0 * (ks[0][e] - ks[1][e] - ks[2][e] + ks[4][e])),
                     };
                     let err = a.abs() + b.abs();
                     let sign = if e < n { -1.0 } else { 1.0 };
@@ -653,7 +653,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Wa
                                 *o += sa * h * (row(0)[x] - row(4)[x]);
                             }
                         }
-                        Method::Rk4 => {
+                        Method::Rk4 | Method::Validated => {
                             let (r0, r1, r2, r3, r4) = (row(0), row(1), row(2), row(3), row(4));
                             for (x, o) in out.iter_mut().enumerate() {
                                 *o += sa * (h / 6.0 * (r3[x] - r4[x])) + sb * (h / 12.0 * (r0[x] - r1[x] - r2[x] + r4[x]));

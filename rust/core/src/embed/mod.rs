@@ -171,29 +171,34 @@ pub struct Workspace {
     w_hi: Vec<Interval>,
 }
 
+/// Per state i: the ops its faces change (on a path from `x_i`, or from a disturbance whose
+/// bounds read `x_i` in face mode, to `f_i`; ascending, ending with the output, or empty when
+/// none), and those disturbance components.
+pub(crate) fn face_lists(tape: &Tape, bounds: &Bounds, mode: DisturbanceMode) -> (Vec<Vec<u32>>, Vec<Vec<u32>>) {
+    let n = tape.n();
+    let mut face_ops = Vec::with_capacity(n);
+    let mut face_w = Vec::with_capacity(n);
+    for i in 0..n {
+        let ws: Vec<u32> = match mode {
+            DisturbanceMode::Box => vec![],
+            DisturbanceMode::Face => (0..tape.p()).filter(|&k| bounds.depends_on_state(k, i)).map(|k| k as u32).collect(),
+        };
+        let ops: Vec<u32> = tape
+            .ancestors(i)
+            .iter()
+            .copied()
+            .filter(|&op| tape.depends_on_x(op as usize, i) || ws.iter().any(|&k| tape.depends_on_w(op as usize, k as usize)))
+            .collect();
+        face_ops.push(ops);
+        face_w.push(ws);
+    }
+    (face_ops, face_w)
+}
+
 impl Plan {
     fn build(tape: &Tape, bounds: &Bounds, params: &[f64], mode: DisturbanceMode) -> Plan {
         let n = tape.n();
-        let mut face_ops = Vec::with_capacity(n);
-        let mut face_w = Vec::with_capacity(n);
-        for i in 0..n {
-            let ws: Vec<u32> = match mode {
-                DisturbanceMode::Box => vec![],
-                DisturbanceMode::Face => {
-                    (0..tape.p()).filter(|&k| bounds.depends_on_state(k, i)).map(|k| k as u32).collect()
-                }
-            };
-            let ops: Vec<u32> = tape
-                .ancestors(i)
-                .iter()
-                .copied()
-                .filter(|&op| {
-                    tape.depends_on_x(op as usize, i) || ws.iter().any(|&k| tape.depends_on_w(op as usize, k as usize))
-                })
-                .collect();
-            face_ops.push(ops);
-            face_w.push(ws);
-        }
+        let (face_ops, face_w) = face_lists(tape, bounds, mode);
         let face_progs: Vec<FaceProgram> = face_ops.iter().map(|ops| FaceProgram::new(tape, ops)).collect();
         // states whose faces change no bounds may share a pattern with others
         let (groupable, mut face_states): (Vec<u32>, Vec<u32>) = (0..n as u32)
@@ -310,6 +315,12 @@ impl<'a> Embedding<'a> {
 
     pub fn tape(&self) -> &Tape {
         self.tape
+    }
+    pub fn bounds(&self) -> &Bounds {
+        self.bounds
+    }
+    pub fn params(&self) -> &[f64] {
+        self.params
     }
     pub fn mode(&self) -> DisturbanceMode {
         self.mode

@@ -147,7 +147,7 @@ pub fn reach_controlled(
             std::mem::swap(&mut prev, &mut s);
             match spec.method {
                 Method::Euler => euler_step(&mut field, &prev, &mut s, t, h, &(), &mut sc),
-                Method::Rk4 => rk4_step(&mut field, &prev, &mut s, t, h, &(), &mut sc),
+                Method::Rk4 | Method::Validated => rk4_step(&mut field, &prev, &mut s, t, h, &(), &mut sc),
             }
             if spec.inflate && s.iter().all(|v| v.is_finite()) {
                 field.eval(&s, t + h, &(), &mut sc.tmp);

@@ -48,7 +48,9 @@ pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, out
         .zip(&outs)
         .map(|(p, o)| {
             let (rows, inner) = spec.sizes(n);
-            let sized = o.lower.len() == rows && o.upper.len() == rows && o.inner_lower.len() == inner && o.inner_upper.len() == inner;
+            let st = spec.step_size(n);
+            let sized = o.lower.len() == rows && o.upper.len() == rows && o.inner_lower.len() == inner && o.inner_upper.len() == inner
+                && o.step_lower.len() == st && o.step_upper.len() == st;
             assert!(sized, "tube output not sized for n = {n} and the spec");
             check_spec(spec).and_then(|_| check_problem(tape, p, spec)).err().map(Err)
         })
@@ -65,7 +67,12 @@ pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, out
             lane_outs.push(o);
         }
     }
-    if !live.is_empty() {
+    if !live.is_empty() && spec.method == Method::Validated {
+        // one problem at a time (the batch's chunks run in parallel)
+        for ((i, p), o) in live.into_iter().zip(lane_problems).zip(lane_outs.iter_mut()) {
+            results[i] = Some(super::validated::reach_validated(emb, p, spec, o, watch));
+        }
+    } else if !live.is_empty() {
         for (i, r) in live.into_iter().zip(lockstep(emb, &lane_problems, spec, &mut lane_outs, stream, watch)) {
             results[i] = Some(r);
         }
@@ -163,7 +170,8 @@ pub(super) fn lockstep_inline(emb: &Embedding, problems: &[&Problem], spec: &Rea
                 std::mem::swap(&mut prev, &mut s);
                 match spec.method {
                     Method::Euler => euler_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
-                    Method::Rk4 => rk4_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
+                    // (validated tubes do not come here: `lanes` sends them to `validated`)
+                    Method::Rk4 | Method::Validated => rk4_step(&mut field, &prev, &mut s, t, h, &u, &mut scratch),
                 }
                 // the common case, every end finite, checked in one pass
                 let all_finite = s.iter().fold(true, |ok, v| ok & v.is_finite());

@@ -87,7 +87,7 @@ fn nominal(emb: &MixedEmbedding, x0: &[f64], inputs: &Inputs, spec: &ReachSpec) 
             let t = spec.t0 + k as f64 * spec.dt + jm as f64 * h;
             match spec.method {
                 Method::Euler => euler_step(&mut field, &x, &mut next, t, h, &u[..], &mut sc),
-                Method::Rk4 => rk4_step(&mut field, &x, &mut next, t, h, &u[..], &mut sc),
+                Method::Rk4 | Method::Validated => rk4_step(&mut field, &x, &mut next, t, h, &u[..], &mut sc),
             }
             std::mem::swap(&mut x, &mut next);
         }
@@ -179,7 +179,7 @@ pub fn reach_mixed(
             std::mem::swap(&mut prev, &mut s);
             match spec.method {
                 Method::Euler => euler_step(&mut field, &prev, &mut s, t, h, &u, &mut sc),
-                Method::Rk4 => rk4_step(&mut field, &prev, &mut s, t, h, &u, &mut sc),
+                Method::Rk4 | Method::Validated => rk4_step(&mut field, &prev, &mut s, t, h, &u, &mut sc),
             }
             if spec.inflate && s.iter().all(|v| v.is_finite()) {
                 field.eval(&s, t + h, &u, &mut sc.tmp);

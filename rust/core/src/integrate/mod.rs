@@ -17,6 +17,9 @@ use std::fmt;
 pub enum Method {
     Euler,
     Rk4,
+    /// Boxes proven to contain every true trajectory (see [`validated`]); tubes of the natural
+    /// embedding only ([`reach`], [`reach_batch`]).
+    Validated,
 }
 
 /// Zero-order-hold input intervals: `rows` rows of `m` values (1 row = constant input).
@@ -123,6 +126,8 @@ pub enum ReachError {
     DisturbanceUnbounded { step: usize, disturbance: usize },
     /// The call was stopped through its [`Watch`] before it finished.
     Interrupted,
+    /// A validated step could not be proven even after [`validated::HALVINGS`] halvings.
+    NotValidated { step: usize },
     Args(String),
 }
 
@@ -147,6 +152,13 @@ impl fmt::Display for ReachError {
                  widen the grid or give finite 'outside' bounds)"
             ),
             ReachError::Interrupted => write!(f, "interrupted"),
+            ReachError::NotValidated { step } => write!(
+                f,
+                "the validated tube could not prove step {step} (its enclosure test failed with the \
+                 step halved {} times): reduce dt, or the system is not Lipschitz there \
+                 (a division by an interval reaching 0, a square root at 0, a pole of tan)",
+                validated::HALVINGS
+            ),
             ReachError::Args(s) => write!(f, "{s}"),
         }
     }
@@ -162,12 +174,20 @@ pub struct TubeData {
     pub upper: Vec<f64>,
     pub inner_lower: Vec<f64>,
     pub inner_upper: Vec<f64>,
+    /// `method = Validated` only: the hull of the boxes over each whole step, `(inner rows, n)`
+    /// (one row per step whose inner boxes the record keeps); empty otherwise.
+    pub step_lower: Vec<f64>,
+    pub step_upper: Vec<f64>,
 }
 
 impl ReachSpec {
     /// Sample and inner ends of one tube end of `n` states as `record` keeps them.
     pub fn sizes(&self, n: usize) -> (usize, usize) {
         (self.record.rows(self.steps) * n, self.record.inner_rows(self.steps) * self.substeps * n)
+    }
+    /// Step-enclosure ends of one tube end (validated tubes; 0 otherwise).
+    pub fn step_size(&self, n: usize) -> usize {
+        if self.method == Method::Validated { self.record.inner_rows(self.steps) * n } else { 0 }
     }
 }
 
@@ -188,8 +208,18 @@ pub fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
 /// The integrators that keep every box (the Jacobian-based, controlled and sensitivity tubes)
 /// refuse other records.
 pub(crate) fn check_records_all(spec: &ReachSpec, what: &str) -> Result<(), ReachError> {
+    not_validated(spec, what)?;
     if spec.record != Record::All {
         return Err(ReachError::Args(format!("{what} keeps every box: record must be all")));
+    }
+    Ok(())
+}
+
+/// The integrators other than the natural embedding's tubes have no validated mode (they refuse it
+/// up front; their RK4 arms also match `Validated`, the candidate step of a validated tube).
+pub(crate) fn not_validated(spec: &ReachSpec, what: &str) -> Result<(), ReachError> {
+    if spec.method == Method::Validated {
+        return Err(ReachError::Args(format!("method 'validated' is not available for {what}: use 'rk4' or 'euler'")));
     }
     Ok(())
 }
@@ -230,16 +260,34 @@ pub struct TubeOut<'a> {
     pub upper: &'a mut [f64],
     pub inner_lower: &'a mut [f64],
     pub inner_upper: &'a mut [f64],
+    /// [`ReachSpec::step_size`] step-enclosure ends (empty unless validated).
+    pub step_lower: &'a mut [f64],
+    pub step_upper: &'a mut [f64],
 }
 
 impl TubeData {
     /// A tube of zeros of the size `spec` gives for `n` states.
     pub fn zeros(n: usize, spec: &ReachSpec) -> TubeData {
         let (rows, inner) = spec.sizes(n);
-        TubeData { lower: vec![0.0; rows], upper: vec![0.0; rows], inner_lower: vec![0.0; inner], inner_upper: vec![0.0; inner] }
+        let st = spec.step_size(n);
+        TubeData {
+            lower: vec![0.0; rows],
+            upper: vec![0.0; rows],
+            inner_lower: vec![0.0; inner],
+            inner_upper: vec![0.0; inner],
+            step_lower: vec![0.0; st],
+            step_upper: vec![0.0; st],
+        }
     }
     pub fn as_out(&mut self) -> TubeOut<'_> {
-        TubeOut { lower: &mut self.lower, upper: &mut self.upper, inner_lower: &mut self.inner_lower, inner_upper: &mut self.inner_upper }
+        TubeOut {
+            lower: &mut self.lower,
+            upper: &mut self.upper,
+            inner_lower: &mut self.inner_lower,
+            inner_upper: &mut self.inner_upper,
+            step_lower: &mut self.step_lower,
+            step_upper: &mut self.step_upper,
+        }
     }
 
     /// Keep the first `steps` steps (`steps + 1` samples) of a tube of `n` states.
@@ -384,7 +432,9 @@ pub fn reach_lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs
     lanes(emb, problems, spec, outs, false, watch)
 }
 
+mod band;
 mod lockstep;
+pub mod validated;
 pub mod controlled;
 pub mod mixed;
 mod record;

@@ -68,7 +68,7 @@ pub(super) fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: 
 pub(super) fn truncation_estimate(method: Method, h: f64, sc: &Rk4Scratch, i: usize) -> f64 {
     match method {
         Method::Euler => (h * (sc.k1[i] - sc.tmp[i])).abs(),
-        Method::Rk4 => {
+        Method::Rk4 | Method::Validated => {
             (h / 6.0 * (sc.k4[i] - sc.tmp[i])).abs() + (h / 12.0 * (sc.k1[i] - sc.k2[i] - sc.k3[i] + sc.tmp[i])).abs()
         }
     }

@@ -276,6 +276,11 @@ impl Tape {
     pub fn is_empty(&self) -> bool {
         self.ops.is_empty()
     }
+    /// The `Cos(a)` of a `Sin(a)` op (or the `Sin(a)` of a `Cos(a)`) on the same operand, if the
+    /// tape has both.
+    pub fn trig_twin(&self, op: usize) -> Option<usize> {
+        self.trig_twin.get(op).filter(|&&j| j != u32::MAX).map(|&j| j as usize)
+    }
     /// Ops that output `i` is computed from, ascending.
     pub fn ancestors(&self, i: usize) -> &[u32] {
         &self.ancestors[i]

@@ -17,7 +17,8 @@
 //! the operand intervals at sigma. Where an end's exact rule would leave the smooth world (a
 //! critical point of sin entering the interval, 0 entering a square), the end takes a constant
 //! that bounds the op everywhere (-1, 0): sound, and off by the square of the distance to the
-//! kink.
+//! kink. A band whose ends are one function (a pinned face coordinate, constants, and what is
+//! computed from them alone) is a point: its ops are the ops on that function.
 
 use crate::deriv::{rules, Dual};
 use crate::interval::Interval;
@@ -36,23 +37,15 @@ pub struct Fn1 {
 
 impl Fn1 {
     /// No information (an op outside its smooth domain over the step).
-    pub const ENTIRE: Fn1 = Fn1 {
-        v: Interval::ENTIRE,
-        r: Interval::ENTIRE,
-        d: Interval::ENTIRE,
-    };
+    pub const ENTIRE: Fn1 = Fn1 { v: Interval::ENTIRE, r: Interval::ENTIRE, d: Interval::ENTIRE };
 
     /// The constant function `x` (an interval of constants: any constant in `x`).
     pub fn constant(x: Interval) -> Fn1 {
-        Fn1 {
-            v: x,
-            r: x,
-            d: ZERO,
-        }
+        Fn1 { v: x, r: x, d: ZERO }
     }
 
     /// Range cut to the mean-value form; anything NaN (or crossed) becomes [`Fn1::ENTIRE`].
-    #[inline]
+    #[inline(always)]
     pub fn tight(self) -> Fn1 {
         let ok = |i: Interval| i.lo <= i.hi;
         if !(ok(self.v) && ok(self.r) && ok(self.d)) {
@@ -62,64 +55,51 @@ impl Fn1 {
         let mv = self.v.add(Interval { lo: -m, hi: m });
         let (lo, hi) = (self.r.lo.max(mv.lo), self.r.hi.min(mv.hi));
         // both are enclosures of the same range, so they meet (up to NaN from inf - inf)
-        if lo <= hi {
-            Fn1 {
-                r: Interval { lo, hi },
-                ..self
-            }
-        } else {
-            self
-        }
+        if lo <= hi { Fn1 { r: Interval { lo, hi }, ..self } } else { self }
     }
 
-    /// A lower bound of the function over the whole step.
+    /// A lower bound of the function over the whole step (from its range cut to the mean-value
+    /// form; NaN where nothing is known).
     #[inline]
     pub fn min_value(&self) -> f64 {
-        self.r.lo
+        let t = self.tight();
+        if t == Fn1::ENTIRE { f64::NAN } else { t.r.lo }
     }
 
     #[inline(always)]
     fn dual(self) -> Dual<Interval> {
-        Dual {
-            v: self.r,
-            d: self.d,
-        }
+        Dual { v: self.r, d: self.d }
     }
     #[inline(always)]
     fn of(v: Interval, on_range: Dual<Interval>) -> Fn1 {
-        Fn1 {
-            v,
-            r: on_range.v,
-            d: on_range.d,
-        }
-        .tight()
+        Fn1 { v, r: on_range.v, d: on_range.d }.tight()
     }
 
+    // (sums keep their operands' tightness: no cut; NaN reaches the defect, which fails on it)
+    #[inline]
     pub fn add(self, o: Fn1) -> Fn1 {
-        Fn1::of(self.v.add(o.v), rules::d_add(self.dual(), o.dual()))
+        let d = rules::d_add(self.dual(), o.dual());
+        Fn1 { v: self.v.add(o.v), r: d.v, d: d.d }
     }
+    #[inline]
     pub fn sub(self, o: Fn1) -> Fn1 {
-        Fn1::of(self.v.sub(o.v), rules::d_sub(self.dual(), o.dual()))
+        let d = rules::d_sub(self.dual(), o.dual());
+        Fn1 { v: self.v.sub(o.v), r: d.v, d: d.d }
     }
+    #[inline]
     pub fn mul(self, o: Fn1) -> Fn1 {
         Fn1::of(self.v.mul(o.v), rules::d_mul(self.dual(), o.dual()))
     }
+    #[inline]
     pub fn neg(self) -> Fn1 {
-        Fn1 {
-            v: self.v.neg(),
-            r: self.r.neg(),
-            d: self.d.neg(),
-        }
+        Fn1 { v: self.v.neg(), r: self.r.neg(), d: self.d.neg() }
     }
     /// `1 / self`, for a function that keeps away from 0 over the step (else ENTIRE).
     fn recip(self) -> Fn1 {
         if !(self.r.lo > 0.0 || self.r.hi < 0.0) {
             return Fn1::ENTIRE;
         }
-        let one = Dual {
-            v: Interval::point(1.0),
-            d: ZERO,
-        };
+        let one = Dual { v: Interval::point(1.0), d: ZERO };
         Fn1::of(self.v.recip(), rules::d_div(one, self.dual()))
     }
     /// `|self|` as a function (its derivative's sign flips where it crosses 0).
@@ -129,27 +109,24 @@ impl Fn1 {
         } else if self.r.hi <= 0.0 {
             self.neg()
         } else {
-            Fn1 {
-                v: self.v.abs(),
-                r: self.r.abs(),
-                d: self.d.hull(self.d.neg()),
-            }
-            .tight()
+            Fn1 { v: self.v.abs(), r: self.r.abs(), d: self.d.hull(self.d.neg()) }.tight()
         }
     }
     pub fn min(self, o: Fn1) -> Fn1 {
-        let diff = self.sub(o).r;
+        // the ranges alone decide most cases; the difference's mean-value form the close ones
+        if self.r.hi <= o.r.lo {
+            return self;
+        }
+        if o.r.hi <= self.r.lo {
+            return o;
+        }
+        let diff = self.sub(o).tight().r;
         if diff.hi <= 0.0 {
             self
         } else if diff.lo >= 0.0 {
             o
         } else {
-            Fn1 {
-                v: self.v.min(o.v),
-                r: self.r.min(o.r),
-                d: self.d.hull(o.d),
-            }
-            .tight()
+            Fn1 { v: self.v.min(o.v), r: self.r.min(o.r), d: self.d.hull(o.d) }.tight()
         }
     }
     pub fn max(self, o: Fn1) -> Fn1 {
@@ -164,10 +141,16 @@ macro_rules! smooth_unary {
         }
     };
 }
-smooth_unary!(sqr => d_sqr, sqrt => d_sqrt, exp => d_exp, log => d_log, sin => d_sin, cos => d_cos, tan => d_tan,
-    atan => d_atan, tanh => d_tanh, sinh => d_sinh, cosh => d_cosh);
+smooth_unary!(sqr => d_sqr, sqrt => d_sqrt, exp => d_exp, log => d_log, tan => d_tan, atan => d_atan,
+    tanh => d_tanh, sinh => d_sinh, cosh => d_cosh);
 
 impl Fn1 {
+    /// sin and cos together: one argument reduction per end of the value and of the range.
+    fn sin_cos(self) -> (Fn1, Fn1) {
+        let ((sv, cv), (sr, cr)) = (self.v.sin_cos(), self.r.sin_cos());
+        let d = Dual { v: self.r, d: self.d };
+        (Fn1 { v: sv, r: sr, d: d.d.mul(cr) }.tight(), Fn1 { v: cv, r: cr, d: d.d.mul(sr).neg() }.tight())
+    }
     fn powi(self, k: i32) -> Fn1 {
         Fn1::of(self.v.powi(k), rules::d_powi(self.dual(), k))
     }
@@ -197,21 +180,20 @@ enum Sign {
 }
 
 impl Band {
-    pub const ENTIRE: Band = Band {
-        lo: Fn1::ENTIRE,
-        hi: Fn1::ENTIRE,
-    };
+    pub const ENTIRE: Band = Band { lo: Fn1::ENTIRE, hi: Fn1::ENTIRE };
 
     /// The constant interval `x` (an input, a disturbance bound).
     pub fn constant(x: Interval) -> Band {
-        Band {
-            lo: Fn1::constant(Interval::point(x.lo)),
-            hi: Fn1::constant(Interval::point(x.hi)),
-        }
+        Band { lo: Fn1::constant(Interval::point(x.lo)), hi: Fn1::constant(Interval::point(x.hi)) }
     }
     /// The interval `[f, f]` (a pinned face coordinate).
     pub fn point(f: Fn1) -> Band {
         Band { lo: f, hi: f }
+    }
+    /// Both ends one function (module docs).
+    #[inline(always)]
+    fn is_point(&self) -> bool {
+        self.lo == self.hi
     }
 
     fn sign(&self) -> Sign {
@@ -226,65 +208,57 @@ impl Band {
         }
     }
 
+    #[inline(always)]
     fn increasing(self, f: impl Fn(Fn1) -> Fn1) -> Band {
-        Band {
-            lo: f(self.lo),
-            hi: f(self.hi),
+        if self.is_point() {
+            return Band::point(f(self.lo));
         }
+        Band { lo: f(self.lo), hi: f(self.hi) }
     }
 
     /// An even function increasing in |x| with its minimum `at_zero` at 0 (sqr, abs, cosh, even
     /// powers).
     fn even(self, f: impl Fn(Fn1) -> Fn1, at_zero: f64) -> Band {
+        if self.is_point() {
+            return Band::point(f(self.lo));
+        }
         match self.sign() {
-            Sign::Pos => Band {
-                lo: f(self.lo),
-                hi: f(self.hi),
-            },
-            Sign::Neg => Band {
-                lo: f(self.hi),
-                hi: f(self.lo),
-            },
-            _ => Band {
-                lo: Fn1::constant(Interval::point(at_zero)),
-                hi: f(self.lo).max(f(self.hi)),
-            },
+            Sign::Pos => Band { lo: f(self.lo), hi: f(self.hi) },
+            Sign::Neg => Band { lo: f(self.hi), hi: f(self.lo) },
+            _ => Band { lo: Fn1::constant(Interval::point(at_zero)), hi: f(self.lo).max(f(self.hi)) },
         }
     }
 
-    /// sin / cos: the ends' values where no minimum (maximum) can enter the argument over the
-    /// step, else the constant -1 (1). `whole` is the function's interval over all the step's
-    /// arguments: its ends are -1 / 1 exactly where an extremum may lie inside.
-    fn periodic(self, f: impl Fn(Fn1) -> Fn1, whole: Interval) -> Band {
-        let (fa, fb) = (f(self.lo), f(self.hi));
-        let lo = if whole.lo > -1.0 {
-            fa.min(fb)
-        } else {
-            Fn1::constant(Interval::point(-1.0))
+    /// sin and cos of the band: the ends' values where no minimum (maximum) can enter the
+    /// argument over the step, else the constant -1 (1).
+    pub fn sin_cos(self) -> (Band, Band) {
+        let (sa, ca) = self.lo.sin_cos();
+        if self.is_point() {
+            return (Band::point(sa), Band::point(ca));
+        }
+        let (sb, cb) = self.hi.sin_cos();
+        let whole = self.reach();
+        let band = |fa: Fn1, fb: Fn1, cos: bool| {
+            let (has_min, has_max) = crate::interval::trig_extrema(whole, cos);
+            let lo = if has_min { Fn1::constant(Interval::point(-1.0)) } else { fa.min(fb) };
+            let hi = if has_max { Fn1::constant(Interval::point(1.0)) } else { fa.max(fb) };
+            Band { lo, hi }
         };
-        let hi = if whole.hi < 1.0 {
-            fa.max(fb)
-        } else {
-            Fn1::constant(Interval::point(1.0))
-        };
-        Band { lo, hi }
+        (band(sa, sb, false), band(ca, cb, true))
     }
 
     /// The interval over every argument the step reaches.
     fn reach(&self) -> Interval {
-        Interval {
-            lo: self.lo.r.lo,
-            hi: self.hi.r.hi.max(self.lo.r.lo),
-        }
+        Interval { lo: self.lo.r.lo, hi: self.hi.r.hi.max(self.lo.r.lo) }
     }
 
     fn recip(self) -> Band {
+        if self.is_point() {
+            return Band::point(self.lo.recip());
+        }
         match self.sign() {
             // 1/x decreases on each side of 0; the range test in Fn1::recip refuses 0
-            Sign::Pos | Sign::Neg => Band {
-                lo: self.hi.recip(),
-                hi: self.lo.recip(),
-            },
+            Sign::Pos | Sign::Neg => Band { lo: self.hi.recip(), hi: self.lo.recip() },
             _ => Band::ENTIRE,
         }
     }
@@ -295,19 +269,22 @@ impl TapeValue for Band {
         Band::constant(Interval::point(c))
     }
     fn add(self, o: Band) -> Band {
-        Band {
-            lo: self.lo.add(o.lo),
-            hi: self.hi.add(o.hi),
+        if self.is_point() && o.is_point() {
+            return Band::point(self.lo.add(o.lo));
         }
+        Band { lo: self.lo.add(o.lo), hi: self.hi.add(o.hi) }
     }
     fn sub(self, o: Band) -> Band {
-        Band {
-            lo: self.lo.sub(o.hi),
-            hi: self.hi.sub(o.lo),
+        if self.is_point() && o.is_point() {
+            return Band::point(self.lo.sub(o.lo));
         }
+        Band { lo: self.lo.sub(o.hi), hi: self.hi.sub(o.lo) }
     }
     fn mul(self, o: Band) -> Band {
         use Sign::*;
+        if self.is_point() && o.is_point() {
+            return Band::point(self.lo.mul(o.lo));
+        }
         let (a0, a1, b0, b1) = (self.lo, self.hi, o.lo, o.hi);
         let (lo, hi) = match (self.sign(), o.sign()) {
             (Pos, Pos) => (a0.mul(b0), a1.mul(b1)),
@@ -321,10 +298,7 @@ impl TapeValue for Band {
             (Straddles, Straddles) => (a0.mul(b1).min(a1.mul(b0)), a0.mul(b0).max(a1.mul(b1))),
             _ => {
                 let p = [a0.mul(b0), a0.mul(b1), a1.mul(b0), a1.mul(b1)];
-                (
-                    p[0].min(p[1]).min(p[2].min(p[3])),
-                    p[0].max(p[1]).max(p[2].max(p[3])),
-                )
+                (p[0].min(p[1]).min(p[2].min(p[3])), p[0].max(p[1]).max(p[2].max(p[3])))
             }
         };
         Band { lo, hi }
@@ -333,63 +307,41 @@ impl TapeValue for Band {
         self.mul(o.recip())
     }
     fn min(self, o: Band) -> Band {
-        Band {
-            lo: self.lo.min(o.lo),
-            hi: self.hi.min(o.hi),
-        }
+        Band { lo: self.lo.min(o.lo), hi: self.hi.min(o.hi) }
     }
     fn max(self, o: Band) -> Band {
-        Band {
-            lo: self.lo.max(o.lo),
-            hi: self.hi.max(o.hi),
-        }
+        Band { lo: self.lo.max(o.lo), hi: self.hi.max(o.hi) }
     }
     fn neg(self) -> Band {
-        Band {
-            lo: self.hi.neg(),
-            hi: self.lo.neg(),
+        if self.is_point() {
+            return Band::point(self.lo.neg());
         }
+        Band { lo: self.hi.neg(), hi: self.lo.neg() }
     }
     fn sqr(self) -> Band {
         self.even(Fn1::sqr, 0.0)
     }
     fn sqrt(self) -> Band {
         // sqrt >= 0 (the tape ignores the part of an argument below 0); its slope at 0 is infinite
-        let lo = if self.lo.r.lo > 0.0 {
-            self.lo.sqrt()
-        } else {
-            Fn1::constant(ZERO)
-        };
-        let hi = if self.hi.r.lo > 0.0 {
-            self.hi.sqrt()
-        } else {
-            Fn1::ENTIRE
-        };
+        let lo = if self.lo.r.lo > 0.0 { self.lo.sqrt() } else { Fn1::constant(ZERO) };
+        let hi = if self.hi.r.lo > 0.0 { self.hi.sqrt() } else { Fn1::ENTIRE };
         Band { lo, hi }
     }
     fn exp(self) -> Band {
         self.increasing(Fn1::exp)
     }
     fn log(self) -> Band {
-        if self.lo.r.lo > 0.0 {
-            self.increasing(Fn1::log)
-        } else {
-            Band::ENTIRE
-        }
+        if self.lo.r.lo > 0.0 { self.increasing(Fn1::log) } else { Band::ENTIRE }
     }
     fn sin(self) -> Band {
-        self.periodic(Fn1::sin, self.reach().sin())
+        self.sin_cos().0
     }
     fn cos(self) -> Band {
-        self.periodic(Fn1::cos, self.reach().cos())
+        self.sin_cos().1
     }
     fn tan(self) -> Band {
         // increasing between poles; a pole anywhere the step reaches gives ENTIRE
-        if self.reach().tan().is_finite() {
-            self.increasing(Fn1::tan)
-        } else {
-            Band::ENTIRE
-        }
+        if self.reach().tan().is_finite() { self.increasing(Fn1::tan) } else { Band::ENTIRE }
     }
     fn atan(self) -> Band {
         self.increasing(Fn1::atan)
@@ -421,19 +373,9 @@ impl TapeValue for Band {
         }
         // defined for x >= 0 (the part below 0 ignored); smooth only away from 0
         if self.lo.r.lo > 0.0 {
-            if p > 0.0 {
-                self.increasing(|f| f.powf(p))
-            } else {
-                Band {
-                    lo: self.hi.powf(p),
-                    hi: self.lo.powf(p),
-                }
-            }
+            if p > 0.0 { self.increasing(|f| f.powf(p)) } else { Band { lo: self.hi.powf(p), hi: self.lo.powf(p) } }
         } else if p > 0.0 && self.hi.r.lo > 0.0 {
-            Band {
-                lo: Fn1::constant(ZERO),
-                hi: self.hi.powf(p),
-            }
+            Band { lo: Fn1::constant(ZERO), hi: self.hi.powf(p) }
         } else {
             Band::ENTIRE
         }

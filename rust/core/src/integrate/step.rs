@@ -40,14 +40,20 @@ pub(super) fn euler_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out
 /// One classic RK4 step from `s` into `out`.
 #[inline(always)]
 pub(super) fn rk4_step<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
+    f.eval(s, t, u, &mut sc.k1);
+    rk4_after_k1(f, s, out, t, h, u, sc);
+}
+
+/// [`rk4_step`] with the first stage `sc.k1` already there.
+#[inline(always)]
+pub(super) fn rk4_after_k1<F: VectorField<U>, U: ?Sized>(f: &mut F, s: &[f64], out: &mut [f64], t: f64, h: f64, u: &U, sc: &mut Rk4Scratch) {
     // `s + c k` elementwise (zipped: no bounds checks, vectorized); `c` is the product the
     // expression `s + 0.5 * h * k` forms first, so the bits are the same
-    pub(super) fn stage(tmp: &mut [f64], s: &[f64], c: f64, k: &[f64]) {
+    fn stage(tmp: &mut [f64], s: &[f64], c: f64, k: &[f64]) {
         for ((o, &x), &d) in tmp.iter_mut().zip(s).zip(k) {
             *o = x + c * d;
         }
     }
-    f.eval(s, t, u, &mut sc.k1);
     stage(&mut sc.tmp, s, 0.5 * h, &sc.k1);
     f.eval(&sc.tmp, t + 0.5 * h, u, &mut sc.k2);
     stage(&mut sc.tmp, s, 0.5 * h, &sc.k2);

@@ -4,47 +4,66 @@
 //! **The argument.** Let `[L(t), U(t)]` be absolutely continuous with, for every i and almost
 //! every t in a step, `L_i'(t) <= d_i(L(t), U(t))` and `U_i'(t) >= dhat_i(L(t), U(t))`, where
 //! `d_i` is a lower bound of `f_i` over the lower face of `[L, U]` (`x_i = L_i`, the disturbance
-//! over its bounds there) and `dhat_i` an upper bound over the upper face. If a true trajectory
-//! starts inside, it stays inside: at a first exit through, say, the lower face i, `x_i' =
-//! f_i >= d_i >= L_i'`, so it cannot cross (Mueller's comparison theorem; with non-strict
-//! inequalities through the usual `L - eps e^{Kt}` argument, f Lipschitz). No exact embedding
-//! trajectory is needed, only curves that satisfy these inequalities, and the check is done here.
+//! over its bounds there) and `dhat_i` an upper bound over the upper face. A true trajectory that
+//! starts inside stays inside: at a first exit through, say, the lower face i, `x_i' = f_i >= d_i
+//! >= L_i'`, so it cannot cross (Mueller's comparison theorem; with non-strict inequalities by the
+//! usual `L - eps e^{Kt}` argument, f Lipschitz in x). No exact embedding trajectory is needed,
+//! only curves that satisfy these inequalities, and those are checked here.
 //!
-//! **One step** of length h from the sound box `s_k`:
+//! **One step** of length h from the proven box `s_k`:
 //! 1. A candidate: the RK4 step `s_c` of the face embedding, its field `k1` at `s_k` and `k5` at
 //!    `s_c`.
 //! 2. The curves: per box end the cubic Hermite curve `p` from `s_k` to `s_c` with slopes `k1`,
 //!    `k5` (control points `s_k, s_k + h k1 / 3, s_c - h k5 / 3, s_c`: its range lies in their
-//!    hull, its derivative's in the hull of the differences), pushed outward by a slack
-//!    `gamma t`: `L = p - gamma_L t`, `U = p + gamma_U t`. The curves start at `s_k` exactly.
+//!    hull, its derivative's in the hull of their differences times 3 / h), pushed outward by a
+//!    slack: `L = p - gamma_L t`, `U = p + gamma_U t`. The curves start at `s_k` exactly.
 //! 3. The check: the face embedding evaluated over the whole step on [`Band`]s (intervals whose
-//!    ends are functions of time known by value, range and derivative) gives, per face, `d_i`
-//!    as a function of time; the defect `d_i - L_i'` is bounded below over the step by its
-//!    mean-value form around the midpoint (`super::band`). Disturbance bounds are taken over
-//!    the hull of the step's boxes (the face's in face mode): constant over the step, and never
-//!    smaller than at any instant (inclusion-monotone).
+//!    ends are functions of time known by value, range and derivative, `super::band`) gives per
+//!    face `d_i` as a function of time; the defect `d_i - L_i'` is bounded below over the step by
+//!    its mean-value form around the midpoint. Disturbance bounds are taken over the hull of the
+//!    step's boxes (the face's hull in face mode): constant over the step and never smaller than
+//!    at any instant (inclusion-monotone). Time enters as the interval of the real step's times.
 //! 4. If every defect bound is >= 0 the step is proven; the new box is `[L(h), U(h)]` rounded
 //!    outward and the step's enclosure is the curves' range. If not, the slack grows by the
-//!    missing amount (times 1.25; the slack changes the defect one-for-one up to a term of
-//!    second order) and the check is repeated, up to [`TRIES`] times; then the step is halved
-//!    (up to [`HALVINGS`] times, the two halves each proven the same way), and past that the
-//!    tube fails with [`ReachError::NotValidated`] naming the step. Nothing unproven is returned.
+//!    missing amount (times 1.25; the slack moves the defect one-for-one up to a second-order
+//!    term) and the check is repeated, up to [`TRIES`] times; then the step is halved (up to
+//!    [`HALVINGS`] times, both halves proven the same way); past that the tube fails with
+//!    [`ReachError::NotValidated`] naming the step. Nothing unproven is returned.
 //!
-//! **Order.** The defect of the Hermite curve is O(h^3) and the width of its derivative's
-//! enclosure O(h) (the mean-value form cancels the leading term), so the slack is O(h^2) per
-//! unit time and the tube is wider than the RK4 tube by O(h^2) overall; at a kink (a product
-//! changing sign case, a sin extremum entering a face) that step alone loses O(h^2).
+//! Every quantity derived from the floats of the candidate (the curves' values, ranges and
+//! slopes) is enclosed with its rounding error; micro-steps (`substeps`) have float lengths that
+//! add up to `dt` exactly (see [`micro_steps`]).
+//!
+//! **Order.** The Hermite curve's defect is O(h^3) and its enclosure over the step O(h^2) wide
+//! (the mean-value form cancels the leading term), so the slack is O(h^2) per unit time (about
+//! `h^2 / 4 |x''|`); at a kink (a product changing sign case, a sin extremum entering a face)
+//! that one step loses O(h^2).
 
 use super::band::{Band, Fn1};
-use super::step::{rk4_step, Rk4Scratch};
+use super::step::{rk4_after_k1, rk4_step, Rk4Scratch};
 use super::*;
 use crate::embed::DisturbanceMode;
-use crate::tape::OpList;
+use crate::tape::{Op, OpList};
 
 /// Checks of one step with growing slack before the step is halved.
 pub const TRIES: usize = 6;
 /// Halvings of a step before the tube fails.
 pub const HALVINGS: u32 = 4;
+/// Micro-steps per step at most (see [`micro_steps`]).
+pub const MAX_MICRO: usize = 256;
+
+/// The lengths of `micro` micro-steps of a step `dt`: `micro - 1` of length h and a last one of
+/// `dt - (micro - 1) h`, all floats that add up to `dt` exactly (h is `dt / micro` with its last 8
+/// mantissa bits cleared, so `(micro - 1) h` is exact for `micro <= 256`, and the difference is
+/// exact by Sterbenz's lemma).
+pub fn micro_steps(dt: f64, micro: usize) -> (f64, f64) {
+    if micro <= 1 {
+        return (dt, dt);
+    }
+    let h = f64::from_bits((dt / micro as f64).to_bits() & !0xFF);
+    (h, dt - (micro - 1) as f64 * h)
+}
+
 
 /// Per state: the ops its faces change (None: none) and the disturbances bounded on its faces.
 struct Faces {
@@ -60,6 +79,10 @@ pub(super) struct Validator<'e, 'a> {
     sc: Rk4Scratch,
     cand: Vec<f64>,
     k5: Vec<f64>,
+    /// Whether `k5` is the field near the next step's start (the last step was proven whole),
+    /// under the inputs `k5_u`.
+    k5_starts: bool,
+    k5_u: Vec<Interval>,
     /// The slack per box end (lower ends, then upper ends), carried over as the next step's guess.
     gamma: Vec<f64>,
     pos: Vec<Fn1>,
@@ -74,7 +97,7 @@ pub(super) struct Validator<'e, 'a> {
     v_box: Vec<Band>,
 }
 
-/// What a proven step gives: the box at its end and the hull of its boxes.
+/// Where a proven step goes: the box at its end and the hull of its boxes (lower ends, then upper).
 struct Proven<'s> {
     next: &'s mut [f64],
     hull: &'s mut [f64],
@@ -85,10 +108,7 @@ impl<'e, 'a> Validator<'e, 'a> {
         let tape = emb.tape();
         let (n, p) = (tape.n(), tape.p());
         let (ops, w) = crate::embed::face_lists(tape, emb.bounds(), emb.mode());
-        let ops = ops
-            .into_iter()
-            .map(|o| if o.is_empty() { None } else { tape.op_list(o) })
-            .collect();
+        let ops = ops.into_iter().map(|o| if o.is_empty() { None } else { tape.op_list(o) }).collect();
         let e = Band::constant(Interval::point(0.0));
         let f = Fn1::constant(Interval::point(0.0));
         Validator {
@@ -98,6 +118,8 @@ impl<'e, 'a> Validator<'e, 'a> {
             sc: Rk4Scratch::new(2 * n),
             cand: vec![0.0; 2 * n],
             k5: vec![0.0; 2 * n],
+            k5_starts: false,
+            k5_u: Vec::new(),
             gamma: vec![0.0; 2 * n],
             pos: vec![f; 2 * n],
             der: vec![f; 2 * n],
@@ -112,31 +134,15 @@ impl<'e, 'a> Validator<'e, 'a> {
         }
     }
 
-    /// Prove one step of length `h` from the box `s` (lower ends, then upper ends) at time `t`:
-    /// the box at its end into `next`, the hull of its boxes into `hull` (same layout). Halves the
-    /// step where the check fails (see the module docs); `Err` when even the smallest piece
-    /// fails.
-    pub(super) fn step(
-        &mut self,
-        s: &[f64],
-        t: f64,
-        h: f64,
-        u: &[Interval],
-        next: &mut [f64],
-        hull: &mut [f64],
-    ) -> Result<(), ()> {
+    /// Prove one step of length `h` from the box `s` (lower ends, then upper ends) starting at the
+    /// real times `t` (an enclosure of the start; `t.lo` is the float the candidate uses): the box
+    /// at its end into `next`, the hull of its boxes into `hull`. Halves the step where the check
+    /// fails (module docs); `Err` when even the smallest piece fails.
+    pub(super) fn step(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], next: &mut [f64], hull: &mut [f64]) -> Result<(), ()> {
         self.step_at(s, t, h, u, Proven { next, hull }, 0)
     }
 
-    fn step_at(
-        &mut self,
-        s: &[f64],
-        t: f64,
-        h: f64,
-        u: &[Interval],
-        out: Proven,
-        depth: u32,
-    ) -> Result<(), ()> {
+    fn step_at(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], out: Proven, depth: u32) -> Result<(), ()> {
         let Proven { next, hull } = out;
         if self.try_step(s, t, h, u, next, hull) {
             return Ok(());
@@ -144,33 +150,13 @@ impl<'e, 'a> Validator<'e, 'a> {
         if depth >= HALVINGS {
             return Err(());
         }
-        // two halves, each proven; the slack needed shrinks with the step (O(h^2))
+        // two halves (h / 2 is exact), each proven; the slack needed shrinks with the step
         self.gamma.iter_mut().for_each(|g| *g *= 0.25);
-        let n2 = s.len();
+        let (n2, half) = (s.len(), 0.5 * h);
         let mut mid = vec![0.0; n2];
         let mut hull2 = vec![0.0; n2];
-        self.step_at(
-            s,
-            t,
-            0.5 * h,
-            u,
-            Proven {
-                next: &mut mid,
-                hull: &mut *hull,
-            },
-            depth + 1,
-        )?;
-        self.step_at(
-            &mid,
-            t + 0.5 * h,
-            0.5 * h,
-            u,
-            Proven {
-                next,
-                hull: &mut hull2,
-            },
-            depth + 1,
-        )?;
+        self.step_at(s, t, half, u, Proven { next: &mut mid, hull: &mut *hull }, depth + 1)?;
+        self.step_at(&mid, t.add(Interval::point(half)), half, u, Proven { next, hull: &mut hull2 }, depth + 1)?;
         let n = n2 / 2;
         for j in 0..n {
             hull[j] = hull[j].min(hull2[j]);
@@ -179,16 +165,8 @@ impl<'e, 'a> Validator<'e, 'a> {
         Ok(())
     }
 
-    /// One attempt at a step of length `h` (with up to [`TRIES`] slacks).
-    fn try_step(
-        &mut self,
-        s: &[f64],
-        t: f64,
-        h: f64,
-        u: &[Interval],
-        next: &mut [f64],
-        hull: &mut [f64],
-    ) -> bool {
+    /// One step of length `h`, checked with up to [`TRIES`] slacks.
+    fn try_step(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], next: &mut [f64], hull: &mut [f64]) -> bool {
         let n = self.emb.tape().n();
         {
             let (emb, ws) = (self.emb, &mut self.ws);
@@ -196,16 +174,22 @@ impl<'e, 'a> Validator<'e, 'a> {
                 let (dl, dh) = ds.split_at_mut(n);
                 emb.eval(&x[..n], &x[n..], u, t, ws, dl, dh);
             };
-            rk4_step(&mut field, s, &mut self.cand, t, h, u, &mut self.sc);
-            field(&self.cand, t + h, u, &mut self.k5);
+            // the field at the step's start: the previous candidate's end field where the step
+            // continues it under the same inputs (the start box is that end moved by the slack,
+            // O(gamma h) away: only the candidate's accuracy depends on it, not the check)
+            let same_u = self.k5_u.len() == u.len() && self.k5_u.iter().zip(u).all(|(a, b)| a.lo.to_bits() == b.lo.to_bits() && a.hi.to_bits() == b.hi.to_bits());
+            if self.k5_starts && same_u {
+                self.sc.k1.copy_from_slice(&self.k5);
+                rk4_after_k1(&mut field, s, &mut self.cand, t.lo, h, u, &mut self.sc);
+            } else {
+                rk4_step(&mut field, s, &mut self.cand, t.lo, h, u, &mut self.sc);
+            }
+            field(&self.cand, t.lo + h, u, &mut self.k5);
         }
-        if !self
-            .cand
-            .iter()
-            .chain(&self.k5)
-            .chain(&self.sc.k1)
-            .all(|v| v.is_finite())
-        {
+        self.k5_starts = false;
+        self.k5_u.clear();
+        self.k5_u.extend_from_slice(u);
+        if !self.cand.iter().chain(&self.k5).chain(&self.sc.k1).all(|v| v.is_finite()) {
             return false;
         }
         for (b, &ui) in self.u.iter_mut().zip(u) {
@@ -216,18 +200,17 @@ impl<'e, 'a> Validator<'e, 'a> {
             self.defects(t, h, u);
             if self.defect.iter().all(|&g| g >= 0.0) {
                 for c in 0..2 * n {
-                    let end = Interval::point(self.cand[c]).add(self.slack(c, Interval::point(h)));
-                    next[c] = if c < n { end.lo } else { end.hi };
-                    hull[c] = if c < n {
-                        self.pos[c].r.lo
-                    } else {
-                        self.pos[c].r.hi
-                    };
+                    // the curve's end, s_c -/+ gamma h, rounded outward
+                    next[c] = if c < n { self.pos[c].r.lo.max(self.end(c, h).lo) } else { self.pos[c].r.hi.min(self.end(c, h).hi) };
+                    hull[c] = if c < n { self.pos[c].r.lo } else { self.pos[c].r.hi };
                 }
-                // the next step's guess: the slack this one needed, with the same margin
-                for (g, &d) in self.gamma.iter_mut().zip(&self.defect) {
-                    *g = (*g - d).max(0.0) * 1.25;
+                // the next step's guess: the slack this one needed, with the same margin, and a
+                // floor of rounding size (a defect of exactly 0 is rounding noise away from
+                // failing the next check)
+                for c in 0..2 * n {
+                    self.gamma[c] = (self.gamma[c] - self.defect[c]).max(0.0) * 1.25 + 1e-12 * self.sc.k1[c].abs();
                 }
+                self.k5_starts = true;
                 return true;
             }
             for (g, &d) in self.gamma.iter_mut().zip(&self.defect) {
@@ -243,87 +226,93 @@ impl<'e, 'a> Validator<'e, 'a> {
         false
     }
 
-    /// `sign * gamma_c * span` for box end c: down for lower ends, up for upper ones.
-    #[inline]
-    fn slack(&self, c: usize, span: Interval) -> Interval {
-        let g = Interval::point(self.gamma[c]).mul(span);
-        if c < self.gamma.len() / 2 {
-            g.neg()
-        } else {
-            g
-        }
+    /// The curve of box end `c` at the step's end, `s_c -/+ gamma h`, enclosed.
+    fn end(&self, c: usize, h: f64) -> Interval {
+        let g = self.gamma[c] * h;
+        let x = if c < self.gamma.len() / 2 { self.cand[c] - g } else { self.cand[c] + g };
+        let e = 2.0 * f64::EPSILON * (self.cand[c].abs() + g) + f64::MIN_POSITIVE;
+        Interval { lo: x - e, hi: x + e }
     }
 
-    /// The curves of the box ends over the step and their derivatives, as functions of
-    /// `sigma = 2 t / h - 1` (module docs, step 2).
+    /// The curves of the box ends over the step and their derivatives d/dt, as functions of
+    /// `sigma = 2 t / h - 1` (module docs, step 2), from the floats of the candidate: each
+    /// enclosed with a bound of its rounding error, `E` times the magnitudes involved (a few
+    /// operations of relative error 2^-53 each, the final rounding included, with a wide margin;
+    /// `MIN_POSITIVE` covers underflow).
     fn curves(&mut self, s: &[f64], h: f64) {
-        let p = Interval::point;
-        let half = 0.5 * h;
-        let over = Interval { lo: 0.0, hi: h };
+        const E: f64 = 64.0 * f64::EPSILON;
+        let tiny = f64::MIN_POSITIVE;
+        let n = s.len() / 2;
+        let (half, third) = (0.5 * h, h / 3.0);
+        let k = 3.0 / h;
+        let iv = |lo: f64, hi: f64, e: f64| Interval { lo: lo - e, hi: hi + e };
         for c in 0..s.len() {
             let (p0, p3) = (s[c], self.cand[c]);
-            let (p1, p2) = (p0 + h / 3.0 * self.sc.k1[c], p3 - h / 3.0 * self.k5[c]);
-            let (i0, i1, i2, i3) = (p(p0), p(p1), p(p2), p(p3));
-            let (e01, e12, e23) = (i1.sub(i0), i2.sub(i1), i3.sub(i2));
-            // Bernstein form of the cubic on [0, h]: value at h/2, range, and d/dsigma = h/2 d/dt
-            let mid = i0.add(p(3.0).mul(i1.add(i2))).add(i3).mul(p(0.125));
-            let range = Interval {
-                lo: p0.min(p1).min(p2.min(p3)),
-                hi: p0.max(p1).max(p2.max(p3)),
-            };
-            let dsig = p(1.5).mul(e01.hull(e12).hull(e23));
-            // the derivative d/dt: Bernstein coefficients q = 3 e / h of a quadratic
-            let k = p(3.0).div(p(h));
-            let (q0, q1, q2) = (e01.mul(k), e12.mul(k), e23.mul(k));
-            let dmid = q0.add(p(2.0).mul(q1)).add(q2).mul(p(0.25));
-            let drange = q0.hull(q1).hull(q2);
-            let dd = q1.sub(q0).hull(q2.sub(q1));
-            let g_half = self.slack(c, p(half));
-            let g_rate = self.slack(c, p(1.0));
-            self.pos[c] = Fn1 {
-                v: mid.add(g_half),
-                r: range.add(self.slack(c, over)),
-                d: dsig.add(g_half),
-            }
-            .tight();
-            self.der[c] = Fn1 {
-                v: dmid.add(g_rate),
-                r: drange.add(g_rate),
-                d: dd,
-            }
-            .tight();
+            // the control points define the curve (any floats would do)
+            let (p1, p2) = (p0 + third * self.sc.k1[c], p3 - third * self.k5[c]);
+            // the slack, outward: lower ends down, upper ends up
+            let sg = if c < n { -self.gamma[c] } else { self.gamma[c] };
+            let (gh, gfull) = (sg * half, sg * h);
+            let mag = p0.abs() + p1.abs() + p2.abs() + p3.abs() + gfull.abs();
+            let (ep, eq) = (E * mag + tiny, E * k * mag + tiny);
+            let (d01, d12, d23) = (p1 - p0, p2 - p1, p3 - p2);
+            let (q0, q1, q2) = (d01 * k, d12 * k, d23 * k);
+            // Bernstein form on [0, h]: the cubic's value at h/2, range and d/dsigma = h/2 d/dt;
+            // the quadratic derivative's value at h/2, range and d/dsigma
+            let mid = 0.125 * (p0 + 3.0 * (p1 + p2) + p3) + gh;
+            let (rlo, rhi) = (p0.min(p1).min(p2.min(p3)) + gfull.min(0.0), p0.max(p1).max(p2.max(p3)) + gfull.max(0.0));
+            let (slo, shi) = (1.5 * d01.min(d12).min(d23) + gh, 1.5 * d01.max(d12).max(d23) + gh);
+            let dmid = 0.25 * (q0 + 2.0 * q1 + q2) + sg;
+            let (dlo, dhi) = (q0.min(q1).min(q2) + sg, q0.max(q1).max(q2) + sg);
+            let (ddlo, ddhi) = ((q1 - q0).min(q2 - q1), (q1 - q0).max(q2 - q1));
+            self.pos[c] = Fn1 { v: iv(mid, mid, ep), r: iv(rlo, rhi, ep), d: iv(slo, shi, ep) }.tight();
+            self.der[c] = Fn1 { v: iv(dmid, dmid, eq), r: iv(dlo, dhi, eq), d: iv(ddlo, ddhi, eq) }.tight();
         }
     }
 
     /// The lower bounds over the step of `d_i - L_i'` and `U_i' - dhat_i` into `self.defect`
     /// (module docs, step 3).
-    fn defects(&mut self, t: f64, h: f64, u: &[Interval]) {
+    fn defects(&mut self, t: Interval, h: f64, u: &[Interval]) {
         let emb = self.emb;
         let (tape, bounds, params) = (emb.tape(), emb.bounds(), emb.params());
         let n = tape.n();
         for j in 0..n {
             let (lo, hi) = (self.pos[j], self.pos[n + j]);
             self.x[j] = Band { lo, hi };
-            self.xh[j] = Interval {
-                lo: lo.r.lo,
-                hi: hi.r.hi.max(lo.r.lo),
-            };
+            self.xh[j] = Interval { lo: lo.r.lo, hi: hi.r.hi.max(lo.r.lo) };
         }
         for k in 0..tape.p() {
             self.w_box[k] = Band::constant(bounds.eval(k, &self.xh, u));
         }
         self.w.copy_from_slice(&self.w_box);
-        let p = Interval::point;
-        let time = Fn1 {
-            v: p(t).add(p(0.5 * h)),
-            r: Interval {
-                lo: t,
-                hi: p(t).add(p(h)).hi,
-            },
-            d: p(0.5 * h),
-        };
-        let time = Band::point(time);
-        tape.eval(&self.x, &self.u, &self.w, time, params, &mut self.v);
+        // the real times of the step, as a function of sigma
+        let half = Interval::point(0.5 * h);
+        let time = Band::point(Fn1 { v: t.add(half), r: Interval { lo: t.lo, hi: t.add(Interval::point(h)).hi }, d: half });
+        // the box sweep (a sin / cos pair from one evaluation)
+        for i in 0..tape.len() {
+            let op = tape.ops()[i];
+            let value = match (op, tape.trig_twin(i)) {
+                (Op::Sin(_) | Op::Cos(_), Some(j)) if j < i => continue,
+                (Op::Sin(a) | Op::Cos(a), Some(j)) => {
+                    let (sin, cos) = self.v[a as usize].sin_cos();
+                    let (this, twin) = if matches!(op, Op::Sin(_)) { (sin, cos) } else { (cos, sin) };
+                    self.v[j] = twin;
+                    this
+                }
+                _ => {
+                    let v = &self.v;
+                    crate::ops::eval_with(op, |k| v[k as usize], |leaf| match leaf {
+                        Op::Const(c) => Band::constant(Interval::point(c)),
+                        Op::Param(j) => Band::constant(Interval::point(params[j as usize])),
+                        Op::X(j) => self.x[j as usize],
+                        Op::U(j) => self.u[j as usize],
+                        Op::W(j) => self.w[j as usize],
+                        _ => time,
+                    })
+                }
+            };
+            self.v[i] = value;
+        }
         self.v_box.copy_from_slice(&self.v);
         let faces = &self.faces;
         for i in 0..n {
@@ -338,20 +327,11 @@ impl<'e, 'a> Validator<'e, 'a> {
                             let whole = self.xh[i];
                             self.xh[i] = face.r;
                             for &k in &faces.w[i] {
-                                self.w[k as usize] =
-                                    Band::constant(bounds.eval(k as usize, &self.xh, u));
+                                self.w[k as usize] = Band::constant(bounds.eval(k as usize, &self.xh, u));
                             }
                             self.xh[i] = whole;
                         }
-                        tape.eval_subset(
-                            list,
-                            &self.x,
-                            &self.u,
-                            &self.w,
-                            time,
-                            params,
-                            &mut self.v,
-                        );
+                        tape.eval_subset(list, &self.x, &self.u, &self.w, time, params, &mut self.v);
                         let value = self.v[out];
                         for &op in list.ops() {
                             self.v[op as usize] = self.v_box[op as usize];
@@ -359,10 +339,7 @@ impl<'e, 'a> Validator<'e, 'a> {
                         for &k in &faces.w[i] {
                             self.w[k as usize] = self.w_box[k as usize];
                         }
-                        self.x[i] = Band {
-                            lo: self.pos[i],
-                            hi: self.pos[n + i],
-                        };
+                        self.x[i] = Band { lo: self.pos[i], hi: self.pos[n + i] };
                         value
                     }
                 };
@@ -382,21 +359,18 @@ impl<'e, 'a> Validator<'e, 'a> {
     }
 }
 
-/// The validated tube of one problem into `out` (see the module docs), stopped and counted
-/// through `watch`. Its step enclosures go to `out.step_lower` / `out.step_upper`, one row per
-/// step whose inner boxes the record keeps.
-pub(super) fn reach_validated(
-    emb: &Embedding,
-    p: &Problem,
-    spec: &ReachSpec,
-    out: &mut TubeOut,
-    watch: &Watch,
-) -> Result<(), ReachError> {
+/// The validated tube of one problem into `out` (module docs), stopped and counted through
+/// `watch`. Its step enclosures go to `out.step_lower` / `out.step_upper`, one row per step whose
+/// inner boxes the record keeps.
+pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, out: &mut TubeOut, watch: &Watch) -> Result<(), ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
     let (steps, rec) = (spec.steps, spec.record);
     let micro = spec.substeps + 1;
-    let h = spec.dt / micro as f64;
+    if micro > MAX_MICRO {
+        return Err(ReachError::Args(format!("method 'validated' takes substeps <= {}, got {}", MAX_MICRO - 1, spec.substeps)));
+    }
+    let (h, h_last) = micro_steps(spec.dt, micro);
     let mut s = [p.x0_lo, p.x0_hi].concat();
     let mut next = vec![0.0; 2 * n];
     let mut piece = vec![0.0; 2 * n];
@@ -407,6 +381,7 @@ pub(super) fn reach_validated(
         write(out.lower, r, &s[..n]);
         write(out.upper, r, &s[n..]);
     }
+    let pt = Interval::point;
     let mut val = Validator::new(emb);
     let mut blocks = Blocks::new(watch, steps, 1);
     loop {
@@ -417,14 +392,13 @@ pub(super) fn reach_validated(
         };
         for k in block {
             p.inputs.row(k, &mut row);
-            let tk = spec.t0 + k as f64 * spec.dt;
-            hull[..n].copy_from_slice(&s[..n]);
-            hull[n..].copy_from_slice(&s[n..]);
+            hull.copy_from_slice(&s);
             let inner_row = rec.inner_row(k, steps);
             for jm in 0..micro {
-                let t = tk + jm as f64 * h;
-                let res = val.step(&s, t, h, &row, &mut next, &mut piece);
-                if res.is_err() {
+                // the real start time t0 + k dt + jm h, enclosed
+                let t = pt(spec.t0).add(pt(k as f64).mul(pt(spec.dt))).add(pt(jm as f64).mul(pt(h)));
+                let hj = if jm + 1 == micro { h_last } else { h };
+                if val.step(&s, t, hj, &row, &mut next, &mut piece).is_err() {
                     blocks.finish();
                     return Err(ReachError::NotValidated { step: k + 1 });
                 }

@@ -208,6 +208,17 @@ fn may_contain_critical(a: f64, b: f64, phase: f64, period: f64) -> bool {
     false
 }
 
+/// May `x` contain a minimum / a maximum of sin (`cos = false`) or cos? Both where the critical
+/// points cannot be told apart (an argument too wide or too large), as [`Interval::sin`] decides.
+pub(crate) fn trig_extrema(x: Interval, cos: bool) -> (bool, bool) {
+    let (a, b) = (x.lo, x.hi);
+    if !sincos::periodic_regular(a, b) {
+        return (true, true);
+    }
+    let (pmax, pmin) = if cos { (0.0, PI) } else { (FRAC_PI_2, -FRAC_PI_2) };
+    (may_contain_critical(a, b, pmin, TAU), may_contain_critical(a, b, pmax, TAU))
+}
+
 impl Interval {
     /// The whole real line: "no information".
     pub const ENTIRE: Interval = Interval { lo: f64::NEG_INFINITY, hi: f64::INFINITY };

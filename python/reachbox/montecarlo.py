@@ -70,7 +70,9 @@ def monte_carlo_escape(tube: Tube, true_system: System, box: Box, *, u: ArrayLik
     over each fine step. For a tube computed with interval inputs, ``inputs(k, rng)`` gives sampled
     input signals of shape (k, steps * fine, m) instead of ``u``. Initial states are uniform in
     ``box`` (its vertices first with ``corners``). Trajectories are compared with the tube at its
-    sample times.
+    sample times, and for a tube with step enclosures (``method="validated"``: ``tube.step_lower``
+    / ``step_upper``) also at the ``fine - 1`` points inside every step and at its ends against the
+    enclosure of that step.
     """
     g = np.random.default_rng(rng)
     steps = tube.steps
@@ -98,6 +100,13 @@ def monte_carlo_escape(tube: Tube, true_system: System, box: Box, *, u: ArrayLik
         traj = true_system.simulate(xb, u=uk, w=w, dt=dt / fine, steps=nfine, substeps=substeps)
         sampled = traj[:, ::fine, :]
         gap = np.maximum(tube.lower - sampled, sampled - tube.upper).max(axis=(1, 2))
+        if tube.step_lower is not None:
+            if tube.step_lower.shape[0] != steps:
+                raise ValueError("step enclosures are checked on tubes that keep every step (record='all')")
+            # points 0..fine of step k against step k's enclosure
+            inside = np.stack([traj[:, j:j + nfine:fine, :] for j in range(fine + 1)], axis=2)
+            lo, hi = tube.step_lower[None, :, None, :], tube.step_upper[None, :, None, :]
+            gap = np.maximum(gap, np.maximum(lo - inside, inside - hi).max(axis=(1, 2, 3)))
         worst = max(worst, float(gap.max()))
         escapes += int((gap > tol).sum())
     return MonteCarloResult(worst=max(worst, 0.0), escapes=escapes, count=count, tol=tol)

@@ -650,8 +650,8 @@ class System:
         box instead of estimating: each step's box and its hull over the whole step
         (``tube.step_lower`` / ``step_upper``) contain every true trajectory, in floating point, by
         a comparison argument checked over the step (see ``rust/core/src/integrate/validated.rs``;
-        ``inflate`` is not used). Its boxes are wider than RK4's by O(dt^2) (about dt^2 / 4 |x''|
-        per unit time). A step the check cannot prove is halved (up to 4 times); past that the
+        ``inflate`` is not used). Its boxes are wider than RK4's by O(dt^2) (about dt^2 |x''| / 2
+        per unit time: 4e-5 at t = 1 for |x''| ~ 1 at dt = 0.01). A step the check cannot prove is halved (up to 4 times); past that the
         call raises a ValueError naming the step (a function not Lipschitz there: a square root
         or a division at 0, a pole of tan): never an unproven box.
 

@@ -36,7 +36,7 @@
 //!
 //! **Order.** The Hermite curve's defect is O(h^3) and its enclosure over the step O(h^2) wide
 //! (the mean-value form cancels the leading term), so the slack is O(h^2) per unit time (about
-//! `h^2 / 4 |x''|`); at a kink (a product changing sign case, a sin extremum entering a face)
+//! `h^2 |x''| / 2`); at a kink (a product changing sign case, a sin extremum entering a face)
 //! that one step loses O(h^2).
 
 use super::band::{Band, Fn1};

@@ -257,9 +257,12 @@ def test_core_entry_points_reject_bad_shapes():
     # the result arrays come in their final shapes; `single` is for one problem without `out`
     args = (z((1, 1, 2)), z((1, 1, 2)), [b], z(0), 0.01, 3, 2, "rk4", "face", 0.0, True)
     one = tape.reach(z((1, 6)), z((1, 6)), *args, None, True)
-    assert [a.shape for a in one] == [(4, 6), (4, 6), (3, 2, 6), (3, 2, 6)]
+    assert [a.shape for a in one[:4]] == [(4, 6), (4, 6), (3, 2, 6), (3, 2, 6)] and one[4] is None
     two = tape.reach(z((2, 6)), z((2, 6)), *args)
-    assert [a.shape for a in two] == [(2, 4, 6), (2, 4, 6), (2, 3, 2, 6), (2, 3, 2, 6)]
+    assert [a.shape for a in two[:4]] == [(2, 4, 6), (2, 4, 6), (2, 3, 2, 6), (2, 3, 2, 6)]
+    # validated tubes also give their step enclosures, (B, steps, n)
+    val = tape.reach(z((2, 6)), z((2, 6)), *args[:7], "validated", *args[8:])
+    assert [a.shape for a in val[4]] == [(2, 3, 6), (2, 3, 6)]
     with pytest.raises(ValueError, match="single needs one problem, got 2"):
         tape.reach(z((2, 6)), z((2, 6)), *args, None, True)
     outs = tuple(z(shape) for shape in [(1, 4, 6), (1, 4, 6), (1, 6, 6), (1, 6, 6)])

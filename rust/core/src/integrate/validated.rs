@@ -238,7 +238,7 @@ impl<'e, 'a> Validator<'e, 'a> {
     /// `sigma = 2 t / h - 1` (module docs, step 2), from the floats of the candidate: each
     /// enclosed with a bound of its rounding error, `E` times the magnitudes involved (a few
     /// operations of relative error 2^-53 each, the final rounding included, with a wide margin;
-    /// `MIN_POSITIVE` covers underflow).
+    /// `MIN_POSITIVE` covers underflow). The Bernstein ranges are already tight: no mean-value cut.
     fn curves(&mut self, s: &[f64], h: f64) {
         const E: f64 = 64.0 * f64::EPSILON;
         let tiny = f64::MIN_POSITIVE;
@@ -265,8 +265,8 @@ impl<'e, 'a> Validator<'e, 'a> {
             let dmid = 0.25 * (q0 + 2.0 * q1 + q2) + sg;
             let (dlo, dhi) = (q0.min(q1).min(q2) + sg, q0.max(q1).max(q2) + sg);
             let (ddlo, ddhi) = ((q1 - q0).min(q2 - q1), (q1 - q0).max(q2 - q1));
-            self.pos[c] = Fn1 { v: iv(mid, mid, ep), r: iv(rlo, rhi, ep), d: iv(slo, shi, ep) }.tight();
-            self.der[c] = Fn1 { v: iv(dmid, dmid, eq), r: iv(dlo, dhi, eq), d: iv(ddlo, ddhi, eq) }.tight();
+            self.pos[c] = Fn1 { v: iv(mid, mid, ep), r: iv(rlo, rhi, ep), d: iv(slo, shi, ep) };
+            self.der[c] = Fn1 { v: iv(dmid, dmid, eq), r: iv(dlo, dhi, eq), d: iv(ddlo, ddhi, eq) };
         }
     }
 

@@ -265,3 +265,23 @@ def test_aggregated_margins_are_lower_bounds_and_solve(bike):
         assert g.size == G.shape[0] <= 4 * len(mpc._checked) and g.min() <= exact.min() + 1e-12
     res = mpc.solve(BOX0)
     assert res.feasible and res.margin > 0
+
+
+def test_re_verification_by_a_validated_tube(bike):
+    """verify_method="validated": the certificate comes from a proven tube, its step enclosures
+    checked against the obstacle too; an obstacle inside one step's enclosure rejects the plan."""
+    # (the solver plans on the RK4 tube: a plan that grazes an obstacle by less than the proven
+    # tube's extra width is refused, so the obstacle here is not in the way)
+    clear = Avoid([0.8, 2.0], [2.0, 3.0], dims=[0, 1])
+    mpc = problem(bike, constraints=[clear, StayIn([-5, -5], [10, 5], dims=[0, 1])], verify_method="validated")
+    res = mpc.solve(BOX0)
+    assert res.feasible, res.status
+    assert res.tube.method == "validated" and res.tube.step_lower.shape == (mpc.steps, 4)
+    assert clear.margins(res.tube.step_lower, res.tube.step_upper, None, None, None).g.min() > 0
+    straight = np.zeros((4, 2))
+    tube = mpc.tube(BOX0, straight, method="validated")
+    hit = Avoid(tube.step_lower[10, :2] + 1e-6, tube.step_upper[10, :2] - 1e-6, dims=[0, 1])
+    strict = problem(bike, constraints=[hit], verify_method="validated")
+    assert not strict.verify(BOX0, straight)[0]
+    with pytest.raises(ValueError, match="verify_method"):
+        problem(bike, verify_method="exact")

@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 
 from ..box import Box
 from ..system import System, Tube
-from .constraints import Avoid, AvoidAll, Constraint, Margins, smooth_min
+from .constraints import Avoid, AvoidAll, Constraint, Margins, StayIn, smooth_min
 from .costs import Cost
 
 F64 = NDArray[np.float64]
@@ -58,6 +58,8 @@ class TubeMPC:
     move (a lower bound again) instead of one per box. ``restarts``: further initial plans (moves, m) tried in turn while no
     feasible plan is found (obstacle avoidance is not convex: e.g. one start per side), unless the
     best plan so far misses its constraints by more than ``restart_margin`` (state units).
+    ``verify_method`` (default ``method``): the tube of the re-verification; ``"validated"``
+    certifies with a proven tube and its step enclosures (see :meth:`verify`).
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,
@@ -65,7 +67,7 @@ class TubeMPC:
                  disturbance: str = "face", solver: str = "slsqp", substeps: int = 0, method: str = "rk4",
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
                  tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
-                 aggregate: bool = False, restart_margin: float = math.inf) -> None:
+                 aggregate: bool = False, restart_margin: float = math.inf, verify_method: str | None = None) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -108,6 +110,9 @@ class TubeMPC:
         self.u_lower, self.u_upper = ul, uh
         self.constraints, self.cost = constraints, cost
         self.disturbance, self.solver, self.substeps, self.method, self.inflate = disturbance, solver, substeps, method, inflate
+        if verify_method not in (None, "rk4", "euler", "validated"):
+            raise ValueError(f"verify_method must be None, 'rk4', 'euler' or 'validated', got {verify_method!r}")
+        self.verify_method = method if verify_method is None else verify_method
         self.tau, self.max_iter, self.time_limit, self.tol = float(tau), int(max_iter), time_limit, float(tol)
         if not (isinstance(backoff, (int, float)) and backoff >= 0 and math.isfinite(backoff)):
             raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
@@ -131,12 +136,14 @@ class TubeMPC:
         u = np.asarray(u, dtype=np.float64).reshape(self.moves, self.system.m)
         return np.repeat(u, self.spm, axis=0)
 
-    def tube(self, box0: Box, u: ArrayLike, sensitivity: bool = False) -> Tube:
-        """The tube of the moves ``u`` from ``box0`` (with sensitivities if asked)."""
+    def tube(self, box0: Box, u: ArrayLike, sensitivity: bool = False, method: str | None = None) -> Tube:
+        """The tube of the moves ``u`` from ``box0`` (with sensitivities if asked; ``method``
+        default the problem's)."""
         self._counts[1 if sensitivity else 0] += 1
         extra = {"sensitivity": True, "hold": self.spm} if sensitivity else {}
-        return self.system.reach(box0, u=self.schedule(u), w=self.w, dt=self.dt, steps=self.steps, method=self.method,
-                                 disturbance=self.disturbance, substeps=self.substeps, inflate=self.inflate, **extra)
+        return self.system.reach(box0, u=self.schedule(u), w=self.w, dt=self.dt, steps=self.steps,
+                                 method=method or self.method, disturbance=self.disturbance, substeps=self.substeps,
+                                 inflate=self.inflate, **extra)
 
     def _move_derivatives(self, tube: Tube) -> tuple[F64, F64]:
         """d box ends / d moves: (steps + 1, n, moves * m) (the engine's move-blocked directions)."""
@@ -165,18 +172,23 @@ class TubeMPC:
         return J, dJ, g, G
 
     def verify(self, box0: Box, u: ArrayLike) -> tuple[bool, float, Tube, dict]:
-        """Re-verification: a fresh tube of the plan ``u`` and the exact margins with zero
-        tolerance. Returns (feasible, smallest margin, tube, margins per constraint)."""
+        """Re-verification: a fresh tube of the plan ``u`` (by ``verify_method``) and the exact
+        margins with zero tolerance. With ``verify_method="validated"`` the tube is proven and
+        the constraints on every box (obstacles, ``StayIn``) are also checked on its step
+        enclosures, so the certificate covers the whole horizon between samples as well.
+        Returns (feasible, smallest margin, tube, margins per constraint)."""
         u = np.asarray(u, dtype=np.float64).reshape(self.moves, self.system.m)
         if (u < self.u_lower).any() or (u > self.u_upper).any():
             return False, -math.inf, None, {"u_bounds": -math.inf}
         try:
-            tube = self.tube(box0, u)
-        except ValueError as e:  # the tube blew up (unbounded / left a table): not certified
+            tube = self.tube(box0, u, method=self.verify_method)
+        except ValueError as e:  # the tube blew up (unbounded / left a table, unprovable): not certified
             return False, -math.inf, None, {"tube": str(e)}
         ok, worst, per = True, math.inf, {}
         for c in self.constraints:
             g = c.margins(tube.lower, tube.upper, None, None, None).g
+            if tube.step_lower is not None and isinstance(c, (Avoid, StayIn)):
+                g = np.concatenate([g, c.margins(tube.step_lower, tube.step_upper, None, None, None).g])
             if g.size:
                 mn = float(g.min())
                 per[repr(c)] = mn

@@ -195,21 +195,37 @@ impl<'e, 'a> Validator<'e, 'a> {
         for (b, &ui) in self.u.iter_mut().zip(u) {
             *b = Band::constant(ui);
         }
+        // `guess`: the next step's slack guess once this step is proven (the slack it needed,
+        // with the same margin, and a floor of rounding size: a defect of exactly 0 is rounding
+        // noise away from failing the next check)
+        let mut guess: Option<Vec<f64>> = None;
         for _ in 0..TRIES {
             self.curves(s, h);
             self.defects(t, h, u);
-            if self.defect.iter().all(|&g| g >= 0.0) {
+            let ok = self.defect.iter().all(|&g| g >= 0.0);
+            if ok {
                 for c in 0..2 * n {
                     // the curve's end, s_c -/+ gamma h, rounded outward
                     next[c] = if c < n { self.pos[c].r.lo.max(self.end(c, h).lo) } else { self.pos[c].r.hi.min(self.end(c, h).hi) };
                     hull[c] = if c < n { self.pos[c].r.lo } else { self.pos[c].r.hi };
                 }
-                // the next step's guess: the slack this one needed, with the same margin, and a
-                // floor of rounding size (a defect of exactly 0 is rounding noise away from
-                // failing the next check)
-                for c in 0..2 * n {
-                    self.gamma[c] = (self.gamma[c] - self.defect[c]).max(0.0) * 1.25 + 1e-12 * self.sc.k1[c].abs();
+                let needed: Vec<f64> = (0..2 * n).map(|c| (self.gamma[c] - self.defect[c]).max(0.0)).collect();
+                // a slack grown in one jump may be far more than needed (the first check of a step
+                // whose field changed, e.g. at an input switch): one more check with what it
+                // needed, keeping this proof if that fails
+                let loose = (0..2 * n).any(|c| self.defect[c] > 0.5 * self.gamma[c] && self.gamma[c] > 0.0 && needed[c] < 0.5 * self.gamma[c]);
+                let first = guess.is_none();
+                guess = Some(needed.iter().zip(&self.sc.k1).map(|(g, k)| g * 1.25 + 1e-12 * k.abs()).collect());
+                if first && loose {
+                    for c in 0..2 * n {
+                        self.gamma[c] = self.gamma[c].min(needed[c] * 1.1);
+                    }
+                    continue;
                 }
+            }
+            if let Some(g) = guess.take() {
+                // proven (by this check or the one before the tightening that failed)
+                self.gamma = g;
                 self.k5_starts = true;
                 return true;
             }
@@ -222,6 +238,11 @@ impl<'e, 'a> Validator<'e, 'a> {
                 self.gamma.fill(0.0);
                 return false;
             }
+        }
+        if let Some(g) = guess {
+            self.gamma = g;
+            self.k5_starts = true;
+            return true;
         }
         false
     }

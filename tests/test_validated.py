@@ -249,3 +249,19 @@ def test_bad_input_and_unprovable_steps():
         q.prepare(dt=0.01, steps=10, w=w, method=V)
     with pytest.raises(ValueError, match="method"):
         q.reach(S.QBOX, u=S.QU, w=w, dt=0.01, steps=100, method="validate")
+
+
+def test_large_steps_are_halved_not_swamped():
+    """x' = -100 x + w at dt up to 0.1 (RK4 alone is unstable from dt ~ 0.028): the validated tube
+    halves the steps it cannot prove tightly and stays sound and tight; the exact tube is
+    -0.01 + (x0 + 0.01) e^{-100 t} .. 0.01 + (x0 - 0.01) e^{-100 t}."""
+    s = rb.System(lambda x, u, w, t: [-100 * x[0] + w[0]], n=1, p=1)
+    w = rb.ConstantBounds([-1.0], [1.0])
+    for dt in (0.02, 0.05, 0.1):
+        tube = s.reach(rb.Box([1.0], [2.0]), w=w, dt=dt, steps=5, method=V)
+        e = np.exp(-100 * tube.times)
+        lo, hi = -0.01 + 1.01 * e, 0.01 + 1.99 * e
+        assert (tube.lower[:, 0] <= lo).all() and (tube.upper[:, 0] >= hi).all(), dt
+        assert tube.upper[-1, 0] - hi[-1] < 0.5 * (hi[-1] - lo[-1]), (dt, tube.upper[-1, 0], hi[-1])
+    rk4 = s.reach(rb.Box([1.0], [2.0]), w=w, dt=0.1, steps=5)
+    assert rk4.upper[-1, 0] - rk4.lower[-1, 0] > 1e6  # RK4's amplification at -100 dt = -10 is 291

@@ -28,7 +28,9 @@
 //!    missing amount (times 1.25; the slack moves the defect one-for-one up to a second-order
 //!    term) and the check is repeated, up to [`TRIES`] times; then the step is halved (up to
 //!    [`HALVINGS`] times, both halves proven the same way); past that the tube fails with
-//!    [`ReachError::NotValidated`] naming the step. Nothing unproven is returned.
+//!    [`ReachError::NotValidated`] naming the step. A step proven only with a slack above
+//!    [`SLACK_SHARE`] of a box component is halved too (stiff dynamics at a large step), down to
+//!    the same limit, where it is kept. Nothing unproven is returned.
 //!
 //! Every quantity derived from the floats of the candidate (the curves' values, ranges and
 //! slopes) is enclosed with its rounding error; micro-steps (`substeps`) have float lengths that
@@ -49,6 +51,9 @@ use crate::tape::{Op, OpList};
 pub const TRIES: usize = 6;
 /// Halvings of a step before the tube fails.
 pub const HALVINGS: u32 = 4;
+/// The share of a box component (its width plus its move over the step) the slack of a step may
+/// take before the step is halved instead.
+pub const SLACK_SHARE: f64 = 0.05;
 /// Micro-steps per step at most (see [`micro_steps`]).
 pub const MAX_MICRO: usize = 256;
 
@@ -144,7 +149,7 @@ impl<'e, 'a> Validator<'e, 'a> {
 
     fn step_at(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], out: Proven, depth: u32) -> Result<(), ()> {
         let Proven { next, hull } = out;
-        if self.try_step(s, t, h, u, next, hull) {
+        if self.try_step(s, t, h, u, next, hull, depth < HALVINGS) {
             return Ok(());
         }
         if depth >= HALVINGS {
@@ -166,7 +171,10 @@ impl<'e, 'a> Validator<'e, 'a> {
     }
 
     /// One step of length `h`, checked with up to [`TRIES`] slacks.
-    fn try_step(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], next: &mut [f64], hull: &mut [f64]) -> bool {
+    /// With `may_halve`, a proof whose slack is a large share of the box ([`SLACK_SHARE`] of a
+    /// component's width plus its move) is refused: halving the step gives a far tighter one (a
+    /// stiff component at a large step passes only with a slack that swamps the box).
+    fn try_step(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], next: &mut [f64], hull: &mut [f64], may_halve: bool) -> bool {
         let n = self.emb.tape().n();
         {
             let (emb, ws) = (self.emb, &mut self.ws);
@@ -225,9 +233,7 @@ impl<'e, 'a> Validator<'e, 'a> {
             }
             if let Some(g) = guess.take() {
                 // proven (by this check or the one before the tightening that failed)
-                self.gamma = g;
-                self.k5_starts = true;
-                return true;
+                return self.accept(g, s, h, may_halve);
             }
             for (g, &d) in self.gamma.iter_mut().zip(&self.defect) {
                 if d < 0.0 {
@@ -240,11 +246,25 @@ impl<'e, 'a> Validator<'e, 'a> {
             }
         }
         if let Some(g) = guess {
-            self.gamma = g;
-            self.k5_starts = true;
-            return true;
+            return self.accept(g, s, h, may_halve);
         }
         false
+    }
+
+    /// Keep a proven step (its next slack guess `g`), unless its slack swamps the box and the step
+    /// may still be halved.
+    fn accept(&mut self, g: Vec<f64>, s: &[f64], h: f64, may_halve: bool) -> bool {
+        let n = s.len() / 2;
+        let swamped = (0..2 * n).any(|c| {
+            let j = c % n;
+            self.gamma[c] * h > SLACK_SHARE * ((s[n + j] - s[j]) + (self.cand[c] - s[c]).abs()) + 1e-12 * s[c].abs().max(1e-300)
+        });
+        if swamped && may_halve {
+            return false;
+        }
+        self.gamma = g;
+        self.k5_starts = true;
+        true
     }
 
     /// The curve of box end `c` at the step's end, `s_c -/+ gamma h`, enclosed.

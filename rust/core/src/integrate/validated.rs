@@ -221,7 +221,8 @@ impl<'e, 'a> Validator<'e, 'a> {
                 // a slack grown in one jump may be far more than needed (the first check of a step
                 // whose field changed, e.g. at an input switch): one more check with what it
                 // needed, keeping this proof if that fails
-                let loose = (0..2 * n).any(|c| self.defect[c] > 0.5 * self.gamma[c] && self.gamma[c] > 0.0 && needed[c] < 0.5 * self.gamma[c]);
+                // (slacks at the rounding floor do not count)
+                let loose = (0..2 * n).any(|c| needed[c] < 0.3 * self.gamma[c] && self.gamma[c] > 1e-9 * self.sc.k1[c].abs());
                 let first = guess.is_none();
                 guess = Some(needed.iter().zip(&self.sc.k1).map(|(g, k)| g * 1.25 + 1e-12 * k.abs()).collect());
                 if first && loose {
@@ -257,7 +258,8 @@ impl<'e, 'a> Validator<'e, 'a> {
         let n = s.len() / 2;
         let swamped = (0..2 * n).any(|c| {
             let j = c % n;
-            self.gamma[c] * h > SLACK_SHARE * ((s[n + j] - s[j]) + (self.cand[c] - s[c]).abs()) + 1e-12 * s[c].abs().max(1e-300)
+            // (slacks at the rounding floor do not count)
+            self.gamma[c] * h > SLACK_SHARE * ((s[n + j] - s[j]) + (self.cand[c] - s[c]).abs()) && self.gamma[c] > 1e-9 * self.sc.k1[c].abs()
         });
         if swamped && may_halve {
             return false;

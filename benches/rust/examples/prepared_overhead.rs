@@ -17,7 +17,7 @@ fn main() {
     for _ in 0..count {
         let emb = Embedding::with_plan(&tape, &b, &[], DisturbanceMode::Face, plan.clone()).unwrap().unwrap();
         let p = Problem { x0_lo: &lo, x0_hi: &hi, inputs: Inputs::constant(&u, &u) };
-        let out = TubeOut { lower: &mut l, upper: &mut h, inner_lower: &mut [], inner_upper: &mut [] };
+        let out = TubeOut { lower: &mut l, upper: &mut h, inner_lower: &mut [], inner_upper: &mut [], step_lower: &mut [], step_upper: &mut [] };
         reach_lanes(&emb, &[p], &spec, vec![out], Watch::idle()).pop().unwrap().unwrap();
     }
     println!("{:.3} us per call", t.elapsed().as_secs_f64() * 1e6 / count as f64);

@@ -1,9 +1,8 @@
 //! Validated tubes against the `inflate = true` RK4 tube (issue 17), side by side in one run:
 //! 100 steps of 0.01 on the quadrotor and the bicycle, rounds alternating, medians of rounds.
 //! `cargo run --release -p reachbox-bench --example validated [quad|bike|both] [rounds] [reps of one kind [rk4]]`
-use reachbox_bench::{bicycle, quadrotor};
 use reachbox_core::integrate::{reach, Inputs, Method, ReachSpec, Record};
-use reachbox_core::{Bounds, DisturbanceMode, Embedding, Interval};
+use reachbox_core::{DisturbanceMode, Embedding};
 use std::time::Instant;
 
 fn main() {
@@ -11,27 +10,11 @@ fn main() {
     let rounds: usize = std::env::args().nth(2).map(|s| s.parse().unwrap()).unwrap_or(15);
     let only: usize = std::env::args().nth(3).map(|s| s.parse().unwrap()).unwrap_or(0);
     let steps = 100;
-    let t = |k: usize| k as f64 * 0.01;
     for model in ["quad", "bike"] {
         if which != "both" && which != model {
             continue;
         }
-        let (tape, b, lo, hi, u): (_, _, Vec<f64>, Vec<f64>, Vec<f64>) = match model {
-            "quad" => (
-                quadrotor(),
-                Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }, Interval { lo: -0.5, hi: 0.5 }]),
-                vec![-0.1, -0.1, -0.1, -0.1, -0.05, -0.05],
-                vec![0.1, 0.1, 0.1, 0.1, 0.05, 0.05],
-                (0..steps).flat_map(|k| [9.81 + 0.5 * t(k).sin(), 0.3 * (2.0 * t(k)).cos()]).collect(),
-            ),
-            _ => (
-                bicycle(),
-                Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]),
-                vec![-0.5, -0.5, -0.05, 20.0],
-                vec![0.5, 0.5, 0.05, 20.0],
-                (0..steps).flat_map(|k| [-2.0 - 10.0 * t(k), 0.3 * (3.0 * t(k)).sin()]).collect(),
-            ),
-        };
+        let reachbox_bench::Workload { tape, bounds: b, lo, hi, u } = reachbox_bench::workload(model, steps);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
         let inputs = Inputs { lo: &u, hi: &u, rows: steps, m: 2 };
         let rk = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::All };

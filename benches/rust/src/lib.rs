@@ -1,7 +1,39 @@
 //! Hand-built tapes of the benchmark models (the same expressions the Python tracer produces).
 
 use reachbox_core::tape::Op::{self, *};
-use reachbox_core::Tape;
+use reachbox_core::{Bounds, Interval, Tape};
+
+/// A 100-step tube workload: tape, bounds, initial box and held inputs (`steps` rows of m = 2).
+pub struct Workload {
+    pub tape: Tape,
+    pub bounds: Bounds,
+    pub lo: Vec<f64>,
+    pub hi: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+/// W2 (`"quad"`: the quadrotor in an interval wind) or W1 (`"bike"`: the bicycle with an interval
+/// disturbance), inputs changing every step of 0.01.
+pub fn workload(model: &str, steps: usize) -> Workload {
+    let t = |k: usize| k as f64 * 0.01;
+    match model {
+        "quad" => Workload {
+            tape: quadrotor(),
+            bounds: Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }, Interval { lo: -0.5, hi: 0.5 }]),
+            lo: vec![-0.1, -0.1, -0.1, -0.1, -0.05, -0.05],
+            hi: vec![0.1, 0.1, 0.1, 0.1, 0.05, 0.05],
+            u: (0..steps).flat_map(|k| [9.81 + 0.5 * t(k).sin(), 0.3 * (2.0 * t(k)).cos()]).collect(),
+        },
+        "bike" => Workload {
+            tape: bicycle(),
+            bounds: Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]),
+            lo: vec![-0.5, -0.5, -0.05, 20.0],
+            hi: vec![0.5, 0.5, 0.05, 20.0],
+            u: (0..steps).flat_map(|k| [-2.0 - 10.0 * t(k), 0.3 * (3.0 * t(k)).sin()]).collect(),
+        },
+        other => panic!("unknown model {other}: quad or bike"),
+    }
+}
 
 /// Planar quadrotor, eq. 3.19: x = [y, vy, z, vz, th, om], u = [u1, u2], w = [w1, w2].
 pub fn quadrotor() -> Tape {

@@ -86,26 +86,15 @@ impl Plan {
             }
         }
         let full = (0..tape.len() as u32).filter(|&o| used[o as usize]).collect();
-        let (mut face, mut in_face, mut ws) = (vec![], vec![], vec![]);
-        for i in 0..n {
-            let w: Vec<u32> = match mode {
-                DisturbanceMode::Box => vec![],
-                DisturbanceMode::Face => (0..tape.p()).filter(|&k| bounds.depends_on_state(k, i)).map(|k| k as u32).collect(),
-            };
-            let ops: Vec<u32> = tape
-                .ancestors(i)
-                .iter()
-                .copied()
-                .filter(|&o| tape.depends_on_x(o as usize, i) || w.iter().any(|&k| tape.depends_on_w(o as usize, k as usize)))
-                .collect();
-            let mut mark = vec![false; tape.len()];
-            for &o in &ops {
-                mark[o as usize] = true;
-            }
-            face.push(ops);
-            in_face.push(mark);
-            ws.push(w);
-        }
+        let (face, ws) = crate::embed::face_lists(tape, bounds, mode);
+        let in_face = face
+            .iter()
+            .map(|ops| {
+                let mut mark = vec![false; tape.len()];
+                ops.iter().for_each(|&o| mark[o as usize] = true);
+                mark
+            })
+            .collect();
         Plan { full, face, in_face, ws }
     }
 }

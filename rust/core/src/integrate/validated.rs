@@ -90,6 +90,8 @@ pub(super) struct Validator<'e, 'a> {
     k5_u: Vec<Interval>,
     /// The slack per box end (lower ends, then upper ends), carried over as the next step's guess.
     gamma: Vec<f64>,
+    /// The slack the last proven check needed, per box end.
+    guess: Vec<f64>,
     pos: Vec<Fn1>,
     der: Vec<Fn1>,
     defect: Vec<f64>,
@@ -126,6 +128,7 @@ impl<'e, 'a> Validator<'e, 'a> {
             k5_starts: false,
             k5_u: Vec::new(),
             gamma: vec![0.0; 2 * n],
+            guess: vec![0.0; 2 * n],
             pos: vec![f; 2 * n],
             der: vec![f; 2 * n],
             defect: vec![0.0; 2 * n],
@@ -203,38 +206,45 @@ impl<'e, 'a> Validator<'e, 'a> {
         for (b, &ui) in self.u.iter_mut().zip(u) {
             *b = Band::constant(ui);
         }
-        // `guess`: the next step's slack guess once this step is proven (the slack it needed,
+        // once the step is proven: `self.guess` the next step's slack guess (the slack it needed,
         // with the same margin, and a floor of rounding size: a defect of exactly 0 is rounding
-        // noise away from failing the next check)
-        let mut guess: Option<Vec<f64>> = None;
+        // noise away from failing the next check), `swamped` whether the slack swamps the box
+        let mut proven: Option<bool> = None;
         for _ in 0..TRIES {
             self.curves(s, h);
             self.defects(t, h, u);
-            let ok = self.defect.iter().all(|&g| g >= 0.0);
-            if ok {
+            if self.defect.iter().all(|&g| g >= 0.0) {
                 for c in 0..2 * n {
                     // the curve's end, s_c -/+ gamma h, rounded outward
                     next[c] = if c < n { self.pos[c].r.lo.max(self.end(c, h).lo) } else { self.pos[c].r.hi.min(self.end(c, h).hi) };
                     hull[c] = if c < n { self.pos[c].r.lo } else { self.pos[c].r.hi };
                 }
-                let needed: Vec<f64> = (0..2 * n).map(|c| (self.gamma[c] - self.defect[c]).max(0.0)).collect();
+                // (slacks at the rounding floor count for neither test below)
+                let floor = |c: usize| 1e-9 * self.sc.k1[c].abs();
+                let swamped = (0..2 * n).any(|c| {
+                    let j = c % n;
+                    self.gamma[c] * h > SLACK_SHARE * ((s[n + j] - s[j]) + (self.cand[c] - s[c]).abs()) && self.gamma[c] > floor(c)
+                });
+                let mut loose = false;
+                for c in 0..2 * n {
+                    let needed = (self.gamma[c] - self.defect[c]).max(0.0);
+                    loose |= needed < 0.3 * self.gamma[c] && self.gamma[c] > floor(c);
+                    self.guess[c] = needed;
+                }
+                let first = proven.is_none();
+                proven = Some(swamped);
                 // a slack grown in one jump may be far more than needed (the first check of a step
                 // whose field changed, e.g. at an input switch): one more check with what it
                 // needed, keeping this proof if that fails
-                // (slacks at the rounding floor do not count)
-                let loose = (0..2 * n).any(|c| needed[c] < 0.3 * self.gamma[c] && self.gamma[c] > 1e-9 * self.sc.k1[c].abs());
-                let first = guess.is_none();
-                guess = Some(needed.iter().zip(&self.sc.k1).map(|(g, k)| g * 1.25 + 1e-12 * k.abs()).collect());
                 if first && loose {
                     for c in 0..2 * n {
-                        self.gamma[c] = self.gamma[c].min(needed[c] * 1.1);
+                        self.gamma[c] = self.gamma[c].min(self.guess[c] * 1.1);
                     }
                     continue;
                 }
             }
-            if let Some(g) = guess.take() {
-                // proven (by this check or the one before the tightening that failed)
-                return self.accept(g, s, h, may_halve);
+            if proven.is_some() {
+                break;
             }
             for (g, &d) in self.gamma.iter_mut().zip(&self.defect) {
                 if d < 0.0 {
@@ -246,27 +256,17 @@ impl<'e, 'a> Validator<'e, 'a> {
                 return false;
             }
         }
-        if let Some(g) = guess {
-            return self.accept(g, s, h, may_halve);
+        match proven {
+            // a proof whose slack swamps the box is refused while the step may still be halved
+            Some(swamped) if !(swamped && may_halve) => {
+                for c in 0..2 * n {
+                    self.gamma[c] = self.guess[c] * 1.25 + 1e-12 * self.sc.k1[c].abs();
+                }
+                self.k5_starts = true;
+                true
+            }
+            _ => false,
         }
-        false
-    }
-
-    /// Keep a proven step (its next slack guess `g`), unless its slack swamps the box and the step
-    /// may still be halved.
-    fn accept(&mut self, g: Vec<f64>, s: &[f64], h: f64, may_halve: bool) -> bool {
-        let n = s.len() / 2;
-        let swamped = (0..2 * n).any(|c| {
-            let j = c % n;
-            // (slacks at the rounding floor do not count)
-            self.gamma[c] * h > SLACK_SHARE * ((s[n + j] - s[j]) + (self.cand[c] - s[c]).abs()) && self.gamma[c] > 1e-9 * self.sc.k1[c].abs()
-        });
-        if swamped && may_halve {
-            return false;
-        }
-        self.gamma = g;
-        self.k5_starts = true;
-        true
     }
 
     /// The curve of box end `c` at the step's end, `s_c -/+ gamma h`, enclosed.
@@ -479,15 +479,7 @@ mod tests {
     use crate::tape::{Op::*, Tape};
 
     fn spec(dt: f64, steps: usize, substeps: usize, method: Method) -> ReachSpec {
-        ReachSpec {
-            dt,
-            steps,
-            substeps,
-            method,
-            t0: 0.0,
-            inflate: method != Method::Validated,
-            record: Record::All,
-        }
+        ReachSpec { dt, steps, substeps, method, t0: 0.0, inflate: method != Method::Validated, record: Record::All }
     }
 
     #[test]
@@ -496,33 +488,18 @@ mod tests {
         let tape = Tape::new(vec![X(0), W(0), Neg(0), Add(2, 1)], vec![3], 1, 0, 1, 0).unwrap();
         let b = Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Box).unwrap();
-        let tube = reach(
-            &emb,
-            &[1.0],
-            &[2.0],
-            &Inputs::constant(&[], &[]),
-            &spec(0.01, 100, 1, Method::Validated),
-        )
-        .unwrap();
+        let tube = reach(&emb, &[1.0], &[2.0], &Inputs::constant(&[], &[]), &spec(0.01, 100, 1, Method::Validated)).unwrap();
         for k in 0..=100 {
             let e = (-(k as f64) * 0.01).exp();
             let (lo, hi) = (-0.5 + 1.5 * e, 0.5 + 1.5 * e);
             assert!(tube.lower[k] <= lo && tube.upper[k] >= hi, "step {k}");
-            // the slack is O(h^2) per unit time: about h^2 / 4 |x''| (1e-5 here at t = 1)
-            assert!(
-                lo - tube.lower[k] < 1e-5 && tube.upper[k] - hi < 1e-5,
-                "step {k}: {} {}",
-                lo - tube.lower[k],
-                tube.upper[k] - hi
-            );
+            // the slack is O(h^2) per unit time: about h^2 |x''| / 2 (below 1e-5 here up to t = 1)
+            assert!(lo - tube.lower[k] < 1e-5 && tube.upper[k] - hi < 1e-5, "step {k}: {} {}", lo - tube.lower[k], tube.upper[k] - hi);
         }
         // the step enclosures hold the samples on both sides and the exact tube inside the step
         for k in 0..100 {
             let (sl, su) = (tube.step_lower[k], tube.step_upper[k]);
-            assert!(
-                sl <= tube.lower[k].min(tube.lower[k + 1])
-                    && su >= tube.upper[k].max(tube.upper[k + 1])
-            );
+            assert!(sl <= tube.lower[k].min(tube.lower[k + 1]) && su >= tube.upper[k].max(tube.upper[k + 1]));
             for j in 1..10 {
                 let e = (-(k as f64 + 0.1 * j as f64) * 0.01).exp();
                 assert!(sl <= -0.5 + 1.5 * e && su >= 0.5 + 1.5 * e);
@@ -535,26 +512,8 @@ mod tests {
     #[test]
     fn pendulum_tube_is_as_tight_as_rk4_and_batches_agree() {
         // x0' = x1, x1' = -4 sin(x0) - 0.5 x1 + u: kinks where sin's extremum enters the box
-        let tape = Tape::new(
-            vec![
-                X(0),
-                X(1),
-                U(0),
-                Sin(0),
-                Const(-4.0),
-                Mul(4, 3),
-                Const(-0.5),
-                Mul(6, 1),
-                Add(5, 7),
-                Add(8, 2),
-            ],
-            vec![1, 9],
-            2,
-            1,
-            0,
-            0,
-        )
-        .unwrap();
+        let ops = vec![X(0), X(1), U(0), Sin(0), Const(-4.0), Mul(4, 3), Const(-0.5), Mul(6, 1), Add(5, 7), Add(8, 2)];
+        let tape = Tape::new(ops, vec![1, 9], 2, 1, 0, 0).unwrap();
         let b = Bounds::constant(&[]);
         for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
             let emb = Embedding::new(&tape, &b, &[], mode).unwrap();
@@ -563,32 +522,12 @@ mod tests {
             let rk = reach(&emb, &lo, &hi, &u, &spec(0.01, 300, 0, Method::Rk4)).unwrap();
             let va = reach(&emb, &lo, &hi, &u, &spec(0.01, 300, 0, Method::Validated)).unwrap();
             for j in 0..2 {
-                let (wr, wv) = (
-                    rk.upper[600 + j] - rk.lower[600 + j],
-                    va.upper[600 + j] - va.lower[600 + j],
-                );
-                assert!(
-                    wv >= wr * (1.0 - 1e-6) && wv < 1.01 * wr,
-                    "{mode:?} state {j}: validated {wv} vs RK4 {wr}"
-                );
+                let (wr, wv) = (rk.upper[600 + j] - rk.lower[600 + j], va.upper[600 + j] - va.lower[600 + j]);
+                assert!(wv >= wr * (1.0 - 1e-6) && wv < 1.01 * wr, "{mode:?} state {j}: validated {wv} vs RK4 {wr}");
             }
-            let problem = Problem {
-                x0_lo: &lo,
-                x0_hi: &hi,
-                inputs: u,
-            };
-            let items = vec![
-                BatchItem {
-                    embedding: 0,
-                    problem
-                };
-                3
-            ];
-            let batch = reach_batch(
-                std::slice::from_ref(&emb),
-                &items,
-                &spec(0.01, 300, 0, Method::Validated),
-            );
+            let problem = Problem { x0_lo: &lo, x0_hi: &hi, inputs: u };
+            let items = vec![BatchItem { embedding: 0, problem }; 3];
+            let batch = reach_batch(std::slice::from_ref(&emb), &items, &spec(0.01, 300, 0, Method::Validated));
             assert!(batch.iter().all(|t| t.as_ref().unwrap() == &va));
         }
     }
@@ -600,33 +539,11 @@ mod tests {
         let tape = Tape::new(vec![X(0), Sqrt(0), Neg(1)], vec![2], 1, 0, 0, 0).unwrap();
         let b = Bounds::constant(&[]);
         let emb = Embedding::new(&tape, &b, &[], DisturbanceMode::Face).unwrap();
-        assert!(reach(
-            &emb,
-            &[0.0],
-            &[1.0],
-            &Inputs::constant(&[], &[]),
-            &spec(0.01, 10, 0, Method::Rk4)
-        )
-        .is_ok());
-        let r = reach(
-            &emb,
-            &[0.0],
-            &[1.0],
-            &Inputs::constant(&[], &[]),
-            &spec(0.01, 10, 0, Method::Validated),
-        );
-        assert_eq!(r, Err(ReachError::NotValidated { step: 1 }));
-        assert!(ReachError::NotValidated { step: 3 }
-            .to_string()
-            .contains("step 3"));
+        let tube = |lo: f64, method| reach(&emb, &[lo], &[1.0], &Inputs::constant(&[], &[]), &spec(0.01, 10, 0, method));
+        assert!(tube(0.0, Method::Rk4).is_ok());
+        assert_eq!(tube(0.0, Method::Validated), Err(ReachError::NotValidated { step: 1 }));
+        assert!(ReachError::NotValidated { step: 3 }.to_string().contains("step 3"));
         // away from 0 it is smooth
-        assert!(reach(
-            &emb,
-            &[0.5],
-            &[1.0],
-            &Inputs::constant(&[], &[]),
-            &spec(0.01, 10, 0, Method::Validated)
-        )
-        .is_ok());
+        assert!(tube(0.5, Method::Validated).is_ok());
     }
 }

@@ -41,7 +41,8 @@ class Tape:
     def reach_mixed(self, x0_lo: F64, x0_hi: F64, u_lo: F64, u_hi: F64, bounds: Bounds, params: F64, dt: float,
                     steps: int, substeps: int, method: str, disturbance: str, t0: float, inflate: bool,
                     feedback: F64 | None, order: Sequence[int] | None, reference: F64,
-                    natural: bool, stop: float | None = None) -> tuple[F64, F64, F64, F64, F64]: ...
+                    natural: bool, stop: float | None = None
+                    ) -> tuple[F64, F64, F64, F64, F64, tuple[F64, F64] | None]: ...
     def reach_controlled(self, x0_lo: F64, x0_hi: F64, up: F64, down: F64, bounds: Bounds, params: F64, dt: float,
                          steps: int, substeps: int, method: str, disturbance: str, t0: float, inflate: bool,
                          reference: F64, band: F64, stop: float | None = None) -> tuple[F64, F64, F64, F64]: ...

@@ -124,7 +124,7 @@ def closed_loop_escape(tube: Tube, true_f: Callable[..., Any], box: Box, *, m: i
     ``tube.reference``, as the tube assumed. The loop is simulated as one traced system over
     ``(x, x_r)`` whose inputs are ``u_r`` and the reference's slope on each step, so the reference
     part is followed exactly; it is checked against ``tube.reference`` like the state against the
-    tube."""
+    tube (and, for a validated tube, against its step enclosures at the points inside every step)."""
     if tube.reference is None:
         raise ValueError("tube has no reference: it is not a mixed-Jacobian tube")
     ref = tube.reference
@@ -144,8 +144,13 @@ def closed_loop_escape(tube: Tube, true_f: Callable[..., Any], box: Box, *, m: i
 
     aug = System(loop, n=2 * n, m=m + n, p=p, name="closed_loop")
     empty = np.empty((steps, 0, 2 * n))
+    steps_hull = {}
+    if tube.step_lower is not None:
+        # (the reference is linear on each step: its ends bound it there)
+        steps_hull = dict(step_lower=np.hstack([tube.step_lower, np.minimum(ref[:-1], ref[1:])]),
+                          step_upper=np.hstack([tube.step_upper, np.maximum(ref[:-1], ref[1:])]))
     aug_tube = Tube(np.hstack([tube.lower, ref]), np.hstack([tube.upper, ref]), tube.times, empty, empty,
-                    tube.inner_times, tube.method, tube.disturbance)
+                    tube.inner_times, tube.method, tube.disturbance, **steps_hull)
     abox = Box(np.r_[box.lower, ref[0]], np.r_[box.upper, ref[0]])
     return monte_carlo_escape(aug_tube, aug, abox, u=np.hstack([ur, np.diff(ref, axis=0) / dt]), signals=signals,
                               dt=dt, fine=fine, count=count, rng=rng, tol=tol)

@@ -646,14 +646,17 @@ class System:
         branch), and there the plain tube can miss a true trajectory by ~1e-7; the widening costs
         about 1e-6 of width at dt = 0.01. ``inflate=False`` gives the plain RK4 / Euler tube.
 
-        ``method="validated"`` (natural embedding, here and in :meth:`reach_batch`) proves every
-        box instead of estimating: each step's box and its hull over the whole step
+        ``method="validated"`` (here, also with ``embedding="mixed-jacobian"`` or ``"both"``, and in
+        :meth:`reach_batch`) proves every box instead of estimating: each step's box and its hull over the whole step
         (``tube.step_lower`` / ``step_upper``) contain every true trajectory, in floating point, by
         a comparison argument checked over the step (see ``rust/core/src/integrate/validated.rs``;
         ``inflate`` is not used). Its boxes are wider than RK4's by O(dt^2) (about dt^2 |x''| / 2
         per unit time: 4e-5 at t = 1 for |x''| ~ 1 at dt = 0.01). A step the check cannot prove is halved (up to 4 times); past that the
         call raises a ValueError naming the step (a function not Lipschitz there: a square root
-        or a division at 0, a pole of tan): never an unproven box.
+        or a division at 0, a pole of tan): never an unproven box. With the Jacobian-based
+        embedding the proof is for the closed loop with ``x_r(t)`` linear between the reference's
+        samples; its mixed Jacobian and disturbance bounds are taken over each step's hull, which
+        costs a little width where the bounds grow with the box (1-3 % over 2 s on eq. 7.30).
 
         ``embedding="mixed-jacobian"`` is the Jacobian-based embedding of thesis ch. 7.4 (eq. 7.27)
         around a reference trajectory x_r: on each face F of the box the field is ``f(c) + (Mx +
@@ -790,13 +793,16 @@ class System:
             elif ref.shape != (steps + 1, self.n):
                 raise ValueError(f"reference must be a state ({self.n},) or a trajectory (steps + 1, n) = "
                                  f"({steps + 1}, {self.n}), got shape {ref.shape}")
-        L, U, IL, IU, R = self._tape.reach_mixed(
+        L, U, IL, IU, R, steps_hull = self._tape.reach_mixed(
             np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
             np.ascontiguousarray(uh[0]), as_bounds(w, self.p)._core, self._params.vector(params), dt, steps,
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
             np.ascontiguousarray(ref), embedding == "both", stop)
         times, inner_t, kept = _tube_times(t0, dt, L.shape[0] - 1, substeps)
-        return _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept, embedding, R)
+        tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept, embedding, R)
+        if steps_hull is not None:
+            tube.__dict__["step_lower"], tube.__dict__["step_upper"] = steps_hull
+        return tube
 
     def prepare(self, *, dt: float, steps: int, w: Any = None, method: Method = "rk4",
                 disturbance: DisturbanceMode = "face", substeps: int = 0, t0: float = 0.0, inflate: bool = True,

@@ -557,7 +557,8 @@ impl PyTape {
     /// steps, m) lower / upper, `feedback` K (m, n) or None, `order` of the mixed Jacobian or None,
     /// `reference` (1, n) (integrated alongside from there) or (steps + 1, n) (given), `natural`:
     /// intersect with the natural embedding's field. Returns (lower, upper, inner lower, inner
-    /// upper, reference); with `stop` as many rows as were integrated (see the core's `reach_mixed`).
+    /// upper, reference, step enclosures: (lower, upper) for method 'validated', else None); with
+    /// `stop` as many rows as were integrated (see the core's `reach_mixed`).
     #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural, stop=None))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_mixed<'py>(
@@ -581,7 +582,7 @@ impl PyTape {
         reference: PyReadonlyArray2<f64>,
         natural: bool,
         stop: Option<f64>,
-    ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr2<'py>)> {
+    ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr2<'py>, Option<(Arr2<'py>, Arr2<'py>)>)> {
         use reachbox_core::embed::mixed::MixedEmbedding;
         use reachbox_core::integrate::mixed::{reach_mixed, Reference};
         let tape = self.tape.clone();
@@ -617,11 +618,17 @@ impl PyTape {
             let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
             reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop, w).map_err(|e| e.to_string())
         })?;
-        let t = res.map_err(verr)?;
+        let mut t = res.map_err(verr)?;
         let rows = t.reference.len() / n.max(1);
         let reference = Array2::from_shape_vec((rows, n), t.reference).unwrap().into_pyarray(py);
+        let step = if method == Method::Validated {
+            let a2 = |v: Vec<f64>| Array2::from_shape_vec((rows - 1, n), v).unwrap().into_pyarray(py);
+            Some((a2(std::mem::take(&mut t.tube.step_lower)), a2(std::mem::take(&mut t.tube.step_upper))))
+        } else {
+            None
+        };
         let (lo, hi, il, ih) = tube_arrays(py, t.tube, n, substeps);
-        Ok((lo, hi, il, ih, reference))
+        Ok((lo, hi, il, ih, reference, step))
     }
 
     /// A controlled-invariant tube (eqs. 6.7-6.10): box x0 (n,), the inputs applied on lower /

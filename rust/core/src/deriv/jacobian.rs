@@ -158,23 +158,61 @@ pub fn mixed(
     out: &mut [Interval],
     f_center: Option<&mut [Interval]>,
 ) -> Result<(), JacobianError> {
+    assert!(center.len() == z.len(), "mixed jacobian: argument lengths");
+    mixed_around(tape, z, center.iter().map(|&c| Interval::point(c)), order, Interval::point(t), params, s, out, f_center)
+}
+
+/// [`mixed`] around every centre of the box `center` (inside `z`) at every time of `t`: column
+/// `order[k]` encloses the partial over the box whose variables `order[0..=k]` range over `z` and
+/// the others over `center`, so `f(z) - f(c) in M (z - c)` holds for every `c` of `center` (the
+/// mean-value argument of eq. 7.18 for each `c`). The validated mixed-Jacobian tubes use it with
+/// the reference's range over a step as the centre.
+#[allow(clippy::too_many_arguments)]
+pub fn mixed_box(
+    tape: &Tape,
+    z: &[Interval],
+    center: &[Interval],
+    order: Option<&[usize]>,
+    t: Interval,
+    params: &[f64],
+    s: &mut Scratch<Interval>,
+    out: &mut [Interval],
+    f_center: Option<&mut [Interval]>,
+) -> Result<(), JacobianError> {
+    assert!(center.len() == z.len(), "mixed jacobian: argument lengths");
+    mixed_around(tape, z, center.iter().copied(), order, t, params, s, out, f_center)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn mixed_around(
+    tape: &Tape,
+    z: &[Interval],
+    center: impl Iterator<Item = Interval>,
+    order: Option<&[usize]>,
+    t: Interval,
+    params: &[f64],
+    s: &mut Scratch<Interval>,
+    out: &mut [Interval],
+    f_center: Option<&mut [Interval]>,
+) -> Result<(), JacobianError> {
     let vars = s.vars.len();
-    assert!(z.len() == vars && center.len() == vars, "mixed jacobian: argument lengths");
+    assert!(z.len() == vars, "mixed jacobian: argument lengths");
     if let Some(order) = order {
         if !is_permutation(order, vars) {
             return Err(JacobianError::NotAPermutation { len: order.len(), vars });
         }
     }
-    for (j, (&cj, zj)) in center.iter().zip(z).enumerate() {
-        if cj.is_nan() || zj.lo.is_nan() || zj.hi.is_nan() {
+    for (j, (cj, zj)) in center.zip(z).enumerate() {
+        if cj.lo.is_nan() || cj.hi.is_nan() || zj.lo.is_nan() || zj.hi.is_nan() {
             return Err(JacobianError::NotANumber { var: j });
         }
-        if !zj.contains(cj) {
-            return Err(JacobianError::CenterOutside { var: j, value: cj, lo: zj.lo, hi: zj.hi });
+        if !zj.contains_interval(&cj) {
+            let value = if cj.lo < zj.lo { cj.lo } else { cj.hi };
+            return Err(JacobianError::CenterOutside { var: j, value, lo: zj.lo, hi: zj.hi });
         }
-        s.vars[j] = Interval::point(cj);
+        s.vars[j] = cj;
     }
-    sweep(tape, Some(z), order, Interval::point(t), params, s, out, f_center);
+    sweep(tape, Some(z), order, t, params, s, out, f_center);
     Ok(())
 }
 

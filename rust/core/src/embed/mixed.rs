@@ -126,6 +126,23 @@ impl<'a> MixedEmbedding<'a> {
     pub fn tape(&self) -> &Tape {
         self.tape
     }
+    pub fn bounds(&self) -> &Bounds {
+        self.bounds
+    }
+    pub fn params(&self) -> &[f64] {
+        self.params
+    }
+    pub fn order(&self) -> Option<&[usize]> {
+        self.order
+    }
+    /// The nonzero entries `(l, j, K_lj)` of the gain.
+    pub fn gain(&self) -> &[(usize, usize, f64)] {
+        &self.gain
+    }
+    /// The disturbances bounded again on the faces of state `i`.
+    pub fn face_disturbances(&self, i: usize) -> &[usize] {
+        &self.face_w[i]
+    }
 
     pub fn workspace(&self) -> MixedWorkspace {
         let (n, m, p) = (self.tape.n(), self.tape.m(), self.tape.p());

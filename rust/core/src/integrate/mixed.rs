@@ -2,8 +2,12 @@
 //! trajectory integrated together (state `[lo, hi, x_r]`), optionally intersected with the natural
 //! embedding's field (each is an inclusion of `f`, so their intersection is one, never looser).
 
+use super::band::{Band, Fn1};
+use crate::ops::TapeValue;
 use super::step::*;
+use super::validated::{check_substeps, prove_step, NaturalCheck, StepCheck, Validator};
 use super::*;
+use crate::deriv::jacobian::{self, Scratch};
 use crate::embed::mixed::{MixedEmbedding, MixedWorkspace};
 
 /// A mixed-Jacobian tube and its reference: `(steps + 1) x n` reference states.
@@ -41,6 +45,19 @@ struct MixedField<'e, 'a> {
     /// The current segment's slope of the reference.
     slope: Vec<f64>,
     natural: Option<Natural<'e, 'a>>,
+}
+
+impl<'e, 'a> MixedField<'e, 'a> {
+    fn new(emb: &'e MixedEmbedding<'a>, natural: Option<&'e Embedding<'a>>) -> MixedField<'e, 'a> {
+        let (n, m) = (emb.tape().n(), emb.tape().m());
+        let z = Interval::point(0.0);
+        MixedField {
+            emb,
+            ws: emb.workspace(),
+            slope: vec![0.0; n],
+            natural: natural.map(|e| Natural { emb: e, ws: e.workspace(), dx: vec![z; n], u: vec![z; m], lo: vec![0.0; n], hi: vec![0.0; n] }),
+        }
+    }
 }
 
 impl VectorField<[Interval]> for MixedField<'_, '_> {
@@ -99,6 +116,215 @@ fn nominal(emb: &MixedEmbedding, x0: &[f64], inputs: &Inputs, spec: &ReachSpec) 
     Ok(out)
 }
 
+/// The validated check of the Jacobian-based embedding over one step (`method = Validated`, see
+/// [`super::validated`]): the field on each face, `f(c) + (Mx + Mu K)(F - x_r) + Mu (u - u_r) +
+/// Mw (W_F - w_r)` as [`MixedEmbedding::eval`] writes it, with the reference the exact line
+/// `x_r(t)` between the step's samples (the controller's). Over the step, `[Mx Mu Mw]` is one
+/// mixed Jacobian over the hull of the step's boxes, inputs and bounds, around every centre the
+/// step reaches (`jacobian::mixed_box`: the reference's range), so eq. 7.26 holds at every time of
+/// the step with the centre `c(t) = (x_r(t), u_r, w_r)`; `f(c(t))`, `F(t) - x_r(t)` are bands.
+/// With `natural`, the natural embedding's check under the inputs `u + K (X - x_r)` over the step
+/// is taken where it is the larger (both bound the same field from the same side).
+struct MixedCheck<'e, 'a> {
+    emb: &'e MixedEmbedding<'a>,
+    /// The candidate's field (and its state `[lo, hi, x_r]`).
+    field: MixedField<'e, 'a>,
+    s3: Vec<f64>,
+    ds3: Vec<f64>,
+    natural: Option<NaturalCheck<'e, 'a>>,
+    nat_defect: Vec<f64>,
+    /// The step's reference line `x_r(t) = a + b (t - t_k)`: `a`, `b` (float and enclosure), `t_k`.
+    a: Vec<f64>,
+    b: Vec<f64>,
+    bi: Vec<Interval>,
+    tk: Interval,
+    xr: Vec<Fn1>,
+    /// The step's box, its hull with the reference (then the inputs and bounds), the centre.
+    x: Vec<Interval>,
+    z: Vec<Interval>,
+    c: Vec<Interval>,
+    dx: Vec<Interval>,
+    /// `X - x_r` over the step (not hulled with 0: on a face the state is in the box), a face
+    /// and its inputs.
+    dface: Vec<Interval>,
+    face: Vec<Interval>,
+    uface: Vec<Interval>,
+    jac: Scratch<Interval>,
+    m: Vec<Interval>,
+    a_m: Vec<Interval>,
+    dxb: Vec<Band>,
+    xb: Vec<Band>,
+    ub: Vec<Band>,
+    wb: Vec<Band>,
+    v: Vec<Band>,
+}
+
+impl<'e, 'a> MixedCheck<'e, 'a> {
+    fn new(emb: &'e MixedEmbedding<'a>, natural: Option<&'e Embedding<'a>>) -> MixedCheck<'e, 'a> {
+        let tape = emb.tape();
+        let (n, m, p) = (tape.n(), tape.m(), tape.p());
+        let vars = n + m + p;
+        let z = Interval::point(0.0);
+        let e = Band::constant(z);
+        MixedCheck {
+            emb,
+            field: MixedField::new(emb, natural),
+            s3: vec![0.0; 3 * n],
+            ds3: vec![0.0; 3 * n],
+            natural: natural.map(NaturalCheck::new),
+            nat_defect: vec![0.0; 2 * n],
+            a: vec![0.0; n],
+            b: vec![0.0; n],
+            bi: vec![z; n],
+            tk: z,
+            xr: vec![Fn1::constant(z); n],
+            x: vec![z; n],
+            z: vec![z; vars],
+            c: vec![z; vars],
+            dx: vec![z; n],
+            dface: vec![z; n],
+            face: vec![z; n],
+            uface: vec![z; m],
+            jac: Scratch::new(tape),
+            m: vec![z; n * vars],
+            a_m: vec![z; n * n],
+            dxb: vec![e; n],
+            xb: vec![e; n],
+            ub: vec![e; m],
+            wb: vec![e; p],
+            v: vec![e; tape.len()],
+        }
+    }
+
+    /// The reference of the step from `from` (at `t_k`) to `to` over `dt`.
+    fn line(&mut self, from: &[f64], to: &[f64], tk: Interval, dt: f64) {
+        let pt = Interval::point;
+        for j in 0..from.len() {
+            self.a[j] = from[j];
+            self.b[j] = (to[j] - from[j]) / dt;
+            self.bi[j] = pt(to[j]).sub(pt(from[j])).div(pt(dt));
+        }
+        self.tk = tk;
+    }
+}
+
+impl StepCheck for MixedCheck<'_, '_> {
+    fn n(&self) -> usize {
+        self.emb.tape().n()
+    }
+
+    fn field(&mut self, s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
+        let n = self.n();
+        self.s3[..2 * n].copy_from_slice(s);
+        for j in 0..n {
+            self.s3[2 * n + j] = self.a[j] + (t - self.tk.lo) * self.b[j];
+        }
+        self.field.eval(&self.s3, t, u, &mut self.ds3);
+        ds.copy_from_slice(&self.ds3[..2 * n]);
+    }
+
+    fn defects(&mut self, pos: &[Fn1], der: &[Fn1], t: Interval, h: f64, u: &[Interval], defect: &mut [f64]) {
+        let emb = self.emb;
+        let (tape, bounds, params) = (emb.tape(), emb.bounds(), emb.params());
+        let (n, m, p) = (tape.n(), tape.m(), tape.p());
+        let vars = n + m + p;
+        let pt = Interval::point;
+        // the reference over the step: a + b (t - t_k), the offsets enclosed
+        let half = pt(0.5 * h);
+        let (o0, o1, om) = (t.sub(self.tk), t.add(pt(h)).sub(self.tk), t.add(half).sub(self.tk));
+        for j in 0..n {
+            let (a, b) = (pt(self.a[j]), self.bi[j]);
+            self.xr[j] = Fn1 { v: a.add(b.mul(om)), r: a.add(b.mul(o0)).hull(a.add(b.mul(o1))), d: b.mul(half) };
+        }
+        // the step's box, X - x_r over it (hulled with 0: the box hulled with the reference), the
+        // closed-loop inputs over it, the centre (x_r's range, u_r, w_r)
+        for j in 0..n {
+            let (lo, hi, xr) = (pos[j], pos[n + j], self.xr[j]);
+            self.x[j] = Interval { lo: lo.r.lo, hi: hi.r.hi.max(lo.r.lo) };
+            self.z[j] = self.x[j].hull(xr.r);
+            self.c[j] = xr.r;
+            self.dxb[j] = Band { lo: lo.sub(xr), hi: hi.sub(xr) };
+            let (dl, dh) = (self.dxb[j].lo.tight().r.lo, self.dxb[j].hi.tight().r.hi);
+            self.dx[j] = Interval { lo: dl.min(0.0), hi: dh.max(0.0) };
+            self.dface[j] = Interval { lo: dl, hi: dh.max(dl) };
+        }
+        let (zx, zu) = self.z.split_at_mut(n);
+        emb.inputs(u, &self.dx, &mut zu[..m]);
+        for l in 0..m {
+            let ur = u[l].mid().clamp(u[l].lo, u[l].hi);
+            self.c[n + l] = pt(ur);
+            self.ub[l] = Band::constant(pt(ur));
+        }
+        let (cx, cu) = self.c.split_at_mut(n);
+        for k in 0..p {
+            let at_ref = bounds.eval(k, cx, &cu[..m]);
+            zu[m + k] = bounds.eval(k, zx, &zu[..m]).hull(at_ref);
+            cu[m + k] = pt(at_ref.mid().clamp(at_ref.lo, at_ref.hi));
+            self.wb[k] = Band::constant(cu[m + k]);
+        }
+        let times = Interval { lo: t.lo, hi: t.add(pt(h)).hi };
+        let ok = jacobian::mixed_box(tape, &self.z, &self.c, emb.order(), times, params, &mut self.jac, &mut self.m, None).is_ok();
+        if !ok {
+            defect.fill(f64::NAN);
+            return;
+        }
+        // f(c(t)) over the step
+        for j in 0..n {
+            self.xb[j] = Band::point(self.xr[j]);
+        }
+        let time = Band::point(Fn1 { v: t.add(half), r: times, d: half });
+        tape.eval(&self.xb, &self.ub, &self.wb, time, params, &mut self.v);
+        for i in 0..n {
+            let row = &self.m[i * vars..(i + 1) * vars];
+            // A = Mx + Mu K, and the face-independent constant Mu (u - u_r) + Mw (W - w_r)
+            self.a_m[i * n..(i + 1) * n].copy_from_slice(&row[..n]);
+            for &(l, j, k) in emb.gain() {
+                self.a_m[i * n + j] = self.a_m[i * n + j].add(row[n + l].mul(pt(k)));
+            }
+            let mut rest = pt(0.0);
+            for l in (0..m).filter(|&l| u[l].lo != u[l].hi) {
+                rest = rest.add(row[n + l].mul(u[l].sub(self.c[n + l])));
+            }
+            let fw = emb.face_disturbances(i);
+            for k in (0..p).filter(|k| !fw.contains(k)) {
+                rest = rest.add(row[n + m + k].mul(self.z[n + m + k].sub(self.c[n + m + k])));
+            }
+            let mut shared = self.v[tape.outputs()[i] as usize].add(Band::constant(rest));
+            for j in (0..n).filter(|&j| j != i) {
+                shared = shared.add(Band::constant(self.a_m[i * n + j]).mul(self.dxb[j]));
+            }
+            for upper in [false, true] {
+                let c = if upper { n + i } else { i };
+                let d = pos[c].sub(self.xr[i]);
+                let mut f = shared.add(Band::constant(self.a_m[i * n + i]).mul(Band::point(d)));
+                if !fw.is_empty() {
+                    // the face's own disturbance bounds over the step (with feedback, at the
+                    // face's inputs)
+                    self.face.copy_from_slice(&self.x);
+                    self.face[i] = pos[c].tight().r;
+                    let di = self.dface[i];
+                    self.dface[i] = d.tight().r;
+                    emb.inputs(u, &self.dface, &mut self.uface);
+                    self.dface[i] = di;
+                    for &k in fw {
+                        let dw = bounds.eval(k, &self.face, &self.uface).sub(self.c[n + m + k]);
+                        f = f.add(Band::constant(row[n + m + k].mul(dw)));
+                    }
+                }
+                defect[c] = if upper { der[c].sub(f.hi).min_value() } else { f.lo.sub(der[c]).min_value() };
+            }
+        }
+        if let Some(nat) = &mut self.natural {
+            // the natural field under the inputs over the step (f64::max keeps a known bound
+            // over NaN)
+            nat.defects(pos, der, t, h, &self.z[n..n + m], &mut self.nat_defect);
+            for (d, &e) in defect.iter_mut().zip(&self.nat_defect) {
+                *d = d.max(e);
+            }
+        }
+    }
+}
+
 /// The tube of `emb` from `[x0_lo, x0_hi]` around `reference` (any trajectory: it need not stay
 /// in the box, though the tube is tightest when it runs through the middle), with `natural`, if
 /// given, intersected into the field. Steps, sub-steps, the `inflate` widening and the errors are
@@ -120,7 +346,7 @@ pub fn reach_mixed(
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
     check_spec(spec)?;
-    check_records_all(spec, "the Jacobian-based embedding")?;
+    check_record_all(spec, "the Jacobian-based embedding")?;
     check_problem(tape, &Problem { x0_lo, x0_hi, inputs: *inputs }, spec)?;
     let own;
     let tr = match reference {
@@ -143,15 +369,10 @@ pub fn reach_mixed(
             return Err(ReachError::Args("the natural embedding must be of the same tape".into()));
         }
     }
-    let mut field = MixedField {
-        emb,
-        ws: emb.workspace(),
-        slope: vec![0.0; n],
-        natural: natural.map(|e| {
-            let z = Interval::point(0.0);
-            Natural { emb: e, ws: e.workspace(), dx: vec![z; n], u: vec![z; m], lo: vec![0.0; n], hi: vec![0.0; n] }
-        }),
-    };
+    if spec.method == Method::Validated {
+        return reach_mixed_validated(emb, natural, x0_lo, x0_hi, tr, inputs, spec, stop, watch);
+    }
+    let mut field = MixedField::new(emb, natural);
     let micro = spec.substeps + 1;
     let h = spec.dt / micro as f64;
     let mut out = MixedTube { tube: TubeData::zeros(n, spec), reference: vec![0.0; (spec.steps + 1) * n] };
@@ -198,6 +419,55 @@ pub fn reach_mixed(
         s[2 * n..].copy_from_slice(&tr[(k + 1) * n..(k + 2) * n]);
         record(&mut out, &s, k + 1);
         if stop.is_some_and(|eps| leaves(&s, &s[2 * n..], eps)) {
+            out.tube.truncate(k + 1, n, spec.substeps);
+            out.reference.truncate((k + 2) * n);
+            break;
+        }
+    }
+    Ok(out)
+}
+
+/// [`reach_mixed`] with `method = Validated`: every box, and the hull of the boxes over each
+/// step (`tube.step_lower` / `step_upper`), proven by [`MixedCheck`] for the closed loop `u = u_r
+/// + K (x - x_r(t))` with `x_r(t)` linear between the reference's samples.
+#[allow(clippy::too_many_arguments)]
+fn reach_mixed_validated(
+    emb: &MixedEmbedding,
+    natural: Option<&Embedding>,
+    x0_lo: &[f64],
+    x0_hi: &[f64],
+    tr: &[f64],
+    inputs: &Inputs,
+    spec: &ReachSpec,
+    stop: Option<f64>,
+    watch: &Watch,
+) -> Result<MixedTube, ReachError> {
+    let tape = emb.tape();
+    let (n, m) = (tape.n(), tape.m());
+    check_substeps(spec)?;
+    let mut out = MixedTube { tube: TubeData::zeros(n, spec), reference: tr.to_vec() };
+    let mut s = [x0_lo, x0_hi].concat();
+    let (mut next, mut piece, mut hull) = (vec![0.0; 2 * n], vec![0.0; 2 * n], vec![0.0; 2 * n]);
+    let mut u = vec![Interval::point(0.0); m];
+    let mut val = Validator::new(MixedCheck::new(emb, natural));
+    let pt = Interval::point;
+    out.tube.lower[..n].copy_from_slice(x0_lo);
+    out.tube.upper[..n].copy_from_slice(x0_hi);
+    for k in 0..spec.steps {
+        if watch.stopped() {
+            return Err(ReachError::Interrupted);
+        }
+        inputs.row(k, &mut u);
+        let tk = pt(spec.t0).add(pt(k as f64).mul(pt(spec.dt)));
+        val.check.line(&tr[k * n..(k + 1) * n], &tr[(k + 1) * n..(k + 2) * n], tk, spec.dt);
+        let tube = &mut out.tube;
+        prove_step(&mut val, spec, k, &u, &mut s, &mut next, &mut piece, &mut hull, |jm, b| tube.record_inner(b, n, k, jm, spec))?;
+        let row = (k + 1) * n..(k + 2) * n;
+        out.tube.lower[row.clone()].copy_from_slice(&s[..n]);
+        out.tube.upper[row].copy_from_slice(&s[n..]);
+        out.tube.step_lower[k * n..(k + 1) * n].copy_from_slice(&hull[..n]);
+        out.tube.step_upper[k * n..(k + 1) * n].copy_from_slice(&hull[n..]);
+        if stop.is_some_and(|eps| leaves(&s, &tr[(k + 1) * n..(k + 2) * n], eps)) {
             out.tube.truncate(k + 1, n, spec.substeps);
             out.reference.truncate((k + 2) * n);
             break;
@@ -277,5 +547,76 @@ mod tests {
         let every = ReachSpec { record: Record::Every(3), ..spec };
         let r = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &every, None, Watch::idle());
         assert!(matches!(r, Err(ReachError::Args(_))), "keeps every box");
+    }
+
+    /// The validated option on the same example: eq. 7.41's tube holds the exact one (in closed
+    /// form per step) at every sample and is within 1e-4 of it, its step enclosures hold
+    /// the exact tube inside every step, and eq. 7.30's (both modes, and with the natural field)
+    /// stays within 3 % of the RK4 tube's width.
+    #[test]
+    fn validated_tubes_contain_the_exact_ones() {
+        let steps = 200;
+        let spec = |method| ReachSpec { dt: 0.01, steps, substeps: 1, method, t0: 0.0, inflate: method == Method::Rk4, record: Record::All };
+        let xr: Vec<f64> = (0..=steps).map(|k| 5.0 * (-0.01 * k as f64).exp()).collect();
+        let ur: Vec<f64> = xr[..steps].iter().map(|v| -v).collect();
+        let inputs = Inputs { lo: &ur, hi: &ur, rows: steps, m: 1 };
+        let k = [-1.0];
+        let tape = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Neg(0), Add(4, 2), Add(3, 5)], vec![6], 1, 1, 1, 0).unwrap();
+        let bounds = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);
+        let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
+        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(Method::Validated), None, Watch::idle()).unwrap();
+        assert_eq!(t.tube.step_lower.len(), steps);
+        // the exact tube: with e = x - x_r(t) (x_r the chord on each step, slope s_k),
+        // e' = (u_r - s_k) - e + d, so each end moves as e_k(tau) = c +- 1 + (e_k - c -+ 1) e^-tau
+        let exact = |j: usize, tau: f64| {
+            let (mut el, mut eh) = (-0.25f64, 0.25f64);
+            for q in 0..=j.min(steps - 1) {
+                let slope = (xr[q + 1] - xr[q]) / 0.01;
+                let c = ur[q] - slope;
+                let span = if q < j { 0.01 } else { tau };
+                let e = (-span).exp();
+                el = c - 1.0 + (el - c + 1.0) * e;
+                eh = c + 1.0 + (eh - c - 1.0) * e;
+                if q == j {
+                    break;
+                }
+            }
+            let x = xr[j.min(steps - 1)] + tau * (xr[(j + 1).min(steps)] - xr[j.min(steps - 1)]) / 0.01;
+            let x = if j == steps { xr[steps] } else { x };
+            (x + el, x + eh)
+        };
+        for j in 0..=steps {
+            let (lo, hi) = exact(j, 0.0);
+            assert!(t.tube.lower[j] <= lo + 1e-12 && t.tube.upper[j] >= hi - 1e-12, "sample {j}");
+            assert!(lo - t.tube.lower[j] < 1e-4 && t.tube.upper[j] - hi < 1e-4, "sample {j}: {} {}", lo - t.tube.lower[j], t.tube.upper[j] - hi);
+        }
+        for j in 0..steps {
+            for q in 0..=10 {
+                let (lo, hi) = exact(j, 0.001 * q as f64);
+                assert!(t.tube.step_lower[j] <= lo + 1e-12 && t.tube.step_upper[j] >= hi - 1e-12, "step {j}");
+            }
+        }
+        // eq. 7.30 with a table, box and face modes, and intersected with the natural field
+        let tape730 = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Add(3, 2)], vec![4], 1, 1, 1, 0).unwrap();
+        let ax: Vec<f64> = (0..=4000).map(|i| -20.0 + 0.01 * i as f64).collect();
+        let lo: Vec<f64> = ax.iter().map(|x| -x - 1.0).collect();
+        let hi: Vec<f64> = ax.iter().map(|x| -x + 1.0).collect();
+        let table = GridTable::new(vec![Coord::X(0)], vec![ax], &lo, &hi, Interval::ENTIRE).unwrap();
+        let b730 = Bounds::new(vec![Component::Table(table.into())]);
+        for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
+            let emb = MixedEmbedding::new(&tape730, &b730, &[], mode, Some(&k), None).unwrap();
+            let nat = Embedding::new(&tape730, &b730, &[], mode).unwrap();
+            for natural in [None, Some(&nat)] {
+                let tube = |method| reach_mixed(&emb, natural, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(method), None, Watch::idle()).unwrap();
+                let (rk, va) = (tube(Method::Rk4), tube(Method::Validated));
+                let width = |t: &MixedTube| t.tube.upper[steps] - t.tube.lower[steps];
+                let ratio = width(&va) / width(&rk);
+                // (the bounds over the hull of each step's boxes cost a little where they grow with
+                // the box: 2.4 % in box mode here, where the width grows like e^t)
+                assert!((0.999..1.03).contains(&ratio), "{mode:?} natural {}: validated / RK4 width {ratio}", natural.is_some());
+                eprintln!("eq. 7.30 {mode:?} natural {}: validated / RK4 width {ratio:.5}", natural.is_some());
+                assert!((0..steps).all(|j| va.tube.step_lower[j] <= va.tube.lower[j].min(va.tube.lower[j + 1])));
+            }
+        }
     }
 }

@@ -209,6 +209,11 @@ pub fn check_spec(spec: &ReachSpec) -> Result<(), ReachError> {
 /// refuse other records.
 pub(crate) fn check_records_all(spec: &ReachSpec, what: &str) -> Result<(), ReachError> {
     not_validated(spec, what)?;
+    check_record_all(spec, what)
+}
+
+/// `record` is all (for the integrators that keep every box).
+pub(crate) fn check_record_all(spec: &ReachSpec, what: &str) -> Result<(), ReachError> {
     if spec.record != Record::All {
         return Err(ReachError::Args(format!("{what} keeps every box: record must be all")));
     }
@@ -296,6 +301,10 @@ impl TubeData {
         self.upper.truncate((steps + 1) * n);
         self.inner_lower.truncate(steps * substeps * n);
         self.inner_upper.truncate(steps * substeps * n);
+        if !self.step_lower.is_empty() {
+            self.step_lower.truncate(steps * n);
+            self.step_upper.truncate(steps * n);
+        }
     }
 
     /// Record the box `s = [lo (n), hi (n), ...]` after micro-step `jm` of step `k` when it is an

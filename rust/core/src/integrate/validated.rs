@@ -70,17 +70,63 @@ pub fn micro_steps(dt: f64, micro: usize) -> (f64, f64) {
 }
 
 
+/// What a validated step proves things about: an embedding of `n` states, its field at a box (in
+/// floats, for the candidate) and the defects of given curves over a step.
+pub(super) trait StepCheck {
+    fn n(&self) -> usize;
+    /// The embedding's field at the box `s = [lo, hi]` at time `t` into `ds` (2n).
+    fn field(&mut self, s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]);
+    /// Lower bounds over the step (real times `t + [0, h]`) of `d_i - L_i'` and `U_i' - dhat_i`
+    /// into `defect` (lower ends, then upper; NaN where nothing is known) for the box whose ends
+    /// are the curves `pos` with time derivatives `der` (module docs, step 3).
+    fn defects(&mut self, pos: &[Fn1], der: &[Fn1], t: Interval, h: f64, u: &[Interval], defect: &mut [f64]);
+}
+
 /// Per state: the ops its faces change (None: none) and the disturbances bounded on its faces.
 struct Faces {
     ops: Vec<Option<OpList>>,
     w: Vec<Vec<u32>>,
 }
 
-/// One problem's validated integration: the embedding, its scratch and the slack guesses.
-pub(super) struct Validator<'e, 'a> {
+/// The natural embedding's check: the face embedding evaluated on bands.
+pub(super) struct NaturalCheck<'e, 'a> {
     emb: &'e Embedding<'a>,
     faces: Faces,
     ws: crate::embed::Workspace,
+    x: Vec<Band>,
+    xh: Vec<Interval>,
+    u: Vec<Band>,
+    w: Vec<Band>,
+    w_box: Vec<Band>,
+    v: Vec<Band>,
+    v_box: Vec<Band>,
+}
+
+impl<'e, 'a> NaturalCheck<'e, 'a> {
+    pub(super) fn new(emb: &'e Embedding<'a>) -> NaturalCheck<'e, 'a> {
+        let tape = emb.tape();
+        let (n, p) = (tape.n(), tape.p());
+        let (ops, w) = crate::embed::face_lists(tape, emb.bounds(), emb.mode());
+        let ops = ops.into_iter().map(|o| if o.is_empty() { None } else { tape.op_list(o) }).collect();
+        let e = Band::constant(Interval::point(0.0));
+        NaturalCheck {
+            emb,
+            faces: Faces { ops, w },
+            ws: emb.workspace(),
+            x: vec![e; n],
+            xh: vec![Interval::point(0.0); n],
+            u: vec![e; tape.m()],
+            w: vec![e; p],
+            w_box: vec![e; p],
+            v: vec![e; tape.len()],
+            v_box: vec![e; tape.len()],
+        }
+    }
+}
+
+/// One problem's validated integration: the check, its scratch and the slack guesses.
+pub(super) struct Validator<C> {
+    pub(super) check: C,
     sc: Rk4Scratch,
     cand: Vec<f64>,
     k5: Vec<f64>,
@@ -95,13 +141,6 @@ pub(super) struct Validator<'e, 'a> {
     pos: Vec<Fn1>,
     der: Vec<Fn1>,
     defect: Vec<f64>,
-    x: Vec<Band>,
-    xh: Vec<Interval>,
-    u: Vec<Band>,
-    w: Vec<Band>,
-    w_box: Vec<Band>,
-    v: Vec<Band>,
-    v_box: Vec<Band>,
 }
 
 /// Where a proven step goes: the box at its end and the hull of its boxes (lower ends, then upper).
@@ -110,18 +149,12 @@ struct Proven<'s> {
     hull: &'s mut [f64],
 }
 
-impl<'e, 'a> Validator<'e, 'a> {
-    pub(super) fn new(emb: &'e Embedding<'a>) -> Validator<'e, 'a> {
-        let tape = emb.tape();
-        let (n, p) = (tape.n(), tape.p());
-        let (ops, w) = crate::embed::face_lists(tape, emb.bounds(), emb.mode());
-        let ops = ops.into_iter().map(|o| if o.is_empty() { None } else { tape.op_list(o) }).collect();
-        let e = Band::constant(Interval::point(0.0));
+impl<C: StepCheck> Validator<C> {
+    pub(super) fn new(check: C) -> Validator<C> {
+        let n = check.n();
         let f = Fn1::constant(Interval::point(0.0));
         Validator {
-            emb,
-            faces: Faces { ops, w },
-            ws: emb.workspace(),
+            check,
             sc: Rk4Scratch::new(2 * n),
             cand: vec![0.0; 2 * n],
             k5: vec![0.0; 2 * n],
@@ -132,13 +165,6 @@ impl<'e, 'a> Validator<'e, 'a> {
             pos: vec![f; 2 * n],
             der: vec![f; 2 * n],
             defect: vec![0.0; 2 * n],
-            x: vec![e; n],
-            xh: vec![Interval::point(0.0); n],
-            u: vec![e; tape.m()],
-            w: vec![e; p],
-            w_box: vec![e; p],
-            v: vec![e; tape.len()],
-            v_box: vec![e; tape.len()],
         }
     }
 
@@ -178,13 +204,10 @@ impl<'e, 'a> Validator<'e, 'a> {
     /// component's width plus its move) is refused: halving the step gives a far tighter one (a
     /// stiff component at a large step passes only with a slack that swamps the box).
     fn try_step(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], next: &mut [f64], hull: &mut [f64], may_halve: bool) -> bool {
-        let n = self.emb.tape().n();
+        let n = self.check.n();
         {
-            let (emb, ws) = (self.emb, &mut self.ws);
-            let mut field = |x: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| {
-                let (dl, dh) = ds.split_at_mut(n);
-                emb.eval(&x[..n], &x[n..], u, t, ws, dl, dh);
-            };
+            let check = &mut self.check;
+            let mut field = |x: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| check.field(x, t, u, ds);
             // the field at the step's start: the previous candidate's end field where the step
             // continues it under the same inputs (the start box is that end moved by the slack,
             // O(gamma h) away: only the candidate's accuracy depends on it, not the check)
@@ -203,16 +226,19 @@ impl<'e, 'a> Validator<'e, 'a> {
         if !self.cand.iter().chain(&self.k5).chain(&self.sc.k1).all(|v| v.is_finite()) {
             return false;
         }
-        for (b, &ui) in self.u.iter_mut().zip(u) {
-            *b = Band::constant(ui);
-        }
         // once the step is proven: `self.guess` the next step's slack guess (the slack it needed,
         // with the same margin, and a floor of rounding size: a defect of exactly 0 is rounding
         // noise away from failing the next check), `swamped` whether the slack swamps the box
         let mut proven: Option<bool> = None;
         for _ in 0..TRIES {
             self.curves(s, h);
-            self.defects(t, h, u);
+            self.check.defects(&self.pos, &self.der, t, h, u, &mut self.defect);
+            // NaN (no information) fails the check
+            for d in self.defect.iter_mut() {
+                if d.is_nan() {
+                    *d = f64::NEG_INFINITY;
+                }
+            }
             if self.defect.iter().all(|&g| g >= 0.0) {
                 for c in 0..2 * n {
                     // the curve's end, s_c -/+ gamma h, rounded outward
@@ -313,16 +339,29 @@ impl<'e, 'a> Validator<'e, 'a> {
         }
     }
 
-    /// The lower bounds over the step of `d_i - L_i'` and `U_i' - dhat_i` into `self.defect`
-    /// (module docs, step 3).
-    fn defects(&mut self, t: Interval, h: f64, u: &[Interval]) {
+}
+
+impl StepCheck for NaturalCheck<'_, '_> {
+    fn n(&self) -> usize {
+        self.emb.tape().n()
+    }
+    fn field(&mut self, s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
+        let n = self.n();
+        let (dl, dh) = ds.split_at_mut(n);
+        self.emb.eval(&s[..n], &s[n..], u, t, &mut self.ws, dl, dh);
+    }
+
+    fn defects(&mut self, pos: &[Fn1], der: &[Fn1], t: Interval, h: f64, u: &[Interval], defect: &mut [f64]) {
         let emb = self.emb;
         let (tape, bounds, params) = (emb.tape(), emb.bounds(), emb.params());
         let n = tape.n();
         for j in 0..n {
-            let (lo, hi) = (self.pos[j], self.pos[n + j]);
+            let (lo, hi) = (pos[j], pos[n + j]);
             self.x[j] = Band { lo, hi };
             self.xh[j] = Interval { lo: lo.r.lo, hi: hi.r.hi.max(lo.r.lo) };
+        }
+        for (b, &ui) in self.u.iter_mut().zip(u) {
+            *b = Band::constant(ui);
         }
         for k in 0..tape.p() {
             self.w_box[k] = Band::constant(bounds.eval(k, &self.xh, u));
@@ -361,7 +400,7 @@ impl<'e, 'a> Validator<'e, 'a> {
         for i in 0..n {
             let out = tape.outputs()[i] as usize;
             for lower in [true, false] {
-                let face = if lower { self.pos[i] } else { self.pos[n + i] };
+                let face = if lower { pos[i] } else { pos[n + i] };
                 let value = match &faces.ops[i] {
                     None => self.v_box[out],
                     Some(list) => {
@@ -382,24 +421,64 @@ impl<'e, 'a> Validator<'e, 'a> {
                         for &k in &faces.w[i] {
                             self.w[k as usize] = self.w_box[k as usize];
                         }
-                        self.x[i] = Band { lo: self.pos[i], hi: self.pos[n + i] };
+                        self.x[i] = Band { lo: pos[i], hi: pos[n + i] };
                         value
                     }
                 };
                 if lower {
-                    self.defect[i] = value.lo.sub(self.der[i]).min_value();
+                    defect[i] = value.lo.sub(der[i]).min_value();
                 } else {
-                    self.defect[n + i] = self.der[n + i].sub(value.hi).min_value();
+                    defect[n + i] = der[n + i].sub(value.hi).min_value();
                 }
             }
         }
-        // NaN (no information) fails the check
-        for d in self.defect.iter_mut() {
-            if d.is_nan() {
-                *d = f64::NEG_INFINITY;
-            }
+    }
+}
+
+/// At most [`MAX_MICRO`] micro-steps per step.
+pub(super) fn check_substeps(spec: &ReachSpec) -> Result<(), ReachError> {
+    if spec.substeps + 1 > MAX_MICRO {
+        return Err(ReachError::Args(format!("method 'validated' takes substeps <= {}, got {}", MAX_MICRO - 1, spec.substeps)));
+    }
+    Ok(())
+}
+
+/// Step `k` of a validated tube: its micro-steps proven from the box `s` (on return the box at
+/// the step's end), the hull of its boxes into `hull`; `inner(jm, box)` sees the box after each
+/// micro-step but the last. `next` and `piece` are work arrays (2n).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn prove_step<C: StepCheck>(
+    val: &mut Validator<C>,
+    spec: &ReachSpec,
+    k: usize,
+    u: &[Interval],
+    s: &mut Vec<f64>,
+    next: &mut Vec<f64>,
+    piece: &mut [f64],
+    hull: &mut [f64],
+    mut inner: impl FnMut(usize, &[f64]),
+) -> Result<(), ReachError> {
+    let n = s.len() / 2;
+    let micro = spec.substeps + 1;
+    let (h, h_last) = micro_steps(spec.dt, micro);
+    let pt = Interval::point;
+    hull.copy_from_slice(s);
+    for jm in 0..micro {
+        // the real start time t0 + k dt + jm h, enclosed
+        let t = pt(spec.t0).add(pt(k as f64).mul(pt(spec.dt))).add(pt(jm as f64).mul(pt(h)));
+        let hj = if jm + 1 == micro { h_last } else { h };
+        val.step(s, t, hj, u, next, piece).map_err(|_| ReachError::NotValidated { step: k + 1 })?;
+        check_box(next, n, k + 1)?;
+        for j in 0..n {
+            hull[j] = hull[j].min(piece[j]);
+            hull[n + j] = hull[n + j].max(piece[n + j]);
+        }
+        std::mem::swap(s, next);
+        if jm + 1 < micro {
+            inner(jm, s);
         }
     }
+    Ok(())
 }
 
 /// The validated tube of one problem into `out` (module docs), stopped and counted through
@@ -409,11 +488,7 @@ pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, ou
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
     let (steps, rec) = (spec.steps, spec.record);
-    let micro = spec.substeps + 1;
-    if micro > MAX_MICRO {
-        return Err(ReachError::Args(format!("method 'validated' takes substeps <= {}, got {}", MAX_MICRO - 1, spec.substeps)));
-    }
-    let (h, h_last) = micro_steps(spec.dt, micro);
+    check_substeps(spec)?;
     let mut s = [p.x0_lo, p.x0_hi].concat();
     let mut next = vec![0.0; 2 * n];
     let mut piece = vec![0.0; 2 * n];
@@ -424,8 +499,7 @@ pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, ou
         write(out.lower, r, &s[..n]);
         write(out.upper, r, &s[n..]);
     }
-    let pt = Interval::point;
-    let mut val = Validator::new(emb);
+    let mut val = Validator::new(NaturalCheck::new(emb));
     let mut blocks = Blocks::new(watch, steps, 1);
     loop {
         let block = match blocks.next_block() {
@@ -435,30 +509,18 @@ pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, ou
         };
         for k in block {
             p.inputs.row(k, &mut row);
-            hull.copy_from_slice(&s);
             let inner_row = rec.inner_row(k, steps);
-            for jm in 0..micro {
-                // the real start time t0 + k dt + jm h, enclosed
-                let t = pt(spec.t0).add(pt(k as f64).mul(pt(spec.dt))).add(pt(jm as f64).mul(pt(h)));
-                let hj = if jm + 1 == micro { h_last } else { h };
-                if val.step(&s, t, hj, &row, &mut next, &mut piece).is_err() {
-                    blocks.finish();
-                    return Err(ReachError::NotValidated { step: k + 1 });
-                }
-                if let Err(e) = check_box(&next, n, k + 1) {
-                    blocks.finish();
-                    return Err(e);
-                }
-                for j in 0..n {
-                    hull[j] = hull[j].min(piece[j]);
-                    hull[n + j] = hull[n + j].max(piece[n + j]);
-                }
-                std::mem::swap(&mut s, &mut next);
-                if let (true, Some(r)) = (jm + 1 < micro, inner_row) {
+            let (il, iu) = (&mut *out.inner_lower, &mut *out.inner_upper);
+            let proven = prove_step(&mut val, spec, k, &row, &mut s, &mut next, &mut piece, &mut hull, |jm, b| {
+                if let Some(r) = inner_row {
                     let at = r * spec.substeps + jm;
-                    write(out.inner_lower, at, &s[..n]);
-                    write(out.inner_upper, at, &s[n..]);
+                    write(il, at, &b[..n]);
+                    write(iu, at, &b[n..]);
                 }
+            });
+            if let Err(e) = proven {
+                blocks.finish();
+                return Err(e);
             }
             if let Some(r) = rec.row(k + 1, steps) {
                 write(out.lower, r, &s[..n]);

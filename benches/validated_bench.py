@@ -2,7 +2,9 @@
 Python: `python benches/validated_bench.py [rounds]`. 100 steps of 0.01 on the planar quadrotor
 (interval wind) and the bicycle (interval disturbance), face mode; rounds alternate the two
 methods; medians of the rounds' best-of-3. The engine-only ratio (no Python call overhead) is
-`cargo run --release -p reachbox-bench --example validated`."""
+`cargo run --release -p reachbox-bench --example validated`. Then the Jacobian-based embedding
+(`embedding="mixed-jacobian"`, 100 steps of 0.01): the quadrotor with its wind table (test
+settings of tests/test_mixed_tubes.py) and the bicycle, against its inflate=True RK4 tube."""
 
 import sys
 import timeit
@@ -21,8 +23,17 @@ cases = {
     "bicycle": (bicycle(), rb.Box.from_center([0.0, 0.0, 0.0, 20.0], [0.5, 0.5, 0.05, 0.0]), maneuver(t),
                 rb.ConstantBounds([-3.0], [3.0])),
 }
-for name, (sys_, box, u, w) in cases.items():
+sys.path.insert(0, "tests")
+import test_mixed_tubes as MT  # noqa: E402
+
+mixed = {
+    "quadrotor, mixed-jacobian": (planar_quadrotor(), MT.QBOX, MT.QU, MT.wind_table(0.05)),
+    "bicycle, mixed-jacobian": (bicycle(), MT.BBOX, maneuver(t), rb.ConstantBounds([-2.0], [2.0])),
+}
+for name, (sys_, box, u, w) in {**cases, **mixed}.items():
     kw = dict(u=u, w=w, dt=0.01, steps=100)
+    if "mixed" in name:
+        kw["embedding"] = "mixed-jacobian"
     rk = lambda: sys_.reach(box, **kw)
     va = lambda: sys_.reach(box, **kw, method="validated")
     a, b = [], []

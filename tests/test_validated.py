@@ -16,6 +16,7 @@ import reachbox as rb
 import test_soundness as S
 from reachbox.montecarlo import monte_carlo_escape
 from reachbox.studies.vehicle import maneuver
+import test_mixed_tubes as MT
 
 V = "validated"
 MODES = ("box", "face")
@@ -242,8 +243,6 @@ def test_bad_input_and_unprovable_steps():
     with pytest.raises(ValueError, match="substeps <= 255"):
         q.reach(S.QBOX, u=S.QU, w=w, dt=0.01, steps=100, method=V, substeps=300)
     with pytest.raises(ValueError, match="validated"):
-        q.reach(S.QBOX, u=S.QU, w=w, dt=0.01, steps=100, method=V, embedding="mixed-jacobian")
-    with pytest.raises(ValueError, match="validated"):
         q.reach(S.QBOX, u=S.QU[0], w=w, dt=0.01, steps=100, method=V, sensitivity=True)
     with pytest.raises(ValueError, match="validated"):
         q.prepare(dt=0.01, steps=10, w=w, method=V)
@@ -265,3 +264,106 @@ def test_large_steps_are_halved_not_swamped():
         assert tube.upper[-1, 0] - hi[-1] < 0.5 * (hi[-1] - lo[-1]), (dt, tube.upper[-1, 0], hi[-1])
     rk4 = s.reach(rb.Box([1.0], [2.0]), w=w, dt=0.1, steps=5)
     assert rk4.upper[-1, 0] - rk4.lower[-1, 0] > 1e6  # RK4's amplification at -100 dt = -10 is 291
+
+
+# ------------------------------------------------------------------ the Jacobian-based embedding
+
+def check_loop(tube, f, n, m, p, K, box, u, sig, dt, count=S.COUNT, seed=0):
+    """closed_loop_escape on a validated mixed-Jacobian tube (its step enclosures checked too)."""
+    assert tube.step_lower is not None and tube.step_lower.shape == (tube.steps, n)
+    r = MT.check_closed_loop(tube, f, n, m, p, K, box, u, sig, dt, count=count, seed=seed)
+    assert (tube.step_lower <= np.minimum(tube.lower[:-1], tube.lower[1:])).all()
+    assert (tube.step_upper >= np.maximum(tube.upper[:-1], tube.upper[1:])).all()
+    return r
+
+
+def mixed_ratio(system, box, **kw):
+    """The validated tube and its final width over the inflate=True RK4 tube's, per state."""
+    va = system.reach(box, method=V, **kw)
+    rk = system.reach(box, **kw)
+    np.testing.assert_array_equal(va.reference, rk.reference)
+    return va, widths(va) / widths(rk)
+
+
+@pytest.mark.parametrize("mode,embedding", [("box", "mixed-jacobian"), ("face", "both")])
+def test_mixed_jacobian_quadrotor_wind_table(mode, embedding, quadrotor):
+    noise = 0.05
+    tube, ratio = mixed_ratio(quadrotor, MT.QBOX, u=MT.QU, w=MT.wind_table(noise), dt=0.01, steps=100,
+                              disturbance=mode, embedding=embedding)
+    assert (ratio >= 1 - 1e-9).all() and (ratio < 1.02).all(), ratio
+    check_loop(tube, MT.quad_true, 6, 2, 2, None, MT.QBOX, MT.QU, MT.signals([-noise] * 2, [noise] * 2, 100 * S.FINE),
+               0.01)
+
+
+def test_mixed_jacobian_bicycle(bike):
+    u = maneuver(np.arange(100) * 0.01)
+    lo, hi = np.array([-2.0]), np.array([2.0])
+    tube, ratio = mixed_ratio(bike, MT.BBOX, u=u, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100,
+                              embedding="mixed-jacobian")
+    assert (ratio >= 1 - 1e-9).all() and (ratio < 1.02).all(), ratio
+
+    def f(x, u, w, t):
+        X, Y, psi, v = x
+        beta = rb.atan(3.3 / 5.5 * rb.tan(u[1]))
+        return [v * rb.cos(psi + beta), v * rb.sin(psi + beta), v / 3.3 * rb.sin(beta), u[0] + w[0]]
+
+    check_loop(tube, f, 4, 2, 1, None, MT.BBOX, u, MT.signals(lo, hi, 100 * S.FINE), 0.01, seed=1)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_mixed_jacobian_lqr_closed_loop(mode):
+    """The LQR closed loop of eq. 6.17 with its wind table (test_mixed_tubes): a tube that grows
+    ~1.7x per 0.1 s, where the bounds over each step's hull cost most (<= 1.12x RK4's width)."""
+    K = MT.lqr_gain()
+    model = rb.System(MT.body_frame(None), n=5, m=2, p=1)
+    z = np.linspace(-10, 10, 401)
+    noise = 0.05
+    margin = 0.5 * (z[1] - z[0]) + noise
+    table = rb.GridBounds([rb.GridTable("x2", z, 0.5 * np.sin(2 * z) - margin, 0.5 * np.sin(2 * z) + margin)])
+    box = rb.Box.from_center([0.5, 0.0, 1.0, 0.0, 0.1], [0.05, 0.05, 0.05, 0.05, 0.02])
+    dt, steps = 0.01, 60
+    xr, ur = MT.lqr_reference(model, box.center, K, lambda zz: 0.5 * np.sin(2 * zz), dt, steps)
+    tube, ratio = mixed_ratio(model, box, u=ur, w=table, dt=dt, steps=steps, disturbance=mode,
+                              embedding="mixed-jacobian", feedback=K, reference=xr)
+    assert (ratio >= 1 - 1e-9).all() and (ratio < 1.12).all(), ratio
+    f_true = MT.body_frame(lambda zz: 0.5 * rb.sin(2 * zz))
+    check_loop(tube, f_true, 5, 2, 1, K, box, ur, MT.signals([-noise], [noise], steps * S.FINE), dt, seed=2)
+
+
+def test_mixed_jacobian_random_systems_with_feedback():
+    from test_derivatives import random_model
+
+    rng = np.random.default_rng(18)
+    for k in range(10):
+        s = random_model(rng)
+        n, m, p = s.n, s.m, s.p
+        K = rng.uniform(-0.3, 0.3, (m, n))
+        box = rb.Box.from_center(rng.uniform(-1, 1, n), rng.uniform(0.01, 0.2, n))
+        lo, hi = -rng.uniform(0, 0.3, p), rng.uniform(0, 0.3, p)
+        u = rng.uniform(-0.5, 0.5, (100, m))
+        tube = s.reach(box, u=u, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100, disturbance=MODES[k % 2],
+                       embedding=("mixed-jacobian", "both")[k // 5], feedback=K, method=V, substeps=k % 3)
+        check_loop(tube, s.model_function, n, m, p, K, box, u, MT.signals(lo, hi, 100 * S.FINE), 0.01, count=1_000,
+                   seed=k)
+
+
+def test_mixed_jacobian_example_742_and_stop():
+    xr, ur, eq730, b730, eq741 = MT.example_742()
+    box = rb.Box([4.75], [5.25])
+    kw = dict(u=ur, dt=0.01, steps=200, embedding="mixed-jacobian", feedback=[[-1.0]], reference=xr[:, None])
+    t741, ratio = mixed_ratio(eq741, box, w=rb.ConstantBounds([-1.0], [1.0]), **kw)
+    assert ratio[0] < 1.001, ratio
+    # eq. 7.30 in box mode bounds w over each step's hull of a box the reference sweeps at speed 5:
+    # the one first-order loss (4.3 % here at dt = 0.01, 2.4 % with substeps=1)
+    t730, ratio = mixed_ratio(eq730, box, w=b730, disturbance="box", **kw)
+    assert ratio[0] < 1.06, ratio
+    f_true = lambda x, u, d, t: [x[0] + u[0] - x[0] + d[0]]
+    for t in (t730, t741):
+        check_loop(t, f_true, 1, 1, 1, np.array([[-1.0]]), box, ur, MT.signals([-1.0], [1.0], 200 * S.FINE), 0.01,
+                   count=2_000)
+    # stopped at eq. 6.13's exit (the RTA layer's call): the rows integrated, step enclosures with them
+    cut = eq730._reach_mixed(box, ur, b730, 0.01, 200, V, "box", 0, 0.0, True, None, "mixed-jacobian",
+                             xr[:, None], [[-1.0]], None, stop=1.0)
+    rows = cut.lower.shape[0]
+    assert rows < 201 and cut.step_lower.shape == (rows - 1, 1) and cut.reference.shape == (rows, 1)
+    np.testing.assert_array_equal(cut.lower, t730.lower[:rows])

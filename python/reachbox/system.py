@@ -655,8 +655,10 @@ class System:
         call raises a ValueError naming the step (a function not Lipschitz there: a square root
         or a division at 0, a pole of tan): never an unproven box. With the Jacobian-based
         embedding the proof is for the closed loop with ``x_r(t)`` linear between the reference's
-        samples; its mixed Jacobian and disturbance bounds are taken over each step's hull, which
-        costs a little width where the bounds grow with the box (1-3 % over 2 s on eq. 7.30).
+        samples; its mixed Jacobian and disturbance bounds are taken over each step's hull, a loss
+        of first order in the step where they change with the box (final widths at dt = 0.01
+        against RK4's: < 1 % on the quadrotor and bicycle, 4 % on eq. 7.30, 10 % on an LQR loop
+        whose tube grows 1.7x per 0.1 s; ``substeps`` halve it).
 
         ``embedding="mixed-jacobian"`` is the Jacobian-based embedding of thesis ch. 7.4 (eq. 7.27)
         around a reference trajectory x_r: on each face F of the box the field is ``f(c) + (Mx +

@@ -32,6 +32,10 @@
 //!    [`SLACK_SHARE`] of a box component is halved too (stiff dynamics at a large step), down to
 //!    the same limit, where it is kept. Nothing unproven is returned.
 //!
+//! The step is generic over its check ([`StepCheck`]): the natural embedding's ([`NaturalCheck`])
+//! and the Jacobian-based embedding's (`super::mixed::MixedCheck`, the closed loop `u = u_r + K (x
+//! - x_r(t))` with the reference linear on each step) differ only in step 3.
+//!
 //! Every quantity derived from the floats of the candidate (the curves' values, ranges and
 //! slopes) is enclosed with its rounding error; micro-steps (`substeps`) have float lengths that
 //! add up to `dt` exactly (see [`micro_steps`]).

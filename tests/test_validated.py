@@ -238,10 +238,17 @@ def test_bad_input_and_unprovable_steps():
     with pytest.raises(ValueError, match="could not prove step 1"):
         s.reach(rb.Box([0.0], [1.0]), dt=0.01, steps=5, method=V)
     s.reach(rb.Box([0.5], [1.0]), dt=0.01, steps=5, method=V)
+    # the Jacobian-based embedding proves it: its slope enclosure [-inf, -1/2] is unbounded on the
+    # side that only lowers the lower face's bound (f(c) + M (0 - c) has a finite lower end); the
+    # exact ends 0 and (1 - t / 2)^2 are inside
+    t = s.reach(rb.Box([0.0], [1.0]), dt=0.01, steps=5, method=V, embedding="mixed-jacobian")
+    assert (t.lower[:, 0] <= 0).all() and (t.upper[:, 0] >= (1 - t.times / 2) ** 2).all()
     q = S.planar_quadrotor()
     w = rb.ConstantBounds([-0.5, -0.5], [0.5, 0.5])
     with pytest.raises(ValueError, match="substeps <= 255"):
         q.reach(S.QBOX, u=S.QU, w=w, dt=0.01, steps=100, method=V, substeps=300)
+    with pytest.raises(ValueError, match="substeps <= 255"):
+        q.reach(S.QBOX, u=S.QU, w=w, dt=0.01, steps=100, method=V, substeps=300, embedding="both")
     with pytest.raises(ValueError, match="validated"):
         q.reach(S.QBOX, u=S.QU[0], w=w, dt=0.01, steps=100, method=V, sensitivity=True)
     with pytest.raises(ValueError, match="validated"):

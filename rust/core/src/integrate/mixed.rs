@@ -3,12 +3,12 @@
 //! embedding's field (each is an inclusion of `f`, so their intersection is one, never looser).
 
 use super::band::{Band, Fn1};
-use crate::ops::TapeValue;
 use super::step::*;
 use super::validated::{check_substeps, prove_step, NaturalCheck, StepCheck, Validator};
 use super::*;
 use crate::deriv::jacobian::{self, Scratch};
 use crate::embed::mixed::{MixedEmbedding, MixedWorkspace};
+use crate::ops::TapeValue;
 
 /// A mixed-Jacobian tube and its reference: `(steps + 1) x n` reference states.
 pub struct MixedTube {

@@ -141,3 +141,19 @@ def test_a_feasibility_phase_certifies_the_first_step_of_table_4_1(setting):
     r = _mpc(setting, 0.2, max_iter=300).solve(box0, warm_start=warm, beta0=(1.0, 1.0))
     assert r.feasible and r.margin >= 0 and r.probability >= 0.2
     assert GOAL.margins(r.tube.lower, r.tube.upper, None, None, None).g.min() >= 0
+
+
+def test_table_4_1_runs_of_seed_0():
+    """The optimistic-mpc study's runs on seed 0: pessimism and Opt0.2 reach the goal; the
+    pessimistic run's true states stay in their tubes (its bounds hold the wind: 3 sigma); every
+    optimistic plan's multipliers satisfy the probability constraint."""
+    from scipy.stats import norm
+
+    from reachbox.studies.optimistic import fly
+
+    pess = fly(0, None)
+    assert pess["status"] == "goal" and pess["outside_predicted"] == 0, pess
+    opt = fly(0, 0.2)
+    assert opt["status"] == "goal", opt
+    assert opt["betas"] and all(norm.cdf(bh) - norm.cdf(-bl) >= 0.2 - 1e-9 for bl, bh in opt["betas"])
+    assert all(np.isfinite(r["cost"]) and r["cost"] > 0 for r in (pess, opt))

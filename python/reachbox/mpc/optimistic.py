@@ -23,7 +23,7 @@ from scipy.optimize import minimize
 from scipy.stats import norm
 
 from ..box import Box
-from ..gp import GPBounds
+from ..gp import GPBounds, GridPosterior
 from ..system import System, Tube
 from .constraints import Constraint
 from .costs import Cost
@@ -114,10 +114,16 @@ class OptimisticMPC:
         self.mpc = TubeMPC(system, bounds.update(s_lo=beta_max, s_hi=beta_max), dt, steps_per_move, moves, u_bounds,
                            constraints, cost, tau=tau, max_iter=max_iter, tol=tol, backoff=backoff, **tube)
         self.system = system
+        self._posteriors = [part[1] for part in bounds.parts if isinstance(part[1], GridPosterior)]
+        self._w_key: tuple | None = None
 
     # the NLP's pieces at a point (inputs (moves, m), multipliers)
     def _tube(self, box0: Box, u: F64, beta: tuple[float, float], sensitivity: bool) -> Tube:
-        self.mpc.w = self.bounds.update(s_lo=beta[0], s_hi=beta[1])
+        # the tables are rebuilt only when the multipliers or the GPs' data change (rebuilding two
+        # 1801-node tables was 70 % of a pessimistic solve, whose multipliers never change)
+        key = (beta, tuple((post.gp.version, post.gp.n_observations) for post in self._posteriors))
+        if key != self._w_key:
+            self.mpc.w, self._w_key = self.bounds.update(s_lo=beta[0], s_hi=beta[1]), key
         return self.mpc.tube(box0, u, sensitivity=sensitivity)
 
     def evaluate(self, box0: Box, u: F64, beta: tuple[float, float], smooth: bool = True):
@@ -225,7 +231,8 @@ class OptimisticMPC:
         plan = np.clip(u, lo_z, hi_z).reshape(mpc.moves, m)
         beta = (float(np.clip(beta[0], 0.0, self.beta_max)), float(np.clip(beta[1], 0.0, self.beta_max)))
         prob = coverage(*beta)
-        mpc.w = self.bounds.update(s_lo=beta[0], s_hi=beta[1])
+        # a fresh table for the re-verification (and the cache of _tube no longer holds)
+        mpc.w, self._w_key = self.bounds.update(s_lo=beta[0], s_hi=beta[1]), None
         feasible, worst, tube, per = mpc.verify(box0, plan)
         if self.p is not None and prob < self.p:
             feasible, per["probability"] = False, prob - self.p

@@ -22,12 +22,13 @@ from .icy_road import mpc_icy_road_study
 from .mixed_jacobian import mixed_jacobian_example_study
 from .multirotor import multirotor_explore_study
 from .quantile import quantile_mpc_study, quantile_oneshot_study
+from .optimistic import optimistic_mpc_study
 from .rta_landing import rta_landing_study
 from .rta_tv_landing import rta_tv_landing_study
 from .vehicle import vehicle_reach_study
 
 __all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study",
-           "multirotor_explore_study", "quantile_mpc_study", "quantile_oneshot_study", "rta_landing_study", "rta_tv_landing_study",
+           "multirotor_explore_study", "optimistic_mpc_study", "quantile_mpc_study", "quantile_oneshot_study", "rta_landing_study", "rta_tv_landing_study",
            "vehicle_reach_study"]
 
 #: name -> (function(out_dir) -> dict of numbers, one-line description)
@@ -38,6 +39,8 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "mixed-jacobian-example": (mixed_jacobian_example_study,
                                "ch. 7.5.1: mixed-Jacobian tubes with and without the first-order disturbance interaction"),
     "mpc-icy-road": (mpc_icy_road_study, "ch. 3.4.1: Algorithm 1, safe-learning tube MPC on the icy road (20 seeds)"),
+    "optimistic-mpc": (optimistic_mpc_study,
+                       "ch. 4.5: Table 4.1, pessimistic vs optimistic cost-aware MPC over seeded winds (Algorithms 2-3)"),
     "quantile-oneshot": (quantile_oneshot_study,
                          "ch. 5.5.1: Table 5.1, one-shot multi-quantile plans (Full / Conservative / Reckless), 1000 true runs"),
     "quantile-mpc": (quantile_mpc_study,

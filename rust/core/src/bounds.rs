@@ -135,6 +135,19 @@ impl SparseTable {
             let inner: usize = cur_shape[k + 1..].iter().product();
             let (mid, pmid) = (cur_shape[k], prev_shape[k]);
             let mut cur = vec![0.0; outer * mid * inner];
+            if inner == 1 {
+                // (the last axis, e.g. every 1-D table: one contiguous run per outer index; slicing
+                // per element cost ~5 ns each, most of a table's build)
+                for o in 0..outer {
+                    let (src, dst) = (o * pmid, o * mid);
+                    let (a, b) = (&prev[src..src + mid], &prev[src + half..src + half + mid]);
+                    for ((c, &x), &y) in cur[dst..dst + mid].iter_mut().zip(a).zip(b) {
+                        *c = comb(x, y);
+                    }
+                }
+                tables.push(cur);
+                continue;
+            }
             for o in 0..outer {
                 for i in 0..mid {
                     let src = (o * pmid + i) * inner;
@@ -651,6 +664,25 @@ mod tests {
             let r = t.query(&q[..1], &q[1..]);
             assert_eq!(r.lo, brute(&[ax0.clone(), ax1.clone()], &lower, &q, true));
             assert_eq!(r.hi, brute(&[ax0.clone(), ax1.clone()], &upper, &q, false));
+        }
+    }
+
+    #[test]
+    fn sparse_table_matches_scan_1d() {
+        // every level of a 1-D table (the contiguous-run build), odd and power-of-two lengths
+        for len in [2usize, 3, 64, 65, 1801] {
+            let ax: Vec<f64> = (0..len).map(|i| i as f64).collect();
+            let lower: Vec<f64> = (0..len).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
+            let upper: Vec<f64> = lower.iter().map(|v| v + 1.0).collect();
+            let t = GridTable::new(vec![Coord::X(0)], vec![ax.clone()], &lower, &upper, Interval::ENTIRE).unwrap();
+            let mut rng = crate::testing::Rng::new(len as u64);
+            for _ in 0..500 {
+                let (a, b) = (rng.uniform(0.0, (len - 1) as f64), rng.uniform(0.0, (len - 1) as f64));
+                let q = [Interval::hull_of(a, b)];
+                let r = t.query(&q, &[]);
+                assert_eq!(r.lo, brute(std::slice::from_ref(&ax), &lower, &q, true));
+                assert_eq!(r.hi, brute(std::slice::from_ref(&ax), &upper, &q, false));
+            }
         }
     }
 

@@ -159,22 +159,28 @@ def test_body_frame_quadrotor_with_lqr_feedback(mode, embedding):
 
 # ------------------------------------------------------------------ random systems with feedback
 
-def test_random_systems_with_feedback():
+def random_feedback_problems(seed: int, count: int = 10):
+    """(k, system, K, box, disturbance bounds lo, hi, input schedule (100, m)) of random traced
+    systems with random feedback gains, for the closed-loop Monte Carlo tests."""
     from test_derivatives import random_model
 
-    rng = np.random.default_rng(8)
-    per = 1_000
-    for k in range(10):
+    rng = np.random.default_rng(seed)
+    for k in range(count):
         s = random_model(rng)
         n, m, p = s.n, s.m, s.p
         K = rng.uniform(-0.3, 0.3, (m, n))
         box = rb.Box.from_center(rng.uniform(-1, 1, n), rng.uniform(0.01, 0.2, n))
         lo, hi = -rng.uniform(0, 0.3, p), rng.uniform(0, 0.3, p)
-        u = rng.uniform(-0.5, 0.5, (100, m))
+        yield k, s, K, box, lo, hi, rng.uniform(-0.5, 0.5, (100, m))
+
+
+def test_random_systems_with_feedback():
+    for k, s, K, box, lo, hi, u in random_feedback_problems(8):
         mode = ("box", "face")[k % 2]
         tube = s.reach(box, u=u, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100, disturbance=mode,
                        embedding=("mixed-jacobian", "both")[k // 5], feedback=K)
-        check_closed_loop(tube, s.model_function, n, m, p, K, box, u, signals(lo, hi, 100 * FINE), 0.01, count=per, seed=k)
+        check_closed_loop(tube, s.model_function, s.n, s.m, s.p, K, box, u, signals(lo, hi, 100 * FINE), 0.01,
+                          count=1_000, seed=k)
 
 
 # ------------------------------------------------------------------ ch. 7.5.1, eq. 7.42

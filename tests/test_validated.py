@@ -338,20 +338,11 @@ def test_mixed_jacobian_lqr_closed_loop(mode):
 
 
 def test_mixed_jacobian_random_systems_with_feedback():
-    from test_derivatives import random_model
-
-    rng = np.random.default_rng(18)
-    for k in range(10):
-        s = random_model(rng)
-        n, m, p = s.n, s.m, s.p
-        K = rng.uniform(-0.3, 0.3, (m, n))
-        box = rb.Box.from_center(rng.uniform(-1, 1, n), rng.uniform(0.01, 0.2, n))
-        lo, hi = -rng.uniform(0, 0.3, p), rng.uniform(0, 0.3, p)
-        u = rng.uniform(-0.5, 0.5, (100, m))
+    for k, s, K, box, lo, hi, u in MT.random_feedback_problems(18):
         tube = s.reach(box, u=u, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100, disturbance=MODES[k % 2],
                        embedding=("mixed-jacobian", "both")[k // 5], feedback=K, method=V, substeps=k % 3)
-        check_loop(tube, s.model_function, n, m, p, K, box, u, MT.signals(lo, hi, 100 * S.FINE), 0.01, count=1_000,
-                   seed=k)
+        check_loop(tube, s.model_function, s.n, s.m, s.p, K, box, u, MT.signals(lo, hi, 100 * S.FINE), 0.01,
+                   count=1_000, seed=k)
 
 
 def test_mixed_jacobian_example_742_and_stop():

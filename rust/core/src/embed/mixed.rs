@@ -40,6 +40,16 @@ pub struct MixedEmbedding<'a> {
     /// Per state i, the disturbances bounded again on its faces (face mode: tables that read
     /// `x_i`, or read an input while the loop is closed); the others enter with their box bounds.
     face_w: Vec<Vec<usize>>,
+    /// The structure of the field's rows (entries off it are exactly 0 in every mixed Jacobian,
+    /// so the face sums skip them): per row i, the states j != i with `(Mx + Mu K)_ij` not
+    /// structurally 0, whether `(Mx + Mu K)_ii` is, and the inputs and box-bounded disturbances
+    /// the row reads.
+    a_cols: Vec<Vec<usize>>,
+    a_diag: Vec<bool>,
+    /// Per row i, the gain entries `(l, j, K_lj)` whose input `l` the row reads.
+    a_gain: Vec<Vec<(usize, usize, f64)>>,
+    u_cols: Vec<Vec<usize>>,
+    w_cols: Vec<Vec<usize>>,
 }
 
 /// Work arrays of [`MixedEmbedding::eval`].
@@ -107,10 +117,10 @@ impl<'a> MixedEmbedding<'a> {
                 return Err(format!("order must be a permutation of 0..{} (the n + m + p variables)", n + m + p));
             }
         }
-        let gain = feedback
+        let gain: Vec<(usize, usize, f64)> = feedback
             .map(|k| (0..m * n).filter(|&e| k[e] != 0.0).map(|e| (e / n, e % n, k[e])).collect())
             .unwrap_or_default();
-        let face_w = (0..n)
+        let face_w: Vec<Vec<usize>> = (0..n)
             .map(|i| {
                 (0..p)
                     .filter(|&k| {
@@ -120,7 +130,16 @@ impl<'a> MixedEmbedding<'a> {
                     .collect()
             })
             .collect();
-        Ok(MixedEmbedding { tape, bounds, params, order, gain, face_w })
+        // output i reads variable j iff its op is among j's dependents (ascending)
+        let reads = |i: usize, j: usize| tape.dependents(j).binary_search(&tape.outputs()[i]).is_ok();
+        let a_entry = |i: usize, j: usize| reads(i, j) || gain.iter().any(|&(l, jj, _)| jj == j && reads(i, n + l));
+        let a_cols = (0..n).map(|i| (0..n).filter(|&j| j != i && a_entry(i, j)).collect()).collect();
+        let a_diag = (0..n).map(|i| a_entry(i, i)).collect();
+        let a_gain = (0..n).map(|i| gain.iter().copied().filter(|&(l, _, _)| reads(i, n + l)).collect()).collect();
+        let u_cols = (0..n).map(|i| (0..m).filter(|&l| reads(i, n + l)).collect()).collect();
+        let w_cols: Vec<Vec<usize>> =
+            (0..n).map(|i| (0..p).filter(|&k| reads(i, n + m + k) && !face_w[i].contains(&k)).collect()).collect();
+        Ok(MixedEmbedding { tape, bounds, params, order, gain, face_w, a_cols, a_diag, a_gain, u_cols, w_cols })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -236,18 +255,21 @@ impl<'a> MixedEmbedding<'a> {
             return;
         }
         // A = Mx + Mu K, and the parts of the field that do not depend on the face: f(c), the
-        // open-loop input part Mu (u - u_r), the disturbances not bounded again on faces
+        // open-loop input part Mu (u - u_r), the disturbances not bounded again on faces (entries
+        // off the rows' structure are 0 and stay 0 in `ws.a`)
         for i in 0..n {
             let row = &ws.m[i * vars..(i + 1) * vars];
-            ws.a[i * n..(i + 1) * n].copy_from_slice(&row[..n]);
-            for &(l, j, k) in &self.gain {
+            for &j in self.a_cols[i].iter().chain(self.a_diag[i].then_some(&i)) {
+                ws.a[i * n + j] = row[j];
+            }
+            for &(l, j, k) in &self.a_gain[i] {
                 ws.a[i * n + j] = ws.a[i * n + j].add(row[n + l].mul(Interval::point(k)));
             }
             let mut rest = ws.fc[i];
-            for l in (0..m).filter(|&l| u[l].lo != u[l].hi) {
+            for &l in self.u_cols[i].iter().filter(|&&l| u[l].lo != u[l].hi) {
                 rest = rest.add(row[n + l].mul(u[l].sub(Interval::point(ur[l]))));
             }
-            for k in (0..p).filter(|k| !self.face_w[i].contains(k)) {
+            for &k in &self.w_cols[i] {
                 rest = rest.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
             }
             ws.rest[i] = rest;
@@ -259,12 +281,18 @@ impl<'a> MixedEmbedding<'a> {
         for i in 0..n {
             // the row's sum over the other coordinates is shared by both faces
             let mut shared = ws.rest[i];
-            for j in (0..n).filter(|&j| j != i) {
+            for &j in &self.a_cols[i] {
                 shared = shared.add(ws.a[i * n + j].mul(ws.dx[j]));
+            }
+            if !self.a_diag[i] && self.face_w[i].is_empty() {
+                // the row does not read x_i: both faces have the same field
+                dlo[i] = shared.lo;
+                dhi[i] = shared.hi;
+                continue;
             }
             for (end, upper) in [(lo[i].min(hi[i]), false), (hi[i].max(lo[i]), true)] {
                 let d = Interval::point(end).sub(Interval::point(xr[i]));
-                let mut f = shared.add(ws.a[i * n + i].mul(d));
+                let mut f = if self.a_diag[i] { shared.add(ws.a[i * n + i].mul(d)) } else { shared };
                 if !self.face_w[i].is_empty() {
                     // the face's own disturbance bounds (with feedback, at the face's inputs)
                     ws.face.copy_from_slice(&ws.x);

@@ -339,7 +339,8 @@ def _bounds_list(w: Any, p: int, count: int) -> list["_core.Bounds"]:
 class PreparedReach:
     """A prepared :meth:`System.reach` (see :meth:`System.prepare`): ``step(lower, upper, u)``
     returns the :class:`Tube` from the box ``[lower, upper]`` (arrays (n,)) with the inputs ``u``
-    (a point (m,), a zero-order-hold schedule (steps, m), or an interval as for ``reach``)."""
+    (a point (m,), a zero-order-hold schedule (steps, m), or an interval as for ``reach``);
+    ``step.boxes(lower, upper, u, out=(L, U))`` only its boxes, the fastest call."""
 
     def __init__(self, system: "System", *, dt: float, steps: int, w: Any, method: Method,
                  disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
@@ -358,7 +359,7 @@ class PreparedReach:
         return (f"PreparedReach({self.system.name!r}, dt={self.dt}, steps={self.steps}, method={self.method!r}, "
                 f"disturbance={self.disturbance!r})")
 
-    def __call__(self, lower: ArrayLike, upper: ArrayLike, u: Any = None) -> Tube:
+    def _arguments(self, lower: Any, upper: Any, u: Any) -> tuple[F64, F64, F64, F64]:
         n = self._n
         # the control-loop case first: float64 arrays of the right shape go straight through (the
         # engine checks finiteness and order in one pass and names the argument)
@@ -371,13 +372,53 @@ class PreparedReach:
             if upper.shape != (n,):
                 raise ValueError(f"upper must have shape ({n},), got {upper.shape}")
         if type(u) is np.ndarray and u.dtype == np.float64 and u.shape == (self._m,):
-            ul = uh = u.reshape(1, self._m)
-        else:
-            ul, uh = _input_intervals(u, self._m, self.steps)
-            ul, uh = ul[0], uh[0]
-        L, U, IL, IU = self._core(lower, upper, ul, uh)
+            return lower, upper, u, u
+        ul, uh = _input_intervals(u, self._m, self.steps)
+        return lower, upper, ul[0], uh[0]
+
+    def __call__(self, lower: ArrayLike, upper: ArrayLike, u: Any = None) -> Tube:
+        try:
+            # float64 arrays go straight to the engine, which checks them (TypeError otherwise)
+            L, U, IL, IU = self._core(lower, upper, u, u)
+        except TypeError:
+            L, U, IL, IU = self._core(*self._arguments(lower, upper, u))
         times, inner_t, kept = self._times
         return _built(Tube, L, U, times, IL, IU, inner_t, self.method, self.disturbance, kept)
+
+    def boxes(self, lower: ArrayLike, upper: ArrayLike, u: Any = None, *,
+              out: tuple[F64, F64] | None = None) -> tuple[F64, F64]:
+        """The tube's boxes at its recorded times only, ``(lower, upper)`` arrays (rows, n), the
+        same values as ``self(lower, upper, u).lower`` / ``.upper`` without building a
+        :class:`Tube`: the fast path of a control loop (the inner boxes of ``substeps`` are
+        computed but not returned; call the object for them). ``out=(L, U)`` writes into two
+        preallocated float64 C-contiguous writeable arrays of that shape and returns them."""
+        if out is None:
+            try:
+                return self._core.boxes(lower, upper, u, u)
+            except TypeError:
+                return self._core.boxes(*self._arguments(lower, upper, u))
+        try:
+            out_lower, out_upper = out
+        except (TypeError, ValueError):
+            raise TypeError("out must be a pair (lower, upper) of float64 arrays") from None
+        try:
+            return self._core.boxes(lower, upper, u, u, out_lower, out_upper)
+        except TypeError:
+            for a, name in ((out_lower, "out[0]"), (out_upper, "out[1]")):
+                if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 2):
+                    raise TypeError(f"{name} must be a 2-D float64 numpy array, got {type(a).__name__}") from None
+            return self._core.boxes(*self._arguments(lower, upper, u), out_lower, out_upper)
+
+    def _arguments(self, lower: Any, upper: Any, u: Any) -> tuple[F64, F64, F64, F64]:
+        """The box and inputs as the engine takes them (float64 arrays; inputs as intervals)."""
+        n = self._n
+        lower, upper = _float_array(lower, "lower"), _float_array(upper, "upper")
+        if lower.shape != (n,):
+            raise ValueError(f"lower must have shape ({n},), got {lower.shape}")
+        if upper.shape != (n,):
+            raise ValueError(f"upper must have shape ({n},), got {upper.shape}")
+        ul, uh = _input_intervals(u, self._m, self.steps)
+        return lower, upper, ul[0], uh[0]
 
 
 class System:

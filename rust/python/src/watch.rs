@@ -10,6 +10,8 @@
 //!
 //! Short calls (estimated under [`WATCHED_NS`] of work) skip all this: handing work to the pool
 //! costs tens of microseconds, and a signal arriving during them is handled when they return.
+//! The shortest (under [`DETACHED_NS`], a control loop's tube) keep the GIL: releasing and taking
+//! it back would cost a fifth of the call, and no other thread waits long for them.
 
 use pyo3::prelude::*;
 use reachbox_core::integrate::{ReachSpec, Watch};
@@ -23,6 +25,8 @@ pub(crate) const POLL: Duration = Duration::from_millis(5);
 pub(crate) const REPORT: Duration = Duration::from_millis(100);
 /// Calls estimated to take less (nanoseconds of one thread) run unwatched.
 pub(crate) const WATCHED_NS: f64 = 20e6;
+/// Calls estimated to take less run with the GIL held.
+pub(crate) const DETACHED_NS: f64 = 50e3;
 
 /// A rough time in nanoseconds of `problems` tubes of `steps` steps of `micro` micro-steps on
 /// `tape`, `lanes` when they run in lock-step lanes (it only decides whether a call is watched).
@@ -57,6 +61,9 @@ where
     T: Send,
     F: FnOnce(&Watch) -> T + Send,
 {
+    if progress.is_none() && ns < DETACHED_NS {
+        return Ok(work(Watch::idle()));
+    }
     if progress.is_none() && (ns < WATCHED_NS || !main_thread(py)?) {
         return Ok(py.detach(|| work(Watch::idle())));
     }

@@ -39,22 +39,31 @@ impl VectorField<[Interval]> for Field<'_, '_> {
 pub(super) const STREAM_BYTES: usize = 16 << 20;
 
 /// [`reach_lanes`], writing the tubes with non-temporal stores if `stream`.
-pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, outs: Vec<TubeOut>, stream: bool, watch: &Watch) -> Vec<Result<(), ReachError>> {
+pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, mut outs: Vec<TubeOut>, stream: bool, watch: &Watch) -> Vec<Result<(), ReachError>> {
     assert_eq!(outs.len(), problems.len(), "one output per problem");
     let tape = emb.tape();
     let n = tape.n();
-    let mut results: Vec<Option<Result<(), ReachError>>> = problems
-        .iter()
-        .zip(&outs)
-        .map(|(p, o)| {
-            let (rows, inner) = spec.sizes(n);
-            let st = spec.step_size(n);
-            let sized = o.lower.len() == rows && o.upper.len() == rows && o.inner_lower.len() == inner && o.inner_upper.len() == inner
-                && o.step_lower.len() == st && o.step_upper.len() == st;
-            assert!(sized, "tube output not sized for n = {n} and the spec");
-            check_spec(spec).and_then(|_| check_problem(tape, p, spec)).err().map(Err)
-        })
-        .collect();
+    let checked = |p: &Problem, o: &TubeOut| {
+        let (rows, inner) = spec.sizes(n);
+        let st = spec.step_size(n);
+        let sized = o.lower.len() == rows && o.upper.len() == rows && o.inner_lower.len() == inner && o.inner_upper.len() == inner
+            && o.step_lower.len() == st && o.step_upper.len() == st;
+        assert!(sized, "tube output not sized for n = {n} and the spec");
+        check_spec(spec).and_then(|_| check_problem(tape, p, spec))
+    };
+    if let [p] = problems {
+        if spec.method != Method::Validated {
+            // a control loop's single tube: none of the bookkeeping of lanes below (its
+            // allocations were a fifth of a short call)
+            if let Err(e) = checked(p, &outs[0]) {
+                watch.add(spec.steps);
+                return vec![Err(e)];
+            }
+            return lockstep(emb, &[p], spec, &mut outs, stream, watch);
+        }
+    }
+    let mut results: Vec<Option<Result<(), ReachError>>> =
+        problems.iter().zip(&outs).map(|(p, o)| checked(p, o).err().map(Err)).collect();
     // (problems refused before stepping count as done for progress)
     watch.add(spec.steps * results.iter().filter(|r| r.is_some()).count());
     let mut lane_problems = Vec::new();

@@ -135,6 +135,55 @@ def test_gp_table_multipliers(names):
     assert checked > 0.9 * (checked + kinks)
 
 
+def test_fewer_derivatives_are_the_same_columns(quadrotor_gp_case):
+    """``sensitivity=("u",)`` / ``("u", "params")`` / ``("u", "x0")``: the same tube and the same
+    derivatives as ``True`` along the directions kept (a GP table with multipliers, a model
+    parameter, move blocking), the others absent."""
+    s, box, u, w = quadrotor_gp_case
+    full = s.reach(box, u=u, w=w, dt=0.05, steps=15, sensitivity=True, hold=5)
+    for wrt in [("u",), ("u", "params"), ("u", "x0"), ["x0", "u", "params"]]:
+        t = s.reach(box, u=u, w=w, dt=0.05, steps=15, sensitivity=wrt, hold=5)
+        np.testing.assert_array_equal(t.lower, full.lower)
+        np.testing.assert_array_equal(t.upper, full.upper)
+        np.testing.assert_array_equal(t.dlower_du, full.dlower_du)
+        np.testing.assert_array_equal(t.dupper_du, full.dupper_du)
+        if "params" in wrt:
+            assert t.param_names == full.param_names == ("k", "beta_lo", "beta_hi")
+            np.testing.assert_array_equal(t.dlower_dparams, full.dlower_dparams)
+            np.testing.assert_array_equal(t.dupper_dparams, full.dupper_dparams)
+        else:
+            assert t.dlower_dparams is None and t.param_names == ()
+        if "x0" in wrt:
+            np.testing.assert_array_equal(t.dlower_dx0, full.dlower_dx0)
+            np.testing.assert_array_equal(t.dupper_dx0, full.dupper_dx0)
+        else:
+            assert t.dlower_dx0 is None and t.dupper_dx0 is None
+    assert np.abs(full.dlower_dparams[-1]).max() > 0 and np.abs(full.dupper_du[-1]).max() > 0
+    with pytest.raises(TypeError, match="sensitivity must be True, False or a collection"):
+        s.reach(box, u=u, w=w, dt=0.05, steps=15, sensitivity="u")
+    with pytest.raises(ValueError, match="must include 'u'"):
+        s.reach(box, u=u, w=w, dt=0.05, steps=15, sensitivity=("x0",))
+    with pytest.raises(ValueError, match=r"unknown names \['dx'\]"):
+        s.reach(box, u=u, w=w, dt=0.05, steps=15, sensitivity=("u", "dx"))
+
+
+@pytest.fixture
+def quadrotor_gp_case():
+    def f(x, u, w, t):
+        y, vy, z, vz, th, om = x
+        return [vy, -u[0] * rb.sin(th) - rb.param("k", 0.3) * vy + w[0], vz, u[0] * rb.cos(th) - 9.81 + w[1], om, u[1]]
+
+    s = rb.System(f, n=6, m=2, p=2)
+    rng = np.random.default_rng(4)
+    zs = rng.uniform(-2.5, 2.5, 12)
+    gp = GaussianProcess(0.8, 0.25, 1e-4).fit(zs[:, None], 0.5 * np.sin(2 * zs))
+    gpb = GPBounds([gp, (-0.1, 0.1)], ["x2", None], [np.linspace(-3, 3, 61), None], s_lo=1.5, s_hi=2.0,
+                   multipliers=("beta_lo", "beta_hi"))
+    box = rb.Box.from_center([0.0, 0.1, 0.5, 0.0, 0.1, 0.0], [0.05, 0.05, 0.05, 0.05, 0.02, 0.02])
+    u = np.repeat([[9.81, 0.2], [10.3, -0.1], [9.5, 0.0]], 5, axis=0)
+    return s, box, u, gpb.update()
+
+
 def test_table_slopes_bad_input():
     zg = np.linspace(0, 1, 5)
     with pytest.raises(ValueError, match="GridTable: slopes"):
@@ -165,7 +214,7 @@ def test_bad_input(bike):
         bike.reach(box, u=(u - 1, u + 1), w=w, dt=0.1, steps=5, sensitivity=True)
     with pytest.raises(ValueError, match="embedding='natural' only"):
         bike.reach(box, u=u, w=w, dt=0.1, steps=5, sensitivity=True, embedding="mixed-jacobian")
-    with pytest.raises(TypeError, match="sensitivity must be True or False"):
+    with pytest.raises(TypeError, match="sensitivity must be True, False or a collection"):
         bike.reach(box, u=u, w=w, dt=0.1, steps=5, sensitivity="yes")
     with pytest.raises(ValueError, match="u contains NaN"):
         bike.reach(box, u=np.full((5, 2), np.nan), w=w, dt=0.1, steps=5, sensitivity=True)

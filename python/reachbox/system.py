@@ -7,7 +7,7 @@ import functools
 import math
 import numbers
 from dataclasses import dataclass, fields
-from typing import Any, Callable, Iterator, Literal, Mapping
+from typing import Any, Callable, Collection, Iterator, Literal, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -19,7 +19,7 @@ from .long_calls import (RESULT_UNCHECKED, Progress, Record, check_result_size, 
                          record_code)
 from .trace import TracedModel, trace
 
-__all__ = ["System", "PreparedReach", "Tube", "TubeBatch", "Method", "DisturbanceMode", "EmbeddingKind", "METHODS", "DISTURBANCE_MODES",
+__all__ = ["System", "PreparedReach", "SENSITIVITY_WRT", "Tube", "TubeBatch", "Method", "DisturbanceMode", "EmbeddingKind", "METHODS", "DISTURBANCE_MODES",
            "EMBEDDINGS", "theorem"]
 
 # The engine owns the option names and checks them (its message names the argument and lists the
@@ -144,6 +144,27 @@ def _input_intervals(u: Any, m: int, steps: int, batch: bool = False) -> tuple[F
         return lo, hi
     a = _schedule(u, m, steps, "u", batch)
     return a, a
+
+
+#: what ``reach(..., sensitivity=...)`` can differentiate with respect to
+SENSITIVITY_WRT = ("u", "x0", "params")
+
+
+def _sensitivity_wrt(sensitivity: Any) -> frozenset[str]:
+    """The derivatives asked for: True is all of :data:`SENSITIVITY_WRT`; a collection of those
+    names must include "u" (the inputs' directions are always carried)."""
+    if sensitivity is True:
+        return frozenset(SENSITIVITY_WRT)
+    if isinstance(sensitivity, str) or not isinstance(sensitivity, (tuple, list, set, frozenset)):
+        raise TypeError("sensitivity must be True, False or a collection of names from "
+                        f"{SENSITIVITY_WRT}, got {sensitivity!r}")
+    wrt = frozenset(sensitivity)
+    unknown = sorted(str(v) for v in wrt - set(SENSITIVITY_WRT))
+    if unknown:
+        raise ValueError(f"sensitivity: unknown names {unknown}; expected names from {SENSITIVITY_WRT}")
+    if "u" not in wrt:
+        raise ValueError("sensitivity: the names must include 'u' (the inputs' derivatives are always computed)")
+    return wrt
 
 
 class _Params:
@@ -670,7 +691,7 @@ class System:
               inflate: bool = True, params: Mapping[str, float] | None = None,
               embedding: EmbeddingKind = "natural", reference: ArrayLike | None = None,
               feedback: ArrayLike | None = None, order: ArrayLike | None = None,
-              sensitivity: bool = False, hold: int = 1, record: Record = "all",
+              sensitivity: bool | Collection[str] = False, hold: int = 1, record: Record = "all",
               progress: Progress = None) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
@@ -726,7 +747,10 @@ class System:
         then the slope parameters of the bound tables, e.g. GP multipliers ``beta_lo``): forward
         mode through the embedding and the integrator (inflate widening included), the derivative
         of the active branch where the embedding is piecewise smooth (at a kink, a one-sided one).
-        The tube's values are the same bits as without. ``hold=k`` (move blocking, k dividing
+        The tube's values are the same bits as without. ``sensitivity=("u",)`` (or ``("u",
+        "params")``, ``("u", "x0")``) computes only those: fewer directions, less work (the
+        input-only derivatives of the icy-road tube cost about 5 % less than all); the attributes
+        of the others are then None. ``hold=k`` (move blocking, k dividing
         ``steps``, ``u`` constant over each block of k steps) gives ``dlower_du`` / ``dupper_du``
         with respect to the held values instead, shape (steps + 1, n, steps // k, m), at about
         the cost of a tube with ``steps // k`` input values.
@@ -745,15 +769,14 @@ class System:
                     or order is not None:
                 raise ValueError("record and progress apply to the natural embedding's tubes "
                                  "(without sensitivity)")
-        if hold != 1 and sensitivity is not True:
+        if hold != 1 and sensitivity is False:
             raise ValueError("hold applies to sensitivity=True")
         if sensitivity is not False:
-            if sensitivity is not True:
-                raise TypeError(f"sensitivity must be True or False, got {type(sensitivity).__name__}")
+            wrt = _sensitivity_wrt(sensitivity)
             if embedding != "natural" or reference is not None or feedback is not None or order is not None:
                 raise ValueError("sensitivity=True is available for embedding='natural' only")
             return self._reach_sensitivity(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
-                                           hold)
+                                           hold, wrt)
         if embedding != "natural" or reference is not None or feedback is not None or order is not None:
             return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                      embedding, reference, feedback, order)
@@ -774,7 +797,8 @@ class System:
 
     def _reach_sensitivity(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                            disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
-                           params: Mapping[str, float] | None, hold: int = 1) -> Tube:
+                           params: Mapping[str, float] | None, hold: int = 1,
+                           wrt: frozenset[str] = frozenset(SENSITIVITY_WRT)) -> Tube:
         box = self._box(box)
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         if isinstance(u, (Box, tuple)):
@@ -790,21 +814,25 @@ class System:
         L, U, IL, IU, d = self._tape.reach_sensitivity(
             np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
             bounds._core, self._params.vector(params), dt, steps, substeps, method, disturbance, t0,
-            bool(inflate), hold)
+            bool(inflate), hold, "x0" in wrt, "params" in wrt)
         n, m = self.n, self.m
-        # the engine's directions: initial ends (2n), parameters, then the inputs by block
+        # the engine's directions: initial ends (2n), parameters, then the inputs by block (the
+        # first two only if asked for)
         blocks = steps // hold
         u0 = d.shape[2] - blocks * m
+        p0 = 2 * n if "x0" in wrt else 0
         lo_d, hi_d = d[:, :n], d[:, n:]
         times, inner_t, kept = _tube_times(t0, dt, steps, substeps)
         tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept)
-        extra = {
+        extra: dict[str, Any] = {
             "dlower_du": lo_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
             "dupper_du": hi_d[:, :, u0:].reshape(steps + 1, n, blocks, m),
-            "dlower_dx0": lo_d[:, :, :2 * n], "dupper_dx0": hi_d[:, :, :2 * n],
-            "dlower_dparams": lo_d[:, :, 2 * n:u0], "dupper_dparams": hi_d[:, :, 2 * n:u0],
-            "param_names": tuple(self._params.names) + tuple(bounds._core.param_names),
         }
+        if "x0" in wrt:
+            extra.update(dlower_dx0=lo_d[:, :, :2 * n], dupper_dx0=hi_d[:, :, :2 * n])
+        if "params" in wrt:
+            extra.update(dlower_dparams=lo_d[:, :, p0:u0], dupper_dparams=hi_d[:, :, p0:u0],
+                         param_names=tuple(self._params.names) + tuple(bounds._core.param_names))
         tube.__dict__.update(extra)
         return tube
 

@@ -118,7 +118,7 @@ class OptimisticMPC:
         self._w_key: tuple | None = None
 
     # the NLP's pieces at a point (inputs (moves, m), multipliers)
-    def _tube(self, box0: Box, u: F64, beta: tuple[float, float], sensitivity: bool) -> Tube:
+    def _tube(self, box0: Box, u: F64, beta: tuple[float, float], sensitivity: bool | tuple[str, ...]) -> Tube:
         # the tables are rebuilt only when the multipliers or the GPs' data change (rebuilding two
         # 1801-node tables was 70 % of a pessimistic solve, whose multipliers never change)
         key = (beta, tuple((post.gp.version, post.gp.n_observations) for post in self._posteriors))
@@ -130,7 +130,7 @@ class OptimisticMPC:
         """(J, dJ, g, G) of the NLP at ``u``, ``beta``: cost and margins with their derivatives
         w.r.t. ``[moves * m inputs, beta_lo, beta_hi]``; the probability constraint is the last
         margin (with ``p``)."""
-        t = self._tube(box0, u, beta, sensitivity=True)
+        t = self._tube(box0, u, beta, sensitivity=("u", "params"))
         mpc = self.mpc
         dlo_u, dhi_u = mpc._move_derivatives(t)
         cols = [t.param_names.index(name) for name in self.bounds.multipliers]

@@ -136,11 +136,15 @@ class TubeMPC:
         u = np.asarray(u, dtype=np.float64).reshape(self.moves, self.system.m)
         return np.repeat(u, self.spm, axis=0)
 
-    def tube(self, box0: Box, u: ArrayLike, sensitivity: bool = False, method: str | None = None) -> Tube:
-        """The tube of the moves ``u`` from ``box0`` (with sensitivities if asked; ``method``
-        default the problem's)."""
+    def tube(self, box0: Box, u: ArrayLike, sensitivity: bool | tuple[str, ...] = False,
+             method: str | None = None) -> Tube:
+        """The tube of the moves ``u`` from ``box0`` (``method`` default the problem's); with
+        ``sensitivity=True`` its derivatives w.r.t. the moves (``dlower_du`` / ``dupper_du``, what
+        the NLP needs), or those named as in :meth:`reachbox.System.reach`."""
         self._counts[1 if sensitivity else 0] += 1
-        extra = {"sensitivity": True, "hold": self.spm} if sensitivity else {}
+        # (only the moves' directions: the initial box's and the parameters' cost work unused)
+        wrt = ("u",) if sensitivity is True else sensitivity
+        extra = {"sensitivity": wrt, "hold": self.spm} if sensitivity else {}
         return self.system.reach(box0, u=self.schedule(u), w=self.w, dt=self.dt, steps=self.steps,
                                  method=method or self.method, disturbance=self.disturbance, substeps=self.substeps,
                                  inflate=self.inflate, **extra)

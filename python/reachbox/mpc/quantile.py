@@ -203,7 +203,7 @@ class QuantileMPC:
         if gradient:
             for rho, w in zip(self.levels, self.bounds):
                 t = self.system.reach(box0, sched, w, dt=self.dt, steps=self.steps, method=self.method,
-                                      disturbance=self.disturbance, inflate=self.inflate, sensitivity=True,
+                                      disturbance=self.disturbance, inflate=self.inflate, sensitivity=("u",),
                                       hold=self.spm)
                 n = self.system.n
                 dlo = t.dlower_du.reshape(self.steps + 1, n, -1)

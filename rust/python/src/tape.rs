@@ -483,8 +483,10 @@ impl PyTape {
 
     /// A tube with its sensitivities (`deriv::sensitivity`): box x0 (n,), point inputs (1 or
     /// steps, m). Returns (lower, upper, inner lower, inner upper, d) with d (steps + 1, 2n, D),
-    /// D = 2n + n_params + steps * m (initial lower / upper ends, parameters, input values by step).
-    #[pyo3(signature = (x0_lo, x0_hi, u, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, hold=1))]
+    /// D = 2n + n_params + steps * m (initial lower / upper ends, parameters, input values by
+    /// step; without the initial ends unless `initial`, without the parameters unless
+    /// `with_params`).
+    #[pyo3(signature = (x0_lo, x0_hi, u, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, hold=1, initial=true, with_params=true))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_sensitivity<'py>(
         &self,
@@ -502,8 +504,10 @@ impl PyTape {
         t0: f64,
         inflate: bool,
         hold: usize,
+        initial: bool,
+        with_params: bool,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr3<'py>)> {
-        use reachbox_core::deriv::sensitivity::{reach_sensitivity, SensitivityProblem};
+        use reachbox_core::deriv::sensitivity::{reach_sensitivity, SensitivityProblem, Wrt};
         let tape = self.tape.clone();
         let (n, m) = (tape.n(), tape.m());
         let method = parse::<Method>(method)?;
@@ -518,7 +522,7 @@ impl PyTape {
         let ns = watch::estimate_ns(&tape, 2 * n + params.len() + steps / hold.max(1) * m, steps, substeps + 1, watch::LANE_NS);
         let res = watch::run(py, ns, None, steps, |w| {
             bounds.check_coords(n, m).map_err(|e| e.to_string())?;
-            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &params, mode, x0_lo: &xl, x0_hi: &xh, u: &uv, rows, hold };
+            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &params, mode, x0_lo: &xl, x0_hi: &xh, u: &uv, rows, hold, wrt: Wrt { initial, params: with_params } };
             reach_sensitivity(&p, &spec, w).map_err(|e| e.to_string())
         })?;
         let s = res.map_err(verr)?;

@@ -24,8 +24,9 @@ use crate::tape::Tape;
 use super::Dual;
 
 /// A tube and its derivatives: `d[(k * 2n + r) * dirs + e]` is the derivative of end `r` (lower
-/// ends `0..n`, upper ends `n..2n`) of sample box `k` along direction `e`. Directions: the initial
-/// lower end j is `j`, the initial upper end j `n + j`, model parameter q `2n + q`, the bounds'
+/// ends `0..n`, upper ends `n..2n`) of sample box `k` along direction `e`. Directions (those of
+/// [`Wrt`] asked for, in this order): the initial lower end j is `j`, the initial upper end j
+/// `n + j`, model parameter q `x0 + q` (`x0` = 2n, or 0 without the initial ends), the bounds'
 /// slope parameters ([`Bounds::param_names`]) next, then the input values by block of `hold` steps
 /// (move blocking; `hold = 1`: by step): `(block b, input l)` is `u0 + b * m + l`
 /// ([`TubeSensitivity::input`]), the derivative along an input held over the block's steps. Inputs
@@ -36,8 +37,25 @@ pub struct TubeSensitivity {
     pub tube: TubeData,
     pub d: Vec<f64>,
     pub dirs: usize,
-    /// The first input direction (`2n` + the numbers of model and bound parameters).
+    /// The first input direction (the numbers of initial-end and parameter directions).
     pub u0: usize,
+    /// The directions carried.
+    pub wrt: Wrt,
+}
+
+/// Which derivatives a tube carries besides those with respect to the inputs: fewer directions,
+/// less work (an MPC over the inputs needs neither: about a fifth less on the icy-road problem).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Wrt {
+    /// With respect to the initial box's ends (2n directions).
+    pub initial: bool,
+    /// With respect to the model's parameters and the bounds' slope parameters.
+    pub params: bool,
+}
+
+impl Wrt {
+    pub const ALL: Wrt = Wrt { initial: true, params: true };
+    pub const INPUTS: Wrt = Wrt { initial: false, params: false };
 }
 
 impl TubeSensitivity {
@@ -61,6 +79,7 @@ pub struct SensitivityProblem<'a> {
     /// Steps per input direction (move blocking, >= 1, dividing `steps`): the derivatives are
     /// with respect to an input held over each block.
     pub hold: usize,
+    pub wrt: Wrt,
 }
 
 /// Which ops each sweep evaluates (as the engine's face programs, `embed::faces`): the box sweep
@@ -74,6 +93,11 @@ struct Plan {
     in_face: Vec<Vec<bool>>,
     /// Per state: the disturbances re-bounded on its faces (face mode).
     ws: Vec<Vec<u32>>,
+    /// `held[op]`: op reads neither the state nor the time nor a table's bounds, so within a
+    /// step (its RK4 stages, substeps) its value and tangents stay what the step's first
+    /// evaluation made them: the step's inputs, parameters, constant bounds (`tan(delta)` and
+    /// the slip angle of the bicycle).
+    held: Vec<bool>,
 }
 
 impl Plan {
@@ -95,7 +119,19 @@ impl Plan {
                 mark
             })
             .collect();
-        Plan { full, face, in_face, ws }
+        let mut held = vec![false; tape.len()];
+        for (i, &op) in tape.ops().iter().enumerate() {
+            held[i] = match op {
+                Op::X(_) | Op::T => false,
+                Op::W(q) => matches!(bounds.components()[q as usize], crate::bounds::Component::Constant(_)),
+                Op::U(_) | Op::Param(_) | Op::Const(_) => true,
+                _ => {
+                    let ([a, b], k) = op.args();
+                    held[a as usize] && (k < 2 || held[b as usize])
+                }
+            };
+        }
+        Plan { full, face, in_face, ws, held }
     }
 }
 
@@ -269,7 +305,8 @@ fn end_tangents(op: Op, a: Interval, b: Interval, r: Interval, ta: [Tv; 2], tb: 
 /// The tangents of a disturbance's bounds (component `q` over the box `x`, `u`): its table's
 /// slopes with respect to the bound parameters (directions from `dir`) at the witness nodes.
 #[inline(always)]
-fn w_slopes(bounds: &Bounds, q: usize, x: &[Interval], u: &[Interval], dir: usize, out: [&mut [f64]; 2]) -> [Span; 2] {
+fn w_slopes(bounds: &Bounds, q: usize, x: &[Interval], u: &[Interval], dir: Option<usize>, out: [&mut [f64]; 2]) -> [Span; 2] {
+    let Some(dir) = dir else { return [EMPTY; 2] };
     let nb = bounds.param_names().len();
     let [lo, hi] = out;
     if nb == 0 || !bounds.slopes(q, x, u, [&mut lo[dir..dir + nb], &mut hi[dir..dir + nb]]) {
@@ -314,6 +351,8 @@ struct Field<'a> {
     ui: Vec<Interval>,
     w_box: Vec<Interval>,
     w_face: Vec<Interval>,
+    /// The step whose held ops (`Plan::held`) the box sweep holds.
+    held_step: Option<usize>,
 }
 
 impl Field<'_> {
@@ -337,11 +376,17 @@ impl Field<'_> {
         }
         let params = self.p.params;
         let u_dir = self.u0 + (step / self.p.hold) * m;
-        let p_dir = 2 * n;
-        let bp_dir = p_dir + tape.n_params();
-        // the box sweep
+        // (the parameters' directions, when carried)
+        let p_dir = self.p.wrt.params.then_some(if self.p.wrt.initial { 2 * n } else { 0 });
+        let bp_dir = p_dir.map(|d| d + tape.n_params());
+        // the box sweep (the held ops once per step)
+        let again = self.held_step == Some(step);
+        self.held_step = Some(step);
         for &o in &self.plan.full {
             let i = o as usize;
+            if again && self.plan.held[i] {
+                continue;
+            }
             let op = tape.ops()[i];
             let bx = &mut self.bx;
             let ([done_lo, done_hi], [out_lo, out_hi]) = slot(&mut bx.t, i, dirs);
@@ -366,7 +411,10 @@ impl Field<'_> {
                 }
                 Op::Param(q) => {
                     v[i] = Interval::point(params[q as usize]);
-                    [unit(out_lo, p_dir + q as usize), unit(out_hi, p_dir + q as usize)]
+                    match p_dir {
+                        Some(d) => [unit(out_lo, d + q as usize), unit(out_hi, d + q as usize)],
+                        None => [EMPTY; 2],
+                    }
                 }
                 Op::W(q) => {
                     v[i] = self.w_box[q as usize];
@@ -522,7 +570,8 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Wa
     }
     crate::integrate::check_spec(spec)?;
     crate::integrate::check_records_all(spec, "a tube with sensitivities")?;
-    let u0 = 2 * n + tape.n_params() + problem.bounds.param_names().len();
+    let wrt = problem.wrt;
+    let u0 = if wrt.initial { 2 * n } else { 0 } + if wrt.params { tape.n_params() + problem.bounds.param_names().len() } else { 0 };
     let hold = problem.hold;
     if hold == 0 || steps % hold != 0 {
         return Err(ReachError::Args(format!("hold must be >= 1 and divide steps = {steps}, got {hold}")));
@@ -541,11 +590,14 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Wa
         ui: vec![Interval::point(0.0); m],
         w_box: vec![Interval::point(0.0); tape.p()],
         w_face: vec![Interval::point(0.0); tape.p()],
+        held_step: None,
     };
     let mut s: Vec<f64> = problem.x0_lo.iter().chain(problem.x0_hi).copied().collect();
     let mut ts = vec![0.0; len * dirs];
-    for r in 0..len {
-        ts[r * dirs + r] = 1.0;
+    if wrt.initial {
+        for r in 0..len {
+            ts[r * dirs + r] = 1.0;
+        }
     }
     let mut tube = TubeData::zeros(n, spec);
     // (filled box by box: no zeroing of the largest array)
@@ -656,7 +708,7 @@ fn sensitivity_inline(problem: &SensitivityProblem, spec: &ReachSpec, watch: &Wa
         }
         record(&mut tube, &mut d, &s, &ts, k + 1);
     }
-    Ok(TubeSensitivity { tube, d, dirs, u0 })
+    Ok(TubeSensitivity { tube, d, dirs, u0, wrt })
 }
 
 #[cfg(test)]
@@ -699,7 +751,7 @@ mod tests {
         ] {
             let spec = ReachSpec { dt: 0.1, steps: 28, substeps, method, t0: 0.0, inflate, record: Record::All };
             let run = |lo: &[f64], hi: &[f64], u: &[f64]| {
-                let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode, x0_lo: lo, x0_hi: hi, u, rows: 28, hold: 1 };
+                let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode, x0_lo: lo, x0_hi: hi, u, rows: 28, hold: 1, wrt: Wrt::ALL };
                 reach_sensitivity(&p, &spec, Watch::idle()).unwrap()
             };
             let sens = run(&lo, &hi, &u);
@@ -765,7 +817,7 @@ mod tests {
         let u = moves();
         let spec = ReachSpec { dt: 0.1, steps: 28, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::All };
         let run = |hold| {
-            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold };
+            let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold, wrt: Wrt::ALL };
             reach_sensitivity(&p, &spec, Watch::idle()).unwrap()
         };
         let (each, held) = (run(1), run(7));
@@ -786,7 +838,7 @@ mod tests {
                 }
             }
         }
-        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 5 };
+        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold: 5, wrt: Wrt::ALL };
         assert!(reach_sensitivity(&p, &spec, Watch::idle()).is_err());
         let p = SensitivityProblem { hold: 4, ..p };
         let stopped = Watch::new(false);
@@ -794,6 +846,30 @@ mod tests {
         assert!(matches!(reach_sensitivity(&p, &spec, &stopped), Err(ReachError::Interrupted)));
         let final_only = ReachSpec { record: Record::Final, ..spec };
         assert!(matches!(reach_sensitivity(&p, &final_only, Watch::idle()), Err(ReachError::Args(_))));
+    }
+
+    /// Fewer directions: the same tube and the same derivatives along the directions kept.
+    #[test]
+    fn inputs_only_are_the_input_columns_of_all() {
+        let tape = bicycle();
+        let bounds = Bounds::constant(&[Interval { lo: -0.5, hi: 0.8 }]);
+        let (lo, hi) = ([0.0, -0.3, -0.05, 10.0], [0.4, 0.3, 0.05, 10.5]);
+        let u = moves();
+        let spec = ReachSpec { dt: 0.1, steps: 28, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: true, record: Record::All };
+        for hold in [1, 7] {
+            let run = |wrt| {
+                let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &lo, x0_hi: &hi, u: &u, rows: 28, hold, wrt };
+                reach_sensitivity(&p, &spec, Watch::idle()).unwrap()
+            };
+            let (all, only) = (run(Wrt::ALL), run(Wrt::INPUTS));
+            assert_eq!(only.tube, all.tube);
+            assert_eq!((only.u0, all.u0, only.dirs + 8), (0, 8, all.dirs));
+            for r in 0..29 * 8 {
+                for e in 0..only.dirs {
+                    assert_eq!(only.d[r * only.dirs + e], all.d[r * all.dirs + 8 + e], "hold {hold} row {r} input direction {e}");
+                }
+            }
+        }
     }
 
     #[test]
@@ -805,7 +881,7 @@ mod tests {
         let tape = Tape::new(vec![X(0), Abs(0), U(0), Add(1, 2)], vec![3], 1, 1, 0, 0).unwrap();
         let bounds = Bounds::constant(&[]);
         let spec = ReachSpec { dt: 0.01, steps: 1, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false, record: Record::All };
-        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &[0.0], x0_hi: &[0.0], u: &[0.0], rows: 1, hold: 1 };
+        let p = SensitivityProblem { tape: &tape, bounds: &bounds, params: &[], mode: DisturbanceMode::Face, x0_lo: &[0.0], x0_hi: &[0.0], u: &[0.0], rows: 1, hold: 1, wrt: Wrt::ALL };
         let s = reach_sensitivity(&p, &spec, Watch::idle()).unwrap();
         // lower end after one step: lo + h |lo|: d/dlo = 1 + h * (+-1)
         let d = s.d[2 * s.dirs];

@@ -13,6 +13,11 @@ Workloads:
   W3  W2 (100 steps) over a batch of 4096 initial boxes (a uniform partition of one box)
   W4  W2 (100 steps) with a gridded wind bound that depends on z (immrax evaluates the same
       table query, min / max over the grid cells meeting the z interval, inside its jitted field)
+  W5  mixed-Jacobian tube of the body-frame multirotor (eq. 6.17) under the feedback u1 = g - 2 v,
+      u2 = -2 th, wind in [-0.05, 0.05], 1000 Euler steps of 0.01 (issue 13's workload): reachbox
+      `embedding="mixed-jacobian", feedback=K` against immrax's `mjacemb` of the closed-loop field
+      (both around the equilibrium reference; the embeddings differ in detail, so the final
+      widths are printed instead of a difference of boxes)
 plus the floor (tube vs two point rollouts of the same tape) and a 10-300 state traffic chain.
 
 Prints a markdown table; ``--json FILE`` also writes the numbers.
@@ -30,7 +35,7 @@ import time
 import numpy as np
 
 import reachbox as rb
-from reachbox.models import bicycle, planar_quadrotor, traffic_chain
+from reachbox.models import bicycle, body_frame_multirotor, planar_quadrotor, traffic_chain
 
 try:
     import jax
@@ -98,6 +103,20 @@ if immrax is not None:
             X, Y, psi, v = x
             beta = jnp.arctan(LR / (LF + LR) * jnp.tan(u[1]))
             return jnp.array([v * jnp.cos(psi + beta), v * jnp.sin(psi + beta), v / LR * jnp.sin(beta), u[0] + w[0]])
+
+    class ImmClosedLoopMultirotor(immrax.OpenLoopSystem):
+        """Eq. 6.17 with u = u0 + K x written into the field (the disturbance is the input)."""
+
+        def __init__(self, u0, K):
+            self.evolution = "continuous"
+            self.xlen = 5
+            self.u0, self.K = jnp.asarray(u0), jnp.asarray(K)
+
+        def f(self, t, x, w):
+            y, h, z, v, th = x
+            u = self.u0 + self.K @ x
+            return jnp.array([h * jnp.cos(th) - v * jnp.sin(th), -G * jnp.sin(th) + w[0] * jnp.cos(th),
+                              h * jnp.sin(th) + v * jnp.cos(th), u[0] - G * jnp.cos(th) - w[0] * jnp.sin(th), u[1]])
 
     def rk4_rollout(emb, dt, wfun):
         """Classic RK4 on immrax's embedding E(t, x_ut, u_interval, w_interval) with lax.scan.
@@ -176,7 +195,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--json", default=None)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
-    ap.add_argument("--only", default="", help="comma-separated sections to run: W1,W2,W3,W4,floor,scale")
+    ap.add_argument("--only", default="", help="comma-separated sections to run: W1,W2,W3,W4,W5,floor,scale")
     args = ap.parse_args()
     only = {x.strip() for x in args.only.split(",") if x.strip()}
     want = lambda section: not only or section in only
@@ -272,6 +291,35 @@ def main() -> None:
         compare("W4 quadrotor, z-dependent grid wind, 100 steps", q, ImmQuad() if have_immrax else None, box, u, grid,
                 grid_w(z, glo, ghi, 6, 2) if have_immrax else None, 100, disturbance="box",
                 note="Theorem 1 bounds on both sides")
+
+    # W5: mixed-Jacobian tubes under feedback
+    if want("W5"):
+        bf = body_frame_multirotor()
+        K = np.array([[0.0, 0.0, 0.0, -2.0, 0.0], [0.0, 0.0, 0.0, 0.0, -2.0]])
+        box = rb.Box(np.full(5, -0.01), np.full(5, 0.01))
+        u0 = np.array([G, 0.0])
+        w5 = rb.ConstantBounds([-0.05], [0.05])
+        ours = lambda: bf.reach(box, u=u0, w=w5, dt=0.01, steps=1000, method="euler", inflate=False,
+                                embedding="mixed-jacobian", feedback=K)
+        tube = ours()
+        theirs, note = None, f"final width (sum) {float((tube.upper[-1] - tube.lower[-1]).sum()):.4g}"
+        if have_immrax:
+            emb = immrax.mjacemb(ImmClosedLoopMultirotor(u0, K))
+            wi = immrax.interval(jnp.array([-0.05]), jnp.array([0.05]))
+
+            def step(x, _):
+                xn = x + 0.01 * emb.E(0.0, x, wi)
+                return xn, xn
+
+            roll = jax.jit(lambda x0: jnp.concatenate([x0[None], lax.scan(step, x0, None, length=1000)[1]]))
+            x0 = jnp.concatenate([jnp.asarray(box.lower), jnp.asarray(box.upper)])
+            fi = lambda: roll(x0).block_until_ready()
+            out = np.asarray(fi())
+            note += f" (immrax {float((out[-1, 5:] - out[-1, :5]).sum()):.4g})"
+            t_ours, theirs = interleaved(ours, fi, max(5, reps // 3))
+        else:
+            t_ours = median_time(ours, max(5, reps // 3))
+        row("W5 body-frame multirotor, mixed-Jacobian tube with feedback, 1000 Euler steps", t_ours, theirs, None, note)
 
     # Floor: tube vs two point rollouts of the same tape (same steps, one RK4 step per dt)
     floors = (("bicycle", bk, bike_problem(100), [0.0]), ("quadrotor", q, quad_problem(100), [0.0, 0.0]))

@@ -85,6 +85,44 @@ fn sweep<T: Tangent>(
     out: &mut [T],
     f_start: Option<&mut [T]>,
 ) {
+    // the interval rules gain ~10 % from AVX2's encodings (same bits: no FMA contraction in any
+    // build, see `crate::simd`)
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::level() != crate::simd::Level::Baseline {
+        // SAFETY: the CPU has AVX2 (checked by `level`).
+        return unsafe { sweep_avx2(tape, finish, order, t, params, s, out, f_start) };
+    }
+    sweep_inline(tape, finish, order, t, params, s, out, f_start)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn sweep_avx2<T: Tangent>(
+    tape: &Tape,
+    finish: Option<&[T]>,
+    order: Option<&[usize]>,
+    t: T,
+    params: &[f64],
+    s: &mut Scratch<T>,
+    out: &mut [T],
+    f_start: Option<&mut [T]>,
+) {
+    sweep_inline(tape, finish, order, t, params, s, out, f_start)
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn sweep_inline<T: Tangent>(
+    tape: &Tape,
+    finish: Option<&[T]>,
+    order: Option<&[usize]>,
+    t: T,
+    params: &[f64],
+    s: &mut Scratch<T>,
+    out: &mut [T],
+    f_start: Option<&mut [T]>,
+) {
     let (n, m, p) = (tape.n(), tape.m(), tape.p());
     let vars = n + m + p;
     assert!(order.is_none_or(|o| o.len() == vars && o.iter().all(|&j| j < vars)) && out.len() == n * vars, "jacobian: argument lengths");

@@ -273,3 +273,30 @@ def test_icy_road_tube_shrinks_as_observations_arrive():
             assert r.escapes == 0, r
         prev = tube
     assert widths[-1] < 0.2 * widths[0]
+
+
+@pytest.mark.parametrize("ls", [0.9, [0.7, 1.6]])
+def test_std_gradients_are_the_derivatives_of_the_posterior_std(ls):
+    """The exploration cost's std and gradient (eq. 3.18): batched, per point, and against
+    central differences of the posterior std."""
+    rng = np.random.default_rng(8)
+    gp = GaussianProcess(ls, 0.4, 1e-3).fit(rng.uniform(-2, 2, (15, 2)), rng.normal(size=15))
+    Q = rng.uniform(-3, 3, (40, 2))
+    sd, grad = gp.std_gradients(Q)
+    np.testing.assert_allclose(sd, gp.predict(Q)[1], rtol=1e-12, atol=1e-12)
+    h = 1e-6
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        fd = (gp.predict(Q + e)[1] - gp.predict(Q - e)[1]) / (2 * h)
+        np.testing.assert_allclose(grad[:, k], fd, rtol=1e-5, atol=1e-8)
+    s0, g0 = gp.std_gradient(Q[3])  # (one point: the same formula, other BLAS blocking)
+    np.testing.assert_allclose([s0, *g0], [sd[3], *grad[3]], rtol=1e-12)
+    # no observations: the prior std, slope 0
+    s, g = GaussianProcess(ls, 0.4, 1e-3).std_gradients(Q[:2])
+    np.testing.assert_allclose(s, math.sqrt(0.4))
+    assert (g == 0).all()
+    with pytest.raises(ValueError, match=r"std_gradients: Q must be finite points of dimension 2"):
+        gp.std_gradients(Q[:, :1])
+    with pytest.raises(ValueError, match=r"std_gradient: q must be finite points of dimension 2"):
+        gp.std_gradient([0.0, np.nan])

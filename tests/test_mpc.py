@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import reachbox as rb
+from reachbox.gp import GaussianProcess
 from reachbox.models import bicycle
 from reachbox.montecarlo import disturbance_signals, monte_carlo_escape
-from reachbox.mpc import Avoid, CenterSum, FinalIn, FinalInAny, GoalDistance, StayIn, TubeMPC
+from reachbox.mpc import Avoid, CenterStd, CenterSum, FinalIn, FinalInAny, GoalDistance, StayIn, TubeMPC
 
 W = rb.ConstantBounds([-0.3], [0.3])
 U_BOUNDS = ([-600.0, -np.pi / 3], [600.0, np.pi / 3])
@@ -54,6 +55,32 @@ def test_gradients_equal_finite_differences(bike):
             # the step hulls switch their active end where two boxes tie: skip those few rows
             smooth = np.abs(gp + gm - 2 * g) < 1e-3 * h[k] * np.maximum(1, np.abs(fdg)) + 1e-12
             assert smooth.mean() > 0.9 and err[smooth].max() < 1e-5, (k, err[smooth].max())
+
+
+def test_exploration_cost_of_a_gp_equals_its_callable_form(bike):
+    """Eq. 3.18's cost with the GP given directly (one solve for all box centres) is the per-point
+    callable's, and its gradient w.r.t. the moves equals central differences."""
+    rng = np.random.default_rng(5)
+    gp = GaussianProcess([1.0, 1.0], 0.1, 1e-4).fit(rng.uniform(-1, 4, (9, 2)), rng.normal(size=9))
+    batched = CenterStd(gp, dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
+    single = CenterStd(lambda c: gp.std_gradient(c), dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
+    mpc = problem(bike, constraints=[OBSTACLE], cost=batched)
+    z = np.column_stack([rng.uniform(-50, 50, 4), rng.uniform(-0.3, 0.3, 4)])
+    t = mpc.tube(BOX0, z, sensitivity=True)
+    b = np.arange(0, mpc.steps + 1, mpc.spm)
+    dlo, dhi = mpc._move_derivatives(t)
+    J, dJ = batched.value(t.lower[b], t.upper[b], dlo[b], dhi[b])
+    J1, dJ1 = single.value(t.lower[b], t.upper[b], dlo[b], dhi[b])
+    np.testing.assert_allclose([J, *dJ], [J1, *dJ1], rtol=1e-12, atol=1e-12)
+    h = 1e-5 * np.maximum(1, np.abs(z.ravel()))
+    for k in range(z.size):
+        zp, zm = z.ravel().copy(), z.ravel().copy()
+        zp[k] += h[k]
+        zm[k] -= h[k]
+        fd = (mpc.evaluate(mpc.tube(BOX0, zp), smooth=True)[0] - mpc.evaluate(mpc.tube(BOX0, zm), smooth=True)[0]) / (2 * h[k])
+        assert abs(dJ[k] - fd) <= 1e-5 * max(1.0, abs(fd)), (k, dJ[k], fd)
+    with pytest.raises(TypeError, match="CenterStd: std must be a GaussianProcess or a callable"):
+        CenterStd(3.0, dims=[0, 1], goal=[6.0, 0.0])
 
 
 def test_smooth_margins_are_lower_bounds(bike):

@@ -212,23 +212,37 @@ class GaussianProcess:
     def std_gradient(self, q: ArrayLike) -> tuple[float, F64]:
         """The posterior standard deviation at one point ``q`` (d,) and its gradient (time-invariant
         GPs): ``d sigma = -(K^-1 k*)^T (d k* / dq) / sigma``."""
-        if self.time_decay is not None:
-            raise ValueError("std_gradient: a time-varying GP's std depends on the time; not supported")
         qa = np.atleast_1d(np.asarray(q, dtype=np.float64))
-        if qa.ndim != 1 or qa.shape[0] != self._dim() or not np.isfinite(qa).all():
+        if qa.ndim != 1:
             raise ValueError(f"std_gradient: q must be a finite point of dimension {self._dim()}, got {q!r}")
+        sd, grad = self.std_gradients(qa[None, :], "std_gradient: q")
+        return float(sd[0]), grad[0]
+
+    def std_gradients(self, Q: ArrayLike, name: str = "std_gradients: Q") -> tuple[F64, F64]:
+        """:meth:`std_gradient` at the points ``Q`` (M, d) in one solve: stds (M,) and gradients
+        (M, d) (0 where the std is 0)."""
+        if self.time_decay is not None:
+            raise ValueError(f"{name.split(':')[0]}: a time-varying GP's std depends on the time; not supported")
+        Qa = np.asarray(Q, dtype=np.float64)
+        d = self._dim()
+        if Qa.ndim != 2 or (d is not None and Qa.shape[1] != d) or not np.isfinite(Qa).all():
+            raise ValueError(f"{name} must be finite points of dimension {d or 'd'}, got shape {Qa.shape}")
+        d = Qa.shape[1]
         if self.n_observations == 0:
-            return math.sqrt(self.signal_variance), np.zeros(qa.shape[0])
-        ks = self.kernel(self.X, qa[None, :])[:, 0]
-        v = solve_triangular(self._L, ks, lower=True, check_finite=False)
-        var = self.signal_variance - float(v @ v)
-        if var <= 1e-300:
-            return 0.0, np.zeros(qa.shape[0])
-        a = solve_triangular(self._L, v, lower=True, trans="T", check_finite=False)  # K^-1 k*
-        ls = self.length_scale if self.length_scale.size > 1 else np.full(qa.shape[0], self.length_scale[0])
-        dk = ks[:, None] * (-(qa[None, :] - self.X) / ls ** 2)
-        sd = math.sqrt(var)
-        return sd, -(a @ dk) / sd
+            return np.full(Qa.shape[0], math.sqrt(self.signal_variance)), np.zeros(Qa.shape)
+        Ks = self.kernel(self.X, Qa)  # (N, M)
+        # K^-1 k* per point in one LAPACK call (two triangular solves with a transposed matrix
+        # right side were 100x slower); k*^T K^-1 k* from it
+        A = cho_solve((self._L, True), Ks, check_finite=False)
+        var = self.signal_variance - np.einsum("ij,ij->j", Ks, A)
+        ls = self.length_scale if self.length_scale.size > 1 else np.full(d, self.length_scale[0])
+        # d k*(x_i, q) / dq = k*(x_i, q) (x_i - q) / ls^2, summed against K^-1 k*
+        AK = A * Ks
+        grad_num = (AK.T @ self.X - AK.sum(axis=0)[:, None] * Qa) / ls ** 2
+        live = var > 1e-300
+        sd = np.sqrt(np.where(live, var, 0.0))
+        grad = np.where(live[:, None], -grad_num / np.where(live, sd, 1.0)[:, None], 0.0)
+        return sd, grad
 
     def log_marginal_likelihood(self) -> float:
         n = self.n_observations

@@ -5,7 +5,7 @@ Costs add (``a + b``) and scale (``2.0 * a``)."""
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -90,15 +90,27 @@ class CenterSum(Cost):
         return J, self.weight * 0.5 * (dlo[:, self.dim] + dhi[:, self.dim]).sum(axis=0)
 
 
+def _stack(values: list) -> tuple[F64, F64]:
+    """Per-point (std, gradient) pairs as arrays (k,), (k, d)."""
+    return (np.array([float(v[0]) for v in values]),
+            np.array([np.asarray(v[1], dtype=np.float64) for v in values]))
+
+
 class CenterStd(Cost):
     """Eq. 3.18's exploration cost ``-sum_d (alpha s(C_d) - ||C_d - C_goal|| e^{-alpha s(C_d)})``
-    with ``s(C) = std(C[dims])`` a callable returning the standard deviation and its gradient
-    at points (k,) (e.g. a GP's posterior std over (X, Y))."""
+    with ``s(C) = std(C[dims])``: ``std`` a callable returning the standard deviation and its
+    gradient at points (k,), or a :class:`reachbox.GaussianProcess` (its posterior std, every
+    box centre in one solve)."""
 
-    def __init__(self, std: Callable[[F64], tuple[float, F64]], dims: Sequence[int], goal: ArrayLike,
-                 alpha: float = 5.0) -> None:
-        if not callable(std):
-            raise TypeError("CenterStd: std must be callable, point -> (std, gradient)")
+    def __init__(self, std: Any, dims: Sequence[int], goal: ArrayLike, alpha: float = 5.0) -> None:
+        from ..gp import GaussianProcess
+
+        if isinstance(std, GaussianProcess):
+            self._batched = std.std_gradients
+        elif callable(std):
+            self._batched = lambda C: _stack([std(c) for c in C])
+        else:
+            raise TypeError("CenterStd: std must be a GaussianProcess or a callable point -> (std, gradient)")
         self.std, self.alpha = std, float(alpha)
         self.goal = np.atleast_1d(np.asarray(goal, dtype=np.float64))
         self.dims = _dims(dims, self.goal.shape[0], "CenterStd")
@@ -110,14 +122,12 @@ class CenterStd(Cost):
     def value(self, lo, hi, dlo, dhi):
         i, a = self.dims, self.alpha
         C = 0.5 * (lo[:, i] + hi[:, i])
-        J, dJ_dC = 0.0, np.zeros_like(C)
-        for d in range(C.shape[0]):
-            s, ds = self.std(C[d])
-            e = C[d] - self.goal
-            r = float(np.sqrt(e @ e + 1e-18))
-            x = np.exp(-a * s)
-            J -= a * s - r * x
-            dJ_dC[d] = -(a * np.asarray(ds) - (e / r) * x + r * a * x * np.asarray(ds))
+        s, ds = self._batched(C)
+        e = C - self.goal
+        r = np.sqrt(np.einsum("dk,dk->d", e, e) + 1e-18)
+        x = np.exp(-a * s)
+        J = -float((a * s - r * x).sum())
+        dJ_dC = -(a * ds - (e / r[:, None]) * x[:, None] + (r * a * x)[:, None] * ds)
         if dlo is None:
             return J, None
         return J, np.einsum("dk,dkz->z", dJ_dC, 0.5 * (dlo[:, i] + dhi[:, i]))

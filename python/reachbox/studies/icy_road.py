@@ -80,7 +80,7 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
     sides = [np.array([[a, dl]] * MOVES) for a in (150.0, 0.0) for dl in (0.25, -0.25)]
     kw = dict(max_iter=max_iter, restarts=sides, restart_margin=1.0)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]), **kw)
-    explore = CenterStd(lambda c: learn.std_gradient(c), dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
+    explore = CenterStd(learn, dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)
     brake = lambda x: np.array([float(np.clip(-x[3] / TS, -600.0, 600.0)), 0.0])
     ctrl = SafeLearningController(goal_mpc, safe_mpc, brake)

@@ -121,6 +121,22 @@ def test_a_solve_avoids_the_obstacle_on_the_true_system(bike):
     assert OBSTACLE.margins(free.tube.lower, free.tube.upper, None, None, None).g.min() <= 0
 
 
+def test_a_working_set_grows_until_the_plan_meets_every_margin(bike):
+    """SLSQP sees a few margins at a time: from a start far from the obstacle, the plan that
+    heads for the goal violates margins the solver did not see; they join and the final plan is
+    feasible (re-verified against all), as is the plan of the full problem."""
+    # past the first obstacle two more flank the way to the goal
+    cons = [OBSTACLE, Avoid([2.5, 0.4], [3.5, 2.0], dims=[0, 1]), Avoid([2.5, -2.0], [3.5, -0.4], dims=[0, 1])]
+    full = problem(bike, constraints=cons, working_set=None).solve(BOX0)
+    small = problem(bike, constraints=cons, working_set=2).solve(BOX0)
+    assert full.feasible and small.feasible and small.margin > 0, (full.status, small.status)
+    assert full.solver_rounds == 1 and small.solver_rounds > 1
+    # the grown problem is the same problem: costs agree to the solver's tolerance
+    assert abs(small.cost - full.cost) <= 0.05 * abs(full.cost)
+    with pytest.raises(ValueError, match="working_set must be an integer >= 1 or None"):
+        problem(bike, working_set=0)
+
+
 def test_re_verification_rejects_a_violation_of_1e_9(bike, monkeypatch):
     mpc = problem(bike)
     res = mpc.solve(BOX0)

@@ -42,6 +42,8 @@ class MPCResult:
     tube_evaluations: int = 0
     sensitivity_evaluations: int = 0
     margins: dict = field(default_factory=dict)
+    #: SLSQP solves of the last start (more than 1: the working set grew, see ``TubeMPC``)
+    solver_rounds: int = 0
 
 
 class TubeMPC:
@@ -272,7 +274,7 @@ class TubeMPC:
         if r0 is None and warm_start is not None:  # the shifted plan's tube blew up: start in the middle
             v0 = np.zeros(nz)
             r0 = at(v0)
-        status, iterations, success, z = "", 0, False, to_u(v0)
+        status, iterations, success, z, rounds = "", 0, False, to_u(v0), 0
         if r0 is None:
             status = "the warm start's tube is unbounded"
         else:
@@ -288,12 +290,13 @@ class TubeMPC:
 
             # the margins handed to the solver: all, or a working set grown by what it violates
             active = None if self.working_set is None or ncon <= self.working_set else _nearest(r0[2], self.working_set)
-            v = v0
+            v, rounds = v0, 0
             for rnd in range(WORKING_SET_ROUNDS + 1):
                 sel = slice(None) if active is None else active
                 k = ncon if active is None else active.size
                 cons = lambda v, sel=sel, k=k: -np.ones(k) if at(v) is None else at(v)[2][sel]
                 jac = lambda v, sel=sel, k=k: np.zeros((k, nz)) if at(v) is None else at(v)[3][sel]
+                rounds += 1
                 try:
                     res = minimize(fun, v, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * nz,
                                    constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
@@ -321,7 +324,8 @@ class TubeMPC:
             status = f"rejected by re-verification (smallest exact margin {worst:.3g}): {status}"
         return MPCResult(feasible=feasible, u=plan, tube=tube, status=status, iterations=iterations,
                          time=time.perf_counter() - t_start, cost=J, margin=worst, solver_success=success,
-                         tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per)
+                         tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per,
+                         solver_rounds=rounds)
 
 
 #: re-solves with a grown working set before all margins are given (see TubeMPC)

@@ -62,7 +62,7 @@ class TubeMPC:
     best plan so far misses its constraints by more than ``restart_margin`` (state units).
     ``verify_method`` (default ``method``): the tube of the re-verification; ``"validated"``
     certifies with a proven tube and its step enclosures (see :meth:`verify`).
-    ``working_set=k`` hands SLSQP only the ``k`` smallest margins (and every violated one) of the
+    ``working_set=k`` (default 64) hands SLSQP only the ``k`` smallest margins (and every violated one) of the
     start, re-solving from the result with the margins it then violates added, at most
     ``WORKING_SET_ROUNDS`` times before all are given: SLSQP's subproblem costs about the square
     of its constraint count, and most margins of a tube (every box against every obstacle) are
@@ -76,7 +76,7 @@ class TubeMPC:
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
                  tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
                  aggregate: bool = False, restart_margin: float = math.inf, verify_method: str | None = None,
-                 working_set: int | None = 32) -> None:
+                 working_set: int | None = 64) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system

@@ -62,12 +62,13 @@ class TubeMPC:
     best plan so far misses its constraints by more than ``restart_margin`` (state units).
     ``verify_method`` (default ``method``): the tube of the re-verification; ``"validated"``
     certifies with a proven tube and its step enclosures (see :meth:`verify`).
-    ``working_set=k`` (default 64) hands SLSQP only the ``k`` smallest margins (and every violated one) of the
-    start, re-solving from the result with the margins it then violates added, at most
+    ``working_set=k`` (default 64) hands SLSQP only the ``k`` smallest margins (and every violated
+    one) of the start, re-solving from the result with the margins it then violates added, at most
     ``WORKING_SET_ROUNDS`` times before all are given: SLSQP's subproblem costs about the square
     of its constraint count, and most margins of a tube (every box against every obstacle) are
-    far from active (icy-road MPC: 285 margins, a third of the solve time). ``None``: all margins.
-    Only the solver's view changes; the plan is re-verified against every constraint.
+    far from active (icy-road study: SLSQP 8.8 s of 28 s with all margins, 0.15 s with 64).
+    ``None``: all margins. Only the solver's view changes; the plan is re-verified against every
+    constraint.
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,

@@ -36,13 +36,16 @@ impl PyPrepared {
     }
 }
 
-/// A float64 vector's values, copied (no borrow bookkeeping for the contiguous case: they are
-/// read here once, with the GIL held).
-fn values(a: &Bound<'_, PyArray1<f64>>, name: &str) -> PyResult<Vec<f64>> {
-    // SAFETY: the GIL is held and the data is copied before it is released, so no Python code
-    // can change the array while it is read.
-    if let Ok(s) = unsafe { a.as_slice() } {
-        return Ok(s.to_vec());
+/// A float64 array's values in row-major order, copied (no borrow bookkeeping for the C-contiguous
+/// case: they are read here once, with the GIL held; strided and Fortran-order arrays through a
+/// view, in order).
+fn values<D: numpy::ndarray::Dimension>(a: &Bound<'_, numpy::PyArray<f64, D>>, name: &str) -> PyResult<Vec<f64>> {
+    if a.is_c_contiguous() {
+        // SAFETY: the GIL is held and the data is copied before it is released, so no Python
+        // code can change the array while it is read.
+        if let Ok(s) = unsafe { a.as_slice() } {
+            return Ok(s.to_vec());
+        }
     }
     let r = a.try_readonly().map_err(|e| PyValueError::new_err(format!("{name}: {e}")))?;
     Ok(r.as_array().iter().copied().collect())
@@ -91,16 +94,7 @@ impl PyPrepared {
             let shape = if shape.len() == 1 { format!("({},)", shape[0]) } else { format!("({})", shape.join(", ")) };
             return Err(PyValueError::new_err(format!("u has shape {shape}; expected ({m},) or ({steps}, {m})")));
         }
-        let strided = |a: &Bound<'_, PyArrayDyn<f64>>| -> PyResult<Vec<f64>> {
-            // SAFETY: as `values` (`as_slice` also takes Fortran order: rows are read in order)
-            if a.is_c_contiguous() {
-                if let Ok(s) = unsafe { a.as_slice() } {
-                    return Ok(s.to_vec());
-                }
-            }
-            Ok(a.try_readonly().map_err(|e| PyValueError::new_err(format!("u: {e}")))?.as_array().iter().copied().collect())
-        };
-        let (ul, uh) = (strided(ulo)?, strided(uhi)?);
+        let (ul, uh) = (values(ulo, "u")?, values(uhi, "u")?);
         check_inputs(&ul, &uh, [1, u_rows, m])?;
         Ok((xl, xh, ul, uh, u_rows))
     }

@@ -86,6 +86,12 @@ def test_prepared_boxes_are_the_tube_boxes(quadrotor, substeps):
         assert got[0] is L and got[1] is U
         np.testing.assert_array_equal(L, tube.lower)
         np.testing.assert_array_equal(U, tube.upper)
+    # the boxes kept by `record` are the Tube's too
+    for rec, rows in (("final", 1), (5, 6)):
+        kept = quadrotor.prepare(dt=0.01, steps=steps, w=w, substeps=substeps, record=rec)
+        lo, hi = kept.boxes(c - 0.05, c + 0.05, u)
+        assert lo.shape == (rows, 6)
+        np.testing.assert_array_equal(hi, kept(c - 0.05, c + 0.05, u).upper)
     # a Fortran-order schedule and a strided box are read as their values
     sched = np.column_stack([9.81 + rng.normal(size=steps), rng.normal(size=steps)])
     np.testing.assert_array_equal(step.boxes(c - 0.05, c + 0.05, np.asfortranarray(sched))[1], step(c - 0.05, c + 0.05, sched).upper)

@@ -380,23 +380,6 @@ class PreparedReach:
         return (f"PreparedReach({self.system.name!r}, dt={self.dt}, steps={self.steps}, method={self.method!r}, "
                 f"disturbance={self.disturbance!r})")
 
-    def _arguments(self, lower: Any, upper: Any, u: Any) -> tuple[F64, F64, F64, F64]:
-        n = self._n
-        # the control-loop case first: float64 arrays of the right shape go straight through (the
-        # engine checks finiteness and order in one pass and names the argument)
-        if not (type(lower) is np.ndarray and lower.dtype == np.float64 and lower.shape == (n,)):
-            lower = _float_array(lower, "lower")
-            if lower.shape != (n,):
-                raise ValueError(f"lower must have shape ({n},), got {lower.shape}")
-        if not (type(upper) is np.ndarray and upper.dtype == np.float64 and upper.shape == (n,)):
-            upper = _float_array(upper, "upper")
-            if upper.shape != (n,):
-                raise ValueError(f"upper must have shape ({n},), got {upper.shape}")
-        if type(u) is np.ndarray and u.dtype == np.float64 and u.shape == (self._m,):
-            return lower, upper, u, u
-        ul, uh = _input_intervals(u, self._m, self.steps)
-        return lower, upper, ul[0], uh[0]
-
     def __call__(self, lower: ArrayLike, upper: ArrayLike, u: Any = None) -> Tube:
         try:
             # float64 arrays go straight to the engine, which checks them (TypeError otherwise)

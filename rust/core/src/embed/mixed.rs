@@ -216,25 +216,22 @@ impl<'a> MixedEmbedding<'a> {
         }
     }
 
-    /// The field at the box `[lo, hi]` (a coordinate with `lo > hi`, possible inside an
-    /// integrator stage, is read as its hull) with reference `xr`, the step's input intervals `u`
-    /// at time `t`: the embedding's `dlo`, `dhi`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn eval(&self, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], t: f64, ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64]) {
-        // the face sums' interval code gains from AVX2's encodings (same bits, see `crate::simd`)
-        #[cfg(target_arch = "x86_64")]
-        if crate::simd::level() != crate::simd::Level::Baseline {
-            // SAFETY: the CPU has AVX2 (checked by `level`).
-            return unsafe { self.eval_avx2(lo, hi, xr, u, t, ws, dlo, dhi) };
-        }
-        self.eval_inline(lo, hi, xr, u, t, ws, dlo, dhi)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn eval_avx2(&self, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], t: f64, ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64]) {
-        self.eval_inline(lo, hi, xr, u, t, ws, dlo, dhi)
+    crate::simd::multiversion! {
+        /// The field at the box `[lo, hi]` (a coordinate with `lo > hi`, possible inside an
+        /// integrator stage, is read as its hull) with reference `xr`, the step's input intervals
+        /// `u` at time `t`: the embedding's `dlo`, `dhi`. (The face sums' interval code gains from
+        /// the wider builds' encodings; same bits, see `crate::simd`.)
+        pub fn eval(
+            &self,
+            lo: &[f64],
+            hi: &[f64],
+            xr: &[f64],
+            u: &[Interval],
+            t: f64,
+            ws: &mut MixedWorkspace,
+            dlo: &mut [f64],
+            dhi: &mut [f64],
+        ) => eval_inline, eval_avx2, eval_avx512
     }
 
     #[allow(clippy::too_many_arguments)]

@@ -256,9 +256,9 @@ macro_rules! define_ops {
         impl<T: Tangent> TapeValue for Dual<T> {
             #[inline(always)]
             fn constant(c: f64) -> Self { Dual { v: T::constant(c), d: T::constant(0.0) } }
-            $( #[inline(always)] fn $bm(self, o: Self) -> Self { T::guard(rules::$bd(self, o)) } )*
-            $( #[inline(always)] fn $um(self) -> Self { T::guard(rules::$ud(self)) } )*
-            $( #[inline(always)] fn $km(self, k: $KT) -> Self { T::guard(rules::$kd(self, k)) } )*
+            $( #[inline(always)] fn $bm(self, o: Self) -> Self { rules::$bd(self, o) } )*
+            $( #[inline(always)] fn $um(self) -> Self { rules::$ud(self) } )*
+            $( #[inline(always)] fn $km(self, k: $KT) -> Self { rules::$kd(self, k) } )*
         }
 
         /// The value of a non-leaf op from its operand values (`b` is ignored by unary ops).

@@ -16,7 +16,7 @@
 
 use super::{Dual, Tangent};
 use crate::interval::Interval;
-use crate::ops::eval_with;
+use crate::ops::{eval_with, Op};
 use crate::tape::Tape;
 use std::fmt;
 
@@ -53,12 +53,102 @@ pub struct Scratch<T> {
     v: Vec<T>,
     d: Vec<T>,
     vars: Vec<T>,
+    /// The column lists of the last sweep's order and kind, kept for the next call.
+    plan: Option<Plan>,
 }
 
 impl<T: Tangent> Scratch<T> {
     pub fn new(tape: &Tape) -> Scratch<T> {
         let zero = T::constant(0.0);
-        Scratch { v: vec![zero; tape.len()], d: vec![zero; tape.len()], vars: vec![zero; tape.n() + tape.m() + tape.p()] }
+        Scratch { v: vec![zero; tape.len()], d: vec![zero; tape.len()], vars: vec![zero; tape.n() + tape.m() + tape.p()], plan: None }
+    }
+}
+
+/// Flags of a [`Plan`] entry (the op index is the low bits): only the op's tangent is needed at
+/// this column; the op is a `sin` / `cos` whose twin (the same operand, a later op of the list,
+/// not listed itself) is evaluated with it from one argument reduction.
+const TANGENT_ONLY: u32 = 1 << 31;
+const PAIR: u32 = 1 << 30;
+const INDEX: u32 = PAIR - 1;
+
+/// The ops each column of a sweep evaluates (the dependents of its variable, ascending), each
+/// flagged with what it must write. An op's value at a column is needed only if a nonlinear rule
+/// reads it there (an operand of `mul`, `sin`, ...: linear `add`, `sub`, `neg` read tangents
+/// only), or an op of this column whose value is needed is computed from it, or a later column
+/// reads it before recomputing it. Otherwise only its tangent is written (the value left behind
+/// is stale, and nothing reads it): the outputs' values, the products feeding only sums, all of
+/// the last column, all of a sweep that moves no variable (the values never change).
+#[derive(Clone, Debug)]
+struct Plan {
+    order: Option<Vec<usize>>,
+    moves: bool,
+    /// The start: every op.
+    first: Vec<u32>,
+    /// Column k's entries are `entries[start[k]..start[k + 1]]`.
+    start: Vec<usize>,
+    entries: Vec<u32>,
+}
+
+/// The entries of the ascending op list `list`: the second of a `sin` / `cos` pair (both listed)
+/// left out, the first flagged [`PAIR`], ops whose value is not `needed` [`TANGENT_ONLY`].
+fn entries(tape: &Tape, list: &[u32], needed: impl Fn(usize) -> bool) -> Vec<u32> {
+    let listed = |j: usize| list.binary_search(&(j as u32)).is_ok();
+    list.iter()
+        .filter_map(|&i| match tape.trig_twin(i as usize).filter(|&j| listed(j)) {
+            Some(j) if j > i as usize => Some(i | PAIR),
+            Some(_) => None,
+            None if needed(i as usize) => Some(i),
+            None => Some(i | TANGENT_ONLY),
+        })
+        .collect()
+}
+
+impl Plan {
+    fn new(tape: &Tape, order: Option<&[usize]>, moves: bool) -> Plan {
+        let (len, vars) = (tape.len(), tape.n() + tape.m() + tape.p());
+        let ops = tape.ops();
+        let mut consumers = vec![Vec::new(); len];
+        for (c, op) in ops.iter().enumerate() {
+            let (args, k) = op.args();
+            for &a in &args[..k] {
+                if !consumers[a as usize].contains(&c) {
+                    consumers[a as usize].push(c);
+                }
+            }
+        }
+        let reads_values = |c: usize| !matches!(ops[c], Op::Add(..) | Op::Sub(..) | Op::Neg(_));
+        let (mut in_col, mut need, mut read_later) = (vec![false; len], vec![false; len], vec![false; len]);
+        let mut cols: Vec<Vec<u32>> = vec![Vec::new(); vars];
+        for k in (0..vars).rev() {
+            let dep = tape.dependents(order.map_or(k, |o| o[k]));
+            dep.iter().for_each(|&i| in_col[i as usize] = true);
+            // consumers come later in the tape: decide them first
+            for &i in dep.iter().rev() {
+                let i = i as usize;
+                let read_here = consumers[i].iter().any(|&c| in_col[c] && (reads_values(c) || need[c]));
+                need[i] = ops[i].is_leaf() || (moves && (read_here || read_later[i]));
+            }
+            // before this column: what it recomputes is not read from earlier columns; the
+            // operands it reads from outside it are
+            for &c in dep {
+                let c = c as usize;
+                if reads_values(c) || need[c] {
+                    let (args, n_args) = ops[c].args();
+                    args[..n_args].iter().filter(|&&a| !in_col[a as usize]).for_each(|&a| read_later[a as usize] = true);
+                }
+            }
+            dep.iter().for_each(|&i| read_later[i as usize] = false);
+            cols[k] = entries(tape, dep, |i| need[i]);
+            dep.iter().for_each(|&i| in_col[i as usize] = false);
+        }
+        let mut start = vec![0];
+        cols.iter().for_each(|c| start.push(start.last().unwrap() + c.len()));
+        let all: Vec<u32> = (0..len as u32).collect();
+        Plan { order: order.map(|o| o.to_vec()), moves, first: entries(tape, &all, |_| true), start, entries: cols.concat() }
+    }
+
+    fn is_for(&self, order: Option<&[usize]>, moves: bool) -> bool {
+        self.moves == moves && self.order.as_deref() == order
     }
 }
 
@@ -127,7 +217,44 @@ fn sweep_inline<T: Tangent>(
     let vars = n + m + p;
     assert!(order.is_none_or(|o| o.len() == vars && o.iter().all(|&j| j < vars)) && out.len() == n * vars, "jacobian: argument lengths");
     assert!(finish.is_none_or(|f| f.len() == vars) && s.v.len() == tape.len() && s.vars.len() == vars, "jacobian: scratch");
-    tape.eval(&s.vars[..n], &s.vars[n..n + m], &s.vars[n + m..], t, params, &mut s.v);
+    if !s.plan.as_ref().is_some_and(|pl| pl.is_for(order, finish.is_some())) {
+        s.plan = Some(Plan::new(tape, order, finish.is_some()));
+    }
+    let plan = s.plan.as_ref().expect("plan built above");
+    let ops = tape.ops();
+    // the start: every op, a sin / cos pair from one argument reduction
+    for &e in &plan.first {
+        let i = (e & INDEX) as usize;
+        // SAFETY (the unchecked accesses here and below): operands precede their op, outputs
+        // and twins are ops of the tape, leaves name variables and parameters that exist
+        // (checked by `Tape::new`; `params` by the callers), the plan lists ops of this tape;
+        // `s.v`, `s.d` have the tape's length, `s.vars` vars and `out` n x vars entries
+        // (asserted above).
+        let (v, vars_now) = (&mut s.v, &s.vars);
+        let op = unsafe { *ops.get_unchecked(i) };
+        if e & PAIR != 0 {
+            let (Op::Sin(a) | Op::Cos(a)) = op else { unreachable!("pairs are sin / cos") };
+            let (sn, cs) = unsafe { *v.get_unchecked(a as usize) }.sin_cos();
+            let (vi, vj) = if matches!(op, Op::Sin(_)) { (sn, cs) } else { (cs, sn) };
+            let j = tape.trig_twin(i).expect("a pair has a twin");
+            unsafe {
+                *v.get_unchecked_mut(i) = vi;
+                *v.get_unchecked_mut(j) = vj;
+            }
+            continue;
+        }
+        let r = eval_with(op, |a| unsafe { *v.get_unchecked(a as usize) }, |leaf| unsafe {
+            match leaf {
+                Op::Const(c) => T::constant(c),
+                Op::Param(k) => T::constant(*params.get_unchecked(k as usize)),
+                Op::X(k) => *vars_now.get_unchecked(k as usize),
+                Op::U(k) => *vars_now.get_unchecked(n + k as usize),
+                Op::W(k) => *vars_now.get_unchecked(n + m + k as usize),
+                _ => t,
+            }
+        });
+        unsafe { *v.get_unchecked_mut(i) = r };
+    }
     let outputs = tape.outputs();
     if let Some(fs) = f_start {
         for (o, &i) in fs.iter_mut().zip(outputs) {
@@ -135,33 +262,49 @@ fn sweep_inline<T: Tangent>(
         }
     }
     let (zero, one) = (T::constant(0.0), T::constant(1.0));
-    let ops = tape.ops();
     for k in 0..vars {
         let j = order.map_or(k, |o| o[k]);
         if let Some(f) = finish {
             s.vars[j] = f[j];
         }
         let seed = Dual { v: s.vars[j], d: one };
-        let list = tape.dependents(j);
-        // SAFETY (the unchecked accesses): `dependents` lists ops of this tape, whose operands
-        // precede them, and outputs are ops of the tape (both checked by `Tape::new`); `s.v`,
-        // `s.d` have the tape's length and `out` n x vars entries (asserted above), j < vars.
-        for &i in list {
-            let i = i as usize;
-            let (v, d) = (&s.v, &s.d);
-            // the only leaves that depend on variable j are its own
-            let r = eval_with(unsafe { *ops.get_unchecked(i) }, |a| unsafe {
-                Dual { v: *v.get_unchecked(a as usize), d: *d.get_unchecked(a as usize) }
-            }, |_leaf| seed);
-            unsafe {
-                *s.v.get_unchecked_mut(i) = r.v;
-                *s.d.get_unchecked_mut(i) = r.d;
+        let list = &plan.entries[plan.start[k]..plan.start[k + 1]];
+        for &e in list {
+            let i = (e & INDEX) as usize;
+            let (v, d) = (&mut s.v, &mut s.d);
+            let fetch = |a: u32| unsafe { Dual { v: *v.get_unchecked(a as usize), d: *d.get_unchecked(a as usize) } };
+            let op = unsafe { *ops.get_unchecked(i) };
+            // the only leaves that depend on variable j are its own; separate calls, so that
+            // the compiler drops the value where only the tangent is written
+            if e & TANGENT_ONLY != 0 {
+                let r = eval_with(op, fetch, |_leaf| seed);
+                unsafe { *d.get_unchecked_mut(i) = r.d };
+            } else if e & PAIR == 0 {
+                let r = eval_with(op, fetch, |_leaf| seed);
+                unsafe {
+                    *v.get_unchecked_mut(i) = r.v;
+                    *d.get_unchecked_mut(i) = r.d;
+                }
+            } else {
+                // `sin` and `cos` of one operand: d_sin and d_cos from one reduction
+                let (Op::Sin(a) | Op::Cos(a)) = op else { unreachable!("pairs are sin / cos") };
+                let x = fetch(a);
+                let (sn, cs) = x.v.sin_cos();
+                let (ds, dc) = (Dual { v: sn, d: x.d.tmul(cs) }, Dual { v: cs, d: x.d.tmul(sn.neg()) });
+                let (ri, rj) = if matches!(op, Op::Sin(_)) { (ds, dc) } else { (dc, ds) };
+                let twin = tape.trig_twin(i).expect("a pair has a twin");
+                unsafe {
+                    *v.get_unchecked_mut(i) = ri.v;
+                    *d.get_unchecked_mut(i) = ri.d;
+                    *v.get_unchecked_mut(twin) = rj.v;
+                    *d.get_unchecked_mut(twin) = rj.d;
+                }
             }
         }
         for (row, &o) in outputs.iter().enumerate() {
             unsafe { *out.get_unchecked_mut(row * vars + j) = *s.d.get_unchecked(o as usize) };
         }
-        for &i in list {
+        for &i in tape.dependents(j) {
             unsafe { *s.d.get_unchecked_mut(i as usize) = zero };
         }
     }

@@ -5,6 +5,11 @@
 //! derivative, so a rule may share work between them (`sin` / `cos`: one argument reduction). Written once over [`Tangent`], so the `f64` version
 //! gives exact point derivatives and the [`Interval`](crate::interval::Interval) version, built
 //! from outward-rounded interval ops, encloses the derivative over a box.
+//!
+//! The rules of ops with poles (`div`, `tan`, `log`, `powi`, `powf`) pass their result through
+//! [`Tangent::guard`]; the others are continuous wherever their operands are finite, so their
+//! derivative enclosures need no guard (and a rule whose value nothing reads costs only its
+//! tangent, see `jacobian::Plan`).
 
 use super::{Dual, Tangent};
 
@@ -32,7 +37,7 @@ pub fn d_mul<T: Tangent>(a: Dual<T>, b: Dual<T>) -> Dual<T> {
 #[inline(always)]
 pub fn d_div<T: Tangent>(a: Dual<T>, b: Dual<T>) -> Dual<T> {
     let r = a.v.div(b.v);
-    Dual { v: r, d: a.d.tsub(b.d.tmul(r)).tdiv(b.v) }
+    T::guard(Dual { v: r, d: a.d.tsub(b.d.tmul(r)).tdiv(b.v) })
 }
 #[inline(always)]
 pub fn d_min<T: Tangent>(a: Dual<T>, b: Dual<T>) -> Dual<T> {
@@ -68,7 +73,7 @@ pub fn d_exp<T: Tangent>(a: Dual<T>) -> Dual<T> {
 #[inline(always)]
 pub fn d_log<T: Tangent>(a: Dual<T>) -> Dual<T> {
     let r = a.v.log();
-    Dual { v: r, d: a.d.tdiv(a.v) }
+    T::guard(Dual { v: r, d: a.d.tdiv(a.v) })
 }
 #[inline(always)]
 /// Value and slope from one argument reduction.
@@ -86,7 +91,7 @@ pub fn d_cos<T: Tangent>(a: Dual<T>) -> Dual<T> {
 #[inline(always)]
 pub fn d_tan<T: Tangent>(a: Dual<T>) -> Dual<T> {
     let r = a.v.tan();
-    Dual { v: r, d: a.d.tmul(k::<T>(1.0).add(r.sqr())) }
+    T::guard(Dual { v: r, d: a.d.tmul(k::<T>(1.0).add(r.sqr())) })
 }
 #[inline(always)]
 pub fn d_atan<T: Tangent>(a: Dual<T>) -> Dual<T> {
@@ -124,10 +129,10 @@ pub fn d_powi<T: Tangent>(a: Dual<T>, n: i32) -> Dual<T> {
         Some(e) => a.d.tmul(k::<T>(n as f64).mul(a.v.powi(e))),
         None => a.d.tmul(k::<T>(n as f64).mul(r.div(a.v))),
     };
-    Dual { v: r, d }
+    T::guard(Dual { v: r, d })
 }
 /// `p x^(p-1)`.
 #[inline(always)]
 pub fn d_powf<T: Tangent>(a: Dual<T>, p: f64) -> Dual<T> {
-    Dual { v: a.v.powf(p), d: a.d.tmul(k::<T>(p).mul(a.v.pow_less_one(p))) }
+    T::guard(Dual { v: a.v.powf(p), d: a.d.tmul(k::<T>(p).mul(a.v.pow_less_one(p))) })
 }

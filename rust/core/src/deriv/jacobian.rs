@@ -72,12 +72,11 @@ const PAIR: u32 = 1 << 30;
 const INDEX: u32 = PAIR - 1;
 
 /// The ops each column of a sweep evaluates (the dependents of its variable, ascending), each
-/// flagged with what it must write. An op's value at a column is needed only if a nonlinear rule
-/// reads it there (an operand of `mul`, `sin`, ...: linear `add`, `sub`, `neg` read tangents
-/// only), or an op of this column whose value is needed is computed from it, or a later column
-/// reads it before recomputing it. Otherwise only its tangent is written (the value left behind
-/// is stale, and nothing reads it): the outputs' values, the products feeding only sums, all of
-/// the last column, all of a sweep that moves no variable (the values never change).
+/// flagged with what it must write. An op's value is needed only if a nonlinear rule reads it (an
+/// operand of `mul`, `sin`, ...: linear `add`, `sub`, `neg` read tangents only) or an op whose
+/// value is needed is computed from it. Otherwise only its tangent is written (the value left
+/// behind is stale, and nothing reads it): the outputs' values, the products feeding only sums,
+/// every op of a sweep that moves no variable (the values never change).
 #[derive(Clone, Debug)]
 struct Plan {
     order: Option<Vec<usize>>,
@@ -107,40 +106,26 @@ impl Plan {
     fn new(tape: &Tape, order: Option<&[usize]>, moves: bool) -> Plan {
         let (len, vars) = (tape.len(), tape.n() + tape.m() + tape.p());
         let ops = tape.ops();
-        let mut consumers = vec![Vec::new(); len];
-        for (c, op) in ops.iter().enumerate() {
-            let (args, k) = op.args();
-            for &a in &args[..k] {
-                if !consumers[a as usize].contains(&c) {
-                    consumers[a as usize].push(c);
-                }
-            }
+        let mut feeds = vec![false; len];
+        for i in 0..tape.n() {
+            tape.ancestors(i).iter().chain(&[tape.outputs()[i]]).for_each(|&a| feeds[a as usize] = true);
         }
+        // An op's value is needed at a column iff a consumer there reads it: a nonlinear rule, or
+        // a consumer whose own value is needed. A consumer (that feeds an output) is in every
+        // column its operand is in, so this does not depend on the column; consumers come later
+        // in the tape, so a descending pass decides them first.
         let reads_values = |c: usize| !matches!(ops[c], Op::Add(..) | Op::Sub(..) | Op::Neg(_));
-        let (mut in_col, mut need, mut read_later) = (vec![false; len], vec![false; len], vec![false; len]);
-        let mut cols: Vec<Vec<u32>> = vec![Vec::new(); vars];
-        for k in (0..vars).rev() {
-            let dep = tape.dependents(order.map_or(k, |o| o[k]));
-            dep.iter().for_each(|&i| in_col[i as usize] = true);
-            // consumers come later in the tape: decide them first
-            for &i in dep.iter().rev() {
-                let i = i as usize;
-                let read_here = consumers[i].iter().any(|&c| in_col[c] && (reads_values(c) || need[c]));
-                need[i] = ops[i].is_leaf() || (moves && (read_here || read_later[i]));
-            }
-            // before this column: what it recomputes is not read from earlier columns; the
-            // operands it reads from outside it are
-            for &c in dep {
-                let c = c as usize;
-                if reads_values(c) || need[c] {
-                    let (args, n_args) = ops[c].args();
-                    args[..n_args].iter().filter(|&&a| !in_col[a as usize]).for_each(|&a| read_later[a as usize] = true);
-                }
-            }
-            dep.iter().for_each(|&i| read_later[i as usize] = false);
-            cols[k] = entries(tape, dep, |i| need[i]);
-            dep.iter().for_each(|&i| in_col[i as usize] = false);
+        let mut consumers = vec![Vec::new(); len];
+        for (c, op) in ops.iter().enumerate().filter(|&(c, _)| feeds[c]) {
+            let (args, k) = op.args();
+            args[..k].iter().for_each(|&a| consumers[a as usize].push(c));
         }
+        let mut need = vec![false; len];
+        for i in (0..len).rev() {
+            let read = consumers[i].iter().any(|&c| reads_values(c) || need[c]);
+            need[i] = ops[i].is_leaf() || (moves && read);
+        }
+        let cols: Vec<Vec<u32>> = (0..vars).map(|k| entries(tape, tape.dependents(order.map_or(k, |o| o[k])), |i| need[i])).collect();
         let mut start = vec![0];
         cols.iter().for_each(|c| start.push(start.last().unwrap() + c.len()));
         let all: Vec<u32> = (0..len as u32).collect();
@@ -497,6 +482,74 @@ mod tests {
     /// Random boxes from tiny to wide (kinks inside some), random centres and orders: every
     /// sampled point's partials lie in the interval Jacobian, and `f(z) - f(c)` in `M (z - c)`
     /// for the mixed Jacobian of every order tried.
+    /// Every op evaluated in full, one at a time: the sweep a plan must equal bit for bit.
+    fn full_plan(tape: &Tape, order: Option<&[usize]>, moves: bool) -> Plan {
+        let vars = tape.n() + tape.m() + tape.p();
+        let cols: Vec<&[u32]> = (0..vars).map(|k| tape.dependents(order.map_or(k, |o| o[k]))).collect();
+        let mut start = vec![0];
+        cols.iter().for_each(|c| start.push(start.last().unwrap() + c.len()));
+        Plan { order: order.map(|o| o.to_vec()), moves, first: (0..tape.len() as u32).collect(), start, entries: cols.concat() }
+    }
+
+    #[test]
+    fn plans_give_the_full_sweeps_bits() {
+        // random tapes over 3 states, an input and a disturbance: sin / cos twins, products
+        // feeding sums feeding products, outputs read by later ops, leaves read by several ops
+        let mut r = Rng::new(5);
+        let (mut skipped, mut paired) = (0, 0);
+        for case in 0..300 {
+            let mut ops = vec![Op::X(0), Op::X(1), Op::X(2), Op::U(0), Op::W(0), Op::Const(0.7)];
+            for _ in 0..16 {
+                let pick = |r: &mut Rng, len: usize| (len - 1 - (r.next() * len.min(6) as f64) as usize) as u32;
+                let (a, b) = (pick(&mut r, ops.len()), pick(&mut r, ops.len()));
+                let op = match (r.next() * 9.0) as u32 {
+                    0 | 1 => Op::Add(a, b),
+                    2 => Op::Sub(a, b),
+                    3 | 4 => Op::Mul(a, b),
+                    5 => Op::Neg(a),
+                    6 => Op::Max(a, b),
+                    7 => Op::Tanh(a),
+                    _ => Op::Sin(a),
+                };
+                ops.push(op);
+                if let Op::Sin(a) = op {
+                    ops.push(Op::Cos(a));
+                }
+            }
+            let len = ops.len() as u32;
+            let outputs: Vec<u32> = (0..3).map(|k| len - 1 - 2 * k - (r.next() * 2.0) as u32).collect();
+            let tape = Tape::new(ops, outputs, 3, 1, 1, 0).unwrap();
+            let mut order: Vec<usize> = (0..5).collect();
+            for k in (1..5).rev() {
+                order.swap(k, (r.next() * (k + 1) as f64) as usize);
+            }
+            let order = (case % 2 == 0).then_some(&order[..]);
+            let c: Vec<f64> = (0..5).map(|_| r.uniform(-1.0, 1.0)).collect();
+            let z: Vec<Interval> = c.iter().map(|&ci| Interval { lo: ci - 0.3 * r.next(), hi: ci + 0.3 * r.next() }).collect();
+            let (mut planned, mut full) = (Scratch::new(&tape), Scratch::new(&tape));
+            let (mut m1, mut m2) = (vec![Interval::point(0.0); 15], vec![Interval::point(0.0); 15]);
+            let (mut f1, mut f2) = (vec![Interval::point(0.0); 3], vec![Interval::point(0.0); 3]);
+            mixed(&tape, &z, &c, order, 0.0, &[], &mut planned, &mut m1, Some(&mut f1)).unwrap();
+            let plan = planned.plan.as_ref().unwrap();
+            skipped += plan.entries.iter().filter(|&&e| e & TANGENT_ONLY != 0).count();
+            paired += plan.entries.iter().filter(|&&e| e & PAIR != 0).count();
+            full.plan = Some(full_plan(&tape, order, true));
+            mixed(&tape, &z, &c, order, 0.0, &[], &mut full, &mut m2, Some(&mut f2)).unwrap();
+            assert_eq!((&m1, &f1), (&m2, &f2), "case {case}: mixed Jacobian");
+            bounds(&tape, &z, 0.0, &[], &mut planned, &mut m1);
+            full.plan = Some(full_plan(&tape, None, false));
+            bounds(&tape, &z, 0.0, &[], &mut full, &mut m2);
+            assert_eq!(m1, m2, "case {case}: interval Jacobian");
+            let (mut p1, mut p2) = (vec![0.0; 15], vec![0.0; 15]);
+            let (mut sp, mut sf) = (Scratch::<f64>::new(&tape), Scratch::<f64>::new(&tape));
+            point(&tape, &c, 0.0, &[], &mut sp, &mut p1, None);
+            sf.plan = Some(full_plan(&tape, None, false));
+            point(&tape, &c, 0.0, &[], &mut sf, &mut p2, None);
+            assert_eq!(p1, p2, "case {case}: point Jacobian");
+        }
+        assert!(skipped > 300 && paired > 100, "the cases exercise the plan: {skipped} tangent-only, {paired} pairs");
+    }
+
     #[test]
     fn interval_and_mixed_jacobians_enclose() {
         let mut r = Rng::new(11);

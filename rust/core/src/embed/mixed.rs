@@ -41,15 +41,31 @@ pub struct MixedEmbedding<'a> {
     /// `x_i`, or read an input while the loop is closed); the others enter with their box bounds.
     face_w: Vec<Vec<usize>>,
     /// The structure of the field's rows (entries off it are exactly 0 in every mixed Jacobian,
-    /// so the face sums skip them): per row i, the states j != i with `(Mx + Mu K)_ij` not
-    /// structurally 0, whether `(Mx + Mu K)_ii` is, and the inputs and box-bounded disturbances
-    /// the row reads.
-    a_cols: Vec<Vec<usize>>,
-    a_diag: Vec<bool>,
-    /// Per row i, the gain entries `(l, j, K_lj)` whose input `l` the row reads.
-    a_gain: Vec<Vec<(usize, usize, f64)>>,
-    u_cols: Vec<Vec<usize>>,
-    w_cols: Vec<Vec<usize>>,
+    /// so the sums skip them), and the entries of `Mx + Mu K` they read.
+    rows: Vec<Row>,
+    terms: Vec<Term>,
+    /// `(l, K_lj)` of the terms, `terms[t].gains` a range of it.
+    term_gains: Vec<(usize, f64)>,
+    /// The inputs and the box-bounded disturbances the rows read (`rows[i].u`, `.w` ranges).
+    row_inputs: Vec<usize>,
+    row_dists: Vec<usize>,
+}
+
+/// Row i of the field's structure: the states j != i with `(Mx + Mu K)_ij` not structurally 0
+/// (`terms[a]`), the diagonal entry if it is not (`terms[diag]`), the inputs and the disturbances
+/// not bounded again on faces that the row reads.
+struct Row {
+    a: std::ops::Range<usize>,
+    diag: Option<usize>,
+    u: std::ops::Range<usize>,
+    w: std::ops::Range<usize>,
+}
+
+/// An entry `(Mx + Mu K)_ij` of its row: column `j` and the gain entries `(l, K_lj)` of the
+/// inputs the row reads (`term_gains[gains]`).
+struct Term {
+    j: usize,
+    gains: std::ops::Range<usize>,
 }
 
 /// Work arrays of [`MixedEmbedding::eval`].
@@ -61,15 +77,11 @@ pub struct MixedWorkspace {
     /// The mixed Jacobian, `n x (n + m + p)`, and `f(c)`.
     m: Vec<Interval>,
     fc: Vec<Interval>,
-    /// `Mx + Mu K`, `n x n`.
-    a: Vec<Interval>,
     /// The box `[lo, hi]` (hulled per coordinate), `X - x_r`, a face and its inputs.
     x: Vec<Interval>,
     dx: Vec<Interval>,
     face: Vec<Interval>,
     uface: Vec<Interval>,
-    /// `Mu (u - u_r) + Mw (W - w_r)` per row in box mode (`Mu (u - u_r)` in face mode).
-    rest: Vec<Interval>,
     /// `u_r`, and `x_r`, `u_r` as point boxes (for the bounds at the reference).
     ur: Vec<f64>,
     xr_box: Vec<Interval>,
@@ -133,13 +145,26 @@ impl<'a> MixedEmbedding<'a> {
         // output i reads variable j iff its op is among j's dependents (ascending)
         let reads = |i: usize, j: usize| tape.dependents(j).binary_search(&tape.outputs()[i]).is_ok();
         let a_entry = |i: usize, j: usize| reads(i, j) || gain.iter().any(|&(l, jj, _)| jj == j && reads(i, n + l));
-        let a_cols = (0..n).map(|i| (0..n).filter(|&j| j != i && a_entry(i, j)).collect()).collect();
-        let a_diag = (0..n).map(|i| a_entry(i, i)).collect();
-        let a_gain = (0..n).map(|i| gain.iter().copied().filter(|&(l, _, _)| reads(i, n + l)).collect()).collect();
-        let u_cols = (0..n).map(|i| (0..m).filter(|&l| reads(i, n + l)).collect()).collect();
-        let w_cols: Vec<Vec<usize>> =
-            (0..n).map(|i| (0..p).filter(|&k| reads(i, n + m + k) && !face_w[i].contains(&k)).collect()).collect();
-        Ok(MixedEmbedding { tape, bounds, params, order, gain, face_w, a_cols, a_diag, a_gain, u_cols, w_cols })
+        let (mut rows, mut terms, mut term_gains, mut row_inputs, mut row_dists) = (vec![], vec![], vec![], vec![], vec![]);
+        for i in 0..n {
+            // the row's entries of A: the other states, then the diagonal
+            let cols: Vec<usize> = (0..n).filter(|&j| j != i && a_entry(i, j)).chain(a_entry(i, i).then_some(i)).collect();
+            let from = terms.len();
+            for &j in &cols {
+                let g = term_gains.len();
+                term_gains.extend(gain.iter().filter(|&&(l, jj, _)| jj == j && reads(i, n + l)).map(|&(l, _, k)| (l, k)));
+                terms.push(Term { j, gains: g..term_gains.len() });
+            }
+            let diag = cols.last().is_some_and(|&j| j == i).then(|| terms.len() - 1);
+            let a = from..diag.unwrap_or(terms.len());
+            let from = row_inputs.len();
+            row_inputs.extend((0..m).filter(|&l| reads(i, n + l)));
+            let u = from..row_inputs.len();
+            let from = row_dists.len();
+            row_dists.extend((0..p).filter(|&k| reads(i, n + m + k) && !face_w[i].contains(&k)));
+            rows.push(Row { a, diag, u, w: from..row_dists.len() });
+        }
+        Ok(MixedEmbedding { tape, bounds, params, order, gain, face_w, rows, terms, term_gains, row_inputs, row_dists })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -173,12 +198,10 @@ impl<'a> MixedEmbedding<'a> {
             c: vec![0.0; vars],
             m: vec![z; n * vars],
             fc: vec![z; n],
-            a: vec![z; n * n],
             x: vec![z; n],
             dx: vec![z; n],
             face: vec![z; n],
             uface: vec![z; m],
-            rest: vec![z; n],
             ur: vec![0.0; m],
             xr_box: vec![z; n],
             ur_box: vec![z; m],
@@ -234,6 +257,17 @@ impl<'a> MixedEmbedding<'a> {
         ) => eval_inline, eval_avx2, eval_avx512
     }
 
+    /// The entry `(Mx + Mu K)_ij` of term `t` from row i of the mixed Jacobian.
+    #[inline(always)]
+    fn entry(&self, row: &[Interval], t: &Term) -> Interval {
+        let n = self.tape.n();
+        let mut a = row[t.j];
+        for &(l, k) in &self.term_gains[t.gains.clone()] {
+            a = a.add(row[n + l].mul(Interval::point(k)));
+        }
+        a
+    }
+
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn eval_inline(&self, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], t: f64, ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64]) {
@@ -270,37 +304,27 @@ impl<'a> MixedEmbedding<'a> {
             dhi.fill(f64::NAN);
             return;
         }
-        // A = Mx + Mu K, and the parts of the field that do not depend on the face: f(c), the
-        // open-loop input part Mu (u - u_r), the disturbances not bounded again on faces (entries
-        // off the rows' structure are 0 and stay 0 in `ws.a`)
-        for i in 0..n {
-            let row = &ws.m[i * vars..(i + 1) * vars];
-            for &j in self.a_cols[i].iter().chain(self.a_diag[i].then_some(&i)) {
-                ws.a[i * n + j] = row[j];
-            }
-            for &(l, j, k) in &self.a_gain[i] {
-                ws.a[i * n + j] = ws.a[i * n + j].add(row[n + l].mul(Interval::point(k)));
-            }
-            let mut rest = ws.fc[i];
-            for &l in self.u_cols[i].iter().filter(|&&l| u[l].lo != u[l].hi) {
-                rest = rest.add(row[n + l].mul(u[l].sub(Interval::point(ur[l]))));
-            }
-            for &k in &self.w_cols[i] {
-                rest = rest.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
-            }
-            ws.rest[i] = rest;
-        }
         // the box's own X - x_r (not the hull's) for the faces
         for j in 0..n {
             ws.dx[j] = ws.x[j].sub(Interval::point(xr[j]));
         }
-        for i in 0..n {
-            // the row's sum over the other coordinates is shared by both faces
-            let mut shared = ws.rest[i];
-            for &j in &self.a_cols[i] {
-                shared = shared.add(ws.a[i * n + j].mul(ws.dx[j]));
+        for (i, r) in self.rows.iter().enumerate() {
+            let row = &ws.m[i * vars..(i + 1) * vars];
+            // the parts of the field that do not depend on the face: f(c), the open-loop input
+            // part Mu (u - u_r), the disturbances not bounded again on faces, and the row's sum
+            // over the other coordinates (shared by both faces)
+            let mut shared = ws.fc[i];
+            for &l in self.row_inputs[r.u.clone()].iter().filter(|&&l| u[l].lo != u[l].hi) {
+                shared = shared.add(row[n + l].mul(u[l].sub(Interval::point(ur[l]))));
             }
-            if !self.a_diag[i] && self.face_w[i].is_empty() {
+            for &k in &self.row_dists[r.w.clone()] {
+                shared = shared.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
+            }
+            for t in &self.terms[r.a.clone()] {
+                shared = shared.add(self.entry(row, t).mul(ws.dx[t.j]));
+            }
+            let diag = r.diag.map(|t| self.entry(row, &self.terms[t]));
+            if diag.is_none() && self.face_w[i].is_empty() {
                 // the row does not read x_i: both faces have the same field
                 dlo[i] = shared.lo;
                 dhi[i] = shared.hi;
@@ -308,7 +332,7 @@ impl<'a> MixedEmbedding<'a> {
             }
             for (end, upper) in [(lo[i].min(hi[i]), false), (hi[i].max(lo[i]), true)] {
                 let d = Interval::point(end).sub(Interval::point(xr[i]));
-                let mut f = if self.a_diag[i] { shared.add(ws.a[i * n + i].mul(d)) } else { shared };
+                let mut f = diag.map_or(shared, |a| shared.add(a.mul(d)));
                 if !self.face_w[i].is_empty() {
                     // the face's own disturbance bounds (with feedback, at the face's inputs)
                     ws.face.copy_from_slice(&ws.x);

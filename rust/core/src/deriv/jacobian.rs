@@ -66,10 +66,14 @@ impl<T: Tangent> Scratch<T> {
 
 /// Flags of a [`Plan`] entry (the op index is the low bits): only the op's tangent is needed at
 /// this column; the op is a `sin` / `cos` whose twin (the same operand, a later op of the list,
-/// not listed itself) is evaluated with it from one argument reduction.
+/// not listed itself) is evaluated with it from one argument reduction; of a tangent-only `add`,
+/// `sub` or `mul`, only the left (right) operand has a tangent at this column (the other's is
+/// exactly 0), so the rule reduces to one term, bit for bit.
 const TANGENT_ONLY: u32 = 1 << 31;
 const PAIR: u32 = 1 << 30;
-const INDEX: u32 = PAIR - 1;
+const LEFT: u32 = 1 << 29;
+const RIGHT: u32 = 1 << 28;
+const INDEX: u32 = RIGHT - 1;
 
 /// The ops each column of a sweep evaluates (the dependents of its variable, ascending), each
 /// flagged with what it must write. An op's value is needed only if a nonlinear rule reads it (an
@@ -97,7 +101,17 @@ fn entries(tape: &Tape, list: &[u32], needed: impl Fn(usize) -> bool) -> Vec<u32
             Some(j) if j > i as usize => Some(i | PAIR),
             Some(_) => None,
             None if needed(i as usize) => Some(i),
-            None => Some(i | TANGENT_ONLY),
+            None => {
+                let side = match tape.ops()[i as usize] {
+                    Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) => match (listed(a as usize), listed(b as usize)) {
+                        (true, false) => LEFT,
+                        (false, true) => RIGHT,
+                        _ => 0,
+                    },
+                    _ => 0,
+                };
+                Some(i | TANGENT_ONLY | side)
+            }
         })
         .collect()
 }
@@ -261,7 +275,19 @@ fn sweep_inline<T: Tangent>(
             let op = unsafe { *ops.get_unchecked(i) };
             // the only leaves that depend on variable j are its own; separate calls, so that
             // the compiler drops the value where only the tangent is written
-            if e & TANGENT_ONLY != 0 {
+            if e & (LEFT | RIGHT) != 0 {
+                // d_add, d_sub, d_mul with the other operand's tangent 0
+                let dv = |a: u32| unsafe { (*d.get_unchecked(a as usize), *v.get_unchecked(a as usize)) };
+                let r = match (op, e & LEFT != 0) {
+                    (Op::Mul(a, b), true) => dv(a).0.tmul(dv(b).1),
+                    (Op::Mul(a, b), false) => dv(b).0.tmul(dv(a).1),
+                    (Op::Add(a, _) | Op::Sub(a, _), true) => dv(a).0,
+                    (Op::Add(_, b), false) => dv(b).0,
+                    (Op::Sub(_, b), false) => dv(b).0.neg(),
+                    _ => unreachable!("sides are set on add, sub, mul"),
+                };
+                unsafe { *d.get_unchecked_mut(i) = r };
+            } else if e & TANGENT_ONLY != 0 {
                 let r = eval_with(op, fetch, |_leaf| seed);
                 unsafe { *d.get_unchecked_mut(i) = r.d };
             } else if e & PAIR == 0 {

@@ -97,6 +97,13 @@ pub struct ReferenceWorkspace {
     v: Vec<f64>,
 }
 
+impl MixedWorkspace {
+    /// The enclosure of `f(c)` of the last [`MixedEmbedding::eval`] (c = (x_r, u_r, w_r)).
+    pub fn f_center(&self) -> &[Interval] {
+        &self.fc
+    }
+}
+
 impl<'a> MixedEmbedding<'a> {
     /// The embedding; `feedback` is `K` (`m x n` row-major), `order` a permutation of the
     /// `n + m + p` variables. Errors name the argument.

@@ -44,6 +44,9 @@ struct MixedField<'e, 'a> {
     ws: MixedWorkspace,
     /// The current segment's slope of the reference.
     slope: Vec<f64>,
+    /// The reference is the nominal trajectory integrated with the box: its velocity is the
+    /// field's own `f(c)` (its enclosure's midpoint), not a precomputed slope.
+    own: bool,
     natural: Option<Natural<'e, 'a>>,
 }
 
@@ -55,6 +58,7 @@ impl<'e, 'a> MixedField<'e, 'a> {
             emb,
             ws: emb.workspace(),
             slope: vec![0.0; n],
+            own: false,
             natural: natural.map(|e| Natural { emb: e, ws: e.workspace(), dx: vec![z; n], u: vec![z; m], lo: vec![0.0; n], hi: vec![0.0; n] }),
         }
     }
@@ -68,7 +72,13 @@ impl VectorField<[Interval]> for MixedField<'_, '_> {
         let (dlo, drest) = ds.split_at_mut(n);
         let (dhi, dxr) = drest.split_at_mut(n);
         self.emb.eval(lo, hi, xr, u, t, &mut self.ws, dlo, dhi);
-        dxr.copy_from_slice(&self.slope);
+        if self.own {
+            for (d, fc) in dxr.iter_mut().zip(self.ws.f_center()) {
+                *d = fc.mid();
+            }
+        } else {
+            dxr.copy_from_slice(&self.slope);
+        }
         if let Some(nat) = &mut self.natural {
             // the natural embedding with the inputs the feedback gives over the box
             for j in 0..n {
@@ -348,13 +358,18 @@ pub fn reach_mixed(
     check_spec(spec)?;
     check_record_all(spec, "the Jacobian-based embedding")?;
     check_problem(tape, &Problem { x0_lo, x0_hi, inputs: *inputs }, spec)?;
+    // Euler without substeps evaluates the field once per step, at the reference's sample, where
+    // the sweep's start is the nominal velocity f(x_r, u_r, w_r) (enclosed): the reference is
+    // integrated with the box from it instead of beforehand (the same trajectory up to rounding,
+    // linear between samples as every reference).
+    let integrated = matches!(reference, Reference::From(_)) && spec.method == Method::Euler && spec.substeps == 0;
     let own;
     let tr = match reference {
         Reference::From(x0) => {
             if x0.len() != n || x0.iter().any(|v| !v.is_finite()) {
                 return Err(ReachError::Args(format!("reference must be {n} finite values")));
             }
-            own = nominal(emb, x0, inputs, spec)?;
+            own = if integrated { x0.to_vec() } else { nominal(emb, x0, inputs, spec)? };
             &own[..]
         }
         Reference::Given(tr) => {
@@ -373,6 +388,7 @@ pub fn reach_mixed(
         return reach_mixed_validated(emb, natural, x0_lo, x0_hi, tr, inputs, spec, stop, watch);
     }
     let mut field = MixedField::new(emb, natural);
+    field.own = integrated;
     let micro = spec.substeps + 1;
     let h = spec.dt / micro as f64;
     let mut out = MixedTube { tube: TubeData::zeros(n, spec), reference: vec![0.0; (spec.steps + 1) * n] };
@@ -391,8 +407,10 @@ pub fn reach_mixed(
             return Err(ReachError::Interrupted);
         }
         inputs.row(k, &mut u);
-        for j in 0..n {
-            field.slope[j] = (tr[(k + 1) * n + j] - tr[k * n + j]) / spec.dt;
+        if !integrated {
+            for j in 0..n {
+                field.slope[j] = (tr[(k + 1) * n + j] - tr[k * n + j]) / spec.dt;
+            }
         }
         let tk = spec.t0 + k as f64 * spec.dt;
         for jm in 0..micro {
@@ -416,7 +434,9 @@ pub fn reach_mixed(
             check_box(&s, n, k + 1)?;
             out.tube.record_inner(&s, n, k, jm, spec);
         }
-        s[2 * n..].copy_from_slice(&tr[(k + 1) * n..(k + 2) * n]);
+        if !integrated {
+            s[2 * n..].copy_from_slice(&tr[(k + 1) * n..(k + 2) * n]);
+        }
         record(&mut out, &s, k + 1);
         if stop.is_some_and(|eps| leaves(&s, &s[2 * n..], eps)) {
             out.tube.truncate(k + 1, n, spec.substeps);

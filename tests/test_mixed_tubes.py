@@ -174,6 +174,31 @@ def random_feedback_problems(seed: int, count: int = 10):
         yield k, s, K, box, lo, hi, rng.uniform(-0.5, 0.5, (100, m))
 
 
+@pytest.mark.parametrize("method", ["euler", "rk4"])
+def test_the_default_reference_is_the_nominal_trajectory(method):
+    """reference=None: the box centre's trajectory under the nominal input and the disturbance
+    bounds' midpoint, by the tube's own method (Euler without substeps integrates it with the box
+    from the sweep's f(c): the same up to rounding)."""
+    model = rb.models.body_frame_multirotor()
+    K = np.array([[0.0, 0.0, 0.0, -2.0, 0.0], [0.0, 0.0, 0.0, 0.0, -2.0]])
+    w = rb.ConstantBounds([0.01], [0.05])  # midpoint 0.03
+    box = rb.Box(np.full(5, -0.01), np.full(5, 0.01))
+    u = np.array([9.81, 0.1])
+    dt, steps = 0.01, 300
+    tube = model.reach(box, u=u, w=w, dt=dt, steps=steps, method=method, embedding="mixed-jacobian", feedback=K)
+    f = lambda x: model.eval(x, u=u, w=[0.03])
+    x, ref = np.zeros(5), [np.zeros(5)]
+    for _ in range(steps):
+        if method == "euler":
+            x = x + dt * f(x)
+        else:
+            k1 = f(x); k2 = f(x + dt / 2 * k1); k3 = f(x + dt / 2 * k2); k4 = f(x + dt * k3)
+            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        ref.append(x)
+    np.testing.assert_allclose(tube.reference, np.array(ref), rtol=1e-12, atol=1e-13)
+    assert (tube.lower <= tube.reference).all() and (tube.reference <= tube.upper).all()
+
+
 def test_random_systems_with_feedback():
     for k, s, K, box, lo, hi, u in random_feedback_problems(8):
         mode = ("box", "face")[k % 2]

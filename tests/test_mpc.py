@@ -298,6 +298,20 @@ def test_icy_road_run_reaches_the_goal_safely():
     assert r["observations"] == 9 + len(r["steps"])
 
 
+def test_multirotor_run_explores_then_reaches_the_goal_safely():
+    """One seed of the mpc-multirotor study (ch. 3.4.2; the full study runs 20): exploration
+    (altitude) plans first, then a certified goal plan run to its end; on the true plant (the
+    winds traced in, fine RK4) no state enters an unsafe box or leaves the tube of its move."""
+    from reachbox.studies.multirotor_mpc import run_multirotor
+
+    r = run_multirotor(seed=1, max_steps=25)
+    assert r["steps_to_goal"] is not None, r["modes"]
+    assert r["unsafe_violations"] == 0 and r["outside_tubes"] == 0
+    assert "explore" in r["modes"] and r["modes"][-1] in ("goal", "goal-plan")
+    assert r["modes"].index("explore") < r["modes"].index("goal")
+    assert r["observations"] == 3 + len(r["steps"])
+
+
 def test_aggregated_margins_are_lower_bounds_and_solve(bike):
     mpc = problem(bike, aggregate=True)
     rng = np.random.default_rng(5)

@@ -13,6 +13,9 @@
 //!   `order`: column `order[k]` encloses the partial over the box whose variables
 //!   `order[0..=k]` are intervals and the others sit at the centre (eq. 7.17). Then for every
 //!   point `z` of the box `f(z) - f(c) in M (z - c)` (eqs. 7.18, 7.26), for every ordering.
+//!
+//! Each column evaluates what its `Plan` lists: values only where something reads them, a
+//! `sin` / `cos` pair from one reduction (same bits as the full sweep, tested).
 
 use super::{Dual, Tangent};
 use crate::interval::Interval;

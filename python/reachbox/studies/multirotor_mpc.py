@@ -1,0 +1,193 @@
+"""Ch. 3.4.2: Algorithm 1 on the planar multirotor in a wind field (Figure 3.2).
+
+The true winds ``g1(z)``, ``g2(z)`` (GP means through the case study's points) push the vehicle
+of eq. 3.19 (``planar_quadrotor``: w = [g1, g2]). Two GPs learn them from one noisy observation
+per move (sn = 0.1), their ``mu -/+ 3 sigma`` tables over z bound the tube, and
+:class:`SafeLearningController` plans 5 moves of 8 RK4 steps (0.2 s per move): a goal plan
+(eq. 3.17, ending in the goal box) when one is certified, run to its end; else exploration
+(``-sum of the box centres' altitudes``, ending in the safe set); else the stored plan and the
+safety controller. Every integration step's box avoids the three unsafe boxes in (y, z).
+Exploration plans end in ``SAFE_END``: the safe set's (y, z) (y within 0.5 of its walls) with
+|vy|, |vz| <= 3, |th| <= 0.5, |om| <= 2 (the case study's safe set allows 30 m/s and any roll,
+from which no controller keeps the vehicle off the walls).
+
+Deviation, stated: the code's safety controller ``u = [0, sat(-50 th, 2 pi)]`` cuts the thrust,
+so the vehicle falls out of the safe set (z in [-2, 0]) within a second; ours holds the position
+(z = -1, y clipped into [-4, 4]) against the GP mean wind: desired accelerations
+``a_y = -2 (y - y_c) - 3 vy - mu_1(z)``, ``a_z = -4 (z + 1) - 4 vz - mu_2(z) + a_g``, thrust
+``u1 = (-sin th, cos th) . a``, roll ``u2 = -50 (th - atan2(-a_y, a_z)) - 14 om`` (the error
+wrapped into [-pi, pi)), both
+saturated at U. It is not certified (no invariance proof of the safe set
+under it): as in the icy-road study, the true states inside unsafe boxes and outside the certified
+tubes are counted on the true plant, with the number of moves the safety controller ran.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import time
+
+import numpy as np
+
+from ..gp import GaussianProcess, GPBounds
+from ..models import planar_quadrotor
+from ..mpc import Avoid, CenterSum, FinalIn, GoalDistance, SafeLearningController, TubeMPC, run_closed_loop
+from ..system import System
+from .. import trace as _t
+
+G = 9.81
+SF, LS, SN = 5.0, 2.0, 0.1  # signal variance, length scale, noise std (case_studies.md conventions)
+G1_POINTS = np.array([(-3, 3), (0, 1), (2, 4), (5, 4), (8, 5), (10, 3)], dtype=float)
+G2_POINTS = np.array([(10, 3), (5, 1), (2, 4), (0, 5), (-2, 5), (-7, 1), (-10, 6)], dtype=float)
+UNSAFE = [((-6.0, -1.0), (-5.0, 10.0)), ((5.0, -1.0), (6.0, 10.0)), ((-1.0, 4.0), (1.0, 7.0))]  # (y, z)
+PI = math.pi
+SAFE = ([-5.0, -30.0, -2.0, -30.0, -2 * PI, -2 * PI], [5.0, 30.0, 0.0, 30.0, 2 * PI, 2 * PI])  # eq. of 3.4.2
+# where exploration plans end: the safe set's (y, z) with the vehicle slow and near level, so that
+# the safety controller can hold it there (at |vy| = 30 at y = 4.9 nothing stops it before the wall)
+SAFE_END = ([-4.5, -3.0, -2.0, -3.0, -0.5, -2.0], [4.5, 3.0, 0.0, 3.0, 0.5, 2.0])
+GOAL_CENTER = np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
+GOAL = (list(GOAL_CENTER - [5, 8, 1, 8, PI, PI]), list(GOAL_CENTER + [5, 8, 1, 8, PI, PI]))
+X0 = np.array([-3.0, 0.0, -0.25, 0.0, 0.0, 0.0])
+TS, SPM, MOVES = 0.2, 8, 5
+U_BOUNDS = ([-40.0, -2 * PI], [40.0, 2 * PI])
+GRID = np.arange(-6.0, 16.001, 0.05)  # z nodes of the bound tables
+THESIS_STEP_TIME = 9 * 60.0
+
+
+def true_winds() -> tuple[GaussianProcess, GaussianProcess]:
+    """The true g1(z), g2(z) as GP means through the case study's points."""
+    return (GaussianProcess(LS, SF, SN ** 2).fit(G1_POINTS[:, :1], G1_POINTS[:, 1]),
+            GaussianProcess(LS, SF, SN ** 2).fit(G2_POINTS[:, :1], G2_POINTS[:, 1]))
+
+
+def true_plant(g1: GaussianProcess, g2: GaussianProcess) -> System:
+    """Eq. 3.19 with the true winds traced in (the GP means as sums of kernels): the plant the
+    closed loop runs on, by fine RK4."""
+    (a1, z1), (a2, z2) = ((gp._alpha.copy(), gp.X[:, 0].copy()) for gp in (g1, g2))
+
+    def f(x, u, w, t):
+        y, vy, z, vz, th, om = x
+        w1 = sum(a * SF * _t.exp(-0.5 * ((z - c) / LS) ** 2) for a, c in zip(a1, z1))
+        w2 = sum(a * SF * _t.exp(-0.5 * ((z - c) / LS) ** 2) for a, c in zip(a2, z2))
+        return [vy, -u[0] * _t.sin(th) + w1, vz, u[0] * _t.cos(th) - G + w2, om, u[1]]
+
+    return System(f, n=6, m=2, name="planar_quadrotor_true")
+
+
+def _mean(gp: GaussianProcess, z: float) -> float:
+    return float(gp.predict(np.array([[z]]), return_std=False)[0])
+
+
+def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, max_iter: int = 40) -> dict:
+    """One closed-loop run of Algorithm 1 (seeded: observation noise, initial-state perturbation)."""
+    rng = np.random.default_rng(seed)
+    g1, g2 = true_winds()
+    model, plant = planar_quadrotor(G), true_plant(g1, g2)
+
+    learn = [GaussianProcess(LS, SF, SN ** 2), GaussianProcess(LS, SF, SN ** 2)]
+    init = np.array([[-2.0], [-1.0], [0.0]])
+    for gp, true in zip(learn, (g1, g2)):
+        gp.fit(init, [_mean(true, z) + SN * rng.normal() for z in init[:, 0]])
+    gpb = GPBounds(learn, ["x2", "x2"], [GRID, GRID], sqrt_beta=3.0)
+    w = gpb.update()
+    avoid = [Avoid(lo, hi, dims=[0, 2]) for lo, hi in UNSAFE]
+    dt = TS / SPM
+    # hovering against the wind at the start (g2 ~ 5 near the ground), climbing on either side of
+    # the wall at y in [-1, 1], and straight up
+    hover = np.array([[G - _mean(learn[1], X0[2]), 0.0]] * MOVES)
+    sides = [hover] + [hover + [[4.0, d]] for d in (0.4, -0.4)] + [hover + [[10.0, 0.0]]]
+    kw = dict(max_iter=max_iter, restarts=sides, restart_margin=1.0)
+    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance(GOAL_CENTER), **kw)
+    safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], CenterSum(2, -1.0), **kw)
+
+    def safety(x):
+        # hold the position (y clipped into the safe set, z = -1) against the GP mean wind:
+        # desired accelerations, the thrust along them and the roll towards them
+        y, vy, z, vz, th, om = (float(v) for v in x)
+        ay = -2.0 * (y - min(max(y, -4.0), 4.0)) - 3.0 * vy - _mean(learn[0], z)
+        az = -4.0 * (z + 1.0) - 4.0 * vz - _mean(learn[1], z) + G
+        u1 = -ay * math.sin(th) + az * math.cos(th)
+        err = (th - math.atan2(-ay, az) + PI) % (2 * PI) - PI  # the roll error, wrapped
+        u2 = -50.0 * err - 14.0 * om
+        return np.array([min(max(u1, -40.0), 40.0), min(max(u2, -2 * PI), 2 * PI)])
+
+    ctrl = SafeLearningController(goal_mpc, safe_mpc, safety)
+    x0 = X0 + rng.normal(0, [0.02, 0.0, 0.02, 0.0, 0.0, 0.0])
+
+    def observe(x):
+        for gp, true in zip(learn, (g1, g2)):
+            gp.add(np.array([[x[2]]]), [_mean(true, x[2]) + SN * rng.normal()])
+        return gpb.update()
+
+    r = run_closed_loop(ctrl, plant, x0, max_steps=max_steps, observe=observe,
+                        unsafe=[(lo, hi, [0, 2]) for lo, hi in UNSAFE], goal=GOAL, goal_center=GOAL_CENTER[[0, 2]],
+                        goal_dims=[0, 2], fine=4, verbose=verbose)
+    r["seed"] = seed
+    r["observations"] = learn[0].n_observations
+    return r
+
+
+def mpc_multirotor_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20, max_steps: int = 60) -> dict:
+    t0 = time.perf_counter()
+    print("ch. 3.4.2 planar multirotor, Algorithm 1: winds g1(z), g2(z) learned by GPs, mu +- 3 sigma, "
+          "5 moves of 8 RK4 steps")
+    runs = []
+    for s in range(seeds):
+        r = run_multirotor(s, max_steps, verbose=(s == 0))
+        runs.append(r)
+        print(f"  seed {s:2d}: steps to goal {r['steps_to_goal']}, modes {''.join(m[0] for m in r['modes'])}, "
+              f"unsafe {r['unsafe_violations']}, outside tubes {r['outside_tubes']}, step median "
+              f"{r['median_step_time'] * 1e3:.0f} ms worst {r['worst_step_time'] * 1e3:.0f} ms")
+    reached = [r["steps_to_goal"] for r in runs if r["steps_to_goal"] is not None]
+    solves = [s for r in runs for s in r["steps"] if s["mode"] != "goal-plan"]
+    all_times = [s["solve_time"] for s in solves]
+    res = {"seeds": seeds, "reached": len(reached), "steps_to_goal": [r["steps_to_goal"] for r in runs],
+           "steps_to_goal_median": float(np.median(reached)) if reached else None,
+           "unsafe_violations": sum(r["unsafe_violations"] for r in runs),
+           "outside_tubes": sum(r["outside_tubes"] for r in runs),
+           "safety_controller_steps": sum(r["safety_controller_steps"] for r in runs),
+           "step_time_median": float(np.median(all_times)), "step_time_worst": float(np.max(all_times)),
+           "tube_evaluations_median": float(np.median([s["tube_evaluations"] for s in solves])),
+           "sensitivity_evaluations_median": float(np.median([s["sensitivity_evaluations"] for s in solves])),
+           "thesis_step_time": THESIS_STEP_TIME,
+           "runs": [{k: v for k, v in r.items() if k not in ("trajectory", "plans")} for r in runs],
+           "wall_time": time.perf_counter() - t0}
+    res["speedup_vs_thesis_median"] = res["thesis_step_time"] / res["step_time_median"]
+    print(f"  reached the goal in {len(reached)}/{seeds} runs (median {res['steps_to_goal_median']} steps); unsafe "
+          f"violations {res['unsafe_violations']}, true states outside their tubes {res['outside_tubes']}, safety "
+          f"controller used {res['safety_controller_steps']} times; MPC step median "
+          f"{res['step_time_median'] * 1e3:.0f} ms, worst {res['step_time_worst'] * 1e3:.0f} ms "
+          f"(thesis ~9 min: {res['speedup_vs_thesis_median']:.0f}x)")
+    if plot:
+        res["figures"] = [_figure(runs[0], pathlib.Path(out))]
+    return res
+
+
+def _figure(run: dict, out: pathlib.Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from ..plot import save_figure
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for lo, hi in UNSAFE:
+        ax.add_patch(Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="tab:red", ls="--"))
+    for (lo, hi), color, label in ((GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")):
+        ax.add_patch(Rectangle((lo[0], lo[2]), hi[0] - lo[0], hi[2] - lo[2], fc=color, alpha=0.15, label=label))
+    for k, (lo, hi) in enumerate(run["plans"]):  # the certified tubes ((y, z) boxes at every integration step)
+        for a, b in zip(lo, hi):
+            ax.add_patch(Rectangle((a[0], a[2]), b[0] - a[0], b[2] - a[2], fill=False, ec="tab:orange", lw=0.4,
+                                   alpha=0.6, label="certified tubes" if k == 0 and a is lo[0] else None))
+    tr = run["trajectory"]
+    ax.plot(tr[:, 0], tr[:, 2], "k-", lw=1, label="true trajectory")
+    ax.set_xlim(-7, 7)
+    ax.set_ylim(-3, 12)
+    ax.set_xlabel("y")
+    ax.set_ylabel("z")
+    ax.set_title("Figure 3.2: Algorithm 1 on the planar multirotor")
+    ax.legend(fontsize=8, loc="upper right")
+    return save_figure(fig, out, "fig_3_2_multirotor.png")

@@ -13,8 +13,8 @@ from which no controller keeps the vehicle off the walls).
 
 Deviation, stated: the code's safety controller ``u = [0, sat(-50 th, 2 pi)]`` cuts the thrust,
 so the vehicle falls out of the safe set (z in [-2, 0]) within a second; ours holds the position
-(z = -1, y clipped into [-4, 4]) against the GP mean wind: desired accelerations
-``a_y = -2 (y - y_c) - 3 vy - mu_1(z)``, ``a_z = -4 (z + 1) - 4 vz - mu_2(z) + a_g``, thrust
+(z = -1.5, below the walls; y clipped into [-4, 4]) against the GP mean wind: desired
+accelerations ``a_y = -2 (y - y_c) - 3 vy - mu_1(z)``, ``a_z = -4 (z + 1.5) - 4 vz - mu_2(z) + a_g``, thrust
 ``u1 = (-sin th, cos th) . a``, roll ``u2 = -50 (th - atan2(-a_y, a_z)) - 14 om`` (the error
 wrapped into [-pi, pi)), both
 saturated at U. It is not certified (no invariance proof of the safe set
@@ -46,6 +46,7 @@ SAFE = ([-5.0, -30.0, -2.0, -30.0, -2 * PI, -2 * PI], [5.0, 30.0, 0.0, 30.0, 2 *
 # where exploration plans end: the safe set's (y, z) with the vehicle slow and near level, so that
 # the safety controller can hold it there (at |vy| = 30 at y = 4.9 nothing stops it before the wall)
 SAFE_END = ([-4.5, -3.0, -2.0, -3.0, -0.5, -2.0], [4.5, 3.0, 0.0, 3.0, 0.5, 2.0])
+Z_HOLD = -1.5  # the safety controller's altitude: inside the safe set, below the walls (z >= -1)
 GOAL_CENTER = np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
 GOAL = (list(GOAL_CENTER - [5, 8, 1, 8, PI, PI]), list(GOAL_CENTER + [5, 8, 1, 8, PI, PI]))
 X0 = np.array([-3.0, 0.0, -0.25, 0.0, 0.0, 0.0])
@@ -106,7 +107,7 @@ def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, ma
         # desired accelerations, the thrust along them and the roll towards them
         y, vy, z, vz, th, om = (float(v) for v in x)
         ay = -2.0 * (y - min(max(y, -4.0), 4.0)) - 3.0 * vy - _mean(learn[0], z)
-        az = -4.0 * (z + 1.0) - 4.0 * vz - _mean(learn[1], z) + G
+        az = -4.0 * (z - Z_HOLD) - 4.0 * vz - _mean(learn[1], z) + G
         u1 = -ay * math.sin(th) + az * math.cos(th)
         err = (th - math.atan2(-ay, az) + PI) % (2 * PI) - PI  # the roll error, wrapped
         u2 = -50.0 * err - 14.0 * om

@@ -145,9 +145,9 @@ def _figure(run: dict, out: pathlib.Path) -> str:
     for (lo, hi), color, label in ((GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")):
         ax.add_patch(Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fc=color, alpha=0.15, label=label))
     for k, (lo, hi) in enumerate(run["plans"]):  # the certified tubes (XY boxes at every integration step)
-        for a, b in zip(lo, hi):
+        for i, (a, b) in enumerate(zip(lo, hi)):
             ax.add_patch(Rectangle((a[0], a[1]), b[0] - a[0], b[1] - a[1], fill=False, ec="tab:orange", lw=0.4,
-                                   alpha=0.6, label="certified tubes" if k == 0 and a is lo[0] else None))
+                                   alpha=0.6, label="certified tubes" if k == i == 0 else None))
     tr = run["trajectory"]
     ax.plot(tr[:, 0], tr[:, 1], "k-", lw=1, label="true trajectory")
     ax.set_xlim(-2.5, 8)

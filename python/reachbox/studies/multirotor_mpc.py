@@ -129,7 +129,10 @@ def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, ma
     return r
 
 
-def mpc_multirotor_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20, max_steps: int = 60) -> dict:
+def mpc_multirotor_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20,
+                         max_steps: int = 60) -> dict:
+    """Algorithm 1 over ``seeds`` seeded runs: steps to goal, unsafe / outside-tube counts on the
+    true plant, MPC step times with their tube and sensitivity evaluations; Figure 3.2 of seed 0."""
     t0 = time.perf_counter()
     print("ch. 3.4.2 planar multirotor, Algorithm 1: winds g1(z), g2(z) learned by GPs, mu +- 3 sigma, "
           "5 moves of 8 RK4 steps")
@@ -180,9 +183,9 @@ def _figure(run: dict, out: pathlib.Path) -> str:
     for (lo, hi), color, label in ((GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")):
         ax.add_patch(Rectangle((lo[0], lo[2]), hi[0] - lo[0], hi[2] - lo[2], fc=color, alpha=0.15, label=label))
     for k, (lo, hi) in enumerate(run["plans"]):  # the certified tubes ((y, z) boxes at every integration step)
-        for a, b in zip(lo, hi):
+        for i, (a, b) in enumerate(zip(lo, hi)):
             ax.add_patch(Rectangle((a[0], a[2]), b[0] - a[0], b[2] - a[2], fill=False, ec="tab:orange", lw=0.4,
-                                   alpha=0.6, label="certified tubes" if k == 0 and a is lo[0] else None))
+                                   alpha=0.6, label="certified tubes" if k == i == 0 else None))
     tr = run["trajectory"]
     ax.plot(tr[:, 0], tr[:, 2], "k-", lw=1, label="true trajectory")
     ax.set_xlim(-7, 7)

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import math
 import pathlib
-import time
 
 import numpy as np
 
 from ..gp import GaussianProcess, GPBounds
+from . import algorithm1
 from ..models import bicycle
 from ..mpc import Avoid, CenterStd, FinalIn, GoalDistance, SafeLearningController, TubeMPC, run_closed_loop
 from ..system import System
@@ -99,61 +99,12 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
 
 
 def mpc_icy_road_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20, max_steps: int = 40) -> dict:
-    t0 = time.perf_counter()
     print("ch. 3.4.1 icy road, Algorithm 1: bicycle, GP friction loss mu +- 3 sigma, 4 moves of 7 RK4 steps")
-    runs = []
-    for s in range(seeds):
-        r = run_icy_road(s, max_steps, verbose=(s == 0))
-        runs.append(r)
-        print(f"  seed {s:2d}: steps to goal {r['steps_to_goal']}, modes "
-              f"{''.join(m[0] for m in r['modes'])}, unsafe {r['unsafe_violations']}, outside tubes "
-              f"{r['outside_tubes']}, step median {r['median_step_time'] * 1e3:.0f} ms worst {r['worst_step_time'] * 1e3:.0f} ms")
-    reached = [r["steps_to_goal"] for r in runs if r["steps_to_goal"] is not None]
-    all_times = [s["solve_time"] for r in runs for s in r["steps"] if s["mode"] != "goal-plan"]
-    res = {"seeds": seeds, "reached": len(reached), "steps_to_goal": [r["steps_to_goal"] for r in runs],
-           "steps_to_goal_median": float(np.median(reached)) if reached else None,
-           "unsafe_violations": sum(r["unsafe_violations"] for r in runs),
-           "outside_tubes": sum(r["outside_tubes"] for r in runs),
-           "safety_controller_steps": sum(r["safety_controller_steps"] for r in runs),
-           "step_time_median": float(np.median(all_times)), "step_time_worst": float(np.max(all_times)),
-           "thesis_step_time": 18 * 60.0,
-           "runs": [{k: v for k, v in r.items() if k not in ("trajectory", "plans")} for r in runs],
-           "wall_time": time.perf_counter() - t0}
-    res["speedup_vs_thesis_median"] = res["thesis_step_time"] / res["step_time_median"]
-    print(f"  reached the goal in {len(reached)}/{seeds} runs (median {res['steps_to_goal_median']} steps); unsafe "
-          f"violations {res['unsafe_violations']}, true states outside their tubes {res['outside_tubes']}, safety "
-          f"controller used {res['safety_controller_steps']} times; MPC step "
-          f"median {res['step_time_median'] * 1e3:.0f} ms, worst {res['step_time_worst'] * 1e3:.0f} ms "
-          f"(thesis ~18 min: {res['speedup_vs_thesis_median']:.0f}x)")
+    res, runs = algorithm1.campaign(run_icy_road, seeds, max_steps, 18 * 60.0, "thesis ~18 min")
     if plot:
-        res["figures"] = [_figure(runs[0], pathlib.Path(out))]
+        res["figures"] = [algorithm1.figure(
+            runs[0], pathlib.Path(out), dims=[0, 1], unsafe=UNSAFE,
+            regions=[(GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")], limits=((-2.5, 8), (-6.5, 6.5)),
+            labels=("X", "Y"), title="Figure 3.1: Algorithm 1 on the icy road", name="fig_3_1_icy_road.png",
+            size=(7, 4.5), loc="upper left")]
     return res
-
-
-def _figure(run: dict, out: pathlib.Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    from ..plot import save_figure
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for lo, hi in UNSAFE:
-        ax.add_patch(Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="tab:red", ls="--"))
-    for (lo, hi), color, label in ((GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")):
-        ax.add_patch(Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fc=color, alpha=0.15, label=label))
-    for k, (lo, hi) in enumerate(run["plans"]):  # the certified tubes (XY boxes at every integration step)
-        for i, (a, b) in enumerate(zip(lo, hi)):
-            ax.add_patch(Rectangle((a[0], a[1]), b[0] - a[0], b[1] - a[1], fill=False, ec="tab:orange", lw=0.4,
-                                   alpha=0.6, label="certified tubes" if k == i == 0 else None))
-    tr = run["trajectory"]
-    ax.plot(tr[:, 0], tr[:, 1], "k-", lw=1, label="true trajectory")
-    ax.set_xlim(-2.5, 8)
-    ax.set_ylim(-6.5, 6.5)
-    ax.set_xlabel("X")
-    ax.set_ylabel("Y")
-    ax.set_title("Figure 3.1: Algorithm 1 on the icy road")
-    ax.legend(fontsize=8, loc="upper left")
-    return save_figure(fig, out, "fig_3_1_icy_road.png")

@@ -26,11 +26,11 @@ from __future__ import annotations
 
 import math
 import pathlib
-import time
 
 import numpy as np
 
 from ..gp import GaussianProcess, GPBounds
+from . import algorithm1
 from ..models import planar_quadrotor
 from ..mpc import Avoid, CenterSum, FinalIn, GoalDistance, SafeLearningController, TubeMPC, run_closed_loop
 from ..system import System
@@ -133,65 +133,13 @@ def mpc_multirotor_study(out: str | pathlib.Path = "out", plot: bool = True, see
                          max_steps: int = 60) -> dict:
     """Algorithm 1 over ``seeds`` seeded runs: steps to goal, unsafe / outside-tube counts on the
     true plant, MPC step times with their tube and sensitivity evaluations; Figure 3.2 of seed 0."""
-    t0 = time.perf_counter()
     print("ch. 3.4.2 planar multirotor, Algorithm 1: winds g1(z), g2(z) learned by GPs, mu +- 3 sigma, "
           "5 moves of 8 RK4 steps")
-    runs = []
-    for s in range(seeds):
-        r = run_multirotor(s, max_steps, verbose=(s == 0))
-        runs.append(r)
-        print(f"  seed {s:2d}: steps to goal {r['steps_to_goal']}, modes {''.join(m[0] for m in r['modes'])}, "
-              f"unsafe {r['unsafe_violations']}, outside tubes {r['outside_tubes']}, step median "
-              f"{r['median_step_time'] * 1e3:.0f} ms worst {r['worst_step_time'] * 1e3:.0f} ms")
-    reached = [r["steps_to_goal"] for r in runs if r["steps_to_goal"] is not None]
-    solves = [s for r in runs for s in r["steps"] if s["mode"] != "goal-plan"]
-    all_times = [s["solve_time"] for s in solves]
-    res = {"seeds": seeds, "reached": len(reached), "steps_to_goal": [r["steps_to_goal"] for r in runs],
-           "steps_to_goal_median": float(np.median(reached)) if reached else None,
-           "unsafe_violations": sum(r["unsafe_violations"] for r in runs),
-           "outside_tubes": sum(r["outside_tubes"] for r in runs),
-           "safety_controller_steps": sum(r["safety_controller_steps"] for r in runs),
-           "step_time_median": float(np.median(all_times)), "step_time_worst": float(np.max(all_times)),
-           "tube_evaluations_median": float(np.median([s["tube_evaluations"] for s in solves])),
-           "sensitivity_evaluations_median": float(np.median([s["sensitivity_evaluations"] for s in solves])),
-           "thesis_step_time": THESIS_STEP_TIME,
-           "runs": [{k: v for k, v in r.items() if k not in ("trajectory", "plans")} for r in runs],
-           "wall_time": time.perf_counter() - t0}
-    res["speedup_vs_thesis_median"] = res["thesis_step_time"] / res["step_time_median"]
-    print(f"  reached the goal in {len(reached)}/{seeds} runs (median {res['steps_to_goal_median']} steps); unsafe "
-          f"violations {res['unsafe_violations']}, true states outside their tubes {res['outside_tubes']}, safety "
-          f"controller used {res['safety_controller_steps']} times; MPC step median "
-          f"{res['step_time_median'] * 1e3:.0f} ms, worst {res['step_time_worst'] * 1e3:.0f} ms "
-          f"(thesis ~9 min: {res['speedup_vs_thesis_median']:.0f}x)")
+    res, runs = algorithm1.campaign(run_multirotor, seeds, max_steps, THESIS_STEP_TIME, "thesis ~9 min")
     if plot:
-        res["figures"] = [_figure(runs[0], pathlib.Path(out))]
+        res["figures"] = [algorithm1.figure(
+            runs[0], pathlib.Path(out), dims=[0, 2], unsafe=UNSAFE,
+            regions=[(GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")], limits=((-7, 7), (-3, 12)),
+            labels=("y", "z"), title="Figure 3.2: Algorithm 1 on the planar multirotor", name="fig_3_2_multirotor.png",
+            size=(6, 6), loc="upper right")]
     return res
-
-
-def _figure(run: dict, out: pathlib.Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    from ..plot import save_figure
-
-    fig, ax = plt.subplots(figsize=(6, 6))
-    for lo, hi in UNSAFE:
-        ax.add_patch(Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="tab:red", ls="--"))
-    for (lo, hi), color, label in ((GOAL, "tab:green", "goal"), (SAFE, "tab:blue", "safe")):
-        ax.add_patch(Rectangle((lo[0], lo[2]), hi[0] - lo[0], hi[2] - lo[2], fc=color, alpha=0.15, label=label))
-    for k, (lo, hi) in enumerate(run["plans"]):  # the certified tubes ((y, z) boxes at every integration step)
-        for i, (a, b) in enumerate(zip(lo, hi)):
-            ax.add_patch(Rectangle((a[0], a[2]), b[0] - a[0], b[2] - a[2], fill=False, ec="tab:orange", lw=0.4,
-                                   alpha=0.6, label="certified tubes" if k == i == 0 else None))
-    tr = run["trajectory"]
-    ax.plot(tr[:, 0], tr[:, 2], "k-", lw=1, label="true trajectory")
-    ax.set_xlim(-7, 7)
-    ax.set_ylim(-3, 12)
-    ax.set_xlabel("y")
-    ax.set_ylabel("z")
-    ax.set_title("Figure 3.2: Algorithm 1 on the planar multirotor")
-    ax.legend(fontsize=8, loc="upper right")
-    return save_figure(fig, out, "fig_3_2_multirotor.png")

@@ -177,31 +177,13 @@ fn sweep<T: Tangent>(
     out: &mut [T],
     f_start: Option<&mut [T]>,
 ) {
-    // the interval rules gain ~10 % from the wider builds' encodings (same bits: no FMA
-    // contraction in any build, see `crate::simd`)
+    // the interval rules gain ~10 % from AVX2's encodings (same bits: no FMA contraction in any
+    // build, see `crate::simd`; an AVX-512 copy measured no better)
     #[cfg(target_arch = "x86_64")]
-    match crate::simd::level() {
-        // SAFETY: the CPU has the instruction set (checked by `level`).
-        crate::simd::Level::Avx512 => return unsafe { sweep_avx512(tape, finish, order, t, params, s, out, f_start) },
-        crate::simd::Level::Avx2 => return unsafe { sweep_avx2(tape, finish, order, t, params, s, out, f_start) },
-        crate::simd::Level::Baseline => {}
+    if crate::simd::level() != crate::simd::Level::Baseline {
+        // SAFETY: the CPU has AVX2 (checked by `level`).
+        return unsafe { sweep_avx2(tape, finish, order, t, params, s, out, f_start) };
     }
-    sweep_inline(tape, finish, order, t, params, s, out, f_start)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,avx512f,avx512dq,avx512vl")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn sweep_avx512<T: Tangent>(
-    tape: &Tape,
-    finish: Option<&[T]>,
-    order: Option<&[usize]>,
-    t: T,
-    params: &[f64],
-    s: &mut Scratch<T>,
-    out: &mut [T],
-    f_start: Option<&mut [T]>,
-) {
     sweep_inline(tape, finish, order, t, params, s, out, f_start)
 }
 

@@ -67,66 +67,91 @@ impl<T: Tangent> Scratch<T> {
     }
 }
 
-/// Flags of a [`Plan`] entry (the op index is the low bits): only the op's tangent is needed at
-/// this column; the op is a `sin` / `cos` whose twin (the same operand, a later op of the list,
-/// not listed itself) is evaluated with it from one argument reduction; of a tangent-only `add`,
-/// `sub` or `mul`, only the left (right) operand has a tangent at this column (the other's is
-/// exactly 0), so the rule reduces to one term, bit for bit.
-const TANGENT_ONLY: u32 = 1 << 31;
-const PAIR: u32 = 1 << 30;
-const LEFT: u32 = 1 << 29;
-const RIGHT: u32 = 1 << 28;
-const INDEX: u32 = RIGHT - 1;
+/// One entry of a [`Plan`]: what a column (or the start) writes for one op. The one-term forms
+/// are the `add`, `sub`, `mul` rules with one operand's tangent exactly 0 at this column, and the
+/// two-term sums those rules with both live, bit for bit, without the rule's dispatch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Step {
+    /// The op's value and tangent by its rule (at the start: its value).
+    Full(u32),
+    /// Only its tangent, by its rule.
+    Tangent(u32),
+    /// `d_i = d_a`, `d_i = -d_a`, `d_i = d_a * v_b`.
+    Copy(u32, u32),
+    Negate(u32, u32),
+    Scale(u32, u32, u32),
+    /// `d_i = d_a + d_b`, `d_i = d_a - d_b`.
+    Sum(u32, u32, u32),
+    Difference(u32, u32, u32),
+    /// `sin` and `cos` of operand `a` (ops `sin`, `cos`, both listed) from one argument
+    /// reduction: values and tangents (at the start: values).
+    SinCos { sin: u32, cos: u32, a: u32 },
+}
 
-/// The ops each column of a sweep evaluates (the dependents of its variable, ascending), each
-/// flagged with what it must write. An op's value is needed only if a nonlinear rule reads it (an
-/// operand of `mul`, `sin`, ...: linear `add`, `sub`, `neg` read tangents only) or an op whose
-/// value is needed is computed from it. Otherwise only its tangent is written (the value left
-/// behind is stale, and nothing reads it): the outputs' values, the products feeding only sums,
-/// every op of a sweep that moves no variable (the values never change).
+/// The ops each column of a sweep evaluates (the dependents of its variable that feed an output,
+/// ascending), each as the [`Step`] it must write. An op's value is needed only if a nonlinear
+/// rule reads it (an operand of `mul`, `sin`, ...: linear `add`, `sub`, `neg` read tangents only)
+/// or an op whose value is needed is computed from it. Otherwise only its tangent is written (the
+/// value left behind is stale, and nothing reads it): the outputs' values, the products feeding
+/// only sums, every op of a sweep that moves no variable (the values never change).
+///
+/// Tangents are not reset after every column: a column's rule reads the tangent of an operand
+/// outside the column (which must be 0 there) only through a full rule, so only those operands
+/// (`clear`) are reset after the columns that write them.
 #[derive(Clone, Debug)]
 struct Plan {
     order: Option<Vec<usize>>,
     moves: bool,
-    /// The start: every op.
-    first: Vec<u32>,
-    /// Column k's entries are `entries[start[k]..start[k + 1]]`.
+    /// The start: every op that feeds an output (values).
+    first: Vec<Step>,
+    /// Column k's steps are `steps[start[k]..start[k + 1]]`, the tangents it resets after it
+    /// `clear[clear_start[k]..clear_start[k + 1]]`, its outputs `(row, op)` (the others are 0)
+    /// `outs[out_start[k]..out_start[k + 1]]`.
     start: Vec<usize>,
-    entries: Vec<u32>,
+    steps: Vec<Step>,
+    clear_start: Vec<usize>,
+    clear: Vec<u32>,
+    out_start: Vec<usize>,
+    outs: Vec<(u32, u32)>,
 }
 
-/// The entries of the ascending op list `list`: the second of a `sin` / `cos` pair (both listed)
-/// left out, the first flagged [`PAIR`], ops whose value is not `needed` [`TANGENT_ONLY`].
-fn entries(tape: &Tape, list: &[u32], needed: impl Fn(usize) -> bool) -> Vec<u32> {
-    let listed = |j: usize| list.binary_search(&(j as u32)).is_ok();
+/// The steps of the ascending op list `list`: a `sin` / `cos` pair (both listed) as one
+/// [`Step::SinCos`], ops whose value is not `needed` as tangent-only steps (one-term forms where
+/// one operand is not listed, i.e. has tangent 0).
+fn steps(tape: &Tape, list: &[u32], needed: impl Fn(usize) -> bool) -> Vec<Step> {
+    let listed = |j: u32| list.binary_search(&j).is_ok();
     list.iter()
-        .filter_map(|&i| match tape.trig_twin(i as usize).filter(|&j| listed(j)) {
-            Some(j) if j > i as usize => Some(i | PAIR),
-            Some(_) => None,
-            None if needed(i as usize) => Some(i),
-            None => {
-                let side = match tape.ops()[i as usize] {
-                    Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) => match (listed(a as usize), listed(b as usize)) {
-                        (true, false) => LEFT,
-                        (false, true) => RIGHT,
-                        _ => 0,
-                    },
-                    _ => 0,
-                };
-                Some(i | TANGENT_ONLY | side)
+        .filter_map(|&i| match tape.trig_twin(i as usize).map(|j| j as u32).filter(|&j| listed(j)) {
+            Some(j) if j > i => {
+                let (Op::Sin(a) | Op::Cos(a)) = tape.ops()[i as usize] else { unreachable!("twins are sin / cos") };
+                let (sin, cos) = if matches!(tape.ops()[i as usize], Op::Sin(_)) { (i, j) } else { (j, i) };
+                Some(Step::SinCos { sin, cos, a })
             }
+            Some(_) => None,
+            None if needed(i as usize) => Some(Step::Full(i)),
+            None => Some(match tape.ops()[i as usize] {
+                Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) if listed(a) != listed(b) => {
+                    let (live, other) = if listed(a) { (a, b) } else { (b, a) };
+                    match tape.ops()[i as usize] {
+                        Op::Mul(..) => Step::Scale(i, live, other),
+                        Op::Sub(..) if live == b => Step::Negate(i, b),
+                        _ => Step::Copy(i, live),
+                    }
+                }
+                Op::Add(a, b) => Step::Sum(i, a, b),
+                Op::Sub(a, b) => Step::Difference(i, a, b),
+                Op::Neg(a) => Step::Negate(i, a),
+                _ => Step::Tangent(i),
+            }),
         })
         .collect()
 }
 
 impl Plan {
     fn new(tape: &Tape, order: Option<&[usize]>, moves: bool) -> Plan {
-        let (len, vars) = (tape.len(), tape.n() + tape.m() + tape.p());
+        let len = tape.len();
         let ops = tape.ops();
-        let mut feeds = vec![false; len];
-        for i in 0..tape.n() {
-            tape.ancestors(i).iter().chain(&[tape.outputs()[i]]).for_each(|&a| feeds[a as usize] = true);
-        }
+        let feeds = feeds_outputs(tape);
         // An op's value is needed at a column iff a consumer there reads it: a nonlinear rule, or
         // a consumer whose own value is needed. A consumer (that feeds an output) is in every
         // column its operand is in, so this does not depend on the column; consumers come later
@@ -142,16 +167,52 @@ impl Plan {
             let read = consumers[i].iter().any(|&c| reads_values(c) || need[c]);
             need[i] = ops[i].is_leaf() || (moves && read);
         }
-        let cols: Vec<Vec<u32>> = (0..vars).map(|k| entries(tape, tape.dependents(order.map_or(k, |o| o[k])), |i| need[i])).collect();
-        let mut start = vec![0];
-        cols.iter().for_each(|c| start.push(start.last().unwrap() + c.len()));
-        let all: Vec<u32> = (0..len as u32).collect();
-        Plan { order: order.map(|o| o.to_vec()), moves, first: entries(tape, &all, |_| true), start, entries: cols.concat() }
+        let cols: Vec<Vec<u32>> = (0..tape.n() + tape.m() + tape.p())
+            .map(|k| tape.dependents(order.map_or(k, |o| o[k])).iter().copied().filter(|&i| feeds[i as usize]).collect())
+            .collect();
+        let fed: Vec<u32> = (0..len as u32).filter(|&i| feeds[i as usize]).collect();
+        let first = steps(tape, &fed, |_| true);
+        Plan::with_steps(tape, order, moves, first, &cols, |col| steps(tape, col, |i| need[i]))
+    }
+
+    /// The plan of columns `cols` with each column's steps from `make`: the resets and outputs.
+    fn with_steps(tape: &Tape, order: Option<&[usize]>, moves: bool, first: Vec<Step>, cols: &[Vec<u32>], make: impl Fn(&[u32]) -> Vec<Step>) -> Plan {
+        let col_steps: Vec<Vec<Step>> = cols.iter().map(|c| make(c)).collect();
+        // the operands whose tangent a full rule reads in a column that does not list them
+        let mut read_outside = vec![false; tape.len()];
+        for (col, st) in cols.iter().zip(&col_steps) {
+            for s in st {
+                if let Step::Full(i) | Step::Tangent(i) = *s {
+                    let (args, k) = tape.ops()[i as usize].args();
+                    args[..k].iter().filter(|a| col.binary_search(a).is_err()).for_each(|&a| read_outside[a as usize] = true);
+                }
+            }
+        }
+        let (mut start, mut clear_start, mut out_start) = (vec![0], vec![0], vec![0]);
+        let (mut all, mut clear, mut outs) = (vec![], vec![], vec![]);
+        for (col, st) in cols.iter().zip(col_steps) {
+            all.extend(st);
+            clear.extend(col.iter().filter(|&&i| read_outside[i as usize]));
+            outs.extend(tape.outputs().iter().enumerate().filter(|(_, o)| col.binary_search(o).is_ok()).map(|(r, &o)| (r as u32, o)));
+            start.push(all.len());
+            clear_start.push(clear.len());
+            out_start.push(outs.len());
+        }
+        Plan { order: order.map(|o| o.to_vec()), moves, first, start, steps: all, clear_start, clear, out_start, outs }
     }
 
     fn is_for(&self, order: Option<&[usize]>, moves: bool) -> bool {
         self.moves == moves && self.order.as_deref() == order
     }
+}
+
+/// Which ops an output is computed from (the outputs included).
+fn feeds_outputs(tape: &Tape) -> Vec<bool> {
+    let mut feeds = vec![false; tape.len()];
+    for i in 0..tape.n() {
+        tape.ancestors(i).iter().chain(&[tape.outputs()[i]]).for_each(|&a| feeds[a as usize] = true);
+    }
+    feeds
 }
 
 /// Is `order` a permutation of `0..vars`?
@@ -221,105 +282,100 @@ fn sweep_inline<T: Tangent>(
     assert!(finish.is_none_or(|f| f.len() == vars) && s.v.len() == tape.len() && s.vars.len() == vars, "jacobian: scratch");
     if !s.plan.as_ref().is_some_and(|pl| pl.is_for(order, finish.is_some())) {
         s.plan = Some(Plan::new(tape, order, finish.is_some()));
+        // a plan resets only the tangents it reads outside their columns
+        s.d.fill(T::constant(0.0));
     }
     let plan = s.plan.as_ref().expect("plan built above");
     let ops = tape.ops();
-    // the start: every op, a sin / cos pair from one argument reduction
-    for &e in &plan.first {
-        let i = (e & INDEX) as usize;
-        // SAFETY (the unchecked accesses here and below): operands precede their op, outputs
-        // and twins are ops of the tape, leaves name variables and parameters that exist
-        // (checked by `Tape::new`; `params` by the callers), the plan lists ops of this tape;
-        // `s.v`, `s.d` have the tape's length, `s.vars` vars and `out` n x vars entries
-        // (asserted above).
-        let (v, vars_now) = (&mut s.v, &s.vars);
-        let op = unsafe { *ops.get_unchecked(i) };
-        if e & PAIR != 0 {
-            let (Op::Sin(a) | Op::Cos(a)) = op else { unreachable!("pairs are sin / cos") };
-            let (sn, cs) = unsafe { *v.get_unchecked(a as usize) }.sin_cos();
-            let (vi, vj) = if matches!(op, Op::Sin(_)) { (sn, cs) } else { (cs, sn) };
-            let j = tape.trig_twin(i).expect("a pair has a twin");
-            unsafe {
-                *v.get_unchecked_mut(i) = vi;
-                *v.get_unchecked_mut(j) = vj;
-            }
-            continue;
-        }
-        let r = eval_with(op, |a| unsafe { *v.get_unchecked(a as usize) }, |leaf| unsafe {
-            match leaf {
-                Op::Const(c) => T::constant(c),
-                Op::Param(k) => T::constant(*params.get_unchecked(k as usize)),
-                Op::X(k) => *vars_now.get_unchecked(k as usize),
-                Op::U(k) => *vars_now.get_unchecked(n + k as usize),
-                Op::W(k) => *vars_now.get_unchecked(n + m + k as usize),
-                _ => t,
-            }
-        });
-        unsafe { *v.get_unchecked_mut(i) = r };
+    // SAFETY (the unchecked accesses here and below): operands precede their op, outputs and
+    // twins are ops of the tape, leaves name variables and parameters that exist (checked by
+    // `Tape::new`; `params` by the callers), the plan lists ops and outputs of this tape; `s.v`,
+    // `s.d` have the tape's length, `s.vars` vars and `out` n x vars entries (asserted above).
+    let (v, d) = (&mut s.v, &mut s.d);
+    macro_rules! get {
+        ($a:ident[$i:expr]) => {
+            *unsafe { $a.get_unchecked($i as usize) }
+        };
     }
-    let outputs = tape.outputs();
+    macro_rules! set {
+        ($a:ident[$i:expr] = $x:expr) => {{
+            let x = $x;
+            *unsafe { $a.get_unchecked_mut($i as usize) } = x;
+        }};
+    }
+    // the start: every op that feeds an output, a sin / cos pair from one argument reduction
+    for st in &plan.first {
+        match *st {
+            Step::SinCos { sin, cos, a } => {
+                let (sn, cs) = get!(v[a]).sin_cos();
+                set!(v[sin] = sn);
+                set!(v[cos] = cs);
+            }
+            Step::Full(i) => {
+                let vars_now = &s.vars;
+                let op = unsafe { *ops.get_unchecked(i as usize) };
+                let r = eval_with(op, |a| get!(v[a]), |leaf| unsafe {
+                    match leaf {
+                        Op::Const(c) => T::constant(c),
+                        Op::Param(k) => T::constant(*params.get_unchecked(k as usize)),
+                        Op::X(k) => *vars_now.get_unchecked(k as usize),
+                        Op::U(k) => *vars_now.get_unchecked(n + k as usize),
+                        Op::W(k) => *vars_now.get_unchecked(n + m + k as usize),
+                        _ => t,
+                    }
+                });
+                set!(v[i] = r);
+            }
+            _ => unreachable!("the start evaluates values"),
+        }
+    }
     if let Some(fs) = f_start {
-        for (o, &i) in fs.iter_mut().zip(outputs) {
-            *o = s.v[i as usize];
+        for (o, &i) in fs.iter_mut().zip(tape.outputs()) {
+            *o = get!(v[i]);
         }
     }
-    let (zero, one) = (T::constant(0.0), T::constant(1.0));
+    let zero = T::constant(0.0);
+    out.fill(zero);
     for k in 0..vars {
         let j = order.map_or(k, |o| o[k]);
         if let Some(f) = finish {
             s.vars[j] = f[j];
         }
-        let seed = Dual { v: s.vars[j], d: one };
-        let list = &plan.entries[plan.start[k]..plan.start[k + 1]];
-        for &e in list {
-            let i = (e & INDEX) as usize;
-            let (v, d) = (&mut s.v, &mut s.d);
-            let fetch = |a: u32| unsafe { Dual { v: *v.get_unchecked(a as usize), d: *d.get_unchecked(a as usize) } };
-            let op = unsafe { *ops.get_unchecked(i) };
-            // the only leaves that depend on variable j are its own; separate calls, so that
-            // the compiler drops the value where only the tangent is written
-            if e & (LEFT | RIGHT) != 0 {
-                // d_add, d_sub, d_mul with the other operand's tangent 0
-                let dv = |a: u32| unsafe { (*d.get_unchecked(a as usize), *v.get_unchecked(a as usize)) };
-                let r = match (op, e & LEFT != 0) {
-                    (Op::Mul(a, b), true) => dv(a).0.tmul(dv(b).1),
-                    (Op::Mul(a, b), false) => dv(b).0.tmul(dv(a).1),
-                    (Op::Add(a, _) | Op::Sub(a, _), true) => dv(a).0,
-                    (Op::Add(_, b), false) => dv(b).0,
-                    (Op::Sub(_, b), false) => dv(b).0.neg(),
-                    _ => unreachable!("sides are set on add, sub, mul"),
-                };
-                unsafe { *d.get_unchecked_mut(i) = r };
-            } else if e & TANGENT_ONLY != 0 {
-                let r = eval_with(op, fetch, |_leaf| seed);
-                unsafe { *d.get_unchecked_mut(i) = r.d };
-            } else if e & PAIR == 0 {
-                let r = eval_with(op, fetch, |_leaf| seed);
-                unsafe {
-                    *v.get_unchecked_mut(i) = r.v;
-                    *d.get_unchecked_mut(i) = r.d;
+        let seed = Dual { v: s.vars[j], d: T::constant(1.0) };
+        for st in &plan.steps[plan.start[k]..plan.start[k + 1]] {
+            match *st {
+                Step::Copy(i, a) => set!(d[i] = get!(d[a])),
+                Step::Negate(i, a) => set!(d[i] = get!(d[a]).neg()),
+                Step::Scale(i, a, b) => set!(d[i] = get!(d[a]).tmul(get!(v[b]))),
+                Step::Sum(i, a, b) => set!(d[i] = get!(d[a]).tadd(get!(d[b]))),
+                Step::Difference(i, a, b) => set!(d[i] = get!(d[a]).tsub(get!(d[b]))),
+                // the only leaves that depend on variable j are its own
+                Step::Tangent(i) => {
+                    let op = unsafe { *ops.get_unchecked(i as usize) };
+                    set!(d[i] = eval_with(op, |a| Dual { v: get!(v[a]), d: get!(d[a]) }, |_leaf| seed).d);
                 }
-            } else {
-                // `sin` and `cos` of one operand: d_sin and d_cos from one reduction
-                let (Op::Sin(a) | Op::Cos(a)) = op else { unreachable!("pairs are sin / cos") };
-                let x = fetch(a);
-                let (sn, cs) = x.v.sin_cos();
-                let (ds, dc) = (Dual { v: sn, d: x.d.tmul(cs) }, Dual { v: cs, d: x.d.tmul(sn.neg()) });
-                let (ri, rj) = if matches!(op, Op::Sin(_)) { (ds, dc) } else { (dc, ds) };
-                let twin = tape.trig_twin(i).expect("a pair has a twin");
-                unsafe {
-                    *v.get_unchecked_mut(i) = ri.v;
-                    *d.get_unchecked_mut(i) = ri.d;
-                    *v.get_unchecked_mut(twin) = rj.v;
-                    *d.get_unchecked_mut(twin) = rj.d;
+                Step::Full(i) => {
+                    let op = unsafe { *ops.get_unchecked(i as usize) };
+                    let r = eval_with(op, |a| Dual { v: get!(v[a]), d: get!(d[a]) }, |_leaf| seed);
+                    set!(v[i] = r.v);
+                    set!(d[i] = r.d);
+                }
+                Step::SinCos { sin, cos, a } => {
+                    let x = Dual { v: get!(v[a]), d: get!(d[a]) };
+                    let (sn, cs) = x.v.sin_cos();
+                    set!(v[sin] = sn);
+                    set!(d[sin] = x.d.tmul(cs));
+                    set!(v[cos] = cs);
+                    set!(d[cos] = x.d.tmul(sn.neg()));
                 }
             }
         }
-        for (row, &o) in outputs.iter().enumerate() {
-            unsafe { *out.get_unchecked_mut(row * vars + j) = *s.d.get_unchecked(o as usize) };
+        for &(row, o) in &plan.outs[plan.out_start[k]..plan.out_start[k + 1]] {
+            let dv = get!(d[o]);
+            unsafe { *out.get_unchecked_mut(row as usize * vars + j) = dv };
         }
-        for &i in tape.dependents(j) {
-            unsafe { *s.d.get_unchecked_mut(i as usize) = zero };
+        for &i in &plan.clear[plan.clear_start[k]..plan.clear_start[k + 1]] {
+            set!(d[i] = zero);
         }
     }
 }
@@ -514,10 +570,9 @@ mod tests {
     /// Every op evaluated in full, one at a time: the sweep a plan must equal bit for bit.
     fn full_plan(tape: &Tape, order: Option<&[usize]>, moves: bool) -> Plan {
         let vars = tape.n() + tape.m() + tape.p();
-        let cols: Vec<&[u32]> = (0..vars).map(|k| tape.dependents(order.map_or(k, |o| o[k]))).collect();
-        let mut start = vec![0];
-        cols.iter().for_each(|c| start.push(start.last().unwrap() + c.len()));
-        Plan { order: order.map(|o| o.to_vec()), moves, first: (0..tape.len() as u32).collect(), start, entries: cols.concat() }
+        let cols: Vec<Vec<u32>> = (0..vars).map(|k| tape.dependents(order.map_or(k, |o| o[k])).to_vec()).collect();
+        let first = (0..tape.len() as u32).map(Step::Full).collect();
+        Plan::with_steps(tape, order, moves, first, &cols, |col| col.iter().map(|&i| Step::Full(i)).collect())
     }
 
     #[test]
@@ -560,8 +615,8 @@ mod tests {
             let (mut f1, mut f2) = (vec![Interval::point(0.0); 3], vec![Interval::point(0.0); 3]);
             mixed(&tape, &z, &c, order, 0.0, &[], &mut planned, &mut m1, Some(&mut f1)).unwrap();
             let plan = planned.plan.as_ref().unwrap();
-            skipped += plan.entries.iter().filter(|&&e| e & TANGENT_ONLY != 0).count();
-            paired += plan.entries.iter().filter(|&&e| e & PAIR != 0).count();
+            skipped += plan.steps.iter().filter(|s| !matches!(s, Step::Full(_) | Step::SinCos { .. })).count();
+            paired += plan.steps.iter().filter(|s| matches!(s, Step::SinCos { .. })).count();
             full.plan = Some(full_plan(&tape, order, true));
             mixed(&tape, &z, &c, order, 0.0, &[], &mut full, &mut m2, Some(&mut f2)).unwrap();
             assert_eq!((&m1, &f1), (&m2, &f2), "case {case}: mixed Jacobian");

@@ -115,14 +115,24 @@ impl Tangent for f64 {
 }
 
 const ZERO: Interval = Interval::point(0.0);
-const ONE: Interval = Interval::point(1.0);
+
+/// `t == [0, 0]` (either zero's sign) and `t == [1, 1]` on the bits: one integer test instead of
+/// two float compares, the same answer as `==` for every value (a NaN is neither).
+#[inline(always)]
+fn is_zero(t: Interval) -> bool {
+    (t.lo.to_bits() | t.hi.to_bits()) << 1 == 0
+}
+#[inline(always)]
+fn is_one(t: Interval) -> bool {
+    (t.lo.to_bits() ^ 1f64.to_bits()) | (t.hi.to_bits() ^ 1f64.to_bits()) == 0
+}
 
 impl Tangent for Interval {
     #[inline(always)]
     fn tadd(self, o: Interval) -> Interval {
-        if o == ZERO {
+        if is_zero(o) {
             self
-        } else if self == ZERO {
+        } else if is_zero(self) {
             o
         } else {
             self.add(o)
@@ -130,9 +140,9 @@ impl Tangent for Interval {
     }
     #[inline(always)]
     fn tsub(self, o: Interval) -> Interval {
-        if o == ZERO {
+        if is_zero(o) {
             self
-        } else if self == ZERO {
+        } else if is_zero(self) {
             o.neg()
         } else {
             self.sub(o)
@@ -142,9 +152,9 @@ impl Tangent for Interval {
     fn tmul(self, factor: Interval) -> Interval {
         // exact for the tangents 0 and 1 (a seeded variable); the interval product already has
         // 0 * inf = 0
-        if self == ZERO {
+        if is_zero(self) {
             ZERO
-        } else if self == ONE {
+        } else if is_one(self) {
             factor
         } else {
             self.mul(factor)
@@ -152,7 +162,7 @@ impl Tangent for Interval {
     }
     #[inline(always)]
     fn tdiv(self, divisor: Interval) -> Interval {
-        if self == ZERO {
+        if is_zero(self) {
             self
         } else {
             self.div(divisor)

@@ -77,9 +77,11 @@ pub struct MixedWorkspace {
     /// The mixed Jacobian, `n x (n + m + p)`, and `f(c)`.
     m: Vec<Interval>,
     fc: Vec<Interval>,
-    /// The box `[lo, hi]` (hulled per coordinate), `X - x_r`, a face and its inputs.
+    /// The box `[lo, hi]` (hulled per coordinate), `X - x_r` of its hull with `x_r` and of the
+    /// box itself, a face and its inputs.
     x: Vec<Interval>,
     dx: Vec<Interval>,
+    dxb: Vec<Interval>,
     face: Vec<Interval>,
     uface: Vec<Interval>,
     /// `u_r`, and `x_r`, `u_r` as point boxes (for the bounds at the reference).
@@ -207,6 +209,7 @@ impl<'a> MixedEmbedding<'a> {
             fc: vec![z; n],
             x: vec![z; n],
             dx: vec![z; n],
+            dxb: vec![z; n],
             face: vec![z; n],
             uface: vec![z; m],
             ur: vec![0.0; m],
@@ -280,20 +283,23 @@ impl<'a> MixedEmbedding<'a> {
     fn eval_inline(&self, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], t: f64, ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64]) {
         let (n, m, p) = (self.tape.n(), self.tape.m(), self.tape.p());
         let vars = n + m + p;
+        // the box (X hulled with x_r for the Jacobian, `X - x_r` of both for the inputs over the
+        // box and for the faces), the reference as a point box (for the bounds at it)
         for j in 0..n {
-            ws.x[j] = Interval::hull_of(lo[j], hi[j]);
-            ws.z[j] = ws.x[j].hull(Interval::point(xr[j]));
+            let (x, r) = (Interval::hull_of(lo[j], hi[j]), Interval::point(xr[j]));
+            let z = x.hull(r);
+            ws.x[j] = x;
+            ws.z[j] = z;
             ws.c[j] = xr[j];
-            ws.dx[j] = ws.z[j].sub(Interval::point(xr[j]));
+            ws.dx[j] = z.sub(r);
+            ws.dxb[j] = x.sub(r);
+            ws.xr_box[j] = r;
         }
         for l in 0..m {
             ws.ur[l] = u[l].mid().clamp(u[l].lo, u[l].hi);
             ws.ur_box[l] = Interval::point(ws.ur[l]);
+            ws.c[n + l] = ws.ur[l];
         }
-        for j in 0..n {
-            ws.xr_box[j] = Interval::point(xr[j]);
-        }
-        let ur = &ws.ur;
         // U over the hulled box, and the disturbance bounds over it and at the reference
         let (zx, zu) = ws.z.split_at_mut(n);
         self.inputs(u, &ws.dx, &mut zu[..m]);
@@ -303,7 +309,6 @@ impl<'a> MixedEmbedding<'a> {
             zu[m + k] = over;
             ws.c[n + m + k] = at_ref.mid().clamp(at_ref.lo, at_ref.hi);
         }
-        ws.c[n..n + m].copy_from_slice(ur);
         // the centre lies in the box and the order was checked: only a NaN (a stage of a diverging
         // tube) can fail here, and then the field is NaN, which the integrator reports
         if jacobian::mixed(self.tape, &ws.z, &ws.c, self.order, t, self.params, &mut ws.jac, &mut ws.m, Some(&mut ws.fc)).is_err() {
@@ -311,53 +316,70 @@ impl<'a> MixedEmbedding<'a> {
             dhi.fill(f64::NAN);
             return;
         }
-        // the box's own X - x_r (not the hull's) for the faces
-        for j in 0..n {
-            ws.dx[j] = ws.x[j].sub(Interval::point(xr[j]));
-        }
         for (i, r) in self.rows.iter().enumerate() {
             let row = &ws.m[i * vars..(i + 1) * vars];
             // the parts of the field that do not depend on the face: f(c), the open-loop input
             // part Mu (u - u_r), the disturbances not bounded again on faces, and the row's sum
             // over the other coordinates (shared by both faces)
             let mut shared = ws.fc[i];
-            for &l in self.row_inputs[r.u.clone()].iter().filter(|&&l| u[l].lo != u[l].hi) {
-                shared = shared.add(row[n + l].mul(u[l].sub(Interval::point(ur[l]))));
+            for &l in &self.row_inputs[r.u.clone()] {
+                if u[l].lo != u[l].hi {
+                    shared = shared.add(row[n + l].mul(u[l].sub(Interval::point(ws.ur[l]))));
+                }
             }
             for &k in &self.row_dists[r.w.clone()] {
                 shared = shared.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
             }
             for t in &self.terms[r.a.clone()] {
-                shared = shared.add(self.entry(row, t).mul(ws.dx[t.j]));
+                shared = shared.add(self.entry(row, t).mul(ws.dxb[t.j]));
             }
-            let diag = r.diag.map(|t| self.entry(row, &self.terms[t]));
-            if diag.is_none() && self.face_w[i].is_empty() {
-                // the row does not read x_i: both faces have the same field
-                dlo[i] = shared.lo;
-                dhi[i] = shared.hi;
+            let face_w = &self.face_w[i];
+            let Some(diag) = r.diag else {
+                if face_w.is_empty() {
+                    // the row does not read x_i: both faces have the same field
+                    dlo[i] = shared.lo;
+                    dhi[i] = shared.hi;
+                    continue;
+                }
+                self.faces(i, shared, None, lo, hi, xr, u, ws, dlo, dhi);
+                continue;
+            };
+            let a = self.entry(row, &self.terms[diag]);
+            if face_w.is_empty() {
+                let (l, h) = (lo[i].min(hi[i]), hi[i].max(lo[i]));
+                dlo[i] = shared.add(a.mul(Interval::point(l).sub(Interval::point(xr[i])))).lo;
+                dhi[i] = shared.add(a.mul(Interval::point(h).sub(Interval::point(xr[i])))).hi;
                 continue;
             }
-            for (end, upper) in [(lo[i].min(hi[i]), false), (hi[i].max(lo[i]), true)] {
-                let d = Interval::point(end).sub(Interval::point(xr[i]));
-                let mut f = diag.map_or(shared, |a| shared.add(a.mul(d)));
-                if !self.face_w[i].is_empty() {
-                    // the face's own disturbance bounds (with feedback, at the face's inputs)
-                    ws.face.copy_from_slice(&ws.x);
-                    ws.face[i] = Interval::point(end);
-                    let di = ws.dx[i];
-                    ws.dx[i] = d;
-                    self.inputs(u, &ws.dx, &mut ws.uface);
-                    ws.dx[i] = di;
-                    for &k in &self.face_w[i] {
-                        let dw = self.bounds.eval(k, &ws.face, &ws.uface).sub(Interval::point(ws.c[n + m + k]));
-                        f = f.add(ws.m[i * vars + n + m + k].mul(dw));
-                    }
-                }
-                if upper {
-                    dhi[i] = f.hi;
-                } else {
-                    dlo[i] = f.lo;
-                }
+            self.faces(i, shared, Some(a), lo, hi, xr, u, ws, dlo, dhi);
+        }
+    }
+
+    /// Row i's field on its two faces with the disturbances bounded again on them: `shared`
+    /// plus the diagonal term `a (F_i - x_r,i)` plus `Mw (W_F - w_r)` of the face's own bounds
+    /// (with feedback, at the face's inputs).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn faces(&self, i: usize, shared: Interval, diag: Option<Interval>, lo: &[f64], hi: &[f64], xr: &[f64], u: &[Interval], ws: &mut MixedWorkspace, dlo: &mut [f64], dhi: &mut [f64]) {
+        let (n, m) = (self.tape.n(), self.tape.m());
+        let vars = n + m + self.tape.p();
+        for (end, upper) in [(lo[i].min(hi[i]), false), (hi[i].max(lo[i]), true)] {
+            let d = Interval::point(end).sub(Interval::point(xr[i]));
+            let mut f = diag.map_or(shared, |a| shared.add(a.mul(d)));
+            ws.face.copy_from_slice(&ws.x);
+            ws.face[i] = Interval::point(end);
+            let di = ws.dxb[i];
+            ws.dxb[i] = d;
+            self.inputs(u, &ws.dxb, &mut ws.uface);
+            ws.dxb[i] = di;
+            for &k in &self.face_w[i] {
+                let dw = self.bounds.eval(k, &ws.face, &ws.uface).sub(Interval::point(ws.c[n + m + k]));
+                f = f.add(ws.m[i * vars + n + m + k].mul(dw));
+            }
+            if upper {
+                dhi[i] = f.hi;
+            } else {
+                dlo[i] = f.lo;
             }
         }
     }

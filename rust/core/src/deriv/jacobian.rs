@@ -338,10 +338,11 @@ fn sweep_inline<T: Tangent>(
     out.fill(zero);
     for k in 0..vars {
         let j = order.map_or(k, |o| o[k]);
+        // SAFETY: j < vars (the order's entries were checked above)
         if let Some(f) = finish {
-            s.vars[j] = f[j];
+            unsafe { *s.vars.get_unchecked_mut(j) = *f.get_unchecked(j) };
         }
-        let seed = Dual { v: s.vars[j], d: T::constant(1.0) };
+        let seed = Dual { v: unsafe { *s.vars.get_unchecked(j) }, d: T::constant(1.0) };
         for st in &plan.steps[plan.start[k]..plan.start[k + 1]] {
             match *st {
                 Step::Copy(i, a) => set!(d[i] = get!(d[a])),
@@ -453,15 +454,16 @@ fn mixed_around(
             return Err(JacobianError::NotAPermutation { len: order.len(), vars });
         }
     }
-    for (j, (cj, zj)) in center.zip(z).enumerate() {
-        if cj.lo.is_nan() || cj.hi.is_nan() || zj.lo.is_nan() || zj.hi.is_nan() {
-            return Err(JacobianError::NotANumber { var: j });
-        }
-        if !zj.contains_interval(&cj) {
+    for ((j, (cj, zj)), var) in center.zip(z).enumerate().zip(s.vars.iter_mut()) {
+        // one test for both errors (a NaN fails it), the diagnosis only when it fails
+        if !(zj.lo <= cj.lo && cj.hi <= zj.hi) {
+            if cj.lo.is_nan() || cj.hi.is_nan() || zj.lo.is_nan() || zj.hi.is_nan() {
+                return Err(JacobianError::NotANumber { var: j });
+            }
             let value = if cj.lo < zj.lo { cj.lo } else { cj.hi };
             return Err(JacobianError::CenterOutside { var: j, value, lo: zj.lo, hi: zj.hi });
         }
-        s.vars[j] = cj;
+        *var = cj;
     }
     sweep(tape, Some(z), order, t, params, s, out, f_center);
     Ok(())

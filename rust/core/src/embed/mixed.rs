@@ -243,7 +243,11 @@ impl<'a> MixedEmbedding<'a> {
 
     /// `U = u + K (X - x_r)` (just `u` in open loop).
     pub fn inputs(&self, u: &[Interval], dx: &[Interval], out: &mut [Interval]) {
-        out.copy_from_slice(u);
+        // (a loop: m is small, a library copy call costs more)
+        debug_assert_eq!(out.len(), u.len(), "inputs: lengths");
+        for (o, &ui) in out.iter_mut().zip(u) {
+            *o = ui;
+        }
         for &(l, j, k) in &self.gain {
             out[l] = out[l].add(dx[j].mul(Interval::point(k)));
         }

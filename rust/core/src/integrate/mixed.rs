@@ -397,9 +397,11 @@ pub fn reach_mixed(
     let mut sc = Rk4Scratch::new(3 * n);
     let mut u = vec![Interval::point(0.0); m];
     let record = |out: &mut MixedTube, s: &[f64], k: usize| {
-        out.tube.lower[k * n..(k + 1) * n].copy_from_slice(&s[..n]);
-        out.tube.upper[k * n..(k + 1) * n].copy_from_slice(&s[n..2 * n]);
-        out.reference[k * n..(k + 1) * n].copy_from_slice(&s[2 * n..]);
+        // one loop of three stores: n is small, a library copy call per row costs more
+        let (lo, hi, xr) = (&mut out.tube.lower[k * n..(k + 1) * n], &mut out.tube.upper[k * n..(k + 1) * n], &mut out.reference[k * n..(k + 1) * n]);
+        for (i, ((l, h), r)) in lo.iter_mut().zip(hi.iter_mut()).zip(xr.iter_mut()).enumerate() {
+            (*l, *h, *r) = (s[i], s[n + i], s[2 * n + i]);
+        }
     };
     record(&mut out, &s, 0);
     for k in 0..spec.steps {

@@ -86,6 +86,28 @@ enum Step {
     /// `sin` and `cos` of operand `a` (ops `sin`, `cos`, both listed) from one argument
     /// reduction: values and tangents (at the start: values).
     SinCos { sin: u32, cos: u32, a: u32 },
+    /// The moved variable's leaf at its column: `v_i` its value, `d_i = 1`.
+    Seed(u32),
+    /// Start only, values: `v_i = var_k` (a leaf `x`, `u`, `w`), `v_a + v_b`, `v_a - v_b`,
+    /// `v_a * v_b`.
+    Var(u32, u32),
+    Add(u32, u32, u32),
+    Sub(u32, u32, u32),
+    Mul(u32, u32, u32),
+}
+
+/// The start's step of op `i`: the common ops without the rule's dispatch.
+fn start_step(tape: &Tape, i: u32) -> Step {
+    let (n, m) = (tape.n() as u32, tape.m() as u32);
+    match tape.ops()[i as usize] {
+        Op::X(k) => Step::Var(i, k),
+        Op::U(k) => Step::Var(i, n + k),
+        Op::W(k) => Step::Var(i, n + m + k),
+        Op::Add(a, b) => Step::Add(i, a, b),
+        Op::Sub(a, b) => Step::Sub(i, a, b),
+        Op::Mul(a, b) => Step::Mul(i, a, b),
+        _ => Step::Full(i),
+    }
 }
 
 /// The ops each column of a sweep evaluates (the dependents of its variable that feed an output,
@@ -171,8 +193,13 @@ impl Plan {
             .map(|k| tape.dependents(order.map_or(k, |o| o[k])).iter().copied().filter(|&i| feeds[i as usize]).collect())
             .collect();
         let fed: Vec<u32> = (0..len as u32).filter(|&i| feeds[i as usize]).collect();
-        let first = steps(tape, &fed, |_| true);
-        Plan::with_steps(tape, order, moves, first, &cols, |col| steps(tape, col, |i| need[i]))
+        let first = steps(tape, &fed, |_| true).into_iter().map(|st| if let Step::Full(i) = st { start_step(tape, i) } else { st }).collect();
+        // the only leaves in a column are the moved variable's own
+        let seeds = |st: Step| match st {
+            Step::Full(i) if ops[i as usize].is_leaf() => Step::Seed(i),
+            st => st,
+        };
+        Plan::with_steps(tape, order, moves, first, &cols, |col| steps(tape, col, |i| need[i]).into_iter().map(seeds).collect())
     }
 
     /// The plan of columns `cols` with each column's steps from `make`: the resets and outputs.
@@ -326,6 +353,10 @@ fn sweep_inline<T: Tangent>(
                 });
                 set!(v[i] = r);
             }
+            Step::Var(i, k) => set!(v[i] = unsafe { *s.vars.get_unchecked(k as usize) }),
+            Step::Add(i, a, b) => set!(v[i] = get!(v[a]).add(get!(v[b]))),
+            Step::Sub(i, a, b) => set!(v[i] = get!(v[a]).sub(get!(v[b]))),
+            Step::Mul(i, a, b) => set!(v[i] = get!(v[a]).mul(get!(v[b]))),
             _ => unreachable!("the start evaluates values"),
         }
     }
@@ -361,6 +392,11 @@ fn sweep_inline<T: Tangent>(
                     set!(v[i] = r.v);
                     set!(d[i] = r.d);
                 }
+                Step::Seed(i) => {
+                    set!(v[i] = seed.v);
+                    set!(d[i] = seed.d);
+                }
+                Step::Var(..) | Step::Add(..) | Step::Sub(..) | Step::Mul(..) => unreachable!("values are the start's"),
                 Step::SinCos { sin, cos, a } => {
                     let x = Dual { v: get!(v[a]), d: get!(d[a]) };
                     let (sn, cs) = x.v.sin_cos();

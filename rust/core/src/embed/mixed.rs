@@ -43,29 +43,23 @@ pub struct MixedEmbedding<'a> {
     /// The structure of the field's rows (entries off it are exactly 0 in every mixed Jacobian,
     /// so the sums skip them), and the entries of `Mx + Mu K` they read.
     rows: Vec<Row>,
-    terms: Vec<Term>,
-    /// `(l, K_lj)` of the terms, `terms[t].gains` a range of it.
-    term_gains: Vec<(usize, f64)>,
-    /// The inputs and the box-bounded disturbances the rows read (`rows[i].u`, `.w` ranges).
-    row_inputs: Vec<usize>,
-    row_dists: Vec<usize>,
 }
 
 /// Row i of the field's structure: the states j != i with `(Mx + Mu K)_ij` not structurally 0
-/// (`terms[a]`), the diagonal entry if it is not (`terms[diag]`), the inputs and the disturbances
-/// not bounded again on faces that the row reads.
+/// (`a`), the diagonal entry if it is not, the inputs (`n + l`) and the disturbances not bounded
+/// again on faces (`n + m + k`) that the row reads, as columns of the mixed Jacobian.
 struct Row {
-    a: std::ops::Range<usize>,
-    diag: Option<usize>,
-    u: std::ops::Range<usize>,
-    w: std::ops::Range<usize>,
+    a: Vec<Term>,
+    diag: Option<Term>,
+    u: Vec<usize>,
+    w: Vec<usize>,
 }
 
-/// An entry `(Mx + Mu K)_ij` of its row: column `j` and the gain entries `(l, K_lj)` of the
-/// inputs the row reads (`term_gains[gains]`).
+/// An entry `(Mx + Mu K)_ij` of its row: column `j` and the gain entries `(n + l, K_lj)` of the
+/// inputs the row reads.
 struct Term {
     j: usize,
-    gains: std::ops::Range<usize>,
+    gains: Vec<(usize, f64)>,
 }
 
 /// Work arrays of [`MixedEmbedding::eval`].
@@ -154,26 +148,16 @@ impl<'a> MixedEmbedding<'a> {
         // output i reads variable j iff its op is among j's dependents (ascending)
         let reads = |i: usize, j: usize| tape.dependents(j).binary_search(&tape.outputs()[i]).is_ok();
         let a_entry = |i: usize, j: usize| reads(i, j) || gain.iter().any(|&(l, jj, _)| jj == j && reads(i, n + l));
-        let (mut rows, mut terms, mut term_gains, mut row_inputs, mut row_dists) = (vec![], vec![], vec![], vec![], vec![]);
-        for i in 0..n {
-            // the row's entries of A: the other states, then the diagonal
-            let cols: Vec<usize> = (0..n).filter(|&j| j != i && a_entry(i, j)).chain(a_entry(i, i).then_some(i)).collect();
-            let from = terms.len();
-            for &j in &cols {
-                let g = term_gains.len();
-                term_gains.extend(gain.iter().filter(|&&(l, jj, _)| jj == j && reads(i, n + l)).map(|&(l, _, k)| (l, k)));
-                terms.push(Term { j, gains: g..term_gains.len() });
-            }
-            let diag = cols.last().is_some_and(|&j| j == i).then(|| terms.len() - 1);
-            let a = from..diag.unwrap_or(terms.len());
-            let from = row_inputs.len();
-            row_inputs.extend((0..m).filter(|&l| reads(i, n + l)));
-            let u = from..row_inputs.len();
-            let from = row_dists.len();
-            row_dists.extend((0..p).filter(|&k| reads(i, n + m + k) && !face_w[i].contains(&k)));
-            rows.push(Row { a, diag, u, w: from..row_dists.len() });
-        }
-        Ok(MixedEmbedding { tape, bounds, params, order, gain, face_w, rows, terms, term_gains, row_inputs, row_dists })
+        let term = |i: usize, j: usize| Term { j, gains: gain.iter().filter(|&&(l, jj, _)| jj == j && reads(i, n + l)).map(|&(l, _, k)| (n + l, k)).collect() };
+        let rows = (0..n)
+            .map(|i| Row {
+                a: (0..n).filter(|&j| j != i && a_entry(i, j)).map(|j| term(i, j)).collect(),
+                diag: a_entry(i, i).then(|| term(i, i)),
+                u: (0..m).filter(|&l| reads(i, n + l)).map(|l| n + l).collect(),
+                w: (0..p).filter(|&k| reads(i, n + m + k) && !face_w[i].contains(&k)).map(|k| n + m + k).collect(),
+            })
+            .collect();
+        Ok(MixedEmbedding { tape, bounds, params, order, gain, face_w, rows })
     }
 
     pub fn tape(&self) -> &Tape {
@@ -273,11 +257,10 @@ impl<'a> MixedEmbedding<'a> {
 
     /// The entry `(Mx + Mu K)_ij` of term `t` from row i of the mixed Jacobian.
     #[inline(always)]
-    fn entry(&self, row: &[Interval], t: &Term) -> Interval {
-        let n = self.tape.n();
+    fn entry(row: &[Interval], t: &Term) -> Interval {
         let mut a = row[t.j];
-        for &(l, k) in &self.term_gains[t.gains.clone()] {
-            a = a.add(row[n + l].mul(Interval::point(k)));
+        for &(c, k) in &t.gains {
+            a = a.add(row[c].mul(Interval::point(k)));
         }
         a
     }
@@ -326,19 +309,20 @@ impl<'a> MixedEmbedding<'a> {
             // part Mu (u - u_r), the disturbances not bounded again on faces, and the row's sum
             // over the other coordinates (shared by both faces)
             let mut shared = ws.fc[i];
-            for &l in &self.row_inputs[r.u.clone()] {
-                if u[l].lo != u[l].hi {
-                    shared = shared.add(row[n + l].mul(u[l].sub(Interval::point(ws.ur[l]))));
+            for &c in &r.u {
+                let ul = u[c - n];
+                if ul.lo != ul.hi {
+                    shared = shared.add(row[c].mul(ul.sub(Interval::point(ws.c[c]))));
                 }
             }
-            for &k in &self.row_dists[r.w.clone()] {
-                shared = shared.add(row[n + m + k].mul(ws.z[n + m + k].sub(Interval::point(ws.c[n + m + k]))));
+            for &c in &r.w {
+                shared = shared.add(row[c].mul(ws.z[c].sub(Interval::point(ws.c[c]))));
             }
-            for t in &self.terms[r.a.clone()] {
-                shared = shared.add(self.entry(row, t).mul(ws.dxb[t.j]));
+            for t in &r.a {
+                shared = shared.add(Self::entry(row, t).mul(ws.dxb[t.j]));
             }
             let face_w = &self.face_w[i];
-            let Some(diag) = r.diag else {
+            let Some(diag) = &r.diag else {
                 if face_w.is_empty() {
                     // the row does not read x_i: both faces have the same field
                     dlo[i] = shared.lo;
@@ -348,7 +332,7 @@ impl<'a> MixedEmbedding<'a> {
                 self.faces(i, shared, None, lo, hi, xr, u, ws, dlo, dhi);
                 continue;
             };
-            let a = self.entry(row, &self.terms[diag]);
+            let a = Self::entry(row, diag);
             if face_w.is_empty() {
                 let (l, h) = (lo[i].min(hi[i]), hi[i].max(lo[i]));
                 dlo[i] = shared.add(a.mul(Interval::point(l).sub(Interval::point(xr[i])))).lo;

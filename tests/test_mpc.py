@@ -342,3 +342,38 @@ def test_re_verification_by_a_validated_tube(bike):
     assert not strict.verify(BOX0, straight)[0]
     with pytest.raises(ValueError, match="verify_method"):
         problem(bike, verify_method="exact")
+
+
+def test_boat_study_reaches_the_goal_safely_inside_its_tubes():
+    # ch. 3.4.3, one seed of the study: Algorithm 1 crosses the river (explore, then a goal plan)
+    # with no true state in a rock or a bank and none outside the certified tube of its move
+    from reachbox.studies.boat import run_boat
+
+    r = run_boat(0)
+    assert r["steps_to_goal"] is not None and r["steps_to_goal"] <= 30
+    assert r["unsafe_violations"] == 0 and r["outside_tubes"] == 0
+    assert "explore" in r["modes"] and "goal" in r["modes"]
+
+
+def test_boat_safety_controller_holds_the_boat_off_the_rocks():
+    # the station keeping that follows an exploration plan: from every corner of the set where
+    # exploration plans end (|v| <= 3, |psi| <= 0.4, x in [-1.8, 0.8]), 10 s on the true river
+    # with the study's initial GPs: x stays in (-2, 2), clear of the bank and of every rock
+    import itertools
+    from types import SimpleNamespace
+
+    from reachbox.gp import GaussianProcess
+    from reachbox.models import boat
+    from reachbox.mpc import apply_move
+    from reachbox.studies import boat as B
+
+    gx, gy = B.true_flows()
+    lx = GaussianProcess(B.LS, B.SF, B.SN ** 2).fit(np.array([[-1.0], [0.0], [1.0]]),
+                                                    gx.predict(np.array([[-1.0], [0.0], [1.0]]), return_std=False))
+    law = SimpleNamespace(u=None, law=B.station_keeping(lx))
+    flow = lambda t, x: [gx.predict([[x[2]]], return_std=False)[0], gy.predict([[x[3]]], return_std=False)[0]]
+    lo, hi = B.SAFE_END
+    for v, psi, x in itertools.product(*[(lo[i], hi[i]) for i in range(3)]):
+        seg = apply_move(boat(), [v, psi, x, 14.0], law, dt=0.05, steps=200, w=flow, fine=2)
+        assert seg[:, 2].min() > -2.0 and seg[:, 2].max() < 2.0, (v, psi, x, seg[:, 2].min(), seg[:, 2].max())
+        assert abs(seg[-1, 2] - B.SAFE_X) < 0.3  # settled at its station

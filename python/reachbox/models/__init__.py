@@ -9,7 +9,7 @@ from __future__ import annotations
 from ..system import System
 from ..trace import atan, cos, minimum, sin, tan
 
-__all__ = ["planar_quadrotor", "body_frame_multirotor", "world_frame_multirotor", "bicycle", "equilibrium_example", "traffic_chain"]
+__all__ = ["boat", "planar_quadrotor", "body_frame_multirotor", "world_frame_multirotor", "bicycle", "equilibrium_example", "traffic_chain"]
 
 
 def planar_quadrotor(g: float = 9.81) -> System:
@@ -64,6 +64,19 @@ def bicycle(lr: float = 3.3, lf: float = 2.2, disturbance: str = "additive") -> 
         return [v * cos(psi + beta), v * sin(psi + beta), v / lr * sin(beta), dv]
 
     return System(f, n=4, m=2, p=1, name=f"bicycle_{disturbance}")
+
+
+def boat(current: float = -6.0) -> System:
+    """Boat on a river, ch. 3.4.3: x = [v, psi, x, y] (speed, heading, position across and along
+    the river), u = [u1 thrust, u2 rudder], w = [gx, gy] the river's flows (functions of x and y in
+    the case study): v' = -v + u1, psi' = 0.15 v u2, x' = v cos psi + gx, y' = -v sin psi +
+    current + gy."""
+
+    def f(x, u, w, t):
+        v, psi, px, py = x
+        return [-v + u[0], 0.15 * v * u[1], v * cos(psi) + w[0], -v * sin(psi) + current + w[1]]
+
+    return System(f, n=4, m=2, p=2, name="boat")
 
 
 def equilibrium_example() -> System:

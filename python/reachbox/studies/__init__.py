@@ -21,6 +21,7 @@ from .equilibrium import equilibrium_sequence_study
 from .icy_road import mpc_icy_road_study
 from .mixed_jacobian import mixed_jacobian_example_study
 from .multirotor import multirotor_explore_study
+from .boat import mpc_boat_study
 from .multirotor_mpc import mpc_multirotor_study
 from .quantile import quantile_mpc_study, quantile_oneshot_study
 from .optimistic import optimistic_mpc_study
@@ -28,7 +29,7 @@ from .rta_landing import rta_landing_study
 from .rta_tv_landing import rta_tv_landing_study
 from .vehicle import vehicle_reach_study
 
-__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study", "mpc_multirotor_study",
+__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study", "mpc_boat_study", "mpc_multirotor_study",
            "multirotor_explore_study", "optimistic_mpc_study", "quantile_mpc_study", "quantile_oneshot_study", "rta_landing_study", "rta_tv_landing_study",
            "vehicle_reach_study"]
 
@@ -40,6 +41,7 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "mixed-jacobian-example": (mixed_jacobian_example_study,
                                "ch. 7.5.1: mixed-Jacobian tubes with and without the first-order disturbance interaction"),
     "mpc-icy-road": (mpc_icy_road_study, "ch. 3.4.1: Algorithm 1, safe-learning tube MPC on the icy road (20 seeds)"),
+    "mpc-boat": (mpc_boat_study, "ch. 3.4.3: Algorithm 1, safe-learning tube MPC for a boat crossing a river (20 seeds)"),
     "mpc-multirotor": (mpc_multirotor_study,
                        "ch. 3.4.2: Algorithm 1, safe-learning tube MPC on the planar multirotor in a wind field (20 seeds)"),
     "optimistic-mpc": (optimistic_mpc_study,

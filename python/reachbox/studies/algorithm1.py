@@ -10,13 +10,13 @@ from typing import Callable, Sequence
 import numpy as np
 
 
-def campaign(run: Callable[..., dict], seeds: int, max_steps: int, thesis_step_time: float,
+def campaign(run: Callable[..., dict], seeds: int, max_steps: int, thesis_step_time: float | None,
              thesis: str) -> tuple[dict, list[dict]]:
     """``run(seed, max_steps, verbose=...)`` over ``seeds`` seeds, each printed; the summary:
     steps to goal, the true plant's counts (states in unsafe boxes, outside the certified tubes,
     safety-controller moves), MPC step times (goal and explore attempts) with their tube and
     sensitivity evaluations, and the ratio to the thesis's ``thesis_step_time`` (said as
-    ``thesis``), and the runs themselves."""
+    ``thesis``; None: the thesis quotes none), and the runs themselves."""
     t0 = time.perf_counter()
     runs = []
     for s in range(seeds):
@@ -39,12 +39,12 @@ def campaign(run: Callable[..., dict], seeds: int, max_steps: int, thesis_step_t
            "thesis_step_time": thesis_step_time,
            "runs": [{k: v for k, v in r.items() if k not in ("trajectory", "plans")} for r in runs],
            "wall_time": time.perf_counter() - t0}
-    res["speedup_vs_thesis_median"] = thesis_step_time / res["step_time_median"]
+    res["speedup_vs_thesis_median"] = None if thesis_step_time is None else thesis_step_time / res["step_time_median"]
+    ratio = "" if thesis_step_time is None else f" ({thesis}: {res['speedup_vs_thesis_median']:.0f}x)"
     print(f"  reached the goal in {len(reached)}/{seeds} runs (median {res['steps_to_goal_median']} steps); unsafe "
           f"violations {res['unsafe_violations']}, true states outside their tubes {res['outside_tubes']}, safety "
           f"controller used {res['safety_controller_steps']} times; MPC step median "
-          f"{res['step_time_median'] * 1e3:.0f} ms, worst {res['step_time_worst'] * 1e3:.0f} ms "
-          f"({thesis}: {res['speedup_vs_thesis_median']:.0f}x)")
+          f"{res['step_time_median'] * 1e3:.0f} ms, worst {res['step_time_worst'] * 1e3:.0f} ms{ratio}")
     return res, runs
 
 

@@ -78,9 +78,9 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
     dt = TS / SPM
     # obstacle avoidance is not convex: restart on either side (steering left / right)
     sides = [np.array([[a, dl]] * MOVES) for a in (150.0, 0.0) for dl in (0.25, -0.25)]
-    # (a 2 cm backoff: without it SLSQP ends exploration plans a hair short of the safe set, the
-    # exact re-verification rejects them, and a run can explore for 40 steps; 3 seeds: 102 -> 8 s)
-    kw = dict(max_iter=max_iter, restarts=sides, restart_margin=1.0, backoff=0.02)
+    # (a 1 cm backoff: without it SLSQP can end exploration plans a hair short of the safe set, the
+    # exact re-verification rejects them, and seed 1 explores for 40 steps; with 2 cm seed 10 does)
+    kw = dict(max_iter=max_iter, restarts=sides, restart_margin=1.0, backoff=0.01)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]), **kw)
     explore = CenterStd(learn, dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)

@@ -42,6 +42,8 @@ class MPCResult:
     tube_evaluations: int = 0
     sensitivity_evaluations: int = 0
     margins: dict = field(default_factory=dict)
+    #: SLSQP solves of the last start (more than 1: the working set grew, see ``TubeMPC``)
+    solver_rounds: int = 0
 
 
 class TubeMPC:
@@ -60,6 +62,13 @@ class TubeMPC:
     best plan so far misses its constraints by more than ``restart_margin`` (state units).
     ``verify_method`` (default ``method``): the tube of the re-verification; ``"validated"``
     certifies with a proven tube and its step enclosures (see :meth:`verify`).
+    ``working_set=k`` (default 64) hands SLSQP only the ``k`` smallest margins (and every violated
+    one) of the start, re-solving from the result with the margins it then violates added, at most
+    ``WORKING_SET_ROUNDS`` times before all are given: SLSQP's subproblem costs about the square
+    of its constraint count, and most margins of a tube (every box against every obstacle) are
+    far from active (icy-road study: SLSQP 8.8 s of 28 s with all margins, 0.15 s with 64).
+    ``None``: all margins. Only the solver's view changes; the plan is re-verified against every
+    constraint.
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,
@@ -67,7 +76,8 @@ class TubeMPC:
                  disturbance: str = "face", solver: str = "slsqp", substeps: int = 0, method: str = "rk4",
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
                  tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
-                 aggregate: bool = False, restart_margin: float = math.inf, verify_method: str | None = None) -> None:
+                 aggregate: bool = False, restart_margin: float = math.inf, verify_method: str | None = None,
+                 working_set: int | None = 64) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -118,6 +128,10 @@ class TubeMPC:
             raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
         self.backoff = float(backoff)
         self.aggregate = bool(aggregate)
+        if working_set is not None and (not isinstance(working_set, (int, np.integer)) or isinstance(working_set, bool)
+                                        or working_set < 1):
+            raise ValueError(f"working_set must be an integer >= 1 or None, got {working_set!r}")
+        self.working_set = None if working_set is None else int(working_set)
         if not (isinstance(restart_margin, (int, float)) and restart_margin >= 0):
             raise ValueError(f"restart_margin must be a number >= 0, got {restart_margin!r}")
         self.restart_margin = float(restart_margin)
@@ -136,11 +150,15 @@ class TubeMPC:
         u = np.asarray(u, dtype=np.float64).reshape(self.moves, self.system.m)
         return np.repeat(u, self.spm, axis=0)
 
-    def tube(self, box0: Box, u: ArrayLike, sensitivity: bool = False, method: str | None = None) -> Tube:
-        """The tube of the moves ``u`` from ``box0`` (with sensitivities if asked; ``method``
-        default the problem's)."""
+    def tube(self, box0: Box, u: ArrayLike, sensitivity: bool | tuple[str, ...] = False,
+             method: str | None = None) -> Tube:
+        """The tube of the moves ``u`` from ``box0`` (``method`` default the problem's); with
+        ``sensitivity=True`` its derivatives w.r.t. the moves (``dlower_du`` / ``dupper_du``, what
+        the NLP needs), or those named as in :meth:`reachbox.System.reach`."""
         self._counts[1 if sensitivity else 0] += 1
-        extra = {"sensitivity": True, "hold": self.spm} if sensitivity else {}
+        # (only the moves' directions: the initial box's and the parameters' cost work unused)
+        wrt = ("u",) if sensitivity is True else sensitivity
+        extra = {"sensitivity": wrt, "hold": self.spm} if sensitivity else {}
         return self.system.reach(box0, u=self.schedule(u), w=self.w, dt=self.dt, steps=self.steps,
                                  method=method or self.method, disturbance=self.disturbance, substeps=self.substeps,
                                  inflate=self.inflate, **extra)
@@ -257,14 +275,12 @@ class TubeMPC:
         if r0 is None and warm_start is not None:  # the shifted plan's tube blew up: start in the middle
             v0 = np.zeros(nz)
             r0 = at(v0)
-        status, iterations, success, z = "", 0, False, to_u(v0)
+        status, iterations, success, z, rounds = "", 0, False, to_u(v0), 0
         if r0 is None:
             status = "the warm start's tube is unbounded"
         else:
             ncon = r0[2].size
             fun = lambda v: (1e10, np.zeros(nz)) if at(v) is None else at(v)[:2]
-            cons = lambda v: -np.ones(ncon) if at(v) is None else at(v)[2]
-            jac = lambda v: np.zeros((ncon, nz)) if at(v) is None else at(v)[3]
 
             class _Stop(Exception):
                 pass
@@ -273,13 +289,35 @@ class TubeMPC:
                 if self.time_limit is not None and time.perf_counter() - t_start > self.time_limit:
                     raise _Stop(vk.copy())
 
-            try:
-                res = minimize(fun, v0, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * nz,
-                               constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
-                               callback=callback, options={"maxiter": self.max_iter, "ftol": self.tol})
-                z, status, iterations, success = to_u(res.x), str(res.message), int(res.nit), bool(res.success)
-            except _Stop as e:
-                z, status = to_u(e.args[0]), "time limit"
+            # the margins handed to the solver: all, or a working set grown by what it violates
+            active = None if self.working_set is None or ncon <= self.working_set else _nearest(r0[2], self.working_set)
+            v, rounds = v0, 0
+            for rnd in range(WORKING_SET_ROUNDS + 1):
+                sel = slice(None) if active is None else active
+                k = ncon if active is None else active.size
+                cons = lambda v, sel=sel, k=k: -np.ones(k) if at(v) is None else at(v)[2][sel]
+                jac = lambda v, sel=sel, k=k: np.zeros((k, nz)) if at(v) is None else at(v)[3][sel]
+                rounds += 1
+                try:
+                    res = minimize(fun, v, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * nz,
+                                   constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
+                                   callback=callback, options={"maxiter": self.max_iter, "ftol": self.tol})
+                    v, status, success = res.x, str(res.message), bool(res.success)
+                    iterations += int(res.nit)
+                except _Stop as e:
+                    v, status, success = e.args[0], "time limit", False
+                    break
+                r = at(v)
+                if active is None or r is None:
+                    break
+                missed = np.setdiff1d(np.flatnonzero(r[2] < 0), active)
+                if missed.size == 0:
+                    break
+                # the violated margins join, with the nearest at the new point; the last round
+                # gives them all
+                grown = np.union1d(np.union1d(active, missed), _nearest(r[2], self.working_set))
+                active = None if rnd + 1 == WORKING_SET_ROUNDS or grown.size >= ncon else grown
+            z = to_u(v)
         plan = np.clip(z, lo_z, hi_z).reshape(self.moves, m)
         feasible, worst, tube, per = self.verify(box0, plan)
         J = math.nan if tube is None else self.evaluate(tube, smooth=False)[0]
@@ -287,7 +325,19 @@ class TubeMPC:
             status = f"rejected by re-verification (smallest exact margin {worst:.3g}): {status}"
         return MPCResult(feasible=feasible, u=plan, tube=tube, status=status, iterations=iterations,
                          time=time.perf_counter() - t_start, cost=J, margin=worst, solver_success=success,
-                         tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per)
+                         tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per,
+                         solver_rounds=rounds)
+
+
+#: re-solves with a grown working set before all margins are given (see TubeMPC)
+WORKING_SET_ROUNDS = 3
+
+
+def _nearest(g: F64, k: int) -> NDArray[np.intp]:
+    """The indices of the ``k`` smallest margins and of every negative one, ascending."""
+    k = min(k, g.size)
+    near = np.argpartition(g, k - 1)[:k]
+    return np.union1d(near, np.flatnonzero(g < 0))
 
 
 def _aggregate(p: Margins, tau: float, moves: int) -> Margins:

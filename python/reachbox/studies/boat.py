@@ -97,8 +97,9 @@ def run_boat(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_iter
     # the flow pushes the boat towards the obstacles: restarts holding it back, or pushing across
     starts = [np.tile(u, (MOVES, 1)) for u in ([-2.0, 0.0], [-5.0, 0.0], [20.0, 0.0], [60.0, 0.3])]
     # (a backoff of 5 cm: SLSQP otherwise stops 1 mm short of the terminal sets and the exact
-    # re-verification rejects the plan)
-    kw = dict(max_iter=max_iter, restarts=starts, restart_margin=5.0, backoff=0.05)
+    # re-verification rejects the plan; all margins to the solver: with the 64 nearest, seed 4
+    # found no plan across the river in 40 moves)
+    kw = dict(max_iter=max_iter, restarts=starts, restart_margin=5.0, backoff=0.05, working_set=None)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], cost, **kw)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], cost, **kw)
     ctrl = SafeLearningController(goal_mpc, safe_mpc, station_keeping(lx))

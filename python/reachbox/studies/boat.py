@@ -45,6 +45,7 @@ U_BOUNDS = ([-500.0, -math.pi / 2], [500.0, math.pi / 2])
 
 
 def true_flows() -> tuple[GaussianProcess, GaussianProcess]:
+    """The true gx(x), gy(y) as GP means through the case study's points."""
     gx = GaussianProcess(LS, SF, SN ** 2).fit(GX_POINTS[:, :1], GX_POINTS[:, 1])
     gy = GaussianProcess(LS, SF, SN ** 2).fit(GY_POINTS[:, :1], GY_POINTS[:, 1])
     return gx, gy
@@ -55,7 +56,6 @@ def true_flows() -> tuple[GaussianProcess, GaussianProcess]:
 # heading, the safe set of the case study, nothing stops it before x = 2)
 SAFE_END = ([-3.0, -0.4, -1.8, -5.0], [3.0, 0.4, 0.8, 15.0])
 SAFE_X = -0.5  # the safety controller's station across the river (the safe set's middle)
-THESIS_STEP_TIME = 18 * 60.0  # (not quoted for the boat; the MATLAB nlmpc of the other ch. 3 studies)
 
 
 def station_keeping(lx: GaussianProcess, k_x: float = 2.0, k_v: float = 10.0, k_psi: float = 4.0):
@@ -124,7 +124,7 @@ def mpc_boat_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: in
     true plant, MPC step times with their tube and sensitivity evaluations; Figure 3.3 of seed 0."""
     print("ch. 3.4.3 boat on a river, Algorithm 1: flows gx(x), gy(y) learned by GPs, mu +- 3 sigma, "
           "5 moves of 6 RK4 steps")
-    res, runs = algorithm1.campaign(run_boat, seeds, max_steps, None, "thesis")
+    res, runs = algorithm1.campaign(run_boat, seeds, max_steps, None, "thesis (no step time quoted)")
     if plot:
         res["figures"] = [algorithm1.figure(
             runs[0], pathlib.Path(out), dims=[2, 3], unsafe=[(np.maximum(lo, (-3.0, -7.0)), np.minimum(hi, (13.0, 17.0)))

@@ -27,9 +27,12 @@ F64 = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class FeedbackTube(TubeView):
-    """A tube of the closed loop ``u = u_r + K (x - x_r)`` around ``reference`` (eq. 7.41)."""
+    """A tube of the closed loop ``u = u_r + K (x - x_r)`` around ``reference`` (eq. 7.41);
+    ``method="validated"`` tubes also carry the hull of their boxes over each step (steps, n)."""
 
     K: F64
+    step_lower: F64 | None = None
+    step_upper: F64 | None = None
 
     def control(self, t: ArrayLike, x: ArrayLike, step_of: float | None = None) -> F64:
         """``u_r(t) + K (x - x_r(t))`` for states ``x`` (n,) or (N, n), the law the tube assumed
@@ -79,7 +82,7 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
         k = tube.lower.shape[0] - 1
         ref = reference if k == reference.steps else Reference(reference.times[: k + 1], reference.x[: k + 1],
                                                                reference.u[:k])
-        return FeedbackTube(tube.lower, tube.upper, ref.times.copy(), ref, K)
+        return FeedbackTube(tube.lower, tube.upper, ref.times.copy(), ref, K, tube.step_lower, tube.step_upper)
 
     if hold is None:
         return tube_with(None)

@@ -291,5 +291,9 @@ def join(parts: list) -> Any:
     cat = lambda xs: np.concatenate([xs[0]] + [v[1:] for v in xs[1:]])  # noqa: E731
     ref = Reference(cat([p.reference.times for p in parts]), cat([p.reference.x for p in parts]),
                     np.concatenate([p.reference.u for p in parts]))
+    extra = {}
+    if getattr(parts[0], "step_lower", None) is not None:
+        # (one row per step: the pieces' rows follow each other)
+        extra = {k: np.concatenate([getattr(p, k) for p in parts]) for k in ("step_lower", "step_upper")}
     return dataclasses.replace(parts[0], lower=cat([p.lower for p in parts]), upper=cat([p.upper for p in parts]),
-                               times=ref.times.copy(), reference=ref)
+                               times=ref.times.copy(), reference=ref, **extra)

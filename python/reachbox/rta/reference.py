@@ -109,15 +109,16 @@ class LQRReference:
     ``reserve`` of their range on each side (the assurance law needs authority left around
     ``u_r``).
 
-    ``(x*, u*)`` is ``(target, u_target)``, or with ``trim`` the equilibrium ``trim(w)`` for the
-    mean disturbance ``w`` at the target (e.g. the tilt and thrust that hover in a steady wind):
+    ``(x*, u*)`` is ``(target, u_target)``, or with ``trim`` the equilibrium ``trim(target, w)`` for
+    the mean disturbance ``w`` at the target (e.g. the tilt and thrust that hover in a steady wind):
     without it a steady disturbance leaves the LQR an offset. ``error_clip`` (n,) bounds the
-    deviation the LQR sees, so that far from the target it does not ask for extreme attitudes."""
+    deviation the LQR sees, so that far from the target it does not ask for extreme attitudes.
+    ``gain`` (m, n) replaces the LQR gain (Q, R unused then)."""
 
     def __init__(self, system: System, target: ArrayLike, u_target: ArrayLike, Q: ArrayLike, R: ArrayLike,
                  u_bounds: tuple[ArrayLike, ArrayLike], *, reserve: float = 0.2,
                  trim: Callable[[F64], tuple[ArrayLike, ArrayLike]] | None = None,
-                 error_clip: ArrayLike | None = None) -> None:
+                 error_clip: ArrayLike | None = None, gain: ArrayLike | None = None) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         n, m = system.n, system.m
@@ -136,9 +137,13 @@ class LQRReference:
             raise ValueError("u_target must lie inside u_bounds shrunk by the reserve")
         A, B, _ = system.jacobian(self.target, self.u_target, np.zeros(system.p))
         self.A, self.B = A, B
-        self.K = lqr_gain(A, B, Q, R)
+        # (a given gain replaces the LQR's, e.g. one that makes box tubes contract in chosen
+        # coordinates; it must still stabilise the linearisation)
+        self.K = lqr_gain(A, B, Q, R) if gain is None else _matrix(gain, (m, n), "gain")
+        if gain is not None and np.max(np.linalg.eigvals(A + B @ self.K).real) >= 0:
+            raise ValueError("gain does not stabilise the linearisation at the target (A + B K not Hurwitz)")
         if trim is not None and not callable(trim):
-            raise TypeError("trim must be a callable w -> (x_target, u_target)")
+            raise TypeError("trim must be a callable (target, w) -> (x_target, u_target)")
         self.trim = trim
         self.error_clip = np.full(n, np.inf) if error_clip is None else np.asarray(error_clip, dtype=np.float64)
         if self.error_clip.shape != (n,) or np.any(np.isnan(self.error_clip)):
@@ -162,22 +167,31 @@ class LQRReference:
             w = np.zeros(self.system.p)
         else:
             w = np.asarray(w_mean(self.target, t) if isinstance(w_mean, GPMeans) else w_mean(self.target), dtype=np.float64)
-        xt, ut = self.trim(w)
+        xt, ut = self.trim(self.target, w)
         xt, ut = _vector(xt, self.system.n, "trim's x_target"), _vector(ut, self.system.m, "trim's u_target")
         if np.any(ut < self.u_sat[0]) or np.any(ut > self.u_sat[1]):
             raise ValueError(f"the trim input {ut} for the mean disturbance {w} leaves u_bounds shrunk by the reserve")
         self._now = (xt, ut)
 
     def generate(self, x0: ArrayLike, *, t0: float, dt: float, steps: int,
-                 w_mean: "GPMeans | Callable[[F64], ArrayLike] | None" = None, retrim: bool = True) -> Reference:
+                 w_mean: "GPMeans | Callable[[F64], ArrayLike] | None" = None, retrim: bool = True,
+                 target: ArrayLike | None = None) -> Reference:
         """The reference from ``x0`` at ``t0`` over ``steps`` steps of ``dt``: the closed loop
         ``x' = f(x, policy(x), w_mean(x))`` (feedback and disturbance evaluated at every RK4
         stage; ``u[k] = policy(x[k])``). With :class:`GPMeans` the roll-out runs in the engine
         (the GP data enter as parameters of a traced closed loop, traced once per data capacity);
         a Python callable ``w_mean(x) -> w`` runs in Python; None means ``w = 0``. ``retrim=False``
-        keeps the trim of the previous call (a reference continued in pieces)."""
+        keeps the trim of the previous call (a reference continued in pieces). ``target`` moves the
+        target from here on (the gain stays: it is the linearisation's at the first target, e.g. a
+        hover, the same at any position)."""
         n, p = self.system.n, self.system.p
         x0 = _vector(x0, n, "x0")
+        if target is not None:
+            self.target = _vector(target, n, "target")
+            if self.trim is None:
+                self._now = (self.target, self.u_target)
+            elif not retrim:
+                raise ValueError("a new target needs retrim=True (its trim is that target's)")
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive, got {dt}")
         if retrim:

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..box import Box
 
+from .asif_landing import asif_landing_study
 from .equilibrium import equilibrium_sequence_study
 from .icy_road import mpc_icy_road_study
 from .mixed_jacobian import mixed_jacobian_example_study
@@ -29,7 +30,7 @@ from .rta_landing import rta_landing_study
 from .rta_tv_landing import rta_tv_landing_study
 from .vehicle import vehicle_reach_study
 
-__all__ = ["STUDIES", "run", "to_json", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study", "mpc_boat_study", "mpc_multirotor_study",
+__all__ = ["STUDIES", "run", "to_json", "asif_landing_study", "equilibrium_sequence_study", "mixed_jacobian_example_study", "mpc_icy_road_study", "mpc_boat_study", "mpc_multirotor_study",
            "multirotor_explore_study", "optimistic_mpc_study", "quantile_mpc_study", "quantile_oneshot_study", "rta_landing_study", "rta_tv_landing_study",
            "vehicle_reach_study"]
 
@@ -53,6 +54,8 @@ STUDIES: dict[str, tuple[Callable[..., dict], str]] = {
     "rta-landing": (rta_landing_study, "ch. 6.4: Algorithm 4, runtime-assured multirotor landing in a learned wind (20 seeds)"),
     "rta-tv-landing": (rta_tv_landing_study,
                        "ch. 7.5.2: Algorithm 5, eq. 7.41 tubes and a time-varying GP, landing in a changing wind (20 seeds)"),
+    "asif-landing": (asif_landing_study,
+                     "ch. 7.5.3: implicit ASIF, an uncertified landing controller kept inside the safety set (20 seeds)"),
 }
 
 

@@ -157,10 +157,11 @@ def run_landing(rta: TrackingRTA, g, rhs, x0: np.ndarray, seed: int, t_max: floa
     }
 
 
-def hover_trim(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The hover equilibrium at the target in a steady wind w: tilt atan(w / g), thrust |(g, w)|
-    (the same in body-frame and world-frame states: the velocities are 0)."""
-    x = TARGET.copy()
+def hover_trim(target: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The hover equilibrium at the target's position in a steady wind w: tilt atan(w / g), thrust
+    |(g, w)| (the same in body-frame and world-frame states: the velocities are 0)."""
+    x = np.asarray(target, dtype=np.float64).copy()
+    x[1] = x[3] = 0.0
     x[4] = math.atan2(float(w[0]), A_G)
     return x, np.array([math.hypot(A_G, float(w[0])), 0.0])
 

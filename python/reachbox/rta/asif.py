@@ -1,0 +1,278 @@
+"""Implicit active set invariance filtering (thesis ch. 7.5.3, eqs. 7.47-7.48): a safety filter for
+an uncertified controller, certified by validated tubes of the learned model.
+
+At each control instant ``t`` (every ``period``) with state ``x`` and desired input ``u_des`` the
+filter looks for the input ``u`` nearest ``u_des`` along the segment from ``u_des`` to the backup
+controller's input at ``x`` (``u_des`` itself first, then the backup input, then bisection between
+them) that has a **certificate**:
+
+1. the tube of the model from the point ``x`` under ``u`` held over ``[t, t + period]`` (validated:
+   its enclosure over the whole period), and
+2. from its final box, the eq. 7.41 tube (validated, with its step enclosures) of the backup closed
+   loop ``u = u_r + K (x - x_r)`` over ``horizon``: the reference is the backup LQR rolled out
+   under the GP mean from the box's centre ``c`` towards ``backup_target(c)`` (e.g. "stop and hover
+   here"; default the backup's own target),
+
+both inside the safety set ``S = {h >= 0}`` at every time (every step enclosure's lower bound of h
+>= 0), with the disturbance inside the GP's ``-/+ s sigma`` residual table. The certified ``u`` is
+applied over the period. When no candidate is certified, an observation is taken (the GP is
+updated), the search is tried once more, and otherwise the vehicle follows the **last certificate's
+backup law** ``u_r(t) + K (x - x_r(t))``: the state is inside that certificate's tube (it was
+proven to be), so it stays in S until that certificate's horizon ends (``t_end``); past it (logged
+as ``exhausted``) the backup's LQR holds its last target, uncertified.
+
+What is certified, stated: S is not shown forward invariant; each certificate proves (with the GP
+bound's probability) that the state stays in S up to its ``t_end``, and renewing it every period
+keeps the state in S for as long as renewals succeed, with ``horizon`` of slack when they fail. The
+thesis asks less ("some slice of the tube lies in S", Figure 7.4); a terminal set invariant under
+the backup would make it unconditional, but box tubes of the multirotor's LQR loop grow without
+bound after ~1 s in every coordinate system tried, so no such set is used.
+
+Deviations from the thesis (stated): the thesis's filter is the QP ``min |u - u_des|`` subject to
+a CBF condition on ``Phi = max_t LSE(h over the tube's corners)`` whose gradient comes from the
+tube's sensitivity to its initial box. Here the certificate is the exact (non-smooth) condition
+"the whole tube stays in S", checked by fresh sound tubes for every candidate, and the search is
+one-dimensional (bisection on the segment to the backup input).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..box import Box
+from ..gp import GPBounds
+from ..system import DisturbanceMode, System
+from .feedback import FeedbackTube, feedback_tube, with_means
+from .reference import GPMeans, LQRReference, Reference, _vector, coord_value
+
+__all__ = ["Certificate", "ImplicitASIF", "ParabolicSafeSet"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ParabolicSafeSet:
+    """``h(x) = x_b - a (x_a^2 - c) >= 0`` (eq. 7.48: ``a = 10``, ``c = 0.0625``, ``x_a = y``, ``x_b
+    = z``). ``box_min`` is the exact minimum of h over boxes (h falls with |x_a| and rises with
+    x_b, so it sits at the box's lower x_b and its largest |x_a|)."""
+
+    a: float = 10.0
+    c: float = 0.0625
+    dims: tuple[int, int] = (0, 2)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.a) and self.a > 0 and np.isfinite(self.c)):
+            raise ValueError(f"a must be positive and c finite, got a = {self.a}, c = {self.c}")
+        if len(self.dims) != 2 or self.dims[0] == self.dims[1]:
+            raise ValueError(f"dims must be two different state indices, got {self.dims}")
+
+    def h(self, x: ArrayLike) -> F64:
+        x = np.asarray(x, dtype=np.float64)
+        i, j = self.dims
+        return x[..., j] - self.a * (x[..., i] ** 2 - self.c)
+
+    def box_min(self, lower: ArrayLike, upper: ArrayLike) -> F64:
+        lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        i, j = self.dims
+        big = np.maximum(lo[..., i] ** 2, hi[..., i] ** 2)
+        return lo[..., j] - self.a * (big - self.c)
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """A certified input: ``u`` held over ``[t, t + period]`` (``first``: the validated tube of that
+    period), then the backup tube ``backup`` (its reference, gain and step enclosures) to
+    ``t_end``; ``margin`` the least lower bound of h over both."""
+
+    t: float
+    u: F64
+    first: Any
+    backup: FeedbackTube
+    margin: float
+
+    @property
+    def t_end(self) -> float:
+        return float(self.backup.times[-1])
+
+
+@dataclass
+class ImplicitASIF:
+    """The implicit ASIF (module docs). ``system`` is the model with the unknown parts as
+    disturbances ``w``; ``bounds`` a :class:`~reachbox.gp.GPBounds` with ``residual=True`` (the
+    model carries the GP means, the tubes the ``-/+ s sigma`` residual); ``backup`` the
+    :class:`LQRReference` of the backup controller; ``safe`` the safety set; ``u_bounds`` the inputs'
+    range (candidates are clipped to it). The backup tube runs ``horizon`` seconds in steps of
+    ``dt``; the filter acts every ``period`` (the first tube takes ``substeps`` validated micro-steps
+    over it). ``search``: bisection steps between ``u_des`` and the backup input;
+    ``backup_target(c) -> target state``: where the backup reference from the box centre ``c`` goes
+    (the backup's gain is kept; its trim follows the target)."""
+
+    system: System
+    bounds: GPBounds
+    backup: LQRReference
+    safe: ParabolicSafeSet
+    u_bounds: tuple[ArrayLike, ArrayLike]
+    period: float = 0.05
+    horizon: float = 0.5
+    dt: float = 0.05
+    substeps: int = 4
+    disturbance: DisturbanceMode = "face"
+    search: int = 5
+    backup_target: Callable[[F64], ArrayLike] | None = None
+    certificate: Certificate | None = field(default=None, init=False)
+    #: every certificate made, in order (the figure's tubes)
+    history: list[Certificate] = field(default_factory=list, init=False)
+    log: list[dict] = field(default_factory=list, init=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.system, System):
+            raise TypeError(f"system must be a reachbox.System, got {type(self.system).__name__}")
+        if not isinstance(self.bounds, GPBounds) or not self.bounds.residual:
+            raise ValueError("bounds must be a reachbox.gp.GPBounds with residual=True (the model carries the means)")
+        if not isinstance(self.backup, LQRReference) or self.backup.system is not self.system:
+            raise ValueError("backup must be an LQRReference built for the same system")
+        if not isinstance(self.safe, ParabolicSafeSet):
+            raise TypeError(f"safe must be a ParabolicSafeSet, got {type(self.safe).__name__}")
+        m = self.system.m
+        lo, hi = (_vector(v, m, "u_bounds") for v in self.u_bounds)
+        if np.any(lo >= hi):
+            raise ValueError("u_bounds must have lower < upper in every input")
+        self.u_bounds = (lo, hi)
+        for name in ("period", "horizon", "dt"):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v}")
+            setattr(self, name, v)
+        self.steps = int(round(self.horizon / self.dt))
+        if abs(self.steps * self.dt - self.horizon) > 1e-9 * self.horizon:
+            raise ValueError(f"horizon must be a multiple of dt = {self.dt}, got {self.horizon}")
+        if not (isinstance(self.search, (int, np.integer)) and self.search >= 0):
+            raise ValueError(f"search must be a number of bisection steps >= 0, got {self.search}")
+        if not (isinstance(self.substeps, (int, np.integer)) and self.substeps >= 1):
+            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps}")
+        if len(self.bounds.parts) != self.system.p:
+            raise ValueError(f"bounds have {len(self.bounds.parts)} disturbances, the system has p = {self.system.p}")
+        if self.backup_target is not None and not callable(self.backup_target):
+            raise TypeError("backup_target must be a callable x -> target state, or None")
+        self.means = GPMeans(self.bounds)
+        self._models: dict[int, System] = {}
+        self._tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
+
+    # -------------------------------------------------------------- learning
+    def observe(self, t: float, x: ArrayLike, w: ArrayLike) -> None:
+        """Add the observed disturbance values ``w`` (p,) at state ``x`` (time ``t``) to the GPs."""
+        x = _vector(x, self.system.n, "x")
+        w = _vector(w, self.system.p, "w")
+        for k, coords, gp in self.means.parts:
+            q = np.array([[coord_value(c, x) for c in coords]])
+            gp.add(q, np.array([w[k]]), None if gp.time_decay is None else np.array([float(t)]))
+
+    def _model(self) -> System:
+        """The model with the GP means traced in (one per data capacity), the data set."""
+        cap = self.means.capacity()
+        model = self._models.get(cap)
+        if model is None:
+            model = self._models[cap] = with_means(self.system, self.means, cap)
+        model.set_params(**self.means.params(cap))
+        return model
+
+    # -------------------------------------------------------------- certificates
+    def certify(self, t: float, x: ArrayLike, u: ArrayLike) -> Certificate | None:
+        """The certificate of holding ``u`` from state ``x`` at ``t`` (module docs), or None."""
+        x = _vector(x, self.system.n, "x")
+        u = np.clip(_vector(u, self.system.m, "u"), *self.u_bounds)
+        t = float(t)
+        model = self._model()
+        t1 = t + self.period
+        # the residual table at the horizon's end: with a time-varying GP sigma only grows while no
+        # observation arrives, so that table holds over the whole certificate
+        w = self.bounds.update(t1 + self.horizon if self._tv else None)
+        try:
+            first = model.reach(Box(x, x), u=u, w=w, dt=self.period, steps=1, substeps=self.substeps,
+                                method="validated", disturbance=self.disturbance, t0=t)
+        except ValueError:
+            return None
+        m1 = float(self.safe.box_min(first.step_lower, first.step_upper).min())
+        if not m1 >= 0:
+            return None
+        lo, hi = first.lower[-1], first.upper[-1]
+        c = 0.5 * (lo + hi)
+        target = None if self.backup_target is None else self.backup_target(c)
+        try:
+            ref = self.backup.generate(c, t0=t1, dt=self.dt, steps=self.steps, w_mean=self.means, target=target)
+            back = feedback_tube(model, ref, self.backup.K, w, x0=(lo, hi), disturbance=self.disturbance,
+                                 method="validated")
+        except ValueError:
+            return None
+        m2 = float(self.safe.box_min(back.step_lower, back.step_upper).min())
+        if not m2 >= 0:
+            return None
+        return Certificate(t, u, first, back, min(m1, m2))
+
+    def filter(self, t: float, x: ArrayLike, u_des: ArrayLike,
+               measure: Callable[[float, F64], ArrayLike] | None = None) -> dict:
+        """The filter at a control instant: makes the new certificate (or keeps the last one's
+        backup, taking an observation through ``measure(t, x) -> w``) and returns what it did:
+        ``u`` (the input now), ``modified`` (the certified input differs from ``u_des``), ``backup``
+        (no new certificate: the last one's backup law is followed), ``exhausted`` (and its
+        horizon has run out: nothing certifies the state any more), ``seconds``."""
+        start = time.perf_counter()
+        x = _vector(x, self.system.n, "x")
+        u_des = np.clip(_vector(u_des, self.system.m, "u_des"), *self.u_bounds)
+        cert = self._search(t, x, u_des)
+        observed = False
+        if cert is None and measure is not None:
+            self.observe(t, x, measure(t, x))
+            observed = True
+            cert = self._search(t, x, u_des)
+        if cert is not None:
+            self.certificate = cert
+            self.history.append(cert)
+        active = self.certificate
+        info = {
+            "t": float(t), "certified": cert is not None, "observed": observed,
+            "modified": cert is not None and bool(np.any(cert.u != u_des)),
+            "backup": cert is None, "exhausted": active is None or t > active.t_end,
+            "margin": None if cert is None else cert.margin, "seconds": 0.0,
+        }
+        info["u"] = self.control(t, x) if active is not None else self.backup.policy(x)
+        info["seconds"] = time.perf_counter() - start
+        self.log.append(info)
+        return info
+
+    def _search(self, t: float, x: F64, u_des: F64) -> Certificate | None:
+        cert = self.certify(t, x, u_des)
+        if cert is not None:
+            return cert
+        u_b = self.backup.policy(x)
+        best = self.certify(t, x, u_b)
+        if best is None:
+            return None
+        lo, hi = 0.0, 1.0  # u_des + lam (u_b - u_des): not certified at lo, certified at hi
+        for _ in range(self.search):
+            mid = 0.5 * (lo + hi)
+            c = self.certify(t, x, u_des + mid * (u_b - u_des))
+            if c is None:
+                lo = mid
+            else:
+                hi, best = mid, c
+        return best
+
+    def control(self, t: float, x: ArrayLike) -> F64:
+        """The input at ``(t, x)`` under the active certificate: its held input during its period,
+        its backup law after."""
+        c = self.certificate
+        if c is None:
+            raise ValueError("no certificate yet: call filter() first")
+        if t < c.t + self.period - 1e-12:
+            return c.u
+        if t > c.t_end + 1e-12:
+            # past the certified horizon (counted as ``exhausted``): the backup's hover, uncertified
+            return self.backup.policy(x)
+        return c.backup.control(t, x)
+

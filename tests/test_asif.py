@@ -1,0 +1,147 @@
+"""The implicit ASIF (thesis ch. 7.5.3): its certificates checked by Monte Carlo against the
+model's trajectories under disturbance signals inside the GP bounds, the filtered landing kept
+inside the safety set on the winds where the desired controller alone leaves it, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from reachbox.gp import GaussianProcess, GPBounds
+from reachbox.models import world_frame_multirotor
+from reachbox.rta import ImplicitASIF, LQRReference, ParabolicSafeSet
+from reachbox.studies import asif_landing as A
+from reachbox.studies import rta_landing as L
+
+G = 9.81
+
+
+def learned_asif(zs=(5.5, 5.0, 4.5, 4.0)):
+    """The study's filter after noise-free observations of the seed-0 wind at ``zs``."""
+    _, wind = L.true_wind(0)
+    asif = A.make_asif()
+    for z in zs:
+        asif.observe(0.0, [0.0, 0.0, z, 0.0, 0.0], [wind(z)])
+    return asif, wind
+
+
+def world_f(x, u, w):
+    """eq. 7.45 on arrays (N, 5), (N, 2), (N,)."""
+    y, vy, z, vz, th = x.T
+    return np.stack([vy, -u[:, 0] * np.sin(th) + w, vz, u[:, 0] * np.cos(th) - G, u[:, 1]], -1)
+
+
+def test_certificate_contains_every_trajectory_and_keeps_it_in_the_safety_set():
+    """2000 trajectories of the learned model (GP mean plus a residual signal inside -/+ 3 sigma,
+    switching every 10 ms, half of them at the extremes) from the certified state, the held input
+    over the period then the certificate's backup law at every RK4 stage: every state inside the
+    step enclosures of the tubes that certified it, h >= 0 throughout. A drifting start so that
+    the backup has work to do."""
+    asif, _ = learned_asif()
+    x0 = np.array([0.25, 0.6, 5.0, -0.8, 0.1])
+    u_des = A.desired(x0)
+    cert = asif._search(0.0, x0, u_des)
+    assert cert is not None, "the study's filter certifies this state"
+    gp = asif.means.parts[0][2]
+    rng = np.random.default_rng(7)
+    N, h = 2000, 0.005
+    extreme = np.arange(N) < N // 2
+    x = np.tile(x0, (N, 1))
+    periods = [(cert.first.step_lower[0], cert.first.step_upper[0], 0.0, asif.period)]
+    times = cert.backup.times
+    periods += [(cert.backup.step_lower[j], cert.backup.step_upper[j], times[j], times[j + 1])
+                for j in range(len(times) - 1)]
+    t, s = 0.0, None
+    worst_h = np.inf
+    for k in range(int(round(cert.t_end / h))):
+        if k % 2 == 0:  # a new residual level every 10 ms
+            s = rng.uniform(-1, 1, N)
+            s[extreme] = np.sign(s[extreme])
+
+        def rhs(tt, xx):
+            mu, sd = gp.predict(xx[:, 2:3])
+            uu = np.tile(cert.u, (N, 1)) if t < asif.period - 1e-12 else cert.backup.control(tt, xx)
+            return world_f(xx, uu, mu + 3.0 * sd * s)
+
+        k1 = rhs(t, x)
+        k2 = rhs(t + h / 2, x + h / 2 * k1)
+        k3 = rhs(t + h / 2, x + h / 2 * k2)
+        k4 = rhs(t + h, x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t = (k + 1) * h
+        lo, hi = next((lo, hi) for lo, hi, a, b in periods if a - 1e-9 <= t <= b + 1e-9)
+        assert np.all(x >= lo) and np.all(x <= hi), f"a trajectory left the certificate's tube at t = {t}"
+        worst_h = min(worst_h, float(A.SAFE.h(x).min()))
+    assert worst_h >= 0
+    # the certificate's own margin is a lower bound of what the trajectories reached
+    assert cert.margin <= worst_h
+
+
+def test_filter_modifies_an_input_that_would_leave_the_safety_set():
+    """Near the funnel's wall, moving outwards: full tilt outwards is not certified, the filter
+    returns a certified input that differs from it; h at a state outside S is negative and no
+    input there is certified."""
+    asif, wind = learned_asif()
+    x = np.array([0.55, 0.8, 4.5, 0.0, 0.3])
+    push_out = np.array([A.U0[0] + 5.0, -10.0])
+    assert asif.certify(0.0, x, push_out) is None
+    info = asif.filter(0.0, x, push_out, lambda t, xx: [wind(float(xx[2]))])
+    assert info["certified"] and info["modified"]
+    assert np.any(info["u"] != push_out)
+    outside = np.array([0.9, 0.0, 4.5, 0.0, 0.0])
+    assert A.SAFE.h(outside) < 0
+    assert asif.certify(0.0, outside, A.desired(outside)) is None
+
+
+@pytest.mark.parametrize("seed", [2, 17])
+def test_filtered_landing_stays_in_the_safety_set(seed):
+    """Seeds on which the desired controller alone leaves S (h < 0 at hundreds of steps): behind
+    the filter h >= 0 at every 5 ms step, every control instant inside the active tube, no
+    certificate outlived, inputs inside their bounds, and it lands."""
+    base = A.fly(seed, filtered=False)
+    assert base["h_violations"] > 0 and base["min_h"] < -0.3
+    run = A.fly(seed)
+    assert run["h_violations"] == 0 and run["min_h"] >= 0
+    assert run["tube_escapes"] == 0
+    assert run["exhausted"] == 0
+    assert run["input_outside_bounds"] == 0
+    assert run["landed"]
+    assert run["modified"] > 0
+
+
+def test_asif_bad_input():
+    model = world_frame_multirotor(G)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2)
+    bounds = GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, outside=(-L.OUTSIDE, L.OUTSIDE), residual=True)
+    plain = GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, outside=(-L.OUTSIDE, L.OUTSIDE))
+    backup = LQRReference(model, A.hold_position(A.X0), A.U0, A.Q, A.R, A.U_BOUNDS, reserve=0.25,
+                          trim=L.hover_trim)
+    ok = dict(system=model, bounds=bounds, backup=backup, safe=A.SAFE, u_bounds=A.U_BOUNDS)
+    ImplicitASIF(**ok)
+    with pytest.raises(ValueError, match="a must be positive"):
+        ParabolicSafeSet(a=0.0)
+    with pytest.raises(ValueError, match="dims"):
+        ParabolicSafeSet(dims=(2, 2))
+    with pytest.raises(ValueError, match="residual=True"):
+        ImplicitASIF(**{**ok, "bounds": plain})
+    with pytest.raises(ValueError, match="horizon must be a multiple"):
+        ImplicitASIF(**{**ok, "horizon": 0.52})
+    with pytest.raises(ValueError, match="period must be a positive"):
+        ImplicitASIF(**{**ok, "period": 0.0})
+    with pytest.raises(ValueError, match="u_bounds"):
+        ImplicitASIF(**{**ok, "u_bounds": (A.U0 + 1, A.U0 - 1)})
+    with pytest.raises(ValueError, match="search"):
+        ImplicitASIF(**{**ok, "search": -1})
+    with pytest.raises(TypeError, match="backup_target"):
+        ImplicitASIF(**{**ok, "backup_target": 3.0})
+    with pytest.raises(TypeError, match="ParabolicSafeSet"):
+        ImplicitASIF(**{**ok, "safe": lambda x: x[2]})
+    asif = ImplicitASIF(**ok)
+    with pytest.raises(ValueError, match="x"):
+        asif.filter(0.0, np.zeros(4), A.U0)
+    with pytest.raises(ValueError, match="u_des"):
+        asif.filter(0.0, A.X0, np.zeros(3))
+    with pytest.raises(ValueError, match="no certificate"):
+        asif.control(0.0, A.X0)
+    with pytest.raises(ValueError, match="target"):
+        backup.generate(A.X0, t0=0.0, dt=0.05, steps=2, target=np.zeros(3))

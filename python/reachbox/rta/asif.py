@@ -161,6 +161,7 @@ class ImplicitASIF:
             raise TypeError("backup_target must be a callable x -> target state, or None")
         self.means = GPMeans(self.bounds)
         self._models: dict[int, System] = {}
+        self._calls = 0  # certify() calls (the log's "candidates" per filter step)
         self._tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
 
     # -------------------------------------------------------------- learning
@@ -187,6 +188,7 @@ class ImplicitASIF:
         x = _vector(x, self.system.n, "x")
         u = np.clip(_vector(u, self.system.m, "u"), *self.u_bounds)
         t = float(t)
+        self._calls += 1
         model = self._model()
         t1 = t + self.period
         # the residual table at the horizon's end: with a time-varying GP sigma only grows while no
@@ -220,8 +222,10 @@ class ImplicitASIF:
         backup, taking an observation through ``measure(t, x) -> w``) and returns what it did:
         ``u`` (the input now), ``modified`` (the certified input differs from ``u_des``), ``backup``
         (no new certificate: the last one's backup law is followed), ``exhausted`` (and its
-        horizon has run out: nothing certifies the state any more), ``seconds``."""
+        horizon has run out: nothing certifies the state any more), ``seconds``, ``candidates``
+        (inputs tried, each a fresh pair of validated tubes)."""
         start = time.perf_counter()
+        calls = self._calls
         x = _vector(x, self.system.n, "x")
         u_des = np.clip(_vector(u_des, self.system.m, "u_des"), *self.u_bounds)
         cert = self._search(t, x, u_des)
@@ -238,7 +242,7 @@ class ImplicitASIF:
             "t": float(t), "certified": cert is not None, "observed": observed,
             "modified": cert is not None and bool(np.any(cert.u != u_des)),
             "backup": cert is None, "exhausted": active is None or t > active.t_end,
-            "margin": None if cert is None else cert.margin, "seconds": 0.0,
+            "margin": None if cert is None else cert.margin, "seconds": 0.0, "candidates": self._calls - calls,
         }
         info["u"] = self.control(t, x) if active is not None else self.backup.policy(x)
         info["seconds"] = time.perf_counter() - start

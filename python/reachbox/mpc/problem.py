@@ -254,33 +254,49 @@ class TubeMPC:
             z0 = np.clip(z0.ravel(), lo_z, hi_z)
         self._counts = [0, 0]
         t_start = time.perf_counter()
-        cache: dict = {}
+        values: dict = {}
+        derivs: dict = {}
 
-        def at(v):
-            """(cost, gradient, margins, Jacobian) at the scaled point v, or None for an unbounded
-            tube (or one that left a table): then a large cost and violated margins keep the
-            solver away."""
+        def value(v):
+            """(cost, margins) at the scaled point v from a plain tube (SLSQP's line search asks
+            only for values), or None for an unbounded tube (or one that left a table): then a
+            large cost and violated margins keep the solver away."""
             key = v.tobytes()
-            if key not in cache:
-                cache.clear()
+            if key not in values:
+                if len(values) > 8:
+                    values.clear()
                 try:
-                    J, dJ, g, G = self.evaluate(self.tube(box0, to_u(v), sensitivity=True), smooth=True, derivatives=True)
-                    cache[key] = (J, dJ * half, g - self.backoff, G * half)
+                    J, _, g, _ = self.evaluate(self.tube(box0, to_u(v)), smooth=True)
+                    values[key] = (J, g - self.backoff)
                 except ValueError:
-                    cache[key] = None
-            return cache[key]
+                    values[key] = None
+            return values[key]
+
+        def derivative(v):
+            """(cost gradient, margins' Jacobian) at v from the tube's sensitivities, or None."""
+            key = v.tobytes()
+            if key not in derivs:
+                derivs.clear()
+                try:
+                    _, dJ, _, G = self.evaluate(self.tube(box0, to_u(v), sensitivity=True), smooth=True,
+                                                derivatives=True)
+                    derivs[key] = (dJ * half, G * half)
+                except ValueError:
+                    derivs[key] = None
+            return derivs[key]
 
         v0 = np.where(fixed, 0.0, (z0 - mid) / half)
-        r0 = at(v0)
+        r0 = value(v0)
         if r0 is None and warm_start is not None:  # the shifted plan's tube blew up: start in the middle
             v0 = np.zeros(nz)
-            r0 = at(v0)
+            r0 = value(v0)
         status, iterations, success, z, rounds = "", 0, False, to_u(v0), 0
         if r0 is None:
             status = "the warm start's tube is unbounded"
         else:
-            ncon = r0[2].size
-            fun = lambda v: (1e10, np.zeros(nz)) if at(v) is None else at(v)[:2]
+            ncon = r0[1].size
+            fun = lambda v: 1e10 if value(v) is None else value(v)[0]
+            grad = lambda v: np.zeros(nz) if derivative(v) is None else derivative(v)[0]
 
             class _Stop(Exception):
                 pass
@@ -290,16 +306,16 @@ class TubeMPC:
                     raise _Stop(vk.copy())
 
             # the margins handed to the solver: all, or a working set grown by what it violates
-            active = None if self.working_set is None or ncon <= self.working_set else _nearest(r0[2], self.working_set)
+            active = None if self.working_set is None or ncon <= self.working_set else _nearest(r0[1], self.working_set)
             v, rounds = v0, 0
             for rnd in range(WORKING_SET_ROUNDS + 1):
                 sel = slice(None) if active is None else active
                 k = ncon if active is None else active.size
-                cons = lambda v, sel=sel, k=k: -np.ones(k) if at(v) is None else at(v)[2][sel]
-                jac = lambda v, sel=sel, k=k: np.zeros((k, nz)) if at(v) is None else at(v)[3][sel]
+                cons = lambda v, sel=sel, k=k: -np.ones(k) if value(v) is None else value(v)[1][sel]
+                jac = lambda v, sel=sel, k=k: np.zeros((k, nz)) if derivative(v) is None else derivative(v)[1][sel]
                 rounds += 1
                 try:
-                    res = minimize(fun, v, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * nz,
+                    res = minimize(fun, v, jac=grad, method="SLSQP", bounds=[(-1.0, 1.0)] * nz,
                                    constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
                                    callback=callback, options={"maxiter": self.max_iter, "ftol": self.tol})
                     v, status, success = res.x, str(res.message), bool(res.success)
@@ -307,15 +323,15 @@ class TubeMPC:
                 except _Stop as e:
                     v, status, success = e.args[0], "time limit", False
                     break
-                r = at(v)
+                r = value(v)
                 if active is None or r is None:
                     break
-                missed = np.setdiff1d(np.flatnonzero(r[2] < 0), active)
+                missed = np.setdiff1d(np.flatnonzero(r[1] < 0), active)
                 if missed.size == 0:
                     break
                 # the violated margins join, with the nearest at the new point; the last round
                 # gives them all
-                grown = np.union1d(np.union1d(active, missed), _nearest(r[2], self.working_set))
+                grown = np.union1d(np.union1d(active, missed), _nearest(r[1], self.working_set))
                 active = None if rnd + 1 == WORKING_SET_ROUNDS or grown.size >= ncon else grown
             z = to_u(v)
         plan = np.clip(z, lo_z, hi_z).reshape(self.moves, m)

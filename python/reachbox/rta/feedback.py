@@ -9,6 +9,7 @@ table of a piece of tube is taken at the piece's end.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +34,9 @@ class FeedbackTube(TubeView):
     K: F64
     step_lower: F64 | None = None
     step_upper: F64 | None = None
+    #: with a held law (``hold=``): the bound of ``|x' - x_r'|`` per step (steps, n) its inputs
+    #: were widened by (a guess for the next piece, see :func:`feedback_tube`'s ``rate``)
+    rate: F64 | None = None
 
     def control(self, t: ArrayLike, x: ArrayLike, step_of: float | None = None) -> F64:
         """``u_r(t) + K (x - x_r(t))`` for states ``x`` (n,) or (N, n), the law the tube assumed
@@ -56,7 +60,7 @@ def with_means(system: System, means: GPMeans, cap: int) -> System:
 def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: Any, *, x0: Any = None,
                   params: dict | None = None, disturbance: DisturbanceMode = "face", method: Method = "rk4",
                   inflate: bool = True, stop: float | None = None, hold: float | None = None,
-                  rounds: int = 6) -> FeedbackTube:
+                  rounds: int = 6, rate: ArrayLike | None = None) -> FeedbackTube:
     """The eq. 7.41 tube of ``model`` (typically :func:`with_means`) from the box ``x0`` (default the
     point ``reference.x[0]``) around ``reference`` under ``u = u_r + K (x - x_r)``, the residual
     disturbances bounded by ``residual``; ``stop=eps`` ends it (and its reference) at the first
@@ -68,7 +72,10 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
     the inputs widened by that much. V comes from the tube itself (the interval extension of f over
     each step's boxes, inputs and times, minus the reference's slope): assumed, the tube computed,
     measured, and repeated with the larger bound until the measured V is within the assumed one
-    (at most ``rounds``; ValueError if it does not settle, e.g. a hold too long for the gain)."""
+    (at most ``rounds``; ValueError if it does not settle, e.g. a hold too long for the gain).
+    ``rate`` (n,) or (steps, n): the first assumption (e.g. the previous piece's ``tube.rate``),
+    which saves the tube that measures it; the check is the same, so a low guess costs a round
+    and a high one only width (``T_s |K|`` times the excess)."""
     K = np.asarray(K, dtype=np.float64)
     if stop is not None and not (np.isfinite(stop) and stop > 0):
         raise ValueError(f"stop must be a positive number (eps) or None, got {stop}")
@@ -90,15 +97,23 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
     per = reference.dt / hold if hold > 0 else 0.0
     if not (np.isfinite(hold) and hold > 0 and abs(per - round(per)) < 1e-9 and round(per) >= 1):
         raise ValueError(f"hold must be a positive divisor of the step {reference.dt}, got {hold}")
-    tube = tube_with(None)
-    V = _rate_bound(model, tube, np.zeros_like(tube.reference.u), K, residual, params)
+    if rate is None:
+        tube = tube_with(None)
+        V = _rate_bound(model, tube, np.zeros_like(tube.reference.u), K, residual, params)
+    else:
+        V = np.asarray(rate, dtype=np.float64)
+        n = reference.x.shape[1]
+        if V.shape not in ((n,), (reference.steps, n)) or not np.all(V >= 0):
+            raise ValueError(f"rate must be a bound >= 0 of shape ({n},) or (steps, n) = ({reference.steps}, {n}), "
+                             f"got shape {V.shape}")
+        V = np.broadcast_to(V, (reference.steps, n))
     for _ in range(rounds):
         V = np.vstack([V, np.repeat(V[-1:], reference.steps - V.shape[0], axis=0)]) if V.shape[0] < reference.steps else V
         delta = hold * V @ np.abs(K).T  # (steps, m)
         tube = tube_with(delta)
         seen = _rate_bound(model, tube, delta[: tube.steps], K, residual, params)
         if np.all(seen <= V[: tube.steps]):
-            return tube
+            return dataclasses.replace(tube, rate=np.array(V[: tube.steps]))
         V = np.maximum(V, np.vstack([seen, V[tube.steps:]])) * 1.05
     raise ValueError(f"the hold's error bound did not settle in {rounds} rounds (hold {hold} too long for this gain?)")
 

@@ -130,6 +130,7 @@ class TrackingRTA:
         if not (isinstance(self.tv_chunk, (int, np.integer)) and self.tv_chunk >= 1):
             raise ValueError(f"tv_chunk must be a positive number of steps, got {self.tv_chunk}")
         self._models: dict[int, System] = {}
+        self._rate: F64 | None = None  # the last held-law piece's rate bound (see _feedback)
 
     # -------------------------------------------------------------- the learned disturbance
     @property
@@ -206,8 +207,13 @@ class TrackingRTA:
 
         def piece(ref, box, t_from, k):
             resid = self.bounds.update(t_from + k * self.dt) if tv else w
-            return feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
-                                 stop=self.eps, hold=self.hold)
+            part = feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
+                                 stop=self.eps, hold=self.hold, rate=self._rate)
+            if part.rate is not None and part.steps:
+                # the next piece (or plan) starts from this one's bound: one tube per piece
+                # while it holds
+                self._rate = part.rate.max(axis=0)
+            return part
 
         return self._pieces(x, t, self.tv_chunk if tv else self.chunk, piece)
 

@@ -300,3 +300,27 @@ def test_std_gradients_are_the_derivatives_of_the_posterior_std(ls):
         gp.std_gradients(Q[:, :1])
     with pytest.raises(ValueError, match=r"std_gradient: q must be finite points of dimension 2"):
         gp.std_gradient([0.0, np.nan])
+
+
+def test_gp_bounds_update_reuses_its_tables_until_something_changes():
+    """update() with nothing new returns the same tables; an observation, a refit of the same
+    size, another time or other levels give new ones (and the values follow the data)."""
+    gp = GaussianProcess([1.0], 1.0, 0.01)
+    gp.fit(np.array([[0.0], [1.0]]), [0.0, 1.0])
+    b = GPBounds([gp], ["x0"], [np.linspace(-2, 3, 51)], sqrt_beta=2.0)
+    t1 = b.update()
+    assert b.update() is t1
+    gp.add(np.array([[2.0]]), [0.5])
+    t2 = b.update()
+    assert t2 is not t1 and b.update() is t2
+    q = np.array([[2.0]])
+    assert not np.array_equal(t1.query(q, q)[0], t2.query(q, q)[0])
+    gp.fit(np.array([[0.0], [1.0], [2.0]]), [0.0, 1.0, -3.0])  # same size, new data
+    t3 = b.update()
+    assert t3 is not t2 and t3.query(q, q)[0][0, 0] < t2.query(q, q)[0][0, 0]
+    assert b.update(s_hi=1.0) is not t3
+    tv = GaussianProcess([1.0], 1.0, 0.01, time_decay=0.25)
+    tv.fit(np.array([[0.0]]), [1.0], np.array([0.0]))
+    bt = GPBounds([tv], ["x0"], [np.linspace(-2, 3, 51)], sqrt_beta=3.0)
+    a = bt.update(0.5)
+    assert bt.update(0.5) is a and bt.update(1.0) is not a

@@ -524,6 +524,7 @@ class GPBounds:
                 raise ValueError(f"disturbance {k}: {len(coords)} coordinates but {len(axes)} grid axes")
             self.parts.append((coords, GridPosterior(gp, axes)))
         self._prev: list | None = None
+        self._last: tuple | None = None  # (what the last update was made of, its bounds)
 
     def update(self, t: float | None = None, *, s_lo: float | None = None, s_hi: float | None = None) -> GridBounds:
         """Bounds from the GPs' current observations (at time ``t`` for time-varying GPs), at the
@@ -534,6 +535,12 @@ class GPBounds:
         if self.monotone and (s_lo, s_hi) != (self.s_lo, self.s_hi):
             raise ValueError("monotone=True intersects rebuilds at the same levels: s_lo / s_hi cannot change")
         s_lo, s_hi = float(s_lo), float(s_hi)
+        # nothing changed since the last call (no observation, no refit, same time and levels):
+        # the same tables (control loops ask again at every candidate / piece)
+        key = (t, s_lo, s_hi, tuple((part[1].gp.version, part[1].gp.n_observations) for part in self.parts
+                                    if isinstance(part[1], GridPosterior)))
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
         comps, raw = [], []
         for k, part in enumerate(self.parts):
             if not isinstance(part[1], GridPosterior):
@@ -574,7 +581,9 @@ class GPBounds:
                     slopes[name] = (a + dlo, b + dhi)
             comps.append(GridTable(coords, post.axes, lo, hi, outside=self.outside, slopes=slopes or None))
         self._prev = raw
-        return GridBounds(comps)
+        out = GridBounds(comps)
+        self._last = (key, out)
+        return out
 
 
 def _check_levels(s_lo: object, s_hi: object) -> None:

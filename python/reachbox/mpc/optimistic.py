@@ -126,32 +126,40 @@ class OptimisticMPC:
             self.mpc.w, self._w_key = self.bounds.update(s_lo=beta[0], s_hi=beta[1]), key
         return self.mpc.tube(box0, u, sensitivity=sensitivity)
 
-    def evaluate(self, box0: Box, u: F64, beta: tuple[float, float], smooth: bool = True):
+    def evaluate(self, box0: Box, u: F64, beta: tuple[float, float], smooth: bool = True,
+                 derivatives: bool = True):
         """(J, dJ, g, G) of the NLP at ``u``, ``beta``: cost and margins with their derivatives
-        w.r.t. ``[moves * m inputs, beta_lo, beta_hi]``; the probability constraint is the last
-        margin (with ``p``)."""
-        t = self._tube(box0, u, beta, sensitivity=("u", "params"))
+        w.r.t. ``[moves * m inputs, beta_lo, beta_hi]`` (None without ``derivatives``: a plain
+        tube); the probability constraint is the last margin (with ``p``)."""
         mpc = self.mpc
-        dlo_u, dhi_u = mpc._move_derivatives(t)
-        cols = [t.param_names.index(name) for name in self.bounds.multipliers]
-        dlo = np.concatenate([dlo_u, t.dlower_dparams[:, :, cols]], axis=2)
-        dhi = np.concatenate([dhi_u, t.dupper_dparams[:, :, cols]], axis=2)
+        nz = mpc.moves * self.system.m + 2
+        t = self._tube(box0, u, beta, sensitivity=("u", "params") if derivatives else False)
+        dlo = dhi = None
+        if derivatives:
+            dlo_u, dhi_u = mpc._move_derivatives(t)
+            cols = [t.param_names.index(name) for name in self.bounds.multipliers]
+            dlo = np.concatenate([dlo_u, t.dlower_dparams[:, :, cols]], axis=2)
+            dhi = np.concatenate([dhi_u, t.dupper_dparams[:, :, cols]], axis=2)
         tau = mpc.tau if smooth else None
         parts = [c.margins(t.lower, t.upper, dlo, dhi, tau) for c in mpc._checked]
-        nz = dlo.shape[2]
         g = np.concatenate([q.g for q in parts]) if parts else np.zeros(0)
-        G = np.concatenate([q.G for q in parts]) if parts else np.zeros((0, nz))
-        J, dJ = 0.0, np.zeros(nz)
+        G = (np.concatenate([q.G for q in parts]) if parts else np.zeros((0, nz))) if derivatives else None
+        J, dJ = 0.0, np.zeros(nz) if derivatives else None
         if mpc.cost is not None:
             b = np.arange(0, mpc.steps + 1, mpc.spm)
-            J, dJ = mpc.cost.value(t.lower[b], t.upper[b], dlo[b], dhi[b])
+            J, d = mpc.cost.value(t.lower[b], t.upper[b], None if dlo is None else dlo[b],
+                                  None if dhi is None else dhi[b])
+            dJ = d if derivatives else None
         if self.input_cost is not None:
             ji, dji = self.input_cost.value(u, smooth)
-            J, dJ = J + ji, dJ + np.concatenate([dji, np.zeros(2)])
+            J = J + ji
+            if derivatives:
+                dJ = dJ + np.concatenate([dji, np.zeros(2)])
         if self.p is not None:
             bl, bh = beta
             g = np.append(g, coverage(bl, bh) - self.p)
-            G = np.vstack([G, np.concatenate([np.zeros(nz - 2), [norm.pdf(bl), norm.pdf(bh)]])])
+            if derivatives:
+                G = np.vstack([G, np.concatenate([np.zeros(nz - 2), [norm.pdf(bl), norm.pdf(bh)]])])
         return J, dJ, g, G
 
     def solve(self, box0: Box | tuple[ArrayLike, ArrayLike], warm_start: ArrayLike | None = None,
@@ -168,42 +176,59 @@ class OptimisticMPC:
         fixed_beta = self.p is None
         b0 = (self.beta_max, self.beta_max) if fixed_beta or beta0 is None else tuple(map(float, beta0))
         t0 = time.perf_counter()
-        cache: dict = {}
+        values: dict = {}
+        derivs: dict = {}
+        scale = np.concatenate([half, [1.0, 1.0]])
 
         def split(v):
             return mid + half * v[:-2], (float(v[-2]), float(v[-1]))
 
-        def at(v):
+        def value(v):
+            """(cost, margins) at v from a plain tube (SLSQP's line search asks only for values;
+            the margins and the probability backed off: SQP accepts small violations, the exact
+            checks do not), or None for an unbounded tube."""
             key = v.tobytes()
-            if key not in cache:
-                cache.clear()
+            if key not in values:
+                if len(values) > 8:
+                    values.clear()
                 u, beta = split(v)
                 try:
-                    J, dJ, g, G = self.evaluate(box0, u.reshape(mpc.moves, m), beta)
-                    scale = np.concatenate([half, [1.0, 1.0]])
-                    # (SQP accepts small violations, the exact checks do not: margins and the
-                    # probability backed off)
+                    J, _, g, _ = self.evaluate(box0, u.reshape(mpc.moves, m), beta, derivatives=False)
                     back = np.full(g.size, mpc.backoff)
                     if self.p is not None:
                         back[-1] = PROBABILITY_BACKOFF
-                    cache[key] = (J, dJ * scale, g - back, G * scale)
+                    values[key] = (J, g - back)
                 except ValueError:
-                    cache[key] = None
-            return cache[key]
+                    values[key] = None
+            return values[key]
+
+        def derivative(v):
+            """(cost gradient, margins' Jacobian) at v from the tube's sensitivities, or None."""
+            key = v.tobytes()
+            if key not in derivs:
+                derivs.clear()
+                u, beta = split(v)
+                try:
+                    _, dJ, _, G = self.evaluate(box0, u.reshape(mpc.moves, m), beta)
+                    derivs[key] = (dJ * scale, G * scale)
+                except ValueError:
+                    derivs[key] = None
+            return derivs[key]
 
         v0 = np.concatenate([(z0 - mid) / half, b0])
         bounds = [(-1.0, 1.0)] * lo_z.size + ([(self.beta_max, self.beta_max)] * 2 if fixed_beta
                                                else [(0.0, self.beta_max)] * 2)
-        r0 = at(v0)
+        r0 = value(v0)
         status, iterations, success, v = "the warm start's tube is unbounded", 0, False, v0
         if r0 is not None:
-            ncon = r0[2].size
+            ncon = r0[1].size
             nz = v0.size
-            fun = lambda v: (1e10, np.zeros(nz)) if at(v) is None else at(v)[:2]
-            cons = lambda v: -np.ones(ncon) if at(v) is None else at(v)[2]
-            jac = lambda v: np.zeros((ncon, nz)) if at(v) is None else at(v)[3]
+            fun = lambda v: 1e10 if value(v) is None else value(v)[0]
+            grad = lambda v: np.zeros(nz) if derivative(v) is None else derivative(v)[0]
+            cons = lambda v: -np.ones(ncon) if value(v) is None else value(v)[1]
+            jac = lambda v: np.zeros((ncon, nz)) if derivative(v) is None else derivative(v)[1]
             opts = {"maxiter": mpc.max_iter, "ftol": mpc.tol}
-            res = minimize(fun, v0, jac=True, method="SLSQP", bounds=bounds,
+            res = minimize(fun, v0, jac=grad, method="SLSQP", bounds=bounds,
                            constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [], options=opts)
             v, status, iterations, success = res.x, str(res.message), int(res.nit), bool(res.success)
             if ncon and (not success or cons(v).min() < 0):
@@ -219,7 +244,7 @@ class OptimisticMPC:
                               constraints=[{"type": "ineq", "fun": c1, "jac": j1}], options=opts)
                 iterations += int(r1.nit)
                 if cons(r1.x[:-1]).min() >= 0:
-                    res = minimize(fun, r1.x[:-1], jac=True, method="SLSQP", bounds=bounds,
+                    res = minimize(fun, r1.x[:-1], jac=grad, method="SLSQP", bounds=bounds,
                                    constraints=[{"type": "ineq", "fun": cons, "jac": jac}], options=opts)
                     iterations += int(res.nit)
                     v, status, success = res.x, f"after a feasibility phase: {res.message}", bool(res.success)

@@ -348,3 +348,29 @@ def test_feedback_tube_with_a_held_law():
     assert escapes == 0
     with pytest.raises(ValueError, match="hold"):
         feedback_tube(model, r, ref.K, resid, hold=0.003)
+
+
+def test_feedback_tube_rate_guess_passes_the_same_check():
+    """A held law (1 ms samples) with the rate bound guessed: from zero (too low: more rounds),
+    from the measured bound (one tube), from ten times it (one tube, a little wider): every result
+    carries a bound that covers the rate measured on its own tube, contains the guess-free tube's
+    bound where it settled, and a bad guess is a ValueError."""
+    from reachbox.rta import feedback_tube
+    from reachbox.rta.feedback import _rate_bound
+
+    steps = 30
+    _, model, ref, r, resid = world_setup(steps)
+    free = feedback_tube(model, r, ref.K, resid, hold=0.001)
+    assert free.rate is not None and free.rate.shape == (steps, 5)
+    for guess in (np.zeros(5), free.rate.max(axis=0), 10 * free.rate.max(axis=0)):
+        t = feedback_tube(model, r, ref.K, resid, hold=0.001, rate=guess)
+        delta = 0.001 * t.rate @ np.abs(ref.K).T
+        seen = _rate_bound(model, t, delta, ref.K, resid, None)
+        assert np.all(seen <= t.rate)
+        assert np.all(t.rate >= guess)  # the guess is never lowered
+    wide = feedback_tube(model, r, ref.K, resid, hold=0.001, rate=10 * free.rate.max(axis=0))
+    assert np.all(wide.lower <= free.lower) and np.all(wide.upper >= free.upper)
+    with pytest.raises(ValueError, match="rate"):
+        feedback_tube(model, r, ref.K, resid, hold=0.001, rate=np.ones(3))
+    with pytest.raises(ValueError, match="rate"):
+        feedback_tube(model, r, ref.K, resid, hold=0.001, rate=-np.ones(5))

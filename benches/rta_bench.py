@@ -44,14 +44,15 @@ for name, study, thesis in (("ch. 6 rta-landing", L, (80.0, 200.0)), ("ch. 7 rta
 # ch. 7.5.3: the implicit ASIF's filter step (asif-landing's filter on its landings)
 from reachbox.studies import asif_landing as A  # noqa: E402
 
-secs, cands = [], []
-for s in range(seeds):
-    log = A.fly(s)["_asif"].log[1:]  # (the first step traces the models)
-    secs += [e["seconds"] for e in log]
-    cands += [e["candidates"] for e in log]
-t, c = np.array(secs) * 1e3, np.array(cands)
-one = t[c == 1]
-print(f"ch. 7.5.3 asif-landing: {len(t)} filter steps over {seeds} landings: median {np.median(t):.2f} ms, worst "
-      f"{t.max():.2f} ms; thesis ~10 ms: {10.0 / np.median(t):.1f}x; inputs tried per step median "
-      f"{int(np.median(c))} (max {c.max()}); steps where u_des was certified at once: {one.size}, median "
-      f"{np.median(one):.2f} ms")
+for method in ("validated", "rk4"):
+    secs, cands = [], []
+    for s in range(seeds):
+        log = A.fly(s, method=method)["_asif"].log[1:]  # (the first step traces the models)
+        secs += [e["seconds"] for e in log]
+        cands += [e["candidates"] for e in log]
+    t, c = np.array(secs) * 1e3, np.array(cands)
+    one = t[c == 1]
+    print(f"ch. 7.5.3 asif-landing ({method} tubes): {len(t)} filter steps over {seeds} landings: median "
+          f"{np.median(t):.2f} ms, worst {t.max():.2f} ms; thesis ~10 ms: {10.0 / np.median(t):.1f}x; inputs tried "
+          f"per step median {int(np.median(c))} (max {c.max()}); steps where u_des was certified at once: "
+          f"{one.size}, median {np.median(one):.2f} ms")

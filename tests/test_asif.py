@@ -96,17 +96,31 @@ def test_filter_modifies_an_input_that_would_leave_the_safety_set():
 @pytest.mark.parametrize("seed", [2, 17])
 def test_filtered_landing_stays_in_the_safety_set(seed):
     """Seeds on which the desired controller alone leaves S (h < 0 at hundreds of steps): behind
-    the filter h >= 0 at every 5 ms step, every control instant inside the active tube, no
-    certificate outlived, inputs inside their bounds, and it lands."""
+    the filter h >= 0 at every 5 ms step, the state at every control instant inside the tube of
+    the certificate in force until then, no certificate outlived, inputs inside their bounds, and
+    it lands."""
     base = A.fly(seed, filtered=False)
     assert base["h_violations"] > 0 and base["min_h"] < -0.3
     run = A.fly(seed)
     assert run["h_violations"] == 0 and run["min_h"] >= 0
-    assert run["tube_escapes"] == 0
+    assert run["wind_outside_band"] == 0  # (what the certificates assume)
+    assert run["tube_escapes"] == 0 and run["worst_escape"] <= 0
     assert run["exhausted"] == 0
     assert run["input_outside_bounds"] == 0
     assert run["landed"]
     assert run["modified"] > 0
+
+
+def test_rk4_filter_keeps_the_landing_in_the_safety_set():
+    """The faster mode (RK4 tubes, S checked on consecutive boxes' hulls) on the wind where the
+    desired controller leaves S furthest: h >= 0 at every step, lands, and the states stay in
+    their tubes up to rounding (RK4 tubes are not rounded outward: a coordinate of zero width, the
+    tilt under a held input, may differ from the plant's finer RK4 by an ulp; the validated default
+    has no such slack)."""
+    run = A.fly(17, method="rk4")
+    assert run["h_violations"] == 0 and run["exhausted"] == 0
+    assert run["worst_escape"] <= 1e-12
+    assert run["landed"] and run["modified"] > 0
 
 
 def test_asif_bad_input():
@@ -132,6 +146,8 @@ def test_asif_bad_input():
         ImplicitASIF(**{**ok, "u_bounds": (A.U0 + 1, A.U0 - 1)})
     with pytest.raises(ValueError, match="search"):
         ImplicitASIF(**{**ok, "search": -1})
+    with pytest.raises(ValueError, match="method"):
+        ImplicitASIF(**{**ok, "method": "euler"})
     with pytest.raises(TypeError, match="backup_target"):
         ImplicitASIF(**{**ok, "backup_target": 3.0})
     with pytest.raises(TypeError, match="ParabolicSafeSet"):

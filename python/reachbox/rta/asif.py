@@ -110,7 +110,10 @@ class ImplicitASIF:
     ``dt``; the filter acts every ``period`` (the first tube takes ``substeps`` validated micro-steps
     over it). ``search``: bisection steps between ``u_des`` and the backup input;
     ``backup_target(c) -> target state``: where the backup reference from the box centre ``c`` goes
-    (the backup's gain is kept; its trim follows the target)."""
+    (the backup's gain is kept; its trim follows the target). ``method="validated"`` (default)
+    proves the tubes and checks S on their step enclosures; ``"rk4"`` uses the (inflated) RK4
+    tubes and checks S on the hulls of consecutive boxes, as :class:`~reachbox.mpc.TubeMPC` does
+    by default: several times faster, not a proof between samples."""
 
     system: System
     bounds: GPBounds
@@ -124,6 +127,7 @@ class ImplicitASIF:
     disturbance: DisturbanceMode = "face"
     search: int = 5
     backup_target: Callable[[F64], ArrayLike] | None = None
+    method: str = "validated"
     certificate: Certificate | None = field(default=None, init=False)
     #: every certificate made, in order (the figure's tubes)
     history: list[Certificate] = field(default_factory=list, init=False)
@@ -157,6 +161,8 @@ class ImplicitASIF:
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps}")
         if len(self.bounds.parts) != self.system.p:
             raise ValueError(f"bounds have {len(self.bounds.parts)} disturbances, the system has p = {self.system.p}")
+        if self.method not in ("validated", "rk4"):
+            raise ValueError(f"method must be 'validated' or 'rk4', got {self.method!r}")
         if self.backup_target is not None and not callable(self.backup_target):
             raise TypeError("backup_target must be a callable x -> target state, or None")
         self.means = GPMeans(self.bounds)
@@ -195,11 +201,15 @@ class ImplicitASIF:
         # observation arrives, so that table holds over the whole certificate
         w = self.bounds.update(t1 + self.horizon if self._tv else None)
         try:
-            first = model.reach(Box(x, x), u=u, w=w, dt=self.period, steps=1, substeps=self.substeps,
-                                method="validated", disturbance=self.disturbance, t0=t)
+            if self.method == "validated":
+                first = model.reach(Box(x, x), u=u, w=w, dt=self.period, steps=1, substeps=self.substeps,
+                                    method="validated", disturbance=self.disturbance, t0=t)
+            else:  # the period in `substeps` RK4 steps (their hulls checked)
+                first = model.reach(Box(x, x), u=u, w=w, dt=self.period / self.substeps, steps=self.substeps,
+                                    method="rk4", disturbance=self.disturbance, t0=t)
         except ValueError:
             return None
-        m1 = float(self.safe.box_min(first.step_lower, first.step_upper).min())
+        m1 = float(self.safe.box_min(*_enclosures(first)).min())
         if not m1 >= 0:
             return None
         lo, hi = first.lower[-1], first.upper[-1]
@@ -208,10 +218,10 @@ class ImplicitASIF:
         try:
             ref = self.backup.generate(c, t0=t1, dt=self.dt, steps=self.steps, w_mean=self.means, target=target)
             back = feedback_tube(model, ref, self.backup.K, w, x0=(lo, hi), disturbance=self.disturbance,
-                                 method="validated")
+                                 method=self.method)
         except ValueError:
             return None
-        m2 = float(self.safe.box_min(back.step_lower, back.step_upper).min())
+        m2 = float(self.safe.box_min(*_enclosures(back)).min())
         if not m2 >= 0:
             return None
         return Certificate(t, u, first, back, min(m1, m2))
@@ -280,3 +290,11 @@ class ImplicitASIF:
             return self.backup.policy(x)
         return c.backup.control(t, x)
 
+
+def _enclosures(tube: Any) -> tuple[F64, F64]:
+    """What S is checked on: a validated tube's step enclosures, else the hulls of consecutive
+    sample boxes."""
+    if getattr(tube, "step_lower", None) is not None:
+        return tube.step_lower, tube.step_upper
+    lo, hi = tube.lower, tube.upper
+    return np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])

@@ -9,18 +9,20 @@ the wind (no trim tilt: the wind pushes it sideways out of the funnel) with too 
 sinks). :class:`~reachbox.rta.ImplicitASIF` filters it every 0.05 s with validated tubes of the
 learned model: the input held over the period, then from its final box the backup (the LQR loop
 ``u = u_r + K (x - x_r)`` that stops and hovers at the same altitude, halfway towards the funnel's
-axis, eq. 7.41 tube with the GP's residual table) over 0.5 s must stay inside S. A GP (sf = 5, l =
-2, sn = 0.01) learns the wind from one noisy observation at the start and one whenever no input is
-certified.
+axis, eq. 7.41 tube with the GP's residual table, -/+ 4 sigma) over 0.5 s must stay inside S. A
+GP (sf = 5, l = 2, sn = 0.01) learns the wind from one noisy observation at the start and one
+whenever no input is certified.
 
 Checked on the true plant (RK4, 5 ms steps; the held input held over its whole period, the backup
 law evaluated at every stage): h(x) >= 0 at every step, the state inside the active certificate's
-tube at every control instant, the certificate's horizon never exhausted, inputs inside u0 +- 10;
+tube at every control instant (the tube of the certificate in force until then), the certificate's
+horizon never exhausted, inputs inside u0 +- 10, the true wind inside the GP's band (counted: the
+certificates hold with the band's probability);
 landing: the state in the landing box eq. 7.46. The same desired controller without the filter is
 flown as the baseline (it leaves S).
 
 Deviations, stated: x0 lies inside S (the thesis's start is not given; the acceptance asks for h >=
-0 throughout); the filter searches the segment from u_des to the backup input instead of solving
+0 throughout); 4 sigma instead of 3 (see ``SQRT_BETA``); the filter searches the segment from u_des to the backup input instead of solving
 the thesis's QP, and certifies finite horizons (see :mod:`reachbox.rta.asif`).
 """
 
@@ -43,6 +45,9 @@ PAD = np.zeros(5)
 DES_THRUST = 9.0
 PERIOD, SIM_DT, T_MAX = 0.05, 0.005, 20.0
 HORIZON = 0.5
+#: the GP band the certificates assume (4 sigma: with the thesis's 3 the true wind left the band
+#: at 25 control instants in 2 of the 20 winds and the state left its tube there, by up to 1.9 cm)
+SQRT_BETA = 4.0
 SAFE = ParabolicSafeSet(10.0, 0.0625, (0, 2))
 #: how far the backup's hover target lies towards the funnel's axis y = 0 (of the way from y)
 CENTRING = 0.5
@@ -54,14 +59,14 @@ def hold_position(x: np.ndarray) -> np.ndarray:
     return np.array([(1.0 - CENTRING) * x[0], 0.0, x[2], 0.0, 0.0])
 
 
-def make_asif(horizon: float = HORIZON) -> ImplicitASIF:
+def make_asif(horizon: float = HORIZON, method: str = "validated") -> ImplicitASIF:
     model = world_frame_multirotor(A_G)
     gp = GaussianProcess([LS], SF, SN ** 2)
-    bounds = GPBounds([gp], ["x2"], [GRID], sqrt_beta=3.0, outside=(-OUTSIDE, OUTSIDE), residual=True)
+    bounds = GPBounds([gp], ["x2"], [GRID], sqrt_beta=SQRT_BETA, outside=(-OUTSIDE, OUTSIDE), residual=True)
     backup = LQRReference(model, hold_position(X0), U0, Q, R, U_BOUNDS, reserve=0.25, trim=hover_trim,
                           error_clip=ERROR_CLIP)
     return ImplicitASIF(model, bounds, backup, SAFE, U_BOUNDS, period=PERIOD, horizon=horizon,
-                        backup_target=hold_position)
+                        backup_target=hold_position, method=method)
 
 
 _DES_GAIN: list[np.ndarray] = []
@@ -76,13 +81,14 @@ def desired(x: np.ndarray) -> np.ndarray:
     return np.array([DES_THRUST, 0.0]) + _DES_GAIN[0] @ e
 
 
-def fly(seed: int, t_max: float = T_MAX, filtered: bool = True) -> dict:
-    """One landing in the wind of ``seed``, behind the filter (or, ``filtered=False``, the desired
-    controller alone: the baseline)."""
+def fly(seed: int, t_max: float = T_MAX, filtered: bool = True, method: str = "validated") -> dict:
+    """One landing in the wind of ``seed``, behind the filter (its tubes by ``method``, see
+    :class:`~reachbox.rta.ImplicitASIF`) or, ``filtered=False``, the desired controller alone (the
+    baseline)."""
     _, wind = true_wind(seed)
     g = lambda t, z: wind(z)  # noqa: E731
     noise = np.random.default_rng(seed)
-    asif = make_asif()
+    asif = make_asif(method=method)
 
     def measure(t, x):
         return [g(t, float(x[2])) + SN * noise.normal()]
@@ -92,6 +98,8 @@ def fly(seed: int, t_max: float = T_MAX, filtered: bool = True) -> dict:
     per = int(round(PERIOD / SIM_DT))
     h_viol, escapes, u_out, landed, land_t = 0, 0, 0, False, None
     worst_h = float(SAFE.h(x))
+    worst_escape = -math.inf  # the largest distance of a state outside its tube (<= 0: inside)
+    outside_band = 0
     path = [x.copy()]
     for i in range(int(round(t_max / SIM_DT))):
         t = i * SIM_DT
@@ -99,12 +107,19 @@ def fly(seed: int, t_max: float = T_MAX, filtered: bool = True) -> dict:
             u_at = desired(x) if i % per == 0 else u_at
         else:
             if i % per == 0:
-                asif.filter(t, x, desired(x), measure)
                 c = asif.certificate
                 if c is not None and c.t + 1e-12 < t <= c.t_end + 1e-12:
-                    # following an older certificate's backup: the state inside its tube (sample at t)
+                    # the state inside the tube of the certificate in force until now (its held
+                    # period's end box, or its backup tube's sample at t)
                     k = int(round((t - c.backup.times[0]) / c.backup.reference.dt))
-                    escapes += bool(np.any(x < c.backup.lower[k]) or np.any(x > c.backup.upper[k]))
+                    out = max(float((c.backup.lower[k] - x).max()), float((x - c.backup.upper[k]).max()))
+                    escapes += out > 0
+                    worst_escape = max(worst_escape, out)
+                # the wind against the GP's band here (the certificates assume it inside)
+                gp = asif.means.parts[0][2]
+                mu, sd = gp.predict(x[None, 2:3])
+                outside_band += abs(wind(float(x[2])) - float(mu[0])) > SQRT_BETA * float(sd[0])
+                asif.filter(t, x, desired(x), measure)
             c = asif.certificate
             if c is not None and t < c.t + PERIOD - 1e-12:
                 u_at = c.u  # the held input over its whole period (the step's last stage too)
@@ -129,7 +144,8 @@ def fly(seed: int, t_max: float = T_MAX, filtered: bool = True) -> dict:
     log = asif.log
     secs = np.array([e["seconds"] for e in log])
     out.update({
-        "tube_escapes": int(escapes), "filter_steps": len(log),
+        "tube_escapes": int(escapes), "worst_escape": worst_escape, "wind_outside_band": int(outside_band),
+        "filter_steps": len(log),
         "modified": sum(e["modified"] for e in log), "backup_used": sum(e["backup"] for e in log),
         "exhausted": sum(e["exhausted"] for e in log), "observations": sum(e["observed"] for e in log) + 1,
         "filter_median_ms": 1e3 * float(np.median(secs)), "filter_worst_ms": 1e3 * float(secs.max()),
@@ -151,6 +167,9 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
         "landed": total("landed"),
         "h_violations": total("h_violations"),
         "tube_escapes": total("tube_escapes"),
+        "worst_escape": max(r["worst_escape"] for r in runs),
+        "wind_outside_band": total("wind_outside_band"),
+        "sqrt_beta": SQRT_BETA,
         "exhausted": total("exhausted"),
         "input_outside_bounds": total("input_outside_bounds"),
         "filter_steps": total("filter_steps"),
@@ -169,13 +188,16 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
     }
     for r in runs:
         print(f"seed {r['seed']:2d}: landed {r['landed']} at {r['landing_time']:.2f} s, min h {r['min_h']:.3f}, "
-              f"h < 0 {r['h_violations']}, outside tube {r['tube_escapes']}, exhausted {r['exhausted']}, "
+              f"h < 0 {r['h_violations']}, outside tube {r['tube_escapes']}, wind outside the band "
+              f"{r['wind_outside_band']}, exhausted {r['exhausted']}, "
               f"modified {r['modified']} / {r['filter_steps']}, backup {r['backup_used']}, "
               f"observations {r['observations']}, filter median {r['filter_median_ms']:.1f} ms "
               f"(worst {r['filter_worst_ms']:.1f})" if r["landed"] else f"seed {r['seed']:2d}: not landed, {r}")
     u = result["unfiltered"]
     print(f"filtered: {result['landed']} / {seeds} landed, h < 0 at {result['h_violations']} steps, "
-          f"{result['tube_escapes']} states outside their tubes, {result['exhausted']} exhausted certificates, "
+          f"{result['tube_escapes']} control instants outside the tube in force (worst by "
+          f"{max(result['worst_escape'], 0.0):.2g}), the wind outside the GP's {SQRT_BETA:g} sigma at "
+          f"{result['wind_outside_band']}, {result['exhausted']} exhausted certificates, "
           f"min h {result['min_h']:.3f}; input modified at {result['modified']} of {result['filter_steps']} filter "
           f"steps, backup followed at {result['backup_used']}; filter median {result['filter_median_ms']:.2f} ms, "
           f"worst {result['filter_worst_ms']:.1f} ms (thesis ~10 ms)")

@@ -152,6 +152,10 @@ def test_asif_bad_input():
         ImplicitASIF(**{**ok, "backup_target": 3.0})
     with pytest.raises(TypeError, match="ParabolicSafeSet"):
         ImplicitASIF(**{**ok, "safe": lambda x: x[2]})
+    with pytest.raises(ValueError, match="safe.dims"):
+        ImplicitASIF(**{**ok, "safe": ParabolicSafeSet(dims=(0, 7))})
+    with pytest.raises(ValueError, match="backup_target's result"):
+        ImplicitASIF(**{**ok, "backup_target": lambda c: c[:3]}).certify(0.0, A.X0, A.U0)
     asif = ImplicitASIF(**ok)
     with pytest.raises(ValueError, match="x"):
         asif.filter(0.0, np.zeros(4), A.U0)

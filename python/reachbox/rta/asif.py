@@ -161,6 +161,8 @@ class ImplicitASIF:
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps}")
         if len(self.bounds.parts) != self.system.p:
             raise ValueError(f"bounds have {len(self.bounds.parts)} disturbances, the system has p = {self.system.p}")
+        if max(self.safe.dims) >= self.system.n or min(self.safe.dims) < 0:
+            raise ValueError(f"safe.dims {self.safe.dims} out of range for n = {self.system.n} states")
         if self.method not in ("validated", "rk4"):
             raise ValueError(f"method must be 'validated' or 'rk4', got {self.method!r}")
         if self.backup_target is not None and not callable(self.backup_target):
@@ -214,7 +216,9 @@ class ImplicitASIF:
             return None
         lo, hi = first.lower[-1], first.upper[-1]
         c = 0.5 * (lo + hi)
-        target = None if self.backup_target is None else self.backup_target(c)
+        # (checked here: inside the try below a bad target would read as "no certificate")
+        target = None if self.backup_target is None else _vector(self.backup_target(c), self.system.n,
+                                                                  "backup_target's result")
         try:
             ref = self.backup.generate(c, t0=t1, dt=self.dt, steps=self.steps, w_mean=self.means, target=target)
             back = feedback_tube(model, ref, self.backup.K, w, x0=(lo, hi), disturbance=self.disturbance,

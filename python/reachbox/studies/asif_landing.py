@@ -242,7 +242,8 @@ def _figure(run: dict, base: dict, out: pathlib.Path) -> pathlib.Path:
     zz = np.linspace(-1.0, 6.0, 300)
     gp = asif.means.parts[0][2]
     mu, sd = gp.predict(zz[:, None])
-    b.fill_between(zz, mu - 3 * sd, mu + 3 * sd, color="tab:blue", alpha=0.2, label="GP mean -/+ 3 sigma")
+    b.fill_between(zz, mu - SQRT_BETA * sd, mu + SQRT_BETA * sd, color="tab:blue", alpha=0.2,
+                   label=f"GP mean -/+ {SQRT_BETA:g} sigma (the certificates' band)")
     b.plot(zz, mu, "b--", label="GP mean")
     b.plot(zz, [run["_wind"](v) for v in zz], "k", label="true wind")
     b.plot(gp.X[:, 0], gp.y, "k.", label="observations")

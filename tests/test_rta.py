@@ -374,3 +374,28 @@ def test_feedback_tube_rate_guess_passes_the_same_check():
         feedback_tube(model, r, ref.K, resid, hold=0.001, rate=np.ones(3))
     with pytest.raises(ValueError, match="rate"):
         feedback_tube(model, r, ref.K, resid, hold=0.001, rate=-np.ones(5))
+
+
+def test_reference_target_moves_and_trims_there():
+    """generate(target=) sends the LQR to the new point (the hover trim recomputed there: the
+    reference settles at it in the learned wind), keeps it for later calls, and refuses a new
+    target without retrim (the state unchanged then)."""
+    from reachbox.models import world_frame_multirotor
+    from reachbox.studies import rta_tv_landing as T
+
+    _, g = L.true_wind(0)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2)
+    z = np.array([4.0, 5.0, 6.0])
+    gp.fit(z[:, None], [g(v) for v in z])
+    means = GPMeans(GPBounds([gp], ["x2"], [L.GRID], sqrt_beta=3.0, residual=True))
+    base = world_frame_multirotor(G)
+    ref = LQRReference(base, L.TARGET, T.U0, T.Q, T.R, T.U_BOUNDS, reserve=0.25, trim=L.hover_trim,
+                       error_clip=L.ERROR_CLIP)
+    goal = np.array([0.3, 0.0, 5.0, 0.0, 0.0])
+    r = ref.generate([0.0, 0.0, 5.0, 0.0, 0.0], t0=0.0, dt=0.01, steps=800, w_mean=means, target=goal)
+    assert np.abs(r.x[-1, [0, 2]] - goal[[0, 2]]).max() < 0.02
+    assert abs(r.x[-1, 4] - math.atan2(float(gp.predict([[5.0]], return_std=False)[0]), G)) < 0.02  # the trim tilt
+    np.testing.assert_array_equal(ref.target, goal)
+    with pytest.raises(ValueError, match="retrim"):
+        ref.generate(goal, t0=0.0, dt=0.01, steps=2, w_mean=means, target=np.zeros(5), retrim=False)
+    np.testing.assert_array_equal(ref.target, goal)

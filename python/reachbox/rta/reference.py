@@ -112,13 +112,12 @@ class LQRReference:
     ``(x*, u*)`` is ``(target, u_target)``, or with ``trim`` the equilibrium ``trim(target, w)`` for
     the mean disturbance ``w`` at the target (e.g. the tilt and thrust that hover in a steady wind):
     without it a steady disturbance leaves the LQR an offset. ``error_clip`` (n,) bounds the
-    deviation the LQR sees, so that far from the target it does not ask for extreme attitudes.
-    ``gain`` (m, n) replaces the LQR gain (Q, R unused then)."""
+    deviation the LQR sees, so that far from the target it does not ask for extreme attitudes."""
 
     def __init__(self, system: System, target: ArrayLike, u_target: ArrayLike, Q: ArrayLike, R: ArrayLike,
                  u_bounds: tuple[ArrayLike, ArrayLike], *, reserve: float = 0.2,
-                 trim: Callable[[F64], tuple[ArrayLike, ArrayLike]] | None = None,
-                 error_clip: ArrayLike | None = None, gain: ArrayLike | None = None) -> None:
+                 trim: Callable[[F64, F64], tuple[ArrayLike, ArrayLike]] | None = None,
+                 error_clip: ArrayLike | None = None) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         n, m = system.n, system.m
@@ -137,11 +136,7 @@ class LQRReference:
             raise ValueError("u_target must lie inside u_bounds shrunk by the reserve")
         A, B, _ = system.jacobian(self.target, self.u_target, np.zeros(system.p))
         self.A, self.B = A, B
-        # (a given gain replaces the LQR's, e.g. one that makes box tubes contract in chosen
-        # coordinates; it must still stabilise the linearisation)
-        self.K = lqr_gain(A, B, Q, R) if gain is None else _matrix(gain, (m, n), "gain")
-        if gain is not None and np.max(np.linalg.eigvals(A + B @ self.K).real) >= 0:
-            raise ValueError("gain does not stabilise the linearisation at the target (A + B K not Hurwitz)")
+        self.K = lqr_gain(A, B, Q, R)
         if trim is not None and not callable(trim):
             raise TypeError("trim must be a callable (target, w) -> (x_target, u_target)")
         self.trim = trim
@@ -187,11 +182,12 @@ class LQRReference:
         n, p = self.system.n, self.system.p
         x0 = _vector(x0, n, "x0")
         if target is not None:
-            self.target = _vector(target, n, "target")
+            target = _vector(target, n, "target")
+            if self.trim is not None and not retrim:
+                raise ValueError("a new target needs retrim=True (its trim is that target's)")
+            self.target = target
             if self.trim is None:
                 self._now = (self.target, self.u_target)
-            elif not retrim:
-                raise ValueError("a new target needs retrim=True (its trim is that target's)")
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive, got {dt}")
         if retrim:

@@ -165,3 +165,23 @@ def test_asif_bad_input():
         asif.control(0.0, A.X0)
     with pytest.raises(ValueError, match="target"):
         backup.generate(A.X0, t0=0.0, dt=0.05, steps=2, target=np.zeros(3))
+
+
+def test_without_new_certificates_the_last_backup_keeps_the_state_safe(monkeypatch):
+    """No input is certified between t = 2.0 and 2.4 s (6 filter steps, under the 0.5 s horizon):
+    the filter takes an observation each time and follows the last certificate's backup law; the
+    state stays in that certificate's tube at every control instant, h >= 0, no certificate
+    outlived, and certificates resume after the window."""
+    orig = ImplicitASIF.certify
+
+    def certify(self, t, x, u):
+        return None if 2.0 - 1e-9 <= t <= 2.25 + 1e-9 else orig(self, t, x, u)
+
+    monkeypatch.setattr(ImplicitASIF, "certify", certify)
+    run = A.fly(2, t_max=4.0)
+    log = run["_asif"].log
+    blocked = [e for e in log if 2.0 - 1e-9 <= e["t"] <= 2.25 + 1e-9]
+    assert len(blocked) == 6 and all(e["backup"] and e["observed"] and not e["exhausted"] for e in blocked)
+    assert run["backup_used"] == 6 and run["exhausted"] == 0
+    assert run["h_violations"] == 0 and run["tube_escapes"] == 0
+    assert all(e["certified"] for e in log if e["t"] > 2.3)

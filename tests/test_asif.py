@@ -32,7 +32,7 @@ def world_f(x, u, w):
 
 
 def test_certificate_contains_every_trajectory_and_keeps_it_in_the_safety_set():
-    """2000 trajectories of the learned model (GP mean plus a residual signal inside -/+ 3 sigma,
+    """2000 trajectories of the learned model (GP mean plus a residual signal inside the band,
     switching every 10 ms, half of them at the extremes) from the certified state, the held input
     over the period then the certificate's backup law at every RK4 stage: every state inside the
     step enclosures of the tubes that certified it, h >= 0 throughout. A drifting start so that
@@ -61,7 +61,7 @@ def test_certificate_contains_every_trajectory_and_keeps_it_in_the_safety_set():
         def rhs(tt, xx):
             mu, sd = gp.predict(xx[:, 2:3])
             uu = np.tile(cert.u, (N, 1)) if t < asif.period - 1e-12 else cert.backup.control(tt, xx)
-            return world_f(xx, uu, mu + 3.0 * sd * s)
+            return world_f(xx, uu, mu + A.SQRT_BETA * sd * s)
 
         k1 = rhs(t, x)
         k2 = rhs(t + h / 2, x + h / 2 * k1)

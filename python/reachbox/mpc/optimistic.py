@@ -27,7 +27,7 @@ from ..gp import GPBounds, GridPosterior
 from ..system import System, Tube
 from .constraints import Constraint
 from .costs import Cost
-from .problem import TubeMPC
+from .problem import TubeMPC, at_points
 
 F64 = NDArray[np.float64]
 
@@ -176,44 +176,27 @@ class OptimisticMPC:
         fixed_beta = self.p is None
         b0 = (self.beta_max, self.beta_max) if fixed_beta or beta0 is None else tuple(map(float, beta0))
         t0 = time.perf_counter()
-        values: dict = {}
-        derivs: dict = {}
         scale = np.concatenate([half, [1.0, 1.0]])
 
         def split(v):
             return mid + half * v[:-2], (float(v[-2]), float(v[-1]))
 
-        def value(v):
-            """(cost, margins) at v from a plain tube (SLSQP's line search asks only for values;
-            the margins and the probability backed off: SQP accepts small violations, the exact
-            checks do not), or None for an unbounded tube."""
-            key = v.tobytes()
-            if key not in values:
-                if len(values) > 8:
-                    values.clear()
-                u, beta = split(v)
-                try:
-                    J, _, g, _ = self.evaluate(box0, u.reshape(mpc.moves, m), beta, derivatives=False)
-                    back = np.full(g.size, mpc.backoff)
-                    if self.p is not None:
-                        back[-1] = PROBABILITY_BACKOFF
-                    values[key] = (J, g - back)
-                except ValueError:
-                    values[key] = None
-            return values[key]
+        def plain(v):
+            # (the margins and the probability backed off: SQP accepts small violations, the
+            # exact checks do not)
+            u, beta = split(v)
+            J, _, g, _ = self.evaluate(box0, u.reshape(mpc.moves, m), beta, derivatives=False)
+            back = np.full(g.size, mpc.backoff)
+            if self.p is not None:
+                back[-1] = PROBABILITY_BACKOFF
+            return J, g - back
 
-        def derivative(v):
-            """(cost gradient, margins' Jacobian) at v from the tube's sensitivities, or None."""
-            key = v.tobytes()
-            if key not in derivs:
-                derivs.clear()
-                u, beta = split(v)
-                try:
-                    _, dJ, _, G = self.evaluate(box0, u.reshape(mpc.moves, m), beta)
-                    derivs[key] = (dJ * scale, G * scale)
-                except ValueError:
-                    derivs[key] = None
-            return derivs[key]
+        def sensitive(v):
+            u, beta = split(v)
+            _, dJ, _, G = self.evaluate(box0, u.reshape(mpc.moves, m), beta)
+            return dJ * scale, G * scale
+
+        value, derivative = at_points(plain), at_points(sensitive, keep=1)
 
         v0 = np.concatenate([(z0 - mid) / half, b0])
         bounds = [(-1.0, 1.0)] * lo_z.size + ([(self.beta_max, self.beta_max)] * 2 if fixed_beta

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -254,36 +254,17 @@ class TubeMPC:
             z0 = np.clip(z0.ravel(), lo_z, hi_z)
         self._counts = [0, 0]
         t_start = time.perf_counter()
-        values: dict = {}
-        derivs: dict = {}
+        def plain(v):
+            J, _, g, _ = self.evaluate(self.tube(box0, to_u(v)), smooth=True)
+            return J, g - self.backoff
 
-        def value(v):
-            """(cost, margins) at the scaled point v from a plain tube (SLSQP's line search asks
-            only for values), or None for an unbounded tube (or one that left a table): then a
-            large cost and violated margins keep the solver away."""
-            key = v.tobytes()
-            if key not in values:
-                if len(values) > 8:
-                    values.clear()
-                try:
-                    J, _, g, _ = self.evaluate(self.tube(box0, to_u(v)), smooth=True)
-                    values[key] = (J, g - self.backoff)
-                except ValueError:
-                    values[key] = None
-            return values[key]
+        def sensitive(v):
+            _, dJ, _, G = self.evaluate(self.tube(box0, to_u(v), sensitivity=True), smooth=True, derivatives=True)
+            return dJ * half, G * half
 
-        def derivative(v):
-            """(cost gradient, margins' Jacobian) at v from the tube's sensitivities, or None."""
-            key = v.tobytes()
-            if key not in derivs:
-                derivs.clear()
-                try:
-                    _, dJ, _, G = self.evaluate(self.tube(box0, to_u(v), sensitivity=True), smooth=True,
-                                                derivatives=True)
-                    derivs[key] = (dJ * half, G * half)
-                except ValueError:
-                    derivs[key] = None
-            return derivs[key]
+        # (cost, margins) from plain tubes (SLSQP's line search asks only for values) and
+        # (gradient, Jacobian) from sensitivities where it asks for them
+        value, derivative = at_points(plain), at_points(sensitive, keep=1)
 
         v0 = np.where(fixed, 0.0, (z0 - mid) / half)
         r0 = value(v0)
@@ -343,6 +324,27 @@ class TubeMPC:
                          time=time.perf_counter() - t_start, cost=J, margin=worst, solver_success=success,
                          tube_evaluations=self._counts[0], sensitivity_evaluations=self._counts[1], margins=per,
                          solver_rounds=rounds)
+
+
+def at_points(fn: Callable[[F64], Any], keep: int = 9) -> Callable[[F64], Any]:
+    """``fn`` of the solver's scaled point, memoised by the point (the last ``keep`` points:
+    SLSQP asks for the cost and the margins at the same point separately), None where ``fn``
+    raises ValueError (an unbounded tube, or one that left a table): the callers then give the
+    solver a large cost and violated margins."""
+    store: dict = {}
+
+    def get(v: F64) -> Any:
+        key = v.tobytes()
+        if key not in store:
+            if len(store) >= keep:
+                store.clear()
+            try:
+                store[key] = fn(v)
+            except ValueError:
+                store[key] = None
+        return store[key]
+
+    return get
 
 
 #: re-solves with a grown working set before all margins are given (see TubeMPC)

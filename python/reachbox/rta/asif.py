@@ -47,8 +47,8 @@ from numpy.typing import ArrayLike, NDArray
 from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
-from .feedback import FeedbackTube, feedback_tube, with_means
-from .reference import GPMeans, LQRReference, Reference, _vector, coord_value
+from .feedback import FeedbackTube, current_model, feedback_tube
+from .reference import GPMeans, LQRReference, _vector
 
 __all__ = ["Certificate", "ImplicitASIF", "ParabolicSafeSet"]
 
@@ -175,20 +175,11 @@ class ImplicitASIF:
     # -------------------------------------------------------------- learning
     def observe(self, t: float, x: ArrayLike, w: ArrayLike) -> None:
         """Add the observed disturbance values ``w`` (p,) at state ``x`` (time ``t``) to the GPs."""
-        x = _vector(x, self.system.n, "x")
-        w = _vector(w, self.system.p, "w")
-        for k, coords, gp in self.means.parts:
-            q = np.array([[coord_value(c, x) for c in coords]])
-            gp.add(q, np.array([w[k]]), None if gp.time_decay is None else np.array([float(t)]))
+        self.means.observe(t, _vector(x, self.system.n, "x"), w)
 
     def _model(self) -> System:
-        """The model with the GP means traced in (one per data capacity), the data set."""
-        cap = self.means.capacity()
-        model = self._models.get(cap)
-        if model is None:
-            model = self._models[cap] = with_means(self.system, self.means, cap)
-        model.set_params(**self.means.params(cap))
-        return model
+        """The model with the GP means traced in, the current data set."""
+        return current_model(self.system, self.means, self._models)
 
     # -------------------------------------------------------------- certificates
     def certify(self, t: float, x: ArrayLike, u: ArrayLike) -> Certificate | None:
@@ -237,7 +228,7 @@ class ImplicitASIF:
         ``u`` (the input now), ``modified`` (the certified input differs from ``u_des``), ``backup``
         (no new certificate: the last one's backup law is followed), ``exhausted`` (and its
         horizon has run out: nothing certifies the state any more), ``seconds``, ``candidates``
-        (inputs tried, each a fresh pair of validated tubes)."""
+        (inputs tried, each a fresh pair of tubes)."""
         start = time.perf_counter()
         calls = self._calls
         x = _vector(x, self.system.n, "x")

@@ -21,7 +21,7 @@ from ..system import DisturbanceMode, Method, System
 from .invariant import TubeView
 from .reference import GPMeans, Reference
 
-__all__ = ["FeedbackTube", "feedback_tube", "with_means"]
+__all__ = ["FeedbackTube", "current_model", "feedback_tube", "with_means"]
 
 F64 = NDArray[np.float64]
 
@@ -55,6 +55,17 @@ def with_means(system: System, means: GPMeans, cap: int) -> System:
         return system.traced(x, u, [mu[k] + w[k] if k in learned else w[k] for k in range(system.p)], t)
 
     return System(f, n=system.n, m=system.m, p=system.p, name=f"{system.name}_mean_plus_residual")
+
+
+def current_model(system: System, means: GPMeans, cache: dict) -> System:
+    """:func:`with_means` at the means' current capacity (traced once per capacity, kept in
+    ``cache``) with its parameters set to the current data."""
+    cap = means.capacity()
+    model = cache.get(cap)
+    if model is None:
+        model = cache[cap] = with_means(system, means, cap)
+    model.set_params(**means.params(cap))
+    return model
 
 
 def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: Any, *, x0: Any = None,

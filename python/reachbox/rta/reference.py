@@ -295,6 +295,14 @@ class GPMeans:
             out[k] = sum((param(f"gp{k}_a{j}", 0.0) * kk[j] for j in range(cap)), start=0.0)
         return out
 
+    def observe(self, t: float, x: F64, w: ArrayLike) -> None:
+        """Add the observed disturbance values ``w`` (p,) at the (checked) state ``x`` and time
+        ``t`` to the GPs (the constant parts ignore theirs)."""
+        w = _vector(w, self.p, "w")
+        for k, coords, gp in self.parts:
+            q = np.array([[coord_value(c, x) for c in coords]])
+            gp.add(q, np.array([w[k]]), None if gp.time_decay is None else np.array([float(t)]))
+
     def data_version(self) -> tuple:
         """Changes whenever a GP's data do (a key for parameter values computed from them)."""
         return tuple((gp.version, gp.n_observations) for _, _, gp in self.parts)

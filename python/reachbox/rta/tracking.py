@@ -22,9 +22,9 @@ from ..bounds import GridBounds
 from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
-from .feedback import FeedbackTube, feedback_tube, with_means
+from .feedback import FeedbackTube, current_model, feedback_tube
 from .invariant import ControlledTube, TubeView, check_authority, controlled_tube, hold_margin, join
-from .reference import GPMeans, LQRReference, _vector, coord_value
+from .reference import GPMeans, LQRReference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
 
@@ -143,11 +143,7 @@ class TrackingRTA:
 
     def observe(self, t: float, x: ArrayLike, w: ArrayLike) -> None:
         """Add the observed disturbance values ``w`` (p,) at state ``x`` (time ``t``) to the GPs."""
-        x = _vector(x, self.system.n, "x")
-        w = _vector(w, self.system.p, "w")
-        for k, coords, gp in self.means.parts:
-            q = np.array([[coord_value(c, x) for c in coords]])
-            gp.add(q, np.array([w[k]]), None if gp.time_decay is None else np.array([float(t)]))
+        self.means.observe(t, _vector(x, self.system.n, "x"), w)
 
     # -------------------------------------------------------------- Algorithm 4
     def replan(self, t: float, x: ArrayLike) -> Plan:
@@ -199,11 +195,7 @@ class TrackingRTA:
         return tube if self.hold is None else hold_margin(self.system, tube, self.hold, w)
 
     def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> FeedbackTube:
-        cap = self.means.capacity()
-        model = self._models.get(cap)
-        if model is None:
-            model = self._models[cap] = with_means(self.system, self.means, cap)
-        model.set_params(**self.means.params(cap))  # validated once per plan
+        model = current_model(self.system, self.means, self._models)  # (parameters set once per plan)
 
         def piece(ref, box, t_from, k):
             resid = self.bounds.update(t_from + k * self.dt) if tv else w

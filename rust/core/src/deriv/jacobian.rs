@@ -126,15 +126,21 @@ struct Plan {
     moves: bool,
     /// The start: every op that feeds an output (values).
     first: Vec<Step>,
-    /// Column k's steps are `steps[start[k]..start[k + 1]]`, the tangents it resets after it
-    /// `clear[clear_start[k]..clear_start[k + 1]]`, its outputs `(row, op)` (the others are 0)
-    /// `outs[out_start[k]..out_start[k + 1]]`.
-    start: Vec<usize>,
+    /// The columns that write something, in the sweep's order (the others are 0).
+    cols: Vec<Column>,
     steps: Vec<Step>,
-    clear_start: Vec<usize>,
     clear: Vec<u32>,
-    out_start: Vec<usize>,
     outs: Vec<(u32, u32)>,
+}
+
+/// One column of a [`Plan`]: its variable, its steps `steps[steps.0..steps.1]`, the tangents it
+/// resets after it `clear[clear.0..clear.1]` and its outputs `(row, op)` `outs[outs.0..outs.1]`.
+#[derive(Clone, Copy, Debug)]
+struct Column {
+    var: u32,
+    steps: (u32, u32),
+    clear: (u32, u32),
+    outs: (u32, u32),
 }
 
 /// The steps of the ascending op list `list`: a `sin` / `cos` pair (both listed) as one
@@ -215,17 +221,21 @@ impl Plan {
                 }
             }
         }
-        let (mut start, mut clear_start, mut out_start) = (vec![0], vec![0], vec![0]);
-        let (mut all, mut clear, mut outs) = (vec![], vec![], vec![]);
-        for (col, st) in cols.iter().zip(col_steps) {
+        let (mut columns, mut all, mut clear, mut outs) = (vec![], vec![], vec![], vec![]);
+        let end = |v: usize| v as u32;
+        for (k, (col, st)) in cols.iter().zip(col_steps).enumerate() {
+            // a column without steps has no outputs and no resets either (both are its ops)
+            if st.is_empty() {
+                continue;
+            }
+            let (s0, c0, o0) = (end(all.len()), end(clear.len()), end(outs.len()));
             all.extend(st);
             clear.extend(col.iter().filter(|&&i| read_outside[i as usize]));
             outs.extend(tape.outputs().iter().enumerate().filter(|(_, o)| col.binary_search(o).is_ok()).map(|(r, &o)| (r as u32, o)));
-            start.push(all.len());
-            clear_start.push(clear.len());
-            out_start.push(outs.len());
+            let var = order.map_or(k, |o| o[k]) as u32;
+            columns.push(Column { var, steps: (s0, end(all.len())), clear: (c0, end(clear.len())), outs: (o0, end(outs.len())) });
         }
-        Plan { order: order.map(|o| o.to_vec()), moves, first, start, steps: all, clear_start, clear, out_start, outs }
+        Plan { order: order.map(|o| o.to_vec()), moves, first, cols: columns, steps: all, clear, outs }
     }
 
     fn is_for(&self, order: Option<&[usize]>, moves: bool) -> bool {
@@ -367,14 +377,22 @@ fn sweep_inline<T: Tangent>(
     }
     let zero = T::constant(0.0);
     out.fill(zero);
-    for k in 0..vars {
-        let j = order.map_or(k, |o| o[k]);
-        // SAFETY: j < vars (the order's entries were checked above)
+    /// # Safety
+    /// `a <= b <= list.len()`
+    #[inline(always)]
+    unsafe fn range<E>(list: &[E], (a, b): (u32, u32)) -> &[E] {
+        unsafe { list.get_unchecked(a as usize..b as usize) }
+    }
+    for col in &plan.cols {
+        let j = col.var as usize;
+        // only the column's own seed reads its variable's value (a skipped column's is unread)
         if let Some(f) = finish {
             unsafe { *s.vars.get_unchecked_mut(j) = *f.get_unchecked(j) };
         }
         let seed = Dual { v: unsafe { *s.vars.get_unchecked(j) }, d: T::constant(1.0) };
-        for st in &plan.steps[plan.start[k]..plan.start[k + 1]] {
+        // SAFETY: a column's ranges lie in the plan's lists (built together); j < vars (the
+        // order's entries were checked above)
+        for st in unsafe { range(&plan.steps, col.steps) } {
             match *st {
                 Step::Copy(i, a) => set!(d[i] = get!(d[a])),
                 Step::Negate(i, a) => set!(d[i] = get!(d[a]).neg()),
@@ -407,11 +425,11 @@ fn sweep_inline<T: Tangent>(
                 }
             }
         }
-        for &(row, o) in &plan.outs[plan.out_start[k]..plan.out_start[k + 1]] {
+        for &(row, o) in unsafe { range(&plan.outs, col.outs) } {
             let dv = get!(d[o]);
             unsafe { *out.get_unchecked_mut(row as usize * vars + j) = dv };
         }
-        for &i in &plan.clear[plan.clear_start[k]..plan.clear_start[k + 1]] {
+        for &i in unsafe { range(&plan.clear, col.clear) } {
             set!(d[i] = zero);
         }
     }

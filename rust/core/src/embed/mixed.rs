@@ -272,15 +272,19 @@ impl<'a> MixedEmbedding<'a> {
         let vars = n + m + p;
         // the box (X hulled with x_r for the Jacobian, `X - x_r` of both for the inputs over the
         // box and for the faces), the reference as a point box (for the bounds at it)
+        // (every slice cut to n first: the loop then runs without bounds checks)
+        let (lo, hi, xr) = (&lo[..n], &hi[..n], &xr[..n]);
+        let (wx, wz, wc) = (&mut ws.x[..n], &mut ws.z[..n], &mut ws.c[..n]);
+        let (wdx, wdxb, wr) = (&mut ws.dx[..n], &mut ws.dxb[..n], &mut ws.xr_box[..n]);
         for j in 0..n {
             let (x, r) = (Interval::hull_of(lo[j], hi[j]), Interval::point(xr[j]));
             let z = x.hull(r);
-            ws.x[j] = x;
-            ws.z[j] = z;
-            ws.c[j] = xr[j];
-            ws.dx[j] = z.sub(r);
-            ws.dxb[j] = x.sub(r);
-            ws.xr_box[j] = r;
+            wx[j] = x;
+            wz[j] = z;
+            wc[j] = xr[j];
+            wdx[j] = z.sub(r);
+            wdxb[j] = x.sub(r);
+            wr[j] = r;
         }
         for l in 0..m {
             ws.ur[l] = u[l].mid().clamp(u[l].lo, u[l].hi);

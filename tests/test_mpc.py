@@ -173,6 +173,27 @@ def test_a_solver_failure_is_a_status(bike):
     assert not res.feasible and res.status and res.margin < 0
 
 
+def test_a_hopeless_start_is_abandoned_by_the_screen_and_a_reachable_one_is_not(bike):
+    """``screen=(k, d)``: a start whose smallest margin stays below -d for k iterations is
+    abandoned (a status, an infeasible plan, k iterations); a problem that becomes feasible is
+    solved exactly as without the screen."""
+    far = [OBSTACLE, FinalIn([50.0, 50.0], [51.0, 51.0], dims=[0, 1])]  # 45 m beyond reach
+    plain = problem(bike, constraints=far, max_iter=40).solve(BOX0)
+    screened = problem(bike, constraints=far, max_iter=40, screen=(5, 1.0)).solve(BOX0)
+    assert not plain.feasible and not screened.feasible
+    assert screened.status.startswith("abandoned") and screened.iterations == 5, screened.status
+    assert plain.iterations > 5 and not plain.status.startswith("abandoned")
+    # (deeper than the start ever is: never abandoned)
+    assert not problem(bike, constraints=far, max_iter=8, screen=(5, 1e6)).solve(BOX0).status.startswith("abandoned")
+    # the reachable problem: the same plan, bit for bit, with and without the screen
+    a = problem(bike).solve(BOX0)
+    b = problem(bike, screen=(5, 1.0)).solve(BOX0)
+    assert a.feasible and b.feasible and np.array_equal(a.u, b.u) and a.iterations == b.iterations
+    for bad in (0, (0, 1.0), (5, -1.0), (5,), (5, float("nan"))):
+        with pytest.raises(ValueError, match="screen must be None or"):
+            problem(bike, screen=bad)
+
+
 def test_bad_input(bike):
     with pytest.raises(ValueError, match="inverted box"):
         Avoid([1.0, 0.0], [0.0, 1.0], dims=[0, 1])

@@ -68,7 +68,11 @@ class TubeMPC:
     of its constraint count, and most margins of a tube (every box against every obstacle) are
     far from active (icy-road study: SLSQP 8.8 s of 28 s with all margins, 0.15 s with 64).
     ``None``: all margins. Only the solver's view changes; the plan is re-verified against every
-    constraint.
+    constraint. ``screen=(k, d)`` (default None: never): a start whose smallest margin (over all
+    margins, not only the working set) stays below ``-d`` at every one of its first ``k``
+    iterations is abandoned (status "abandoned: ..."), as a hopeless goal problem of Algorithm 1
+    otherwise runs to the iteration limit in every working-set round (icy road: starts that became
+    feasible were within 1.9 of it by iteration 20, hopeless ones 3.6-68 away).
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,
@@ -77,7 +81,7 @@ class TubeMPC:
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
                  tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
                  aggregate: bool = False, restart_margin: float = math.inf, verify_method: str | None = None,
-                 working_set: int | None = 64) -> None:
+                 working_set: int | None = 64, screen: tuple[int, float] | None = None) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -132,6 +136,14 @@ class TubeMPC:
                                         or working_set < 1):
             raise ValueError(f"working_set must be an integer >= 1 or None, got {working_set!r}")
         self.working_set = None if working_set is None else int(working_set)
+        if screen is not None:
+            ok = isinstance(screen, (tuple, list)) and len(screen) == 2
+            k, d = screen if ok else (None, None)
+            if not (ok and isinstance(k, (int, np.integer)) and not isinstance(k, bool) and k >= 1
+                    and isinstance(d, (int, float)) and math.isfinite(d) and d >= 0):
+                raise ValueError(f"screen must be None or (iterations >= 1, margin >= 0), got {screen!r}")
+            screen = (int(k), float(d))
+        self.screen = screen
         if not (isinstance(restart_margin, (int, float)) and restart_margin >= 0):
             raise ValueError(f"restart_margin must be a number >= 0, got {restart_margin!r}")
         self.restart_margin = float(restart_margin)
@@ -282,13 +294,27 @@ class TubeMPC:
             class _Stop(Exception):
                 pass
 
+            # the screen: the best smallest margin (every margin, not only the working set's)
+            # over the iterations of this start (see the class docs)
+            seen = {"iterations": 0, "best": -math.inf}
+
             def callback(vk, *a):
+                seen["iterations"] += 1
                 if self.time_limit is not None and time.perf_counter() - t_start > self.time_limit:
-                    raise _Stop(vk.copy())
+                    raise _Stop(vk.copy(), False, "time limit")
+                if self.screen is None:
+                    return
+                r = value(vk)
+                if r is not None and r[1].size:
+                    seen["best"] = max(seen["best"], float(r[1].min()) + self.backoff)
+                its, depth = self.screen
+                if seen["iterations"] >= its and seen["best"] < -depth:
+                    raise _Stop(vk.copy(), False, f"abandoned: the smallest margin stayed below {-depth:g} for "
+                                                  f"{its} iterations (best {seen['best']:.3g})")
 
             # the margins handed to the solver: all, or a working set grown by what it violates
             active = None if self.working_set is None or ncon <= self.working_set else _nearest(r0[1], self.working_set)
-            v, rounds = v0, 0
+            v, rounds, sum_nit = v0, 0, 0
             for rnd in range(WORKING_SET_ROUNDS + 1):
                 sel = slice(None) if active is None else active
                 k = ncon if active is None else active.size
@@ -301,8 +327,10 @@ class TubeMPC:
                                    callback=callback, options={"maxiter": self.max_iter, "ftol": self.tol})
                     v, status, success = res.x, str(res.message), bool(res.success)
                     iterations += int(res.nit)
+                    sum_nit += int(res.nit)
                 except _Stop as e:
-                    v, status, success = e.args[0], "time limit", False
+                    v, success, status = e.args
+                    iterations += seen["iterations"] - sum_nit  # (the interrupted round's)
                     break
                 r = value(v)
                 if active is None or r is None:

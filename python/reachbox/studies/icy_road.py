@@ -81,7 +81,13 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
     # (a 1 cm backoff: without it SLSQP can end exploration plans a hair short of the safe set, the
     # exact re-verification rejects them, and seed 1 explores for 40 steps; with 2 cm seed 10 does)
     kw = dict(max_iter=max_iter, restarts=sides, restart_margin=1.0, backoff=0.01)
-    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]), **kw)
+    # the goal problem's screen (TubeMPC(screen=)): while exploring, the goal problem is hopeless and
+    # would run to the iteration limit in every working-set round (MPC step median 189 -> 114 ms over
+    # the 20 seeds). It costs seed 13 a move (6 instead of 5: a goal attempt 3.7 from feasible after
+    # 40 iterations became feasible after 97); the other 19 runs are the same. Not the explore
+    # problem: a slow success abandoned there becomes a fallback move.
+    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]),
+                       screen=(20, 3.0), **kw)
     explore = CenterStd(learn, dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)
     brake = lambda x: np.array([float(np.clip(-x[3] / TS, -600.0, 600.0)), 0.0])

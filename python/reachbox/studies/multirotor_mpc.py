@@ -99,7 +99,12 @@ def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, ma
     hover = np.array([[G - _mean(learn[1], X0[2]), 0.0]] * MOVES)
     sides = [hover] + [hover + [[4.0, d]] for d in (0.4, -0.4)] + [hover + [[10.0, 0.0]]]
     kw = dict(max_iter=max_iter, restarts=sides, restart_margin=1.0)
-    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance(GOAL_CENTER), **kw)
+    # the goal problem's screen (TubeMPC(screen=), as the icy road's): 72 % of the hopeless goal
+    # attempts are more than 1 from feasible after 20 iterations (MPC step median 280 -> 176 ms over
+    # the 20 seeds); seed 19 then reaches the goal in 21 moves instead of 18, the other 19 runs are
+    # the same.
+    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance(GOAL_CENTER),
+                       screen=(20, 1.0), **kw)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], CenterSum(2, -1.0), **kw)
 
     def safety(x):

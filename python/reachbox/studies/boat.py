@@ -100,8 +100,8 @@ def run_boat(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_iter
     # re-verification rejects the plan; all margins to the solver: with the 64 nearest, seed 4
     # found no plan across the river in 40 moves)
     kw = dict(max_iter=max_iter, restarts=starts, restart_margin=5.0, backoff=0.05, working_set=None)
-    # the goal problem's screen (TubeMPC(screen=)), at the restart margin (the runs are the same)
-    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], cost, screen=(20, 5.0), **kw)
+    # (no screen of the goal problem, TubeMPC(screen=): at (20, 5) seed 4 crosses in 40 moves, not 22)
+    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], cost, **kw)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], cost, **kw)
     ctrl = SafeLearningController(goal_mpc, safe_mpc, station_keeping(lx))
     x0 = X0 + rng.uniform(-X0_HALF, X0_HALF)

@@ -71,8 +71,9 @@ class TubeMPC:
     constraint. ``screen=(k, d)`` (default None: never): a start whose smallest margin (over all
     margins, not only the working set) stays below ``-d`` at every one of its first ``k``
     iterations is abandoned (status "abandoned: ..."), as a hopeless goal problem of Algorithm 1
-    otherwise runs to the iteration limit in every working-set round (icy road: starts that became
-    feasible were within 1.9 of it by iteration 20, hopeless ones 3.6-68 away).
+    otherwise runs to the iteration limit in every working-set round. A heuristic: in the icy road
+    10 of 11 goal attempts that became feasible were within 1.9 of it by iteration 20 and the
+    hopeless ones 3.6-68 away, but one 3.7 away became feasible after 97 iterations.
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,

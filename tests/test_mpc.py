@@ -11,6 +11,7 @@ from reachbox.gp import GaussianProcess
 from reachbox.models import bicycle
 from reachbox.montecarlo import disturbance_signals, monte_carlo_escape
 from reachbox.mpc import Avoid, CenterStd, CenterSum, FinalIn, FinalInAny, GoalDistance, StayIn, TubeMPC
+from reachbox.mpc.constraints import AvoidAll
 
 W = rb.ConstantBounds([-0.3], [0.3])
 U_BOUNDS = ([-600.0, -np.pi / 3], [600.0, np.pi / 3])
@@ -94,6 +95,36 @@ def test_smooth_margins_are_lower_bounds(bike):
             for tau in (1e-3, 0.05, 1.0):
                 assert (c.margins(tube.lower, tube.upper, None, None, tau).g
                         <= c.margins(tube.lower, tube.upper, None, None, None).g + 1e-12).all()
+
+
+def test_separation_margins_are_the_face_formulas():
+    """The engine's separation margins (``AvoidAll``) against the definitions written in numpy:
+    every sample box and the hull of consecutive ones, the max of the 2d face separations, its
+    log-sum-exp bound and that bound's derivative (a hull's end carries its box's derivative)."""
+    from reachbox.mpc.constraints import smooth_max
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        K, n, nz, k = int(rng.integers(1, 20)), 4, int(rng.integers(1, 9)), int(rng.integers(1, 4))
+        lo = rng.normal(size=(K + 1, n)) * 2
+        hi = lo + rng.uniform(0, 1, size=(K + 1, n))
+        dlo, dhi = rng.normal(size=(K + 1, n, nz)), rng.normal(size=(K + 1, n, nz))
+        olo = rng.normal(size=(k, 2))
+        ohi = olo + rng.uniform(0.1, 2.0, size=(k, 2))
+        dims = rng.choice(n, 2, replace=False)
+        c = AvoidAll([Avoid(a, b, dims=dims) for a, b in zip(olo, ohi)])
+        pick_lo, pick_hi = lo[:-1] <= lo[1:], hi[:-1] >= hi[1:]
+        L = np.concatenate([lo, np.minimum(lo[:-1], lo[1:])])
+        H = np.concatenate([hi, np.maximum(hi[:-1], hi[1:])])
+        dL = np.concatenate([dlo, np.where(pick_lo[..., None], dlo[:-1], dlo[1:])])
+        dH = np.concatenate([dhi, np.where(pick_hi[..., None], dhi[:-1], dhi[1:])])
+        a = np.concatenate([olo[None] - H[:, None, dims], L[:, None, dims] - ohi[None]], axis=2)  # (B, k, 2d)
+        np.testing.assert_array_equal(c.margins(lo, hi, None, None, None).g, a.max(axis=2).ravel())
+        tau = float(rng.choice([0.01, 0.3]))
+        v, w = smooth_max(a, tau)
+        da = np.concatenate([-dH[:, dims], dL[:, dims]], axis=1)  # (B, 2d, nz)
+        m = c.margins(lo, hi, dlo, dhi, tau)
+        np.testing.assert_allclose(m.g, v.ravel(), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(m.G, np.einsum("bkj,bjz->bkz", w, da).reshape(-1, nz), rtol=1e-12, atol=1e-12)
 
 
 def test_a_solve_avoids_the_obstacle_on_the_true_system(bike):

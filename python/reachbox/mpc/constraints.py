@@ -23,6 +23,8 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .. import _core
+
 F64 = NDArray[np.float64]
 
 __all__ = ["Constraint", "Avoid", "AvoidAll", "FinalIn", "FinalInAny", "StayIn", "smooth_max", "smooth_min"]
@@ -215,18 +217,17 @@ class AvoidAll(Constraint):
 
 
 def _separations(olo: F64, ohi: F64, i: F64, lo, hi, dlo, dhi, tau) -> Margins:
-    """Separation margins of every box (samples and step hulls) from every obstacle (k, d)."""
-    L, H, dL, dH = _step_hulls(lo, hi, dlo, dhi)
-    # per box and obstacle: the 2d face separations (obstacle below the box, box below it)
-    a = np.concatenate([olo[None] - H[:, None, i], L[:, None, i] - ohi[None]], axis=2)  # (B, k, 2d)
-    if tau is None:
-        return Margins(a.max(axis=2).ravel(), None)
-    g, wts = smooth_max(a, tau)  # (B, k), (B, k, 2d)
-    G = None
-    if dL is not None:
-        da = np.concatenate([-dH[:, i], dL[:, i]], axis=1)  # (B, 2d, nz)
-        G = np.einsum("bkj,bjz->bkz", wts, da).reshape(-1, da.shape[-1])
-    return Margins(g.ravel(), G)
+    """Separation margins of every box (samples and step hulls) from every obstacle (k, d):
+    ``max_f a_f`` over the 2d face separations (exact) or its log-sum-exp lower bound
+    (:func:`smooth_max`'s formula) and that bound's derivative, box-major (in the engine:
+    ``reachbox_core::margins``, the same numbers as the numpy formulas, ~4x faster)."""
+    dims = [int(v) for v in i]
+    con = np.ascontiguousarray
+    if dlo is None or tau is None:
+        g, _ = _core.separations(con(olo), con(ohi), dims, con(lo), con(hi), None, None, tau)
+        return Margins(g, None)
+    g, G = _core.separations(con(olo), con(ohi), dims, con(lo), con(hi), con(dlo), con(dhi), tau)
+    return Margins(g, G)
 
 
 class FinalInAny(Constraint):

@@ -9,6 +9,7 @@
 //! * [`embed`]: the face-based embedding vector field (Theorems 1 and 5).
 //! * [`integrate`]: Euler / RK4 tubes, point simulation and rayon batches (lock-step lanes).
 //! * [`simd`]: run-time choice of the instruction set for the lane loops.
+//! * [`margins`]: box-obstacle separation margins of a tube (tube MPC's `Avoid`).
 
 pub mod bounds;
 pub mod decomp;
@@ -16,6 +17,7 @@ pub mod deriv;
 pub mod embed;
 pub mod integrate;
 pub mod interval;
+pub mod margins;
 pub mod simd;
 pub mod names;
 pub mod ops;

@@ -6,7 +6,8 @@
 //!
 //! One module per area: `tape` (the model: evaluation, embedding, tubes, simulation), `derivatives`
 //! (its Jacobians), `prepared` (tube calls with the fixed arguments validated once), `bounds`,
-//! `intervals` (elementwise interval functions and decompositions), `convert` (arrays in and out,
+//! `intervals` (elementwise interval functions and decompositions), `margins` (tube MPC's
+//! separation margins), `convert` (arrays in and out,
 //! size checks), `errors` (core errors to Python exceptions), `pool` (recycled result memory).
 
 mod bounds;
@@ -14,6 +15,7 @@ mod convert;
 mod derivatives;
 mod errors;
 mod intervals;
+mod margins;
 mod pool;
 mod prepared;
 mod tape;
@@ -41,6 +43,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(d_mul, m)?)?;
     m.add_function(wrap_pyfunction!(interval_op, m)?)?;
     m.add_function(wrap_pyfunction!(tape::recorded_steps, m)?)?;
+    m.add_function(wrap_pyfunction!(margins::separations, m)?)?;
     let codes = PyDict::new(m.py());
     for (name, code, arity) in OPCODES {
         codes.set_item(*name, (*code, *arity))?;

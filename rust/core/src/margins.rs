@@ -1,0 +1,167 @@
+//! Box-obstacle separation margins of a tube, for tube MPC (`reachbox.mpc.Avoid`, thesis eq. 3.8).
+//!
+//! The boxes checked are every sample box of the tube and the hull of every two consecutive ones
+//! (`2 rows - 1` boxes, samples first). A box `[L, H]` is separated from an obstacle `[O_lo, O_hi]`
+//! over the coordinates `dims` when one of its `2d` face separations is positive: `O_lo,f -
+//! H_dims[f]` (the obstacle above the box in that coordinate), then `L_dims[f] - O_hi,f` (below).
+//! The margin is their maximum (exact), or the log-sum-exp lower bound of it with temperature tau,
+//! `top + tau ln sum exp((a - top) / tau) - tau ln(2d)`, whose derivative along the inputs is the
+//! softmax-weighted sum of the faces' derivatives. A hull's end takes the derivative of the box
+//! end it is (the earlier box at a tie).
+
+/// The tube's box ends: `lo`, `hi` of `rows x n`; with derivatives `dlo`, `dhi` of `rows x n x nz`.
+pub struct Ends<'a> {
+    pub lo: &'a [f64],
+    pub hi: &'a [f64],
+    pub d: Option<(&'a [f64], &'a [f64])>,
+    pub rows: usize,
+    pub n: usize,
+    pub nz: usize,
+}
+
+/// The margins of every box `b` (samples, then hulls) and obstacle `j` (`olo`, `ohi`: `k x d`) at
+/// `g[b * k + j]`, and with derivatives their rows `jac[(b * k + j) * nz ..]` (smooth margins
+/// only: `tau` given). `g` has `(2 rows - 1) k` entries, `jac` that times `nz`.
+pub fn separations(olo: &[f64], ohi: &[f64], dims: &[usize], t: &Ends, tau: Option<f64>, g: &mut [f64], jac: &mut [f64]) {
+    let (d, n, nz) = (dims.len(), t.n, t.nz);
+    let k = if d == 0 { 0 } else { olo.len() / d };
+    let boxes = if t.rows == 0 { 0 } else { 2 * t.rows - 1 };
+    assert!(olo.len() == k * d && ohi.len() == k * d && dims.iter().all(|&i| i < n), "separations: obstacles");
+    assert!(t.lo.len() == t.rows * n && t.hi.len() == t.rows * n && g.len() == boxes * k, "separations: ends");
+    let derivs = t.d.filter(|_| tau.is_some());
+    if let Some((dlo, dhi)) = derivs {
+        assert!(dlo.len() == t.rows * n * nz && dhi.len() == t.rows * n * nz && jac.len() == boxes * k * nz, "separations: derivatives");
+    }
+    // per box: its ends and, for each end, the sample row whose derivative it has
+    let (mut l, mut h) = (vec![0.0; n], vec![0.0; n]);
+    let (mut l_row, mut h_row) = (vec![0usize; n], vec![0usize; n]);
+    let (mut a, mut e) = (vec![0.0; 2 * d], vec![0.0; 2 * d]);
+    let log_faces = ((2 * d) as f64).ln();
+    for b in 0..boxes {
+        for i in 0..n {
+            if b < t.rows {
+                (l[i], h[i], l_row[i], h_row[i]) = (t.lo[b * n + i], t.hi[b * n + i], b, b);
+            } else {
+                let c = b - t.rows;
+                let (l0, l1, h0, h1) = (t.lo[c * n + i], t.lo[(c + 1) * n + i], t.hi[c * n + i], t.hi[(c + 1) * n + i]);
+                (l[i], l_row[i]) = if l0 <= l1 { (l0, c) } else { (l1, c + 1) };
+                (h[i], h_row[i]) = if h0 >= h1 { (h0, c) } else { (h1, c + 1) };
+            }
+        }
+        for j in 0..k {
+            for f in 0..d {
+                a[f] = olo[j * d + f] - h[dims[f]];
+                a[d + f] = l[dims[f]] - ohi[j * d + f];
+            }
+            let top = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let out = b * k + j;
+            let Some(tau) = tau else {
+                g[out] = top;
+                continue;
+            };
+            let mut s = 0.0;
+            for (ef, &af) in e.iter_mut().zip(&a) {
+                // (exp(0) is 1 and exp below -746 is 0 exactly: most faces at a small tau)
+                let z = (af - top) / tau;
+                *ef = if z == 0.0 { 1.0 } else if z < -746.0 { 0.0 } else { z.exp() };
+                s += *ef;
+            }
+            // (ln 1 = 0 exactly: one face dominates)
+            g[out] = top + tau * if s == 1.0 { 0.0 } else { s.ln() } - tau * log_faces;
+            if let Some((dlo, dhi)) = derivs {
+                let row = &mut jac[out * nz..(out + 1) * nz];
+                row.fill(0.0);
+                for f in 0..2 * d {
+                    let w = e[f] / s;
+                    // face f < d reads -dH of coordinate dims[f], face d + f dL of dims[f]
+                    let (i, upper) = if f < d { (dims[f], true) } else { (dims[f - d], false) };
+                    let (src, r, sign) = if upper { (dhi, h_row[i], -w) } else { (dlo, l_row[i], w) };
+                    let dz = &src[(r * n + i) * nz..(r * n + i + 1) * nz];
+                    for (o, &v) in row.iter_mut().zip(dz) {
+                        *o += sign * v;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::Rng;
+
+    /// A brute-force margin of one box: max over the faces, written from the definition.
+    fn face_max(olo: &[f64], ohi: &[f64], dims: &[usize], l: &[f64], h: &[f64]) -> f64 {
+        let mut m = f64::NEG_INFINITY;
+        for (f, &i) in dims.iter().enumerate() {
+            m = m.max(olo[f] - h[i]).max(l[i] - ohi[f]);
+        }
+        m
+    }
+
+    #[test]
+    fn exact_margins_are_the_face_maximum_of_samples_and_hulls() {
+        let mut r = Rng::new(5);
+        let (rows, n, dims) = (6, 3, [2usize, 0]);
+        let lo: Vec<f64> = (0..rows * n).map(|_| r.uniform(-2.0, 2.0)).collect();
+        let hi: Vec<f64> = lo.iter().map(|&v| v + r.uniform(0.0, 1.0)).collect();
+        let (olo, ohi) = (vec![-0.5, 0.0, 1.0, -1.0], vec![0.5, 1.0, 1.5, 0.0]);
+        let t = Ends { lo: &lo, hi: &hi, d: None, rows, n, nz: 0 };
+        let mut g = vec![0.0; (2 * rows - 1) * 2];
+        separations(&olo, &ohi, &dims, &t, None, &mut g, &mut []);
+        for b in 0..2 * rows - 1 {
+            let (l, h): (Vec<f64>, Vec<f64>) = if b < rows {
+                (lo[b * n..(b + 1) * n].to_vec(), hi[b * n..(b + 1) * n].to_vec())
+            } else {
+                let c = b - rows;
+                ((0..n).map(|i| lo[c * n + i].min(lo[(c + 1) * n + i])).collect(), (0..n).map(|i| hi[c * n + i].max(hi[(c + 1) * n + i])).collect())
+            };
+            for j in 0..2 {
+                assert_eq!(g[b * 2 + j], face_max(&olo[j * 2..j * 2 + 2], &ohi[j * 2..j * 2 + 2], &dims, &l, &h));
+            }
+        }
+    }
+
+    #[test]
+    fn smooth_margins_bound_the_exact_ones_and_their_derivative_is_the_finite_difference() {
+        let mut r = Rng::new(8);
+        let (rows, n, nz, dims) = (5, 2, 3, [0usize, 1]);
+        let lo: Vec<f64> = (0..rows * n).map(|_| r.uniform(-2.0, 2.0)).collect();
+        let hi: Vec<f64> = lo.iter().map(|&v| v + r.uniform(0.1, 1.0)).collect();
+        // the ends move linearly along z: lo(z) = lo + dlo z
+        let dlo: Vec<f64> = (0..rows * n * nz).map(|_| r.uniform(-1.0, 1.0)).collect();
+        let dhi: Vec<f64> = (0..rows * n * nz).map(|_| r.uniform(-1.0, 1.0)).collect();
+        let (olo, ohi) = (vec![-0.3, -0.2], vec![0.4, 0.6]);
+        let tau = 0.3;
+        let boxes = 2 * rows - 1;
+        let eval = |z: &[f64]| {
+            let at = |v: &[f64], dv: &[f64]| -> Vec<f64> { (0..rows * n).map(|e| v[e] + (0..nz).map(|q| dv[e * nz + q] * z[q]).sum::<f64>()).collect() };
+            let (l, h) = (at(&lo, &dlo), at(&hi, &dhi));
+            let (mut g, mut ge) = (vec![0.0; boxes], vec![0.0; boxes]);
+            separations(&olo, &ohi, &dims, &Ends { lo: &l, hi: &h, d: None, rows, n, nz }, Some(tau), &mut g, &mut []);
+            separations(&olo, &ohi, &dims, &Ends { lo: &l, hi: &h, d: None, rows, n, nz }, None, &mut ge, &mut []);
+            (g, ge)
+        };
+        let (g, ge) = eval(&[0.0; 3]);
+        assert!(g.iter().zip(&ge).all(|(s, e)| s <= e), "the soft max is a lower bound");
+        let mut jac = vec![0.0; boxes * nz];
+        let mut g2 = vec![0.0; boxes];
+        separations(&olo, &ohi, &dims, &Ends { lo: &lo, hi: &hi, d: Some((&dlo, &dhi)), rows, n, nz }, Some(tau), &mut g2, &mut jac);
+        assert_eq!(g, g2);
+        for q in 0..nz {
+            let step = 1e-6;
+            let mut zp = [0.0; 3];
+            zp[q] = step;
+            let mut zm = [0.0; 3];
+            zm[q] = -step;
+            let (gp, _) = eval(&zp);
+            let (gm, _) = eval(&zm);
+            for b in 0..boxes {
+                let fd = (gp[b] - gm[b]) / (2.0 * step);
+                // (a hull's end switches rows at a tie: away from ties the derivative is smooth)
+                assert!((fd - jac[b * nz + q]).abs() <= 1e-6 * (1.0 + fd.abs()), "box {b} dir {q}: {fd} vs {}", jac[b * nz + q]);
+            }
+        }
+    }
+}

@@ -143,15 +143,23 @@ class _Inclusion(Constraint):
     def _boxes(self, lo, hi, dlo, dhi):
         raise NotImplementedError
 
+    def _sides(self, n: int):
+        # the coordinates of the finite ends (an unbounded side constrains nothing) and those
+        # ends, kept per n (margins are evaluated many times per solve)
+        cached = getattr(self, "_cached_sides", None)
+        if cached is None or cached[0] != n:
+            i = self._idx(n)
+            a, b = np.isfinite(self.lower), np.isfinite(self.upper)
+            cached = self._cached_sides = (n, i[a], self.lower[a], i[b], self.upper[b])
+        return cached[1:]
+
     def margins(self, lo, hi, dlo, dhi, tau):
         L, H, dL, dH = self._boxes(lo, hi, dlo, dhi)
-        i = self._idx(lo.shape[1])
-        # finite ends only (an unbounded side constrains nothing)
-        a, b = np.isfinite(self.lower), np.isfinite(self.upper)
-        g = np.concatenate([(L[:, i] - self.lower)[:, a].ravel(), (self.upper - H[:, i])[:, b].ravel()])
+        ia, la, ib, ub = self._sides(lo.shape[1])
+        g = np.concatenate([(L[:, ia] - la).ravel(), (ub - H[:, ib]).ravel()])
         G = None
         if dL is not None:
-            G = np.concatenate([dL[:, i][:, a].reshape(-1, dL.shape[-1]), -dH[:, i][:, b].reshape(-1, dH.shape[-1])])
+            G = np.concatenate([dL[:, ia].reshape(-1, dL.shape[-1]), -dH[:, ib].reshape(-1, dH.shape[-1])])
         return Margins(g, G)
 
 

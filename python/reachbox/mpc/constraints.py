@@ -132,6 +132,7 @@ class _Inclusion(Constraint):
 
     def __init__(self, lower: ArrayLike, upper: ArrayLike, dims: Sequence[int] | None = None) -> None:
         self.lower, self.upper, self.dims = _box_pair(lower, upper, dims, type(self).__name__)
+        self._cached_sides = None
 
     def _width(self) -> int:
         return self.lower.shape[0]
@@ -146,7 +147,7 @@ class _Inclusion(Constraint):
     def _sides(self, n: int):
         # the coordinates of the finite ends (an unbounded side constrains nothing) and those
         # ends, kept per n (margins are evaluated many times per solve)
-        cached = getattr(self, "_cached_sides", None)
+        cached = self._cached_sides
         if cached is None or cached[0] != n:
             i = self._idx(n)
             a, b = np.isfinite(self.lower), np.isfinite(self.upper)
@@ -229,12 +230,9 @@ def _separations(olo: F64, ohi: F64, i: F64, lo, hi, dlo, dhi, tau) -> Margins:
     ``max_f a_f`` over the 2d face separations (exact) or its log-sum-exp lower bound
     (:func:`smooth_max`'s formula) and that bound's derivative, box-major (in the engine:
     ``reachbox_core::margins``, the same numbers as the numpy formulas, ~4x faster)."""
-    dims = [int(v) for v in i]
     con = np.ascontiguousarray
-    if dlo is None or tau is None:
-        g, _ = _core.separations(con(olo), con(ohi), dims, con(lo), con(hi), None, None, tau)
-        return Margins(g, None)
-    g, G = _core.separations(con(olo), con(ohi), dims, con(lo), con(hi), con(dlo), con(dhi), tau)
+    d = (con(dlo), con(dhi)) if dlo is not None and tau is not None else (None, None)
+    g, G = _core.separations(con(olo), con(ohi), [int(v) for v in i], con(lo), con(hi), *d, tau)
     return Margins(g, G)
 
 

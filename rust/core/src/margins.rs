@@ -61,13 +61,10 @@ pub fn separations(olo: &[f64], ohi: &[f64], dims: &[usize], t: &Ends, tau: Opti
             };
             let mut s = 0.0;
             for (ef, &af) in e.iter_mut().zip(&a) {
-                // (exp(0) is 1 and exp below -746 is 0 exactly: most faces at a small tau)
-                let z = (af - top) / tau;
-                *ef = if z == 0.0 { 1.0 } else if z < -746.0 { 0.0 } else { z.exp() };
+                *ef = ((af - top) / tau).exp();
                 s += *ef;
             }
-            // (ln 1 = 0 exactly: one face dominates)
-            g[out] = top + tau * if s == 1.0 { 0.0 } else { s.ln() } - tau * log_faces;
+            g[out] = top + tau * s.ln() - tau * log_faces;
             if let Some((dlo, dhi)) = derivs {
                 let row = &mut jac[out * nz..(out + 1) * nz];
                 row.fill(0.0);

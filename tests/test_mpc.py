@@ -225,6 +225,49 @@ def test_a_hopeless_start_is_abandoned_by_the_screen_and_a_reachable_one_is_not(
             problem(bike, screen=bad)
 
 
+def test_stop_feasible_ends_at_the_first_certified_iterate(bike, monkeypatch):
+    """``stop_feasible=True``: the solve ends at the first iterate of the full solve whose smooth
+    margins all hold and whose plan passes re-verification: the same iterates up to there, that
+    plan, certified; a problem with no feasible iterate runs as before."""
+    import reachbox.mpc.problem as P
+
+    real, seen = P.minimize, []
+
+    def recording(fun, v, callback=None, **kw):
+        def cb(vk, *a):
+            seen.append(vk.copy())
+            if callback is not None:
+                callback(vk, *a)
+        return real(fun, v, callback=cb, **kw)
+
+    monkeypatch.setattr(P, "minimize", recording)
+    full = problem(bike).solve(BOX0)
+    iterates = list(seen)
+    monkeypatch.setattr(P, "minimize", real)
+    mpc = problem(bike, stop_feasible=True)
+    early = mpc.solve(BOX0)
+    assert full.feasible and early.feasible and early.status == "feasible iterate", early.status
+    assert early.iterations < full.iterations
+    # the first iterate of the full solve that the smooth margins and the fresh tube both accept
+    lo, hi = np.tile(mpc.u_lower, 4), np.tile(mpc.u_upper, 4)
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    first = None
+    for k, v in enumerate(iterates):
+        u = np.clip(mid + half * v, lo, hi).reshape(4, 2)
+        g = mpc.evaluate(mpc.tube(BOX0, u), smooth=True)[2]
+        if (g >= 0).all() and mpc.verify(BOX0, u)[0]:
+            first = (k + 1, u)
+            break
+    assert first is not None and early.iterations == first[0]
+    np.testing.assert_array_equal(early.u, first[1])
+    assert mpc.verify(BOX0, early.u)[0] and early.margin > 0
+    # never feasible: no early end
+    far = [OBSTACLE, FinalIn([50.0, 50.0], [51.0, 51.0], dims=[0, 1])]
+    assert problem(bike, constraints=far, max_iter=8, stop_feasible=True).solve(BOX0).status != "feasible iterate"
+    with pytest.raises(TypeError, match="stop_feasible must be True or False"):
+        problem(bike, stop_feasible=1)
+
+
 def test_bad_input(bike):
     with pytest.raises(ValueError, match="inverted box"):
         Avoid([1.0, 0.0], [0.0, 1.0], dims=[0, 1])

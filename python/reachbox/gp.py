@@ -21,6 +21,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.special import ndtr, ndtri
 
 from .bounds import GridBounds, GridTable, _single_coord
@@ -97,6 +98,7 @@ class GaussianProcess:
         self._L = np.zeros((0, 0))
         self._alpha = np.zeros(0)
         self.version = 0  # bumped by fit (a new factorisation); add only appends rows
+        self._scaled: tuple | None = None  # (data key, length scales, X / ls, |X / ls|^2) for std_gradients
 
     @classmethod
     def from_std(cls, length_scale: ArrayLike, signal_std: float, noise_std: float, **kw) -> "GaussianProcess":
@@ -218,9 +220,10 @@ class GaussianProcess:
         sd, grad = self.std_gradients(qa[None, :], "std_gradient: q")
         return float(sd[0]), grad[0]
 
-    def std_gradients(self, Q: ArrayLike, name: str = "std_gradients: Q") -> tuple[F64, F64]:
+    def std_gradients(self, Q: ArrayLike, name: str = "std_gradients: Q", *, gradients: bool = True) -> tuple[F64, F64 | None]:
         """:meth:`std_gradient` at the points ``Q`` (M, d) in one solve: stds (M,) and gradients
-        (M, d) (0 where the std is 0)."""
+        (M, d) (0 where the std is 0); with ``gradients=False`` the stds (the same numbers) and
+        None."""
         if self.time_decay is not None:
             raise ValueError(f"{name.split(':')[0]}: a time-varying GP's std depends on the time; not supported")
         Qa = np.asarray(Q, dtype=np.float64)
@@ -229,12 +232,25 @@ class GaussianProcess:
             raise ValueError(f"{name} must be finite points of dimension {d or 'd'}, got shape {Qa.shape}")
         d = Qa.shape[1]
         if self.n_observations == 0:
-            return np.full(Qa.shape[0], math.sqrt(self.signal_variance)), np.zeros(Qa.shape)
-        Ks = self.kernel(self.X, Qa)  # (N, M)
-        # K^-1 k* per point in one LAPACK call (two triangular solves with a transposed matrix
-        # right side were 100x slower); k*^T K^-1 k* from it
-        A = cho_solve((self._L, True), Ks, check_finite=False)
+            return np.full(Qa.shape[0], math.sqrt(self.signal_variance)), np.zeros(Qa.shape) if gradients else None
+        # k(X, Q) (N, M) as kernel() computes it, with the scaled observations kept per data
+        # version (MPC costs ask at every solver point)
+        key = (self.version, self.n_observations)
+        if self._scaled is None or self._scaled[0] != key:
+            ls0 = self.length_scale if self.length_scale.size > 1 else np.full(d, self.length_scale[0])
+            a = self.X / ls0
+            self._scaled = (key, ls0, a, (a * a).sum(1))
+        _, ls0, a, aa = self._scaled
+        b = Qa / ls0
+        Ks = self.signal_variance * np.exp(-0.5 * np.maximum(aa[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T, 0.0))
+        # K^-1 k* per point in one LAPACK call (cho_solve's potrs without its checks; two
+        # triangular solves with a transposed matrix right side were 100x slower); k*^T K^-1 k*
+        A, info = _potrs(self._L, Ks, lower=1)
+        if info != 0:
+            raise ValueError(f"std_gradients: LAPACK potrs failed (info {info})")
         var = self.signal_variance - np.einsum("ij,ij->j", Ks, A)
+        if not gradients:
+            return np.sqrt(np.where(var > 1e-300, var, 0.0)), None
         ls = self.length_scale if self.length_scale.size > 1 else np.full(d, self.length_scale[0])
         # d k*(x_i, q) / dq = k*(x_i, q) (x_i - q) / ls^2, summed against K^-1 k*
         AK = A * Ks

@@ -898,6 +898,26 @@ class System:
         return self._reach(lo, hi, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params, batch=True,
                            out=out, record=record, progress=progress)
 
+    def _sensitivity_call(self, *, w: Any, dt: float, steps: int, method: Method, disturbance: DisturbanceMode,
+                          substeps: int, inflate: bool, hold: int) -> Callable[[F64, F64, F64], tuple[F64, F64, F64, F64]]:
+        """``reach(box, u, w, sensitivity=("u",), hold=hold, ...)`` with everything but the box and
+        the inputs fixed and checked once (TubeMPC's inner loop): ``fn(lower, upper, u)`` with ``u``
+        the (steps, m) schedule returns ``(L, U, dL, dU)``, the box ends (steps + 1, n) and their
+        derivatives w.r.t. the moves (steps + 1, n, steps / hold * m), the same numbers as the
+        tube's ``dlower_du`` / ``dupper_du``. The engine checks the box and the inputs."""
+        dt, steps, substeps, t0 = _spec(dt, steps, substeps, 0.0, inflate)
+        if not isinstance(hold, (int, np.integer)) or isinstance(hold, bool) or hold < 1 or steps % hold:
+            raise ValueError(f"hold must be an integer >= 1 dividing steps = {steps}, got {hold!r}")
+        core, pv, n, hold = as_bounds(w, self.p)._core, self._params.vector(None), self.n, int(hold)
+        tape = self._tape
+
+        def call(lower: F64, upper: F64, u: F64) -> tuple[F64, F64, F64, F64]:
+            L, U, _, _, d = tape.reach_sensitivity(lower, upper, u, core, pv, dt, steps, substeps, method, disturbance,
+                                                   t0, bool(inflate), hold, False, False)
+            return L, U, d[:, :n], d[:, n:]
+
+        return call
+
     def _out_arrays(self, out: Any, b: int, rows: int, inner: int, substeps: int) -> tuple[F64, F64, F64, F64]:
         """The arrays of ``out`` as the engine writes them: (B, rows, n), float64, C-contiguous."""
         if not isinstance(out, TubeBatch):

@@ -170,6 +170,12 @@ class FinalIn(_Inclusion):
     def _boxes(self, lo, hi, dlo, dhi):
         return lo[-1:], hi[-1:], None if dlo is None else dlo[-1:], None if dhi is None else dhi[-1:]
 
+    def margins(self, lo, hi, dlo, dhi, tau):
+        # (the one box's rows directly: the general path's per-call cost, asked for at every point)
+        ia, la, ib, ub = self._sides(lo.shape[1])
+        g = np.concatenate([lo[-1, ia] - la, ub - hi[-1, ib]])
+        return Margins(g, None if dlo is None else np.concatenate([dlo[-1, ia], -dhi[-1, ib]]))
+
 
 class StayIn(_Inclusion):
     """Every box of the tube (samples and step hulls) inside ``[lower, upper]`` on ``dims``."""
@@ -195,7 +201,7 @@ class Avoid(Constraint):
         return f"Avoid({self.lower.tolist()}, {self.upper.tolist()}, dims={self.dims.tolist()})"
 
     def margins(self, lo, hi, dlo, dhi, tau):
-        return _separations(self.lower[None], self.upper[None], self.dims, lo, hi, dlo, dhi, tau)
+        return _separations(self.lower[None], self.upper[None], [int(v) for v in self.dims], lo, hi, dlo, dhi, tau)
 
 
 class AvoidAll(Constraint):
@@ -213,6 +219,7 @@ class AvoidAll(Constraint):
         self.dims = obstacles[0].dims
         self.lower = np.array([o.lower for o in obstacles])
         self.upper = np.array([o.upper for o in obstacles])
+        self._dims_list = [int(v) for v in self.dims]
 
     def check(self, n: int) -> None:
         for o in self.obstacles:
@@ -222,17 +229,17 @@ class AvoidAll(Constraint):
         return f"AvoidAll({self.obstacles!r})"
 
     def margins(self, lo, hi, dlo, dhi, tau):
-        return _separations(self.lower, self.upper, self.dims, lo, hi, dlo, dhi, tau)
+        return _separations(self.lower, self.upper, self._dims_list, lo, hi, dlo, dhi, tau)
 
 
-def _separations(olo: F64, ohi: F64, i: F64, lo, hi, dlo, dhi, tau) -> Margins:
+def _separations(olo: F64, ohi: F64, i: list[int], lo, hi, dlo, dhi, tau) -> Margins:
     """Separation margins of every box (samples and step hulls) from every obstacle (k, d):
     ``max_f a_f`` over the 2d face separations (exact) or its log-sum-exp lower bound
     (:func:`smooth_max`'s formula) and that bound's derivative, box-major (in the engine:
     ``reachbox_core::margins``, the same numbers as the numpy formulas, ~4x faster)."""
     con = np.ascontiguousarray
     d = (con(dlo), con(dhi)) if dlo is not None and tau is not None else (None, None)
-    g, G = _core.separations(con(olo), con(ohi), [int(v) for v in i], con(lo), con(hi), *d, tau)
+    g, G = _core.separations(con(olo), con(ohi), i, con(lo), con(hi), *d, tau)
     return Margins(g, G)
 
 

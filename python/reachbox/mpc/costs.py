@@ -106,9 +106,9 @@ class CenterStd(Cost):
         from ..gp import GaussianProcess
 
         if isinstance(std, GaussianProcess):
-            self._batched = std.std_gradients
+            self._batched = lambda C, gradients: std.std_gradients(C, gradients=gradients)
         elif callable(std):
-            self._batched = lambda C: _stack([std(c) for c in C])
+            self._batched = lambda C, gradients: _stack([std(c) for c in C])
         else:
             raise TypeError("CenterStd: std must be a GaussianProcess or a callable point -> (std, gradient)")
         self.std, self.alpha = std, float(alpha)
@@ -122,14 +122,14 @@ class CenterStd(Cost):
     def value(self, lo, hi, dlo, dhi):
         i, a = self.dims, self.alpha
         C = 0.5 * (lo[:, i] + hi[:, i])
-        s, ds = self._batched(C)
+        s, ds = self._batched(C, dlo is not None)
         e = C - self.goal
         r = np.sqrt(np.einsum("dk,dk->d", e, e) + 1e-18)
         x = np.exp(-a * s)
         J = -float((a * s - r * x).sum())
-        dJ_dC = -(a * ds - (e / r[:, None]) * x[:, None] + (r * a * x)[:, None] * ds)
         if dlo is None:
             return J, None
+        dJ_dC = -(a * ds - (e / r[:, None]) * x[:, None] + (r * a * x)[:, None] * ds)
         return J, np.einsum("dk,dkz->z", dJ_dC, 0.5 * (dlo[:, i] + dhi[:, i]))
 
 

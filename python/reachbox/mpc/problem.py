@@ -74,6 +74,10 @@ class TubeMPC:
     otherwise runs to the iteration limit in every working-set round. A heuristic: in the icy road
     10 of 11 goal attempts that became feasible were within 1.9 of it by iteration 20 and the
     hopeless ones 3.6-68 away, but one 3.7 away became feasible after 97 iterations.
+    ``stop_feasible=True`` ends a solve at the first iterate whose smooth margins all hold and
+    whose plan then passes re-verification (status "feasible iterate"): for a problem that only
+    asks whether a certified plan exists (Algorithm 1's goal problem, run to its end whatever its
+    cost), the iterations after it only lower the cost.
     """
 
     def __init__(self, system: System, w: Any, dt: float, steps_per_move: int, moves: int,
@@ -82,7 +86,8 @@ class TubeMPC:
                  inflate: bool = True, tau: float = 0.01, max_iter: int = 100, time_limit: float | None = None,
                  tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
                  aggregate: bool = False, restart_margin: float = math.inf, verify_method: str | None = None,
-                 working_set: int | None = 64, screen: tuple[int, float] | None = None) -> None:
+                 working_set: int | None = 64, screen: tuple[int, float] | None = None,
+                 stop_feasible: bool = False) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -145,6 +150,9 @@ class TubeMPC:
                 raise ValueError(f"screen must be None or (iterations >= 1, margin >= 0), got {screen!r}")
             screen = (int(k), float(d))
         self.screen = screen
+        if not isinstance(stop_feasible, (bool, np.bool_)):
+            raise TypeError(f"stop_feasible must be True or False, got {type(stop_feasible).__name__}")
+        self.stop_feasible = bool(stop_feasible)
         if not (isinstance(restart_margin, (int, float)) and restart_margin >= 0):
             raise ValueError(f"restart_margin must be a number >= 0, got {restart_margin!r}")
         self.restart_margin = float(restart_margin)
@@ -184,23 +192,42 @@ class TubeMPC:
     def evaluate(self, tube: Tube, smooth: bool, derivatives: bool = False):
         """(cost, its gradient, margins (c,), their Jacobian (c, moves m)) of a tube; exact
         margins with ``smooth=False``."""
-        lo, hi = tube.lower, tube.upper
-        dlo = dhi = None
-        if derivatives:
-            dlo, dhi = self._move_derivatives(tube)
+        dlo, dhi = self._move_derivatives(tube) if derivatives else (None, None)
+        return self._evaluate(tube.lower, tube.upper, dlo, dhi, smooth)
+
+    def _tube_calls(self, box0: Box) -> tuple[Callable[[F64], tuple[F64, F64]], Callable[[F64], tuple]]:
+        """The solver's two tube calls from ``box0`` for one solve (bounds and parameters as they
+        are now): moves -> (lower, upper) ends, and moves -> (lower, upper, their derivatives
+        w.r.t. the moves), the numbers of :meth:`tube` without building a Tube (checked once)."""
+        kw = dict(w=self.w, dt=self.dt, steps=self.steps, method=self.method, disturbance=self.disturbance,
+                  substeps=self.substeps, inflate=self.inflate)
+        boxes = self.system.prepare(**kw).boxes
+        sens = self.system._sensitivity_call(hold=self.spm, **kw)
+        lo0, hi0 = box0.lower, box0.upper
+
+        def plain(u: F64) -> tuple[F64, F64]:
+            self._counts[0] += 1
+            return boxes(lo0, hi0, self.schedule(u))
+
+        def sensitive(u: F64) -> tuple[F64, F64, F64, F64]:
+            self._counts[1] += 1
+            return sens(lo0, hi0, self.schedule(u))
+
+        return plain, sensitive
+
+    def _evaluate(self, lo: F64, hi: F64, dlo: F64 | None, dhi: F64 | None, smooth: bool):
+        derivatives = dlo is not None
         tau = self.tau if smooth else None
         parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self._checked]
         if smooth and self.aggregate:
             parts = [_aggregate(p, self.tau, self.moves) for p in parts]
         g = np.concatenate([p.g for p in parts]) if parts else np.zeros(0)
         G = np.concatenate([p.G for p in parts]) if parts and derivatives else np.zeros((0, self.moves * self.system.m))
-        J, dJ = 0.0, np.zeros(self.moves * self.system.m)
+        J, dJ = 0.0, None
         if self.cost is not None:
-            b = np.arange(0, self.steps + 1, self.spm)  # move boundaries
-            J, d = self.cost.value(lo[b], hi[b], None if dlo is None else dlo[b], None if dhi is None else dhi[b])
-            if d is not None:
-                dJ = d
-        return J, dJ, g, G
+            b = slice(0, None, self.spm)  # the move boundaries
+            J, dJ = self.cost.value(lo[b], hi[b], None if dlo is None else dlo[b], None if dhi is None else dhi[b])
+        return J, np.zeros(self.moves * self.system.m) if dJ is None else dJ, g, G
 
     def verify(self, box0: Box, u: ArrayLike) -> tuple[bool, float, Tube, dict]:
         """Re-verification: a fresh tube of the plan ``u`` (by ``verify_method``) and the exact
@@ -267,12 +294,14 @@ class TubeMPC:
             z0 = np.clip(z0.ravel(), lo_z, hi_z)
         self._counts = [0, 0]
         t_start = time.perf_counter()
+        ends, sensitive_ends = self._tube_calls(box0)
+
         def plain(v):
-            J, _, g, _ = self.evaluate(self.tube(box0, to_u(v)), smooth=True)
+            J, _, g, _ = self._evaluate(*ends(to_u(v)), None, None, smooth=True)
             return J, g - self.backoff
 
         def sensitive(v):
-            _, dJ, _, G = self.evaluate(self.tube(box0, to_u(v), sensitivity=True), smooth=True, derivatives=True)
+            _, dJ, _, G = self._evaluate(*sensitive_ends(to_u(v)), smooth=True)
             return dJ * half, G * half
 
         # (cost, margins) from plain tubes (SLSQP's line search asks only for values) and
@@ -303,11 +332,15 @@ class TubeMPC:
                 seen["iterations"] += 1
                 if self.time_limit is not None and time.perf_counter() - t_start > self.time_limit:
                     raise _Stop(vk.copy(), False, "time limit")
-                if self.screen is None:
-                    return
                 r = value(vk)
                 if r is not None and r[1].size:
                     seen["best"] = max(seen["best"], float(r[1].min()) + self.backoff)
+                if self.stop_feasible and r is not None and (r[1] + self.backoff >= 0).all():
+                    # (the smooth margins bound the exact ones from below: the check is one tube)
+                    if self.verify(box0, np.clip(to_u(vk), lo_z, hi_z).reshape(self.moves, m))[0]:
+                        raise _Stop(vk.copy(), True, "feasible iterate")
+                if self.screen is None:
+                    return
                 its, depth = self.screen
                 if seen["iterations"] >= its and seen["best"] < -depth:
                     raise _Stop(vk.copy(), False, f"abandoned: the smallest margin stayed below {-depth:g} for "

@@ -101,7 +101,10 @@ def run_boat(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_iter
     # found no plan across the river in 40 moves)
     kw = dict(max_iter=max_iter, restarts=starts, restart_margin=5.0, backoff=0.05, working_set=None)
     # (no screen of the goal problem, TubeMPC(screen=): at (20, 5) seed 4 crosses in 40 moves, not 22)
-    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], cost, **kw)
+    # (stop_feasible, as the icy road's: SLSQP otherwise ran on past certified goal plans and
+    # ended outside; median steps to the goal 20.5 -> 19 over the 20 seeds, seeds 2 and 4 in 8
+    # instead of 25 and 22)
+    goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], cost, stop_feasible=True, **kw)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], cost, **kw)
     ctrl = SafeLearningController(goal_mpc, safe_mpc, station_keeping(lx))
     x0 = X0 + rng.uniform(-X0_HALF, X0_HALF)

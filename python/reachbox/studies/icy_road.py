@@ -86,8 +86,11 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
     # the 20 seeds). It costs seed 13 a move (6 instead of 5: a goal attempt 3.7 from feasible after
     # 40 iterations became feasible after 97); the other 19 runs are the same. Not the explore
     # problem: a slow success abandoned there becomes a fallback move.
+    # (stop_feasible: a certified goal plan is run to its end whatever its cost, so its solve ends
+    # at the first certified iterate: MPC step median 104 -> 73 ms over the 20 seeds, the same
+    # steps to the goal in every one)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]),
-                       screen=(20, 3.0), **kw)
+                       screen=(20, 3.0), stop_feasible=True, **kw)
     explore = CenterStd(learn, dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)
     brake = lambda x: np.array([float(np.clip(-x[3] / TS, -600.0, 600.0)), 0.0])

@@ -103,8 +103,10 @@ def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, ma
     # attempts are more than 1 from feasible after 20 iterations (MPC step median 280 -> 176 ms over
     # the 20 seeds); seed 19 then reaches the goal in 21 moves instead of 18, the other 19 runs are
     # the same.
+    # (stop_feasible, as the icy road's: SLSQP otherwise ran on past certified goal plans and
+    # ended outside; seeds 10 and 17 then reach the goal in 15 and 23 moves instead of 25 and 33)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance(GOAL_CENTER),
-                       screen=(20, 1.0), **kw)
+                       screen=(20, 1.0), stop_feasible=True, **kw)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], CenterSum(2, -1.0), **kw)
 
     def safety(x):

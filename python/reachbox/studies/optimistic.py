@@ -7,7 +7,8 @@ one more after every move. From x0 = [-4.5, 0, 3, 0, 0, 0] the vehicle must reac
 y [-1, 1] x z [0, 10] (vy, vz in [-8, 8], th, om in [-pi, pi]); each MPC step plans 7 moves of
 0.2 s (2 RK4 steps of 0.1 s), the first step's plan must end in the goal and later plans must
 reach it at some move boundary (the code's ``hit_goal``). Cost: ``sum |F1| + |F2|`` over the
-applied moves, ``[F1, F2] = A^-1 [u1, u2]``. A step without a certified plan applies the stored
+applied moves, ``[F1, F2] = A^-1 [u1, u2]``. The first plan is the cheapest certified one from three
+starts (:data:`FIRST_STARTS`); later plans start from the stored one. A step without a certified plan applies the stored
 plan's next move (a run without any is aborted and reported). Strategies: Pessimism (bounds at 3
 sigma), Opt_p (multipliers chosen under ``Phi(b_hi) - Phi(-b_lo) >= p``), and the oracle
 (pessimism on the true wind, known everywhere).
@@ -50,6 +51,11 @@ DT, SPM, MOVES = 0.1, 2, 7
 # the 2 m goal)
 GRID = np.linspace(-12.0, 24.0, 1801)
 HALF = 1e-3  # the measured state's box
+#: the first plan's starts: hover; tilt towards the goal (+y) over the first move and back over
+#: the last, at two thrusts and roll rates
+FIRST_STARTS = (np.column_stack([np.full(MOVES, 9.81), np.zeros(MOVES)]),
+                np.array([[10.5, -1.5]] + [[10.5, 0.0]] * (MOVES - 2) + [[10.5, 1.5]]),
+                np.array([[12.0, -2.5]] + [[12.0, 0.0]] * (MOVES - 3) + [[12.0, 2.5], [12.0, 0.0]]))
 MAX_STEPS = 30
 
 
@@ -122,8 +128,18 @@ def fly(seed: int, p: float | None | str, max_steps: int = MAX_STEPS) -> dict[st
         goal = FinalIn(GOAL_LO, GOAL_HI) if k == 0 else ReachIn(GOAL_LO, GOAL_HI, SPM)
         mpc = OptimisticMPC(q, gpb, DT, SPM, MOVES, U_BOUNDS, [goal], None if p in (None, "oracle") else p,
                             input_cost=force, max_iter=150)
-        warm = stored if stored is not None else np.column_stack([np.full(MOVES, 9.81), np.zeros(MOVES)])
-        r = mpc.solve(Box(x - HALF, x + HALF), warm_start=warm, beta0=None if p in (None, "oracle") else (1.0, 1.0))
+        beta0 = None if p in (None, "oracle") else (1.0, 1.0)
+        if stored is not None:
+            r = mpc.solve(Box(x - HALF, x + HALF), warm_start=stored, beta0=beta0)
+        else:
+            # the first plan from each of FIRST_STARTS, the feasible one of least cost: SLSQP ends in
+            # local optima whose costs differ up to 3x (seed 8, p = 0.2: 96.6 / 46.5 / 172.9), and
+            # from the hover alone no certified first plan was found for seeds 1, 3 and 7 of 10
+            # (pessimism), which were then left out of the table
+            tries = [mpc.solve(Box(x - HALF, x + HALF), warm_start=w0, beta0=beta0) for w0 in FIRST_STARTS]
+            ok = [t for t in tries if t.feasible]
+            r = min(ok, key=lambda t: t.cost) if ok else tries[0]
+            r.time = sum(t.time for t in tries)
         secs.append(r.time)
         if r.feasible:
             plan, tube = r.u, r.tube

@@ -292,6 +292,16 @@ def test_std_gradients_are_the_derivatives_of_the_posterior_std(ls):
         np.testing.assert_allclose(grad[:, k], fd, rtol=1e-5, atol=1e-8)
     s0, g0 = gp.std_gradient(Q[3])  # (one point: the same formula, other BLAS blocking)
     np.testing.assert_allclose([s0, *g0], [sd[3], *grad[3]], rtol=1e-12)
+    # without the gradients: the same stds, bit for bit; the scaled data it keeps follow new
+    # observations and refits
+    only, none = gp.std_gradients(Q, gradients=False)
+    assert none is None and np.array_equal(only, sd)
+    gp.add(Q[:3], rng.normal(size=3))
+    np.testing.assert_allclose(gp.std_gradients(Q, gradients=False)[0], gp.predict(Q)[1], rtol=1e-12, atol=1e-12)
+    after = gp.std_gradients(Q[:3])[0]  # observed there now: at most the noise std
+    assert (after < sd[:3]).all() and after.max() <= math.sqrt(1e-3)
+    gp.fit(Q[10:20], rng.normal(size=10))
+    np.testing.assert_allclose(gp.std_gradients(Q)[0], gp.predict(Q)[1], rtol=1e-12, atol=1e-12)
     # no observations: the prior std, slope 0
     s, g = GaussianProcess(ls, 0.4, 1e-3).std_gradients(Q[:2])
     np.testing.assert_allclose(s, math.sqrt(0.4))

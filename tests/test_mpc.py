@@ -225,6 +225,28 @@ def test_a_hopeless_start_is_abandoned_by_the_screen_and_a_reachable_one_is_not(
             problem(bike, screen=bad)
 
 
+def test_the_solvers_tube_calls_give_the_tubes_numbers(bike):
+    """The solver's prepared tube calls (one per solve) and :meth:`TubeMPC.tube`: the same
+    boxes and move derivatives bit for bit, and the same cost and margins; the bounds and
+    parameters are those of the solve (a new solve takes new bounds)."""
+    mpc = problem(bike)
+    rng = np.random.default_rng(11)
+    ends, sensitive = mpc._tube_calls(BOX0)
+    for _ in range(5):
+        u = np.column_stack([rng.uniform(-600, 600, 4), rng.uniform(-1, 1, 4)])
+        t, ts = mpc.tube(BOX0, u), mpc.tube(BOX0, u, sensitivity=True)
+        L, U = ends(u)
+        assert np.array_equal(L, t.lower) and np.array_equal(U, t.upper)
+        L2, U2, dL, dU = sensitive(u)
+        dl, du = mpc._move_derivatives(ts)
+        assert np.array_equal(L2, ts.lower) and np.array_equal(dL, dl) and np.array_equal(dU, du)
+        a, b = mpc._evaluate(L2, U2, dL, dU, smooth=True), mpc.evaluate(ts, smooth=True, derivatives=True)
+        assert a[0] == b[0] and all(np.array_equal(x, y) for x, y in zip(a[1:], b[1:]))
+    mpc.w = rb.ConstantBounds([-0.6], [0.6])
+    wide = mpc._tube_calls(BOX0)[0](u)
+    assert np.array_equal(wide[0], mpc.tube(BOX0, u).lower) and (wide[0] < L).any()
+
+
 def test_stop_feasible_ends_at_the_first_certified_iterate(bike, monkeypatch):
     """``stop_feasible=True``: the solve ends at the first iterate of the full solve whose smooth
     margins all hold and whose plan passes re-verification: the same iterates up to there, that

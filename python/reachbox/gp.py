@@ -113,14 +113,18 @@ class GaussianProcess:
             return int(self.X.shape[1])
         return int(self.length_scale.size) if self.length_scale.size > 1 else None
 
+    def _se(self, a: F64, aa: F64, b: F64) -> F64:
+        """The squared-exponential part of the kernel between rows already divided by the length
+        scales (``aa`` the squared norms of ``a``'s rows)."""
+        return self.signal_variance * np.exp(-0.5 * np.maximum(aa[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T, 0.0))
+
     def kernel(self, A: ArrayLike, B: ArrayLike, ta: ArrayLike | None = None, tb: ArrayLike | None = None) -> F64:
         """``k(A_i, B_j)`` (times the temporal factor when ``time_decay`` is set)."""
         A = np.asarray(A, dtype=np.float64)
         B = np.asarray(B, dtype=np.float64)
         ls = self.length_scale if self.length_scale.size > 1 else np.full(A.shape[1], self.length_scale[0])
-        a, b = A / ls, B / ls
-        d2 = np.maximum((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T, 0.0)
-        K = self.signal_variance * np.exp(-0.5 * d2)
+        a = A / ls
+        K = self._se(a, (a * a).sum(1), B / ls)
         if self.time_decay is not None:
             if ta is None or tb is None:
                 raise ValueError("a time-varying GP needs observation and query times")
@@ -237,12 +241,11 @@ class GaussianProcess:
         # version (MPC costs ask at every solver point)
         key = (self.version, self.n_observations)
         if self._scaled is None or self._scaled[0] != key:
-            ls0 = self.length_scale if self.length_scale.size > 1 else np.full(d, self.length_scale[0])
-            a = self.X / ls0
-            self._scaled = (key, ls0, a, (a * a).sum(1))
-        _, ls0, a, aa = self._scaled
-        b = Qa / ls0
-        Ks = self.signal_variance * np.exp(-0.5 * np.maximum(aa[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T, 0.0))
+            ls = self.length_scale if self.length_scale.size > 1 else np.full(d, self.length_scale[0])
+            a = self.X / ls
+            self._scaled = (key, ls, a, (a * a).sum(1))
+        _, ls, a, aa = self._scaled
+        Ks = self._se(a, aa, Qa / ls)
         # K^-1 k* per point in one LAPACK call (cho_solve's potrs without its checks; two
         # triangular solves with a transposed matrix right side were 100x slower); k*^T K^-1 k*
         A, info = _potrs(self._L, Ks, lower=1)
@@ -251,7 +254,6 @@ class GaussianProcess:
         var = self.signal_variance - np.einsum("ij,ij->j", Ks, A)
         if not gradients:
             return np.sqrt(np.where(var > 1e-300, var, 0.0)), None
-        ls = self.length_scale if self.length_scale.size > 1 else np.full(d, self.length_scale[0])
         # d k*(x_i, q) / dq = k*(x_i, q) (x_i - q) / ls^2, summed against K^-1 k*
         AK = A * Ks
         grad_num = (AK.T @ self.X - AK.sum(axis=0)[:, None] * Qa) / ls ** 2

@@ -97,6 +97,13 @@ def _spec(dt: Any, steps: Any, substeps: Any, t0: Any, inflate: Any) -> tuple[fl
     return _positive(dt, "dt"), _count(steps, "steps"), _count(substeps, "substeps"), _finite(t0, "t0")
 
 
+def _hold(hold: Any, steps: int) -> int:
+    """The checked move length of a sensitivity call: an integer >= 1 dividing ``steps``."""
+    if not isinstance(hold, (int, np.integer)) or isinstance(hold, bool) or hold < 1 or steps % hold:
+        raise ValueError(f"hold must be an integer >= 1 dividing steps = {steps}, got {hold!r}")
+    return int(hold)
+
+
 def _schedule(v: Any, k: int, steps: int, name: str, batch: bool) -> F64:
     """A point schedule as (R, rows, k): (k,) constant, (steps, k) zero-order hold, and with
     ``batch`` also (B, steps or 1, k) per problem."""
@@ -787,9 +794,7 @@ class System:
         if isinstance(u, (Box, tuple)):
             raise ValueError("sensitivity=True needs point inputs u ((m,) or (steps, m)), not an interval")
         ul, _ = _input_intervals(u, self.m, steps)
-        if not isinstance(hold, (int, np.integer)) or isinstance(hold, bool) or hold < 1 or steps % hold:
-            raise ValueError(f"hold must be an integer >= 1 dividing steps = {steps}, got {hold!r}")
-        hold = int(hold)
+        hold = _hold(hold, steps)
         sched = ul[0]
         if hold > 1 and sched.shape[0] > 1 and (sched.reshape(steps // hold, hold, self.m) != sched[::hold, None]).any():
             raise ValueError(f"hold={hold}: u must be constant over each block of {hold} steps")
@@ -906,9 +911,8 @@ class System:
         derivatives w.r.t. the moves (steps + 1, n, steps / hold * m), the same numbers as the
         tube's ``dlower_du`` / ``dupper_du``. The engine checks the box and the inputs."""
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, 0.0, inflate)
-        if not isinstance(hold, (int, np.integer)) or isinstance(hold, bool) or hold < 1 or steps % hold:
-            raise ValueError(f"hold must be an integer >= 1 dividing steps = {steps}, got {hold!r}")
-        core, pv, n, hold = as_bounds(w, self.p)._core, self._params.vector(None), self.n, int(hold)
+        hold = _hold(hold, steps)
+        core, pv, n = as_bounds(w, self.p)._core, self._params.vector(None), self.n
         tape = self._tape
 
         def call(lower: F64, upper: F64, u: F64) -> tuple[F64, F64, F64, F64]:

@@ -193,6 +193,7 @@ class Avoid(Constraint):
 
     def __init__(self, lower: ArrayLike, upper: ArrayLike, dims: Sequence[int]) -> None:
         self.lower, self.upper, self.dims = _box_pair(lower, upper, dims, "Avoid")
+        self._dims_list = [int(v) for v in self.dims]  # (as the engine takes them)
 
     def _width(self) -> int:
         return self.lower.shape[0]
@@ -201,7 +202,7 @@ class Avoid(Constraint):
         return f"Avoid({self.lower.tolist()}, {self.upper.tolist()}, dims={self.dims.tolist()})"
 
     def margins(self, lo, hi, dlo, dhi, tau):
-        return _separations(self.lower[None], self.upper[None], [int(v) for v in self.dims], lo, hi, dlo, dhi, tau)
+        return _separations(self.lower[None], self.upper[None], self._dims_list, lo, hi, dlo, dhi, tau)
 
 
 class AvoidAll(Constraint):
@@ -219,7 +220,7 @@ class AvoidAll(Constraint):
         self.dims = obstacles[0].dims
         self.lower = np.array([o.lower for o in obstacles])
         self.upper = np.array([o.upper for o in obstacles])
-        self._dims_list = [int(v) for v in self.dims]
+        self._dims_list = obstacles[0]._dims_list
 
     def check(self, n: int) -> None:
         for o in self.obstacles:

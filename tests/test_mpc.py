@@ -247,6 +247,47 @@ def test_the_solvers_tube_calls_give_the_tubes_numbers(bike):
     assert np.array_equal(wide[0], mpc.tube(BOX0, u).lower) and (wide[0] < L).any()
 
 
+def test_the_margin_program_gives_the_constraints_margins(bike):
+    """The engine's margin program (one call per solver point) and the constraints' own
+    ``margins`` concatenated: the same numbers bit for bit (smooth with and without derivatives,
+    exact), for obstacles over two coordinate sets, a final box with an unbounded side and a
+    stay-in box; a constraint the engine has no part for (FinalInAny) keeps the per-constraint
+    path; bad parts are a ValueError."""
+    cons = [OBSTACLE, Avoid([2.0, 1.0], [3.0, 2.0], dims=[0, 1]), Avoid([-1.0, 5.0], [0.0, 6.0], dims=[1, 3]),
+            FinalIn([0.0, -np.inf, -1.0], [np.inf, 2.0, 1.0], dims=[0, 1, 2]), StayIn([-5, -5], [10, 5], dims=[0, 1])]
+    mpc = problem(bike, constraints=cons, tau=0.05)
+    assert mpc._program is not None and mpc._program.count(mpc.steps + 1) > 0
+    ends, sensitive = mpc._tube_calls(BOX0)
+    rng = np.random.default_rng(4)
+    for _ in range(4):
+        u = np.column_stack([rng.uniform(-300, 300, 4), rng.uniform(-0.5, 0.5, 4)])
+        L, U, dL, dU = sensitive(u)
+        for d, smooth in (((dL, dU), True), ((None, None), True), ((None, None), False)):
+            tau = mpc.tau if smooth else None
+            parts = [c.margins(L, U, *d, tau) for c in mpc._checked]
+            g, G = mpc._program.evaluate(L, U, *d, tau)
+            assert np.array_equal(g, np.concatenate([p.g for p in parts]))
+            if d[0] is None:
+                assert G is None
+            else:
+                assert np.array_equal(G, np.concatenate([p.G for p in parts]))
+        # (and what the solver sees: the same as without the program)
+        with_program = mpc._evaluate(L, U, dL, dU, True)
+        program, mpc._program = mpc._program, None
+        without = mpc._evaluate(L, U, dL, dU, True)
+        mpc._program = program
+        assert with_program[0] == without[0] and all(np.array_equal(a, b) for a, b in zip(with_program[1:], without[1:]))
+    anyof = FinalInAny([FinalIn([1.0, -1.0], [3.0, 1.0], dims=[0, 1])])
+    assert problem(bike, constraints=[OBSTACLE, anyof])._program is None
+    assert problem(bike, constraints=[OBSTACLE], aggregate=True)._program is None
+    with pytest.raises(ValueError, match="unknown kind"):
+        rb._core.MarginProgram([("round", 1)], 4)
+    with pytest.raises(ValueError, match="dims below n"):
+        rb._core.MarginProgram([("avoid", np.zeros((1, 2)), np.ones((1, 2)), [0, 7])], 4)
+    with pytest.raises(ValueError, match="give tau"):
+        mpc._program.evaluate(L, U, dL, dU, None)
+
+
 def test_stop_feasible_ends_at_the_first_certified_iterate(bike, monkeypatch):
     """``stop_feasible=True``: the solve ends at the first iterate of the full solve whose smooth
     margins all hold and whose plan passes re-verification: the same iterates up to there, that

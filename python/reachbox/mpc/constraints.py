@@ -99,6 +99,18 @@ class Constraint:
     def margins(self, lo: F64, hi: F64, dlo: F64 | None, dhi: F64 | None, tau: float | None) -> Margins:
         raise NotImplementedError
 
+    def _part(self, n: int) -> tuple | None:
+        """This constraint as a part of the engine's margin program (:func:`margin_program`), or
+        None where the engine has no such part (the margins are then computed here)."""
+        return None
+
+
+def margin_program(constraints: Sequence[Constraint], n: int) -> "_core.MarginProgram | None":
+    """The margins of ``constraints`` (in order, as their ``margins`` concatenated) in one engine
+    call per point, or None if one of them is not built in (a user subclass, FinalInAny)."""
+    parts = [c._part(n) for c in constraints]
+    return None if any(p is None for p in parts) else _core.MarginProgram(parts, n)
+
 
 _HULLS: list = [None]
 
@@ -154,6 +166,13 @@ class _Inclusion(Constraint):
             cached = self._cached_sides = (n, i[a], self.lower[a], i[b], self.upper[b])
         return cached[1:]
 
+    #: whether every box of the tube is checked (else the final one)
+    _every = False
+
+    def _part(self, n):
+        ia, la, ib, ub = self._sides(n)
+        return ("inside", self._every, [int(i) for i in ia], la, [int(i) for i in ib], ub)
+
     def margins(self, lo, hi, dlo, dhi, tau):
         L, H, dL, dH = self._boxes(lo, hi, dlo, dhi)
         ia, la, ib, ub = self._sides(lo.shape[1])
@@ -180,6 +199,8 @@ class FinalIn(_Inclusion):
 class StayIn(_Inclusion):
     """Every box of the tube (samples and step hulls) inside ``[lower, upper]`` on ``dims``."""
 
+    _every = True
+
     def _boxes(self, lo, hi, dlo, dhi):
         return _step_hulls(lo, hi, dlo, dhi)
 
@@ -203,6 +224,9 @@ class Avoid(Constraint):
 
     def margins(self, lo, hi, dlo, dhi, tau):
         return _separations(self.lower[None], self.upper[None], self._dims_list, lo, hi, dlo, dhi, tau)
+
+    def _part(self, n):
+        return ("avoid", self.lower[None], self.upper[None], self._dims_list)
 
 
 class AvoidAll(Constraint):
@@ -231,6 +255,9 @@ class AvoidAll(Constraint):
 
     def margins(self, lo, hi, dlo, dhi, tau):
         return _separations(self.lower, self.upper, self._dims_list, lo, hi, dlo, dhi, tau)
+
+    def _part(self, n):
+        return ("avoid", self.lower, self.upper, self._dims_list)
 
 
 def _separations(olo: F64, ohi: F64, i: list[int], lo, hi, dlo, dhi, tau) -> Margins:

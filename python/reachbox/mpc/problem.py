@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 
 from ..box import Box
 from ..system import System, Tube
-from .constraints import Avoid, AvoidAll, Constraint, Margins, StayIn, smooth_min
+from .constraints import Avoid, AvoidAll, Constraint, Margins, StayIn, margin_program, smooth_min
 from .costs import Cost
 
 F64 = NDArray[np.float64]
@@ -138,6 +138,9 @@ class TubeMPC:
             raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
         self.backoff = float(backoff)
         self.aggregate = bool(aggregate)
+        # the solver's margins in one engine call per point where every constraint is built in
+        # (the same numbers as their ``margins``; aggregation works on the parts)
+        self._program = None if self.aggregate else margin_program(merged, n)
         if working_set is not None and (not isinstance(working_set, (int, np.integer)) or isinstance(working_set, bool)
                                         or working_set < 1):
             raise ValueError(f"working_set must be an integer >= 1 or None, got {working_set!r}")
@@ -218,11 +221,16 @@ class TubeMPC:
     def _evaluate(self, lo: F64, hi: F64, dlo: F64 | None, dhi: F64 | None, smooth: bool):
         derivatives = dlo is not None
         tau = self.tau if smooth else None
-        parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self._checked]
-        if smooth and self.aggregate:
-            parts = [_aggregate(p, self.tau, self.moves) for p in parts]
-        g = np.concatenate([p.g for p in parts]) if parts else np.zeros(0)
-        G = np.concatenate([p.G for p in parts]) if parts and derivatives else np.zeros((0, self.moves * self.system.m))
+        if self._program is not None and (smooth or not derivatives):
+            g, G = self._program.evaluate(lo, hi, dlo, dhi, tau)
+        else:
+            parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self._checked]
+            if smooth and self.aggregate:
+                parts = [_aggregate(p, self.tau, self.moves) for p in parts]
+            g = np.concatenate([p.g for p in parts]) if parts else np.zeros(0)
+            G = np.concatenate([p.G for p in parts]) if parts and derivatives else None
+        if derivatives and G is None:
+            G = np.zeros((0, self.moves * self.system.m))
         J, dJ = 0.0, None
         if self.cost is not None:
             b = slice(0, None, self.spm)  # the move boundaries

@@ -19,6 +19,113 @@ pub struct Ends<'a> {
     pub nz: usize,
 }
 
+impl Ends<'_> {
+    /// The ends of box `b` (sample `b` for `b < rows`, else the hull of samples `b - rows` and
+    /// `b - rows + 1`) into `l`, `h` (n), and for each end the sample row it is (whose derivative
+    /// it takes: the earlier at a tie).
+    fn box_ends(&self, b: usize, l: &mut [f64], h: &mut [f64], l_row: &mut [usize], h_row: &mut [usize]) {
+        let n = self.n;
+        for i in 0..n {
+            if b < self.rows {
+                (l[i], h[i], l_row[i], h_row[i]) = (self.lo[b * n + i], self.hi[b * n + i], b, b);
+            } else {
+                let c = b - self.rows;
+                let (l0, l1, h0, h1) = (self.lo[c * n + i], self.lo[(c + 1) * n + i], self.hi[c * n + i], self.hi[(c + 1) * n + i]);
+                (l[i], l_row[i]) = if l0 <= l1 { (l0, c) } else { (l1, c + 1) };
+                (h[i], h_row[i]) = if h0 >= h1 { (h0, c) } else { (h1, c + 1) };
+            }
+        }
+    }
+
+    fn derivative(&self, upper: bool, row: usize, i: usize) -> &[f64] {
+        let (dlo, dhi) = self.d.expect("derivatives");
+        let at = (row * self.n + i) * self.nz;
+        &(if upper { dhi } else { dlo })[at..at + self.nz]
+    }
+}
+
+/// One constraint of a [`Program`] (the built-in constraints of `reachbox.mpc`).
+pub enum Part {
+    /// Obstacles `olo`, `ohi` (`k x d`) over the coordinates `dims`: the margins of [`separations`].
+    Avoid { olo: Vec<f64>, ohi: Vec<f64>, dims: Vec<usize> },
+    /// Boxes inside `[lo, hi]` on its finite sides: `lo_dims` with the lower ends `lo`, `hi_dims`
+    /// with the upper ends `hi`; the final box only, or (`every`) every sample box and step hull.
+    /// Margins `L_i - lo_i` box-major, then `hi_i - H_i` box-major (linear: smooth = exact).
+    Inside { every: bool, lo_dims: Vec<usize>, lo: Vec<f64>, hi_dims: Vec<usize>, hi: Vec<f64> },
+}
+
+impl Part {
+    /// Its number of margins for a tube of `rows` samples.
+    pub fn len(&self, rows: usize) -> usize {
+        let boxes = if rows == 0 { 0 } else { 2 * rows - 1 };
+        match self {
+            Part::Avoid { olo, dims, .. } => boxes * if dims.is_empty() { 0 } else { olo.len() / dims.len() },
+            Part::Inside { every, lo_dims, hi_dims, .. } => (if *every { boxes } else { rows.min(1) }) * (lo_dims.len() + hi_dims.len()),
+        }
+    }
+}
+
+/// The margins of several constraints of one tube in one pass, concatenated in order (what
+/// `TubeMPC` hands its solver at every point: one call instead of one per constraint).
+pub struct Program {
+    pub parts: Vec<Part>,
+}
+
+impl Program {
+    /// The number of margins of a tube of `rows` samples.
+    pub fn len(&self, rows: usize) -> usize {
+        self.parts.iter().map(|p| p.len(rows)).sum()
+    }
+
+    /// Every part's margins into `g` (`len(rows)`) and, with the ends' derivatives, their rows
+    /// into `jac` (`len(rows) x nz`); the obstacles' need `tau` (their smooth margins).
+    pub fn eval(&self, t: &Ends, tau: Option<f64>, g: &mut [f64], jac: &mut [f64]) {
+        let (n, nz) = (t.n, t.nz);
+        let with_jac = t.d.is_some();
+        assert!(g.len() == self.len(t.rows) && jac.len() == if with_jac { g.len() * nz } else { 0 }, "program: outputs");
+        assert!(!with_jac || tau.is_some(), "program: derivatives of the smooth margins only");
+        let boxes = if t.rows == 0 { 0 } else { 2 * t.rows - 1 };
+        let (mut l, mut h) = (vec![0.0; n], vec![0.0; n]);
+        let (mut l_row, mut h_row) = (vec![0usize; n], vec![0usize; n]);
+        let mut at = 0;
+        for part in &self.parts {
+            let len = part.len(t.rows);
+            let (gp, jp) = (&mut g[at..at + len], if with_jac { &mut jac[at * nz..(at + len) * nz] } else { &mut [][..] });
+            match part {
+                Part::Avoid { olo, ohi, dims } => separations(olo, ohi, dims, t, tau, gp, jp),
+                Part::Inside { every, lo_dims, lo, hi_dims, hi } => {
+                    let which = if *every { 0..boxes } else { t.rows.saturating_sub(1)..t.rows };
+                    let (nl, nb) = (lo_dims.len(), which.len());
+                    for (q, b) in which.enumerate() {
+                        t.box_ends(b, &mut l, &mut h, &mut l_row, &mut h_row);
+                        for (f, (&i, &v)) in lo_dims.iter().zip(lo).enumerate() {
+                            let o = q * nl + f;
+                            gp[o] = l[i] - v;
+                            if with_jac {
+                                jp[o * nz..(o + 1) * nz].copy_from_slice(t.derivative(false, l_row[i], i));
+                            }
+                        }
+                        for (f, (&i, &v)) in hi_dims.iter().zip(hi).enumerate() {
+                            let o = nb * nl + q * hi_dims.len() + f;
+                            gp[o] = v - h[i];
+                            if with_jac {
+                                for (d, &s) in jp[o * nz..(o + 1) * nz].iter_mut().zip(t.derivative(true, h_row[i], i)) {
+                                    *d = -s;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            at += len;
+        }
+    }
+}
+
+/// Faces whose separation is this many temperatures below the largest are left out of the
+/// log-sum-exp (weight below e^-40).
+const SKIP: f64 = 40.0;
+
 /// The margins of every box `b` (samples, then hulls) and obstacle `j` (`olo`, `ohi`: `k x d`) at
 /// `g[b * k + j]`, and with derivatives their rows `jac[(b * k + j) * nz ..]` (smooth margins
 /// only: `tau` given). `g` has `(2 rows - 1) k` entries, `jac` that times `nz`.
@@ -38,16 +145,7 @@ pub fn separations(olo: &[f64], ohi: &[f64], dims: &[usize], t: &Ends, tau: Opti
     let (mut a, mut e) = (vec![0.0; 2 * d], vec![0.0; 2 * d]);
     let log_faces = ((2 * d) as f64).ln();
     for b in 0..boxes {
-        for i in 0..n {
-            if b < t.rows {
-                (l[i], h[i], l_row[i], h_row[i]) = (t.lo[b * n + i], t.hi[b * n + i], b, b);
-            } else {
-                let c = b - t.rows;
-                let (l0, l1, h0, h1) = (t.lo[c * n + i], t.lo[(c + 1) * n + i], t.hi[c * n + i], t.hi[(c + 1) * n + i]);
-                (l[i], l_row[i]) = if l0 <= l1 { (l0, c) } else { (l1, c + 1) };
-                (h[i], h_row[i]) = if h0 >= h1 { (h0, c) } else { (h1, c + 1) };
-            }
-        }
+        t.box_ends(b, &mut l, &mut h, &mut l_row, &mut h_row);
         for j in 0..k {
             for f in 0..d {
                 a[f] = olo[j * d + f] - h[dims[f]];
@@ -59,12 +157,15 @@ pub fn separations(olo: &[f64], ohi: &[f64], dims: &[usize], t: &Ends, tau: Opti
                 g[out] = top;
                 continue;
             };
+            // (a face more than 40 tau below the top adds less than e^-40 to a sum >= 1, below
+            // its rounding: its exp is skipped, as the log of a sum that is exactly 1)
             let mut s = 0.0;
             for (ef, &af) in e.iter_mut().zip(&a) {
-                *ef = ((af - top) / tau).exp();
+                let z = (af - top) / tau;
+                *ef = if z < -SKIP { 0.0 } else { z.exp() };
                 s += *ef;
             }
-            g[out] = top + tau * s.ln() - tau * log_faces;
+            g[out] = top + if s == 1.0 { 0.0 } else { tau * s.ln() } - tau * log_faces;
             if let Some((dlo, dhi)) = derivs {
                 let row = &mut jac[out * nz..(out + 1) * nz];
                 row.fill(0.0);
@@ -161,4 +262,59 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn a_program_concatenates_its_parts_margins_in_order() {
+        let mut r = Rng::new(3);
+        let (rows, n, nz) = (5, 3, 2);
+        let lo: Vec<f64> = (0..rows * n).map(|_| r.uniform(-2.0, 2.0)).collect();
+        let hi: Vec<f64> = lo.iter().map(|&v| v + r.uniform(0.1, 1.0)).collect();
+        let dlo: Vec<f64> = (0..rows * n * nz).map(|_| r.uniform(-1.0, 1.0)).collect();
+        let dhi: Vec<f64> = (0..rows * n * nz).map(|_| r.uniform(-1.0, 1.0)).collect();
+        let t = Ends { lo: &lo, hi: &hi, d: Some((&dlo, &dhi)), rows, n, nz };
+        let (olo, ohi, dims) = (vec![-0.5, 0.0, 1.0, -1.0], vec![0.5, 1.0, 1.5, 0.0], vec![2usize, 0]);
+        let program = Program {
+            parts: vec![
+                Part::Inside { every: false, lo_dims: vec![1], lo: vec![-3.0], hi_dims: vec![0, 2], hi: vec![3.0, 2.5] },
+                Part::Avoid { olo: olo.clone(), ohi: ohi.clone(), dims: dims.clone() },
+                Part::Inside { every: true, lo_dims: vec![0, 2], lo: vec![-4.0, -3.0], hi_dims: vec![1], hi: vec![3.5] },
+            ],
+        };
+        let boxes = 2 * rows - 1;
+        assert_eq!(program.len(rows), 3 + 2 * boxes + 3 * boxes);
+        let mut g = vec![0.0; program.len(rows)];
+        let mut jac = vec![0.0; g.len() * nz];
+        program.eval(&t, Some(0.2), &mut g, &mut jac);
+        // the final box: lower side of coordinate 1, then upper sides of 0 and 2
+        let last = (rows - 1) * n;
+        assert_eq!(&g[..3], &[lo[last + 1] + 3.0, 3.0 - hi[last], 2.5 - hi[last + 2]]);
+        assert_eq!(&jac[..nz], &dlo[(last + 1) * nz..(last + 2) * nz]);
+        assert_eq!(jac[nz], -dhi[last * nz]);
+        // the obstacles: what separations gives
+        let (mut gs, mut js) = (vec![0.0; 2 * boxes], vec![0.0; 2 * boxes * nz]);
+        separations(&olo, &ohi, &dims, &t, Some(0.2), &mut gs, &mut js);
+        assert_eq!(&g[3..3 + 2 * boxes], &gs[..]);
+        assert_eq!(&jac[3 * nz..(3 + 2 * boxes) * nz], &js[..]);
+        // every box (samples, then hulls, ends taking the earlier row's derivative at a tie)
+        let at = 3 + 2 * boxes;
+        let (mut l, mut h, mut lr, mut hr) = (vec![0.0; n], vec![0.0; n], vec![0; n], vec![0; n]);
+        for b in 0..boxes {
+            t.box_ends(b, &mut l, &mut h, &mut lr, &mut hr);
+            if b >= rows {
+                let c = b - rows;
+                assert_eq!(l[0], lo[c * n].min(lo[(c + 1) * n]));
+                assert_eq!(h[1], hi[c * n + 1].max(hi[(c + 1) * n + 1]));
+            }
+            assert_eq!(g[at + 2 * b], l[0] + 4.0);
+            assert_eq!(g[at + 2 * b + 1], l[2] + 3.0);
+            assert_eq!(g[at + 2 * boxes + b], 3.5 - h[1]);
+            let row = at + 2 * boxes + b;
+            assert_eq!(jac[row * nz], -dhi[(hr[1] * n + 1) * nz]);
+        }
+        // values alone: the same margins
+        let mut g2 = vec![0.0; g.len()];
+        program.eval(&Ends { d: None, ..t }, Some(0.2), &mut g2, &mut []);
+        assert_eq!(g, g2);
+    }
+
 }

@@ -44,6 +44,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(interval_op, m)?)?;
     m.add_function(wrap_pyfunction!(tape::recorded_steps, m)?)?;
     m.add_function(wrap_pyfunction!(margins::separations, m)?)?;
+    m.add_class::<margins::PyMarginProgram>()?;
     let codes = PyDict::new(m.py());
     for (name, code, arity) in OPCODES {
         codes.set_item(*name, (*code, *arity))?;

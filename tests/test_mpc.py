@@ -265,7 +265,7 @@ def test_the_margin_program_gives_the_constraints_margins(bike):
         for d, smooth in (((dL, dU), True), ((None, None), True), ((None, None), False)):
             tau = mpc.tau if smooth else None
             parts = [c.margins(L, U, *d, tau) for c in mpc._checked]
-            g, G = mpc._program.evaluate(L, U, *d, tau)
+            g, G, _, _ = mpc._program.evaluate(L, U, *d, tau)
             assert np.array_equal(g, np.concatenate([p.g for p in parts]))
             if d[0] is None:
                 assert G is None
@@ -276,7 +276,21 @@ def test_the_margin_program_gives_the_constraints_margins(bike):
         program, mpc._program = mpc._program, None
         without = mpc._evaluate(L, U, dL, dU, True)
         mpc._program = program
-        assert with_program[0] == without[0] and all(np.array_equal(a, b) for a, b in zip(with_program[1:], without[1:]))
+        # (the cost's gradient to rounding: its terms follow numpy's einsum order, which depends on
+        # the arrays' layouts; the studies' runs are bit for bit the same)
+        assert with_program[0] == without[0] and np.allclose(with_program[1], without[1], rtol=1e-13, atol=1e-300)
+        assert all(np.array_equal(a, b) for a, b in zip(with_program[2:], without[2:]))
+    # the costs the engine has: the same value bit for bit at the move boundaries, the gradient
+    for cost in (GoalDistance([6.0, 0.5], dims=[0, 1]), GoalDistance([6.0, 0.0, 0.1, 20.0]), CenterSum(1, -1.5)):
+        mc = problem(bike, constraints=cons, cost=cost)
+        assert mc._program_cost
+        for d in ((dL, dU), (None, None)):
+            b = slice(0, None, mc.spm)
+            want = cost.value(L[b], U[b], *(None if a is None else a[b] for a in d))
+            _, _, J, dJ = mc._program.evaluate(L, U, *d, mc.tau)
+            assert J == want[0] and (dJ is None if d[0] is None else np.allclose(dJ, want[1], rtol=1e-13, atol=1e-300))
+    gp = GaussianProcess(1.0, 0.1, 1e-4).fit(np.zeros((1, 2)), [0.0])
+    assert not problem(bike, constraints=cons, cost=CenterStd(gp, dims=[0, 1], goal=[6.0, 0.0]))._program_cost
     anyof = FinalInAny([FinalIn([1.0, -1.0], [3.0, 1.0], dims=[0, 1])])
     assert problem(bike, constraints=[OBSTACLE, anyof])._program is None
     assert problem(bike, constraints=[OBSTACLE], aggregate=True)._program is None
@@ -286,6 +300,8 @@ def test_the_margin_program_gives_the_constraints_margins(bike):
         rb._core.MarginProgram([("avoid", np.zeros((1, 2)), np.ones((1, 2)), [0, 7])], 4)
     with pytest.raises(ValueError, match="give tau"):
         mpc._program.evaluate(L, U, dL, dU, None)
+    with pytest.raises(ValueError, match="cost: unknown kind"):
+        rb._core.MarginProgram([], 4, ("far", 1))
 
 
 def test_stop_feasible_ends_at_the_first_certified_iterate(bike, monkeypatch):

@@ -18,7 +18,7 @@ integration step resolves; a proof for the whole step is the validated-integrati
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -105,11 +105,14 @@ class Constraint:
         return None
 
 
-def margin_program(constraints: Sequence[Constraint], n: int) -> "_core.MarginProgram | None":
+def margin_program(constraints: Sequence[Constraint], n: int, cost: Any = None, stride: int = 1) -> "_core.MarginProgram | None":
     """The margins of ``constraints`` (in order, as their ``margins`` concatenated) in one engine
-    call per point, or None if one of them is not built in (a user subclass, FinalInAny)."""
+    call per point, with ``cost`` (at every ``stride``-th box) where the engine has it, or None if
+    a constraint is not built in (a user subclass, FinalInAny)."""
     parts = [c._part(n) for c in constraints]
-    return None if any(p is None for p in parts) else _core.MarginProgram(parts, n)
+    if any(p is None for p in parts):
+        return None
+    return _core.MarginProgram(parts, n, None if cost is None else cost._part(n), stride)
 
 
 _HULLS: list = [None]

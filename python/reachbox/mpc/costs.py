@@ -22,6 +22,10 @@ class Cost:
     def check(self, n: int) -> None:
         """Raise ValueError if the cost does not fit n states."""
 
+    def _part(self, n: int) -> tuple | None:
+        """This cost as the engine's margin program computes it (the same bits), or None."""
+        return None
+
     def __add__(self, other: "Cost") -> "Cost":
         if not isinstance(other, Cost):
             return NotImplemented
@@ -59,6 +63,10 @@ class GoalDistance(Cost):
         if (d >= n).any():
             raise ValueError(f"GoalDistance: dims {d.tolist()} out of range for n = {n}")
 
+    def _part(self, n):
+        dims = self.dims if self.dims is not None else np.arange(n)
+        return ("goal", [int(i) for i in dims], self.center, self.eps ** 2)
+
     def value(self, lo, hi, dlo, dhi):
         i = self.dims if self.dims is not None else np.arange(lo.shape[1])
         e = 0.5 * (lo[:, i] + hi[:, i]) - self.center
@@ -82,6 +90,9 @@ class CenterSum(Cost):
     def check(self, n: int) -> None:
         if self.dim >= n:
             raise ValueError(f"CenterSum: dim {self.dim} out of range for n = {n}")
+
+    def _part(self, n):
+        return ("center", self.dim, self.weight)
 
     def value(self, lo, hi, dlo, dhi):
         J = self.weight * float(0.5 * (lo[:, self.dim] + hi[:, self.dim]).sum())

@@ -138,9 +138,11 @@ class TubeMPC:
             raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
         self.backoff = float(backoff)
         self.aggregate = bool(aggregate)
-        # the solver's margins in one engine call per point where every constraint is built in
-        # (the same numbers as their ``margins``; aggregation works on the parts)
-        self._program = None if self.aggregate else margin_program(merged, n)
+        # the solver's margins (and the cost, where built in) in one engine call per point where
+        # every constraint is built in (the same numbers as their ``margins`` and ``value``;
+        # aggregation works on the parts)
+        self._program = None if self.aggregate else margin_program(merged, n, cost, int(steps_per_move))
+        self._program_cost = self._program is not None and cost is not None and cost._part(n) is not None
         if working_set is not None and (not isinstance(working_set, (int, np.integer)) or isinstance(working_set, bool)
                                         or working_set < 1):
             raise ValueError(f"working_set must be an integer >= 1 or None, got {working_set!r}")
@@ -222,7 +224,9 @@ class TubeMPC:
         derivatives = dlo is not None
         tau = self.tau if smooth else None
         if self._program is not None and (smooth or not derivatives):
-            g, G = self._program.evaluate(lo, hi, dlo, dhi, tau)
+            g, G, J, dJ = self._program.evaluate(lo, hi, dlo, dhi, tau)
+            if self._program_cost:
+                return J, np.zeros(self.moves * self.system.m) if dJ is None else dJ, g, G
         else:
             parts = [c.margins(lo, hi, dlo, dhi, tau) for c in self._checked]
             if smooth and self.aggregate:

@@ -65,13 +65,105 @@ impl Part {
     }
 }
 
-/// The margins of several constraints of one tube in one pass, concatenated in order (what
-/// `TubeMPC` hands its solver at every point: one call instead of one per constraint).
+/// A cost over the box centres `C = (L + H) / 2` at every `stride`-th sample (the move
+/// boundaries), summed in the order of `reachbox.mpc.costs`' numpy formulas (the same bits).
+pub enum Cost {
+    /// `GoalDistance`: `sum_rows sqrt(|C_dims - center|^2 + eps2)`.
+    Goal { dims: Vec<usize>, center: Vec<f64>, eps2: f64 },
+    /// `CenterSum`: `weight sum_rows C_dim`.
+    Center { dim: usize, weight: f64 },
+}
+
+/// The margins of several constraints of one tube in one pass, concatenated in order, and
+/// optionally a cost (what `TubeMPC` hands its solver at every point: one call instead of one per
+/// constraint and cost).
 pub struct Program {
     pub parts: Vec<Part>,
+    pub cost: Option<Cost>,
+    pub stride: usize,
+}
+
+/// numpy's sum of a contiguous float64 array (pairwise: 8 accumulators, blocks of 128), so that
+/// the costs give the bits of the Python formulas.
+fn numpy_sum(a: &[f64]) -> f64 {
+    let n = a.len();
+    if n < 8 {
+        return a.iter().fold(0.0, |s, &v| s + v);
+    }
+    if n > 128 {
+        let half = n / 2 - (n / 2) % 8;
+        return numpy_sum(&a[..half]) + numpy_sum(&a[half..]);
+    }
+    let mut r = [0.0; 8];
+    r.copy_from_slice(&a[..8]);
+    let mut i = 8;
+    while i < n - n % 8 {
+        for j in 0..8 {
+            r[j] += a[i + j];
+        }
+        i += 8;
+    }
+    let mut res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+    for &v in &a[i..] {
+        res += v;
+    }
+    res
 }
 
 impl Program {
+    /// The cost of the tube `t` (0 without one) and, with its derivatives, its gradient into `dj` (nz).
+    pub fn cost(&self, t: &Ends, dj: &mut [f64]) -> f64 {
+        let Some(cost) = self.cost.as_ref().filter(|_| t.rows > 0) else { return 0.0 };
+        let (n, nz) = (t.n, t.nz);
+        let rows: Vec<usize> = (0..t.rows).step_by(self.stride.max(1)).collect();
+        let centre = |r: usize, i: usize| 0.5 * (t.lo[r * n + i] + t.hi[r * n + i]);
+        let dcentre = |r: usize, i: usize, z: usize| {
+            let (dlo, dhi) = t.d.expect("derivatives");
+            0.5 * (dlo[(r * n + i) * nz + z] + dhi[(r * n + i) * nz + z])
+        };
+        match cost {
+            Cost::Goal { dims, center, eps2 } => {
+                let k = dims.len();
+                let mut e = vec![0.0; rows.len() * k];
+                let mut dist = Vec::with_capacity(rows.len());
+                for (q, &r) in rows.iter().enumerate() {
+                    for (f, (&i, &c)) in dims.iter().zip(center).enumerate() {
+                        e[q * k + f] = centre(r, i) - c;
+                    }
+                    let sq: Vec<f64> = e[q * k..(q + 1) * k].iter().map(|v| v * v).collect();
+                    dist.push((numpy_sum(&sq) + eps2).sqrt());
+                }
+                if t.d.is_some() {
+                    // (the gradient's terms in numpy's einsum order for these layouts: the
+                    // coordinates outside, the rows inside)
+                    dj.fill(0.0);
+                    for (f, &i) in dims.iter().enumerate() {
+                        for (q, &r) in rows.iter().enumerate() {
+                            let w = e[q * k + f] / dist[q];
+                            for (z, o) in dj.iter_mut().enumerate() {
+                                *o += w * dcentre(r, i, z);
+                            }
+                        }
+                    }
+                }
+                numpy_sum(&dist)
+            }
+            Cost::Center { dim, weight } => {
+                // (the Python formula: weight * (0.5 * the rows' sum of L + U))
+                let c: Vec<f64> = rows.iter().map(|&r| t.lo[r * n + dim] + t.hi[r * n + dim]).collect();
+                if let Some((dlo, dhi)) = t.d {
+                    // (the Python formula: weight * 0.5 * the rows' sum of dL + dU)
+                    for (z, o) in dj.iter_mut().enumerate() {
+                        let at = |r: usize| (r * n + dim) * nz + z;
+                        let sum = rows[1..].iter().fold(dlo[at(rows[0])] + dhi[at(rows[0])], |s, &r| s + (dlo[at(r)] + dhi[at(r)]));
+                        *o = weight * 0.5 * sum;
+                    }
+                }
+                weight * (0.5 * numpy_sum(&c))
+            }
+        }
+    }
+
     /// The number of margins of a tube of `rows` samples.
     pub fn len(&self, rows: usize) -> usize {
         self.parts.iter().map(|p| p.len(rows)).sum()
@@ -157,12 +249,14 @@ pub fn separations(olo: &[f64], ohi: &[f64], dims: &[usize], t: &Ends, tau: Opti
                 g[out] = top;
                 continue;
             };
-            // (a face more than 40 tau below the top adds less than e^-40 to a sum >= 1, below
-            // its rounding: its exp is skipped, as the log of a sum that is exactly 1)
+            // (for the value alone, a face more than 40 tau below the top adds less than e^-40
+            // to a sum >= 1, below its rounding: its exp is skipped, as the log of a sum that is
+            // exactly 1; the derivative's weights keep every face)
+            let skip = if derivs.is_some() { f64::INFINITY } else { SKIP };
             let mut s = 0.0;
             for (ef, &af) in e.iter_mut().zip(&a) {
                 let z = (af - top) / tau;
-                *ef = if z < -SKIP { 0.0 } else { z.exp() };
+                *ef = if z < -skip { 0.0 } else { z.exp() };
                 s += *ef;
             }
             g[out] = top + if s == 1.0 { 0.0 } else { tau * s.ln() } - tau * log_faces;
@@ -279,6 +373,8 @@ mod tests {
                 Part::Avoid { olo: olo.clone(), ohi: ohi.clone(), dims: dims.clone() },
                 Part::Inside { every: true, lo_dims: vec![0, 2], lo: vec![-4.0, -3.0], hi_dims: vec![1], hi: vec![3.5] },
             ],
+            cost: None,
+            stride: 1,
         };
         let boxes = 2 * rows - 1;
         assert_eq!(program.len(rows), 3 + 2 * boxes + 3 * boxes);

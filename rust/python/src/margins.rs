@@ -3,7 +3,7 @@
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use reachbox_core::margins::{separations as core_separations, Ends, Part, Program};
+use reachbox_core::margins::{separations as core_separations, Cost, Ends, Part, Program};
 
 fn contiguous<'a, D: numpy::ndarray::Dimension>(a: &'a numpy::PyReadonlyArray<'_, f64, D>, name: &str) -> PyResult<&'a [f64]> {
     a.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be a contiguous float64 array")))
@@ -66,7 +66,9 @@ pub(crate) fn separations<'py>(
 /// its solver at every point), concatenated in order. Built from a list of parts:
 /// `("avoid", olo (k, d), ohi (k, d), dims)` and `("inside", every, lo_dims, lo, hi_dims, hi)`
 /// (the final box only, or with `every` every sample box and step hull, inside on the sides
-/// listed). `evaluate(lo, hi, dlo=None, dhi=None, tau=None) -> (g, jac or None)`.
+/// listed); optionally a cost over the box centres at every `stride`-th sample: `("goal", dims,
+/// center, eps2)` (`GoalDistance`) or `("center", dim, weight)` (`CenterSum`).
+/// `evaluate(lo, hi, dlo=None, dhi=None, tau=None) -> (g, jac or None, cost, its gradient or None)`.
 #[pyclass(name = "MarginProgram", module = "reachbox._core", frozen)]
 pub(crate) struct PyMarginProgram {
     program: Program,
@@ -80,7 +82,8 @@ fn vec_of(a: &PyReadonlyArray1<f64>, name: &str) -> PyResult<Vec<f64>> {
 #[pymethods]
 impl PyMarginProgram {
     #[new]
-    fn new(parts: Vec<Bound<'_, PyAny>>, n: usize) -> PyResult<Self> {
+    #[pyo3(signature = (parts, n, cost=None, stride=1))]
+    fn new(parts: Vec<Bound<'_, PyAny>>, n: usize, cost: Option<Bound<'_, PyAny>>, stride: usize) -> PyResult<Self> {
         let bad_dims = |d: &[usize]| d.iter().any(|&i| i >= n);
         let mut out = Vec::with_capacity(parts.len());
         for (q, p) in parts.iter().enumerate() {
@@ -105,7 +108,33 @@ impl PyMarginProgram {
                 other => return Err(PyValueError::new_err(format!("MarginProgram: part {q}: unknown kind {other:?} (avoid, inside)"))),
             }
         }
-        Ok(PyMarginProgram { program: Program { parts: out }, n })
+        let cost = match cost {
+            None => None,
+            Some(c) => {
+                let kind: String = c.get_item(0)?.extract()?;
+                match kind.as_str() {
+                    "goal" => {
+                        let (_, dims, center, eps2): (String, Vec<usize>, Vec<f64>, f64) = c.extract()?;
+                        if dims.len() != center.len() || bad_dims(&dims) || !eps2.is_finite() {
+                            return Err(PyValueError::new_err(format!("MarginProgram: cost: one centre entry per dim, dims below n = {n}")));
+                        }
+                        Some(Cost::Goal { dims, center, eps2 })
+                    }
+                    "center" => {
+                        let (_, dim, weight): (String, usize, f64) = c.extract()?;
+                        if dim >= n {
+                            return Err(PyValueError::new_err(format!("MarginProgram: cost: dim {dim} out of range for n = {n}")));
+                        }
+                        Some(Cost::Center { dim, weight })
+                    }
+                    other => return Err(PyValueError::new_err(format!("MarginProgram: cost: unknown kind {other:?} (goal, center)"))),
+                }
+            }
+        };
+        if stride < 1 {
+            return Err(PyValueError::new_err("MarginProgram: stride must be >= 1"));
+        }
+        Ok(PyMarginProgram { program: Program { parts: out, cost, stride }, n })
     }
 
     /// The margins of the tube `lo`, `hi` (rows, n): exact with `tau=None`, else the obstacles'
@@ -120,10 +149,10 @@ impl PyMarginProgram {
         dlo: Option<PyReadonlyArray3<f64>>,
         dhi: Option<PyReadonlyArray3<f64>>,
         tau: Option<f64>,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Option<Bound<'py, PyArray2<f64>>>)> {
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Option<Bound<'py, PyArray2<f64>>>, f64, Option<Bound<'py, PyArray1<f64>>>)> {
         let (rows, n) = lo.as_array().dim();
-        if n != self.n || hi.as_array().dim() != (rows, n) {
-            return Err(PyValueError::new_err(format!("MarginProgram.evaluate: lo and hi must have one shape (rows, {})", self.n)));
+        if n != self.n || rows == 0 || hi.as_array().dim() != (rows, n) {
+            return Err(PyValueError::new_err(format!("MarginProgram.evaluate: lo and hi must have one shape (rows >= 1, {})", self.n)));
         }
         if let Some(t) = tau {
             if !(t.is_finite() && t > 0.0) {
@@ -153,8 +182,11 @@ impl PyMarginProgram {
         let mut jac = vec![0.0; if derivs.is_some() { len * nz } else { 0 }];
         let t = Ends { lo: contiguous(&lo, "lo")?, hi: contiguous(&hi, "hi")?, d: derivs, rows, n, nz };
         self.program.eval(&t, tau, &mut g, &mut jac);
+        let mut dj = vec![0.0; nz];
+        let cost = self.program.cost(&t, &mut dj);
         let jac = derivs.is_some().then(|| numpy::ndarray::Array2::from_shape_vec((len, nz), jac).unwrap().into_pyarray(py));
-        Ok((g.into_pyarray(py), jac))
+        let dj = (derivs.is_some() && self.program.cost.is_some()).then(|| dj.into_pyarray(py));
+        Ok((g.into_pyarray(py), jac, cost, dj))
     }
 
     /// The number of margins of a tube of `rows` samples.

@@ -183,14 +183,12 @@ def test_re_verification_rejects_a_violation_of_1e_9(bike, monkeypatch):
     # a solver that reports success for that plan: the result is infeasible, with a status
     import reachbox.mpc.problem as P
 
-    class Fake:
-        def __init__(self, x):
-            self.x, self.message, self.nit, self.success = x, "Optimization terminated successfully", 1, True
+    from reachbox.mpc._slsqp import Result
 
     # (the solver works on the inputs scaled to [-1, 1]: hand it this plan in those units)
     lo, hi = np.tile(mpc2.u_lower, 4), np.tile(mpc2.u_upper, 4)
     scaled = (res.u.ravel() - 0.5 * (lo + hi)) / (0.5 * (hi - lo))
-    monkeypatch.setattr(P, "minimize", lambda fun, z0, **kw: Fake(scaled))
+    monkeypatch.setattr(P, "slsqp", lambda *a, **kw: Result(scaled, 1, 0, "Optimization terminated successfully", True))
     out = mpc2.solve(BOX0)
     np.testing.assert_allclose(out.u, res.u, rtol=1e-12)
     assert out.solver_success and not out.feasible and "rejected by re-verification" in out.status
@@ -304,25 +302,68 @@ def test_the_margin_program_gives_the_constraints_margins(bike):
         rb._core.MarginProgram([], 4, ("far", 1))
 
 
+def test_the_lean_slsqp_takes_minimizes_steps(bike, monkeypatch):
+    """TubeMPC's SLSQP loop over scipy's kernel and ``scipy.optimize.minimize(method="SLSQP")``:
+    the same iterates, iteration counts and exit messages, on a constrained test function (with
+    a callback that stops it) and on a tube MPC solve (the same plan bit for bit)."""
+    import functools
+
+    import reachbox.mpc.problem as P
+    from reachbox.mpc._slsqp import _kernel, slsqp
+
+    if _kernel is None:
+        pytest.skip("this scipy has no SLSQP kernel of the known convention")
+    f = lambda x: float((1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2)
+    df = lambda x: np.array([-2 * (1 - x[0]) - 400 * x[0] * (x[1] - x[0] ** 2), 200 * (x[1] - x[0] ** 2)])
+    c = lambda x: np.array([1.0 - x[0] ** 2 - x[1] ** 2, x[0] + 0.5])
+    dc = lambda x: np.array([[-2 * x[0], -2 * x[1]], [1.0, 0.0]])
+    lo, hi = np.array([-2.0, -2.0]), np.array([2.0, 2.0])
+    for cons, jac in ((c, dc), (None, None)):
+        runs = []
+        for lean in (True, False):
+            path = []
+            r = slsqp(f, df, cons, jac, np.array([-1.2, 1.0]), lo, hi, 100, 1e-9, path.append, lean=lean)
+            runs.append((r, path))
+        (a, pa), (b, pb) = runs
+        assert np.array_equal(a.x, b.x) and a.nit == b.nit and a.message == b.message and a.success
+        assert len(pa) == len(pb) > 3 and all(np.array_equal(u, v) for u, v in zip(pa, pb))
+        if cons is not None:
+            constrained = pa
+
+    def stop(x, seen=[]):
+        seen.append(x)
+        if len(seen) == 3:
+            raise StopIteration
+
+    r = slsqp(f, df, c, dc, np.array([-1.2, 1.0]), lo, hi, 100, 1e-9, stop)
+    assert r.nit == 3 and np.array_equal(r.x, constrained[2])
+    lean = problem(bike).solve(BOX0)
+    monkeypatch.setattr(P, "slsqp", functools.partial(slsqp, lean=False))
+    scipy_ = problem(bike).solve(BOX0)
+    assert np.array_equal(lean.u, scipy_.u) and lean.iterations == scipy_.iterations and lean.status == scipy_.status
+
+
 def test_stop_feasible_ends_at_the_first_certified_iterate(bike, monkeypatch):
     """``stop_feasible=True``: the solve ends at the first iterate of the full solve whose smooth
     margins all hold and whose plan passes re-verification: the same iterates up to there, that
     plan, certified; a problem with no feasible iterate runs as before."""
     import reachbox.mpc.problem as P
 
-    real, seen = P.minimize, []
+    real, seen = P.slsqp, []
 
-    def recording(fun, v, callback=None, **kw):
-        def cb(vk, *a):
+    def recording(*a):
+        callback = a[9]
+
+        def cb(vk):
             seen.append(vk.copy())
             if callback is not None:
-                callback(vk, *a)
-        return real(fun, v, callback=cb, **kw)
+                callback(vk)
+        return real(*a[:9], cb)
 
-    monkeypatch.setattr(P, "minimize", recording)
+    monkeypatch.setattr(P, "slsqp", recording)
     full = problem(bike).solve(BOX0)
     iterates = list(seen)
-    monkeypatch.setattr(P, "minimize", real)
+    monkeypatch.setattr(P, "slsqp", real)
     mpc = problem(bike, stop_feasible=True)
     early = mpc.solve(BOX0)
     assert full.feasible and early.feasible and early.status == "feasible iterate", early.status

@@ -10,12 +10,12 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import minimize
 
 from ..box import Box
 from ..system import System, Tube
 from .constraints import Avoid, AvoidAll, Constraint, Margins, StayIn, margin_program, smooth_min
 from .costs import Cost
+from ._slsqp import slsqp
 
 F64 = NDArray[np.float64]
 
@@ -368,10 +368,9 @@ class TubeMPC:
                 jac = lambda v, sel=sel, k=k: np.zeros((k, nz)) if derivative(v) is None else derivative(v)[1][sel]
                 rounds += 1
                 try:
-                    res = minimize(fun, v, jac=grad, method="SLSQP", bounds=[(-1.0, 1.0)] * nz,
-                                   constraints=[{"type": "ineq", "fun": cons, "jac": jac}] if ncon else [],
-                                   callback=callback, options={"maxiter": self.max_iter, "ftol": self.tol})
-                    v, status, success = res.x, str(res.message), bool(res.success)
+                    res = slsqp(fun, grad, cons if ncon else None, jac, v, -np.ones(nz), np.ones(nz), self.max_iter,
+                                self.tol, callback)
+                    v, status, success = res.x, res.message, res.success
                     iterations += int(res.nit)
                     sum_nit += int(res.nit)
                 except _Stop as e:

@@ -190,6 +190,37 @@ impl SparseTable {
     }
 }
 
+/// The lower table's min and the upper table's max over one index block (`lo[k] ..= hi[k]` per
+/// axis) of two tables of one shape: the block's level and corner offsets computed once for both
+/// (the values of `lower.query`, `upper.query`; the tube's hot loop asks once per face and stage).
+#[inline]
+fn query_pair(lower: &SparseTable, upper: &SparseTable, lo: &[usize], hi: &[usize]) -> (f64, f64) {
+    let shape = &lower.shape;
+    let d = shape.len();
+    let level = |k: usize| floor_log2(hi[k] - lo[k] + 1);
+    match d {
+        1 => {
+            let l = level(0);
+            let (a, b) = (lo[0], hi[0] + 1 - (1 << l));
+            let (tl, tu) = (&lower.tables[l], &upper.tables[l]);
+            (tl[a].min(tl[b]), tu[a].max(tu[b]))
+        }
+        2 => {
+            let (l0, l1) = (level(0), level(1));
+            let t = l0 * lower.nlev[1] + l1;
+            let stride = shape[1] + 1 - (1 << l1);
+            let (a0, b0) = (lo[0] * stride, (hi[0] + 1 - (1 << l0)) * stride);
+            let (a1, b1) = (lo[1], hi[1] + 1 - (1 << l1));
+            let (tl, tu) = (&lower.tables[t], &upper.tables[t]);
+            (
+                tl[a0 + a1].min(tl[a0 + b1]).min(tl[b0 + a1]).min(tl[b0 + b1]),
+                tu[a0 + a1].max(tu[a0 + b1]).max(tu[b0 + a1]).max(tu[b0 + b1]),
+            )
+        }
+        _ => (lower.query(lo, hi), upper.query(lo, hi)),
+    }
+}
+
 /// Row-major flattening (last axis fastest).
 fn flatten(idx: &[usize], shape: &[usize]) -> usize {
     idx.iter().zip(shape).fold(0, |acc, (&i, &s)| acc * s + i)
@@ -461,7 +492,8 @@ impl GridTable {
     pub fn query_with(&self, iv: impl Fn(&Coord) -> Interval) -> Interval {
         let d = self.axes.len();
         let Some((lo, hi, partly_outside)) = self.node_range(iv) else { return self.outside };
-        let r = Interval { lo: self.lower.query(&lo[..d], &hi[..d]), hi: self.upper.query(&lo[..d], &hi[..d]) };
+        let (l, h) = query_pair(&self.lower, &self.upper, &lo[..d], &hi[..d]);
+        let r = Interval { lo: l, hi: h };
         if partly_outside {
             r.hull(self.outside)
         } else {
@@ -664,6 +696,29 @@ mod tests {
             let r = t.query(&q[..1], &q[1..]);
             assert_eq!(r.lo, brute(&[ax0.clone(), ax1.clone()], &lower, &q, true));
             assert_eq!(r.hi, brute(&[ax0.clone(), ax1.clone()], &upper, &q, false));
+        }
+    }
+
+    #[test]
+    fn paired_queries_are_the_two_tables_queries() {
+        // the 1-D and 2-D paths of query_pair against SparseTable::query, every block of small
+        // tables (and the general path at 3-D)
+        let mut rng = crate::testing::Rng::new(7);
+        for shape in [vec![9usize], vec![16], vec![5, 7], vec![8, 3], vec![4, 3, 5]] {
+            let n: usize = shape.iter().product();
+            let lower: Vec<f64> = (0..n).map(|_| rng.uniform(-5.0, 5.0)).collect();
+            let upper: Vec<f64> = lower.iter().map(|v| v + rng.uniform(0.0, 2.0)).collect();
+            let (tl, tu) = (SparseTable::new(&shape, &lower, true), SparseTable::new(&shape, &upper, false));
+            for _ in 0..500 {
+                let (lo, hi): (Vec<usize>, Vec<usize>) = shape
+                    .iter()
+                    .map(|&s| {
+                        let (a, b) = ((rng.uniform(0.0, s as f64) as usize).min(s - 1), (rng.uniform(0.0, s as f64) as usize).min(s - 1));
+                        (a.min(b), a.max(b))
+                    })
+                    .unzip();
+                assert_eq!(query_pair(&tl, &tu, &lo, &hi), (tl.query(&lo, &hi), tu.query(&lo, &hi)), "{shape:?} {lo:?} {hi:?}");
+            }
         }
     }
 

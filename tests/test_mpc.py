@@ -292,6 +292,16 @@ def test_the_margin_program_gives_the_constraints_margins(bike):
     anyof = FinalInAny([FinalIn([1.0, -1.0], [3.0, 1.0], dims=[0, 1])])
     assert problem(bike, constraints=[OBSTACLE, anyof])._program is None
     assert problem(bike, constraints=[OBSTACLE], aggregate=True)._program is None
+
+    class Later(FinalIn):  # (a subclass with its own margins keeps its own path)
+        def margins(self, lo, hi, dlo, dhi, tau):
+            return super().margins(lo[:-1], hi[:-1], None if dlo is None else dlo[:-1], None if dhi is None else dhi[:-1], tau)
+
+    class Far(GoalDistance):
+        pass
+
+    assert problem(bike, constraints=[OBSTACLE, Later([0.0], [9.0], dims=[0])])._program is None
+    assert not problem(bike, cost=Far([6.0, 0.0], dims=[0, 1]))._program_cost
     with pytest.raises(ValueError, match="unknown kind"):
         rb._core.MarginProgram([("round", 1)], 4)
     with pytest.raises(ValueError, match="dims below n"):

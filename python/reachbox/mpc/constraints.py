@@ -109,10 +109,18 @@ def margin_program(constraints: Sequence[Constraint], n: int, cost: Any = None, 
     """The margins of ``constraints`` (in order, as their ``margins`` concatenated) in one engine
     call per point, with ``cost`` (at every ``stride``-th box) where the engine has it, or None if
     a constraint is not built in (a user subclass, FinalInAny)."""
-    parts = [c._part(n) for c in constraints]
+    # (exact types only: a subclass may compute other margins, as a study's ReachIn does)
+    parts = [c._part(n) if type(c) in _BUILT_IN else None for c in constraints]
     if any(p is None for p in parts):
         return None
-    return _core.MarginProgram(parts, n, None if cost is None else cost._part(n), stride)
+    return _core.MarginProgram(parts, n, cost_part(cost, n), stride)
+
+
+def cost_part(cost: Any, n: int) -> tuple | None:
+    """``cost`` as the margin program computes it, or None (not built in, or a subclass)."""
+    from .costs import CenterSum, GoalDistance
+
+    return cost._part(n) if type(cost) in (GoalDistance, CenterSum) else None
 
 
 _HULLS: list = [None]
@@ -303,3 +311,7 @@ class FinalInAny(Constraint):
         if dlo is not None:
             G = sum(w * (mw @ p.G) for w, (_, mw), p in zip(wts, mins, parts))[None, :]
         return Margins(np.array([g]), G)
+
+
+#: the constraints the engine's margin program computes (:func:`margin_program`)
+_BUILT_IN = (Avoid, AvoidAll, FinalIn, StayIn)

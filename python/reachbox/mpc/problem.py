@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..box import Box
 from ..system import System, Tube
-from .constraints import Avoid, AvoidAll, Constraint, Margins, StayIn, margin_program, smooth_min
+from .constraints import Avoid, AvoidAll, Constraint, Margins, StayIn, cost_part, margin_program, smooth_min
 from .costs import Cost
 from ._slsqp import slsqp
 
@@ -142,7 +142,7 @@ class TubeMPC:
         # every constraint is built in (the same numbers as their ``margins`` and ``value``;
         # aggregation works on the parts)
         self._program = None if self.aggregate else margin_program(merged, n, cost, int(steps_per_move))
-        self._program_cost = self._program is not None and cost is not None and cost._part(n) is not None
+        self._program_cost = self._program is not None and cost_part(cost, n) is not None
         if working_set is not None and (not isinstance(working_set, (int, np.integer)) or isinstance(working_set, bool)
                                         or working_set < 1):
             raise ValueError(f"working_set must be an integer >= 1 or None, got {working_set!r}")

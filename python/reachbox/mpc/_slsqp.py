@@ -2,8 +2,8 @@
 ``scipy.optimize.minimize(method="SLSQP")`` over scipy's own SLSQP kernel, with the objective,
 its gradient, the inequality margins and their Jacobian called directly (no ScalarFunction, no
 constraint dictionaries). The same kernel, the same calls in the same order: the same iterates
-as ``minimize`` (tested), at about a fifth less time per iteration of an MPC solve, where
-scipy's wrapping took 15-20 % of it.
+as ``minimize`` (tested), without the wrapping that took 15-20 % of an MPC step (icy-road study:
+MPC step median 0.76x, the same plans).
 
 The kernel (``scipy.optimize._slsqplib.slsqp``, scipy >= 1.16) is private to scipy: where it is
 missing or its calling convention differs, :func:`slsqp` falls back to ``minimize``.

@@ -127,6 +127,40 @@ def test_engine_reference_equals_python_rollout():
     np.testing.assert_allclose(long.x[-1], ref._now[0], atol=1e-3)
 
 
+def test_native_means_are_the_traced_expressions_bit_for_bit():
+    """GPMeans.native() (the engine's means of generate()) against the traced expressions at the
+    same data: the same bits, for a time-invariant GP, a time-varying one over a linear coordinate
+    and a constant part; rebuilt when observations arrive (no capacity, no re-tracing)."""
+    from reachbox.bounds import LinearCoord
+
+    _, g = L.true_wind(0)
+    gp = GaussianProcess([L.LS], L.SF, L.SN ** 2)
+    gp.fit(np.array([[6.0], [5.0], [4.0]]), [g(6.0), g(5.0), g(4.0)])
+    tv = GaussianProcess([0.7], 1.3, 0.01, time_decay=0.2, window=9)
+    tv.fit(np.array([[1.0], [2.5]]), [0.4, -0.3], [0.0, 0.5])
+    coord = LinearCoord({0: 0.5, 2: 1.0})
+    bounds = GPBounds([gp, (-1.0, 3.0), tv], ["x2", "x0", [coord]], [L.GRID, None, [np.linspace(-20, 20, 81)]],
+                      sqrt_beta=3.0)
+    means = GPMeans(bounds)
+    rng = np.random.default_rng(0)
+    for added in range(3):
+        cap = means.capacity()
+        traced = rb.System(lambda x, u, w, t: means.expressions(x, t, cap) + [0.0, 0.0], n=5)
+        traced.set_params(**means.params(cap))
+        native = means.native()
+        for x, t in zip(rng.uniform(-3, 7, (20, 5)), rng.uniform(0, 3, 20)):
+            got = np.array(native(x, float(t)))
+            np.testing.assert_array_equal(got, traced.eval(x, t=t)[:3])
+            np.testing.assert_allclose(got, means(x, t), rtol=1e-10, atol=1e-12)  # (numpy's predict)
+        assert got[1] == 1.0
+        gp.add(np.array([[3.0 - added]]), [g(3.0 - added)])
+        tv.add(np.array([[0.5 * added]]), [0.1], [1.0 + added])
+        assert means.native() is not native  # (new data: rebuilt)
+    assert means.native() is means.native()
+    with pytest.raises(ValueError, match="disturbance 1"):
+        rb._core.PosteriorMeans(2, [(0, 1.0)], [])
+
+
 def test_traced_model_replay():
     s = body_frame_multirotor(G)
     loop = rb.System(lambda x, u, w, t: s.traced(x, [G + x[3], u[0]], [0.3 * x[2]], t), n=5, m=1)

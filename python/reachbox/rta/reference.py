@@ -16,6 +16,7 @@ from scipy.linalg import solve_continuous_are
 import math
 from typing import Any
 
+from .. import _core
 from ..bounds import LinearCoord
 from ..gp import GaussianProcess, GPBounds, GridPosterior
 from ..system import System
@@ -145,8 +146,8 @@ class LQRReference:
             raise ValueError(f"error_clip must have {n} entries (inf: no clip), got shape {self.error_clip.shape}")
         if np.any(~(self.error_clip > 0)):
             raise ValueError("error_clip must be > 0")
-        self._loops: dict[tuple[GPMeans, int], System] = {}
-        self._loop_data: tuple | None = None
+        self._loop: System | None = None  # the closed loop of generate() with GPMeans
+        self._loop_trim: tuple | None = None  # the trim its parameters hold
         self._now = (self.target, self.u_target)
 
     def policy(self, x: F64) -> F64:
@@ -174,7 +175,7 @@ class LQRReference:
         """The reference from ``x0`` at ``t0`` over ``steps`` steps of ``dt``: the closed loop
         ``x' = f(x, policy(x), w_mean(x))`` (feedback and disturbance evaluated at every RK4
         stage; ``u[k] = policy(x[k])``). With :class:`GPMeans` the roll-out runs in the engine
-        (the GP data enter as parameters of a traced closed loop, traced once per data capacity);
+        (a closed loop traced once, the GP means evaluated natively at every stage);
         a Python callable ``w_mean(x) -> w`` runs in Python; None means ``w = 0``. ``retrim=False``
         keeps the trim of the previous call (a reference continued in pieces). ``target`` moves the
         target from here on (the gain stays: it is the linearisation's at the first target, e.g. a
@@ -193,20 +194,16 @@ class LQRReference:
         if retrim:
             self._retrim(w_mean, float(t0))
         if isinstance(w_mean, GPMeans):
-            cap = w_mean.capacity()
-            # keyed by the object itself (kept alive here, so a later one cannot reuse its id)
-            loop = self._loops.get((w_mean, cap))
-            if loop is None:
-                loop = self._closed_loop(w_mean, cap)
-                self._loops[(w_mean, cap)] = loop
-            if retrim or self._loop_data != (id(loop), w_mean.data_version()):
-                # the GP data and the trim as the loop's parameters (validated once, not per call)
-                values = w_mean.params(cap)
-                values.update({f"ref_x{j}": float(v) for j, v in enumerate(self._now[0])})
+            if self._loop is None:
+                self._loop = self._closed_loop()
+            loop = self._loop
+            if self._loop_trim is not self._now:  # the trim as the loop's parameters
+                values = {f"ref_x{j}": float(v) for j, v in enumerate(self._now[0])}
                 values.update({f"ref_u{i}": float(v) for i, v in enumerate(self._now[1])})
                 loop.set_params(**values)
-                self._loop_data = (id(loop), w_mean.data_version())
-            xs = loop.simulate(x0, dt=dt, steps=steps, substeps=1, t0=float(t0))
+                self._loop_trim = self._now
+            xs = loop._tape.simulate_means(x0, w_mean.native(), loop._params.vector(None), float(dt), int(steps), 1,
+                                          float(t0))
         else:
             wz = np.zeros(p)
             wf = (lambda s: wz) if w_mean is None else (lambda s: np.asarray(w_mean(s), dtype=np.float64).reshape(p))
@@ -229,7 +226,10 @@ class LQRReference:
         times = t0 + dt * np.arange(steps + 1)
         return Reference(times, xs, self.policy(xs[:-1]))
 
-    def _closed_loop(self, means: "GPMeans", cap: int) -> System:
+    def _closed_loop(self) -> System:
+        """The closed loop ``x' = f(x, sat(u* + K clip(x - x*)), w, t)`` with the trim as
+        parameters and the disturbances as its inputs ``w`` (the GP means, set at every RK4 stage
+        by :meth:`~reachbox._core.Tape.simulate_means`): traced once, whatever the data."""
         K, lo, hi, ec = self.K, self.u_sat[0], self.u_sat[1], self.error_clip
         traced, n, m = self.system.traced, self.system.n, self.system.m
 
@@ -237,9 +237,9 @@ class LQRReference:
             e = [x[j] - param(f"ref_x{j}") for j in range(n)]
             e = [clip(e[j], -ec[j], ec[j]) if np.isfinite(ec[j]) else e[j] for j in range(n)]
             uu = [clip(param(f"ref_u{i}") + sum(K[i, j] * e[j] for j in range(n)), lo[i], hi[i]) for i in range(m)]
-            return traced(x, uu, means.expressions(x, t, cap), t)
+            return traced(x, uu, w, t)
 
-        return System(f, n=self.system.n, name=f"{self.system.name}_lqr_reference")
+        return System(f, n=self.system.n, p=self.system.p, name=f"{self.system.name}_lqr_reference")
 
 
 class GPMeans:
@@ -262,6 +262,7 @@ class GPMeans:
             else:
                 self.constants[k] = 0.5 * (part[0] + part[1])
         self.p = len(bounds.parts)
+        self._native: tuple | None = None  # (data version, the engine's means)
 
     def capacity(self) -> int:
         """Observation slots of the traced expressions: a GP's window if every GP has one, else
@@ -307,6 +308,25 @@ class GPMeans:
         """Changes whenever a GP's data do (a key for parameter values computed from them)."""
         return tuple((gp.version, gp.n_observations) for _, _, gp in self.parts)
 
+    def native(self) -> "_core.PosteriorMeans":
+        """The means of the current data as an engine object (for
+        :meth:`~reachbox._core.Tape.simulate_means`), built once per data version: term by term
+        the operations of :meth:`expressions`, over the observations only."""
+        key = self.data_version()
+        if self._native is None or self._native[0] != key:
+            parts = []
+            for k, coords, gp in self.parts:
+                nobs = gp.n_observations
+                ls = np.broadcast_to(gp.length_scale, (len(coords),))
+                tv = gp.time_decay is not None
+                parts.append((k, [_coord_terms(c) for c in coords], [float(v) for v in ls], float(gp.signal_variance),
+                              np.ascontiguousarray(gp.X[:nobs], dtype=np.float64).reshape(nobs, len(coords)),
+                              np.ascontiguousarray(gp._alpha[:nobs], dtype=np.float64) if nobs else np.zeros(0),
+                              0.5 * math.log(1.0 - gp.time_decay) if tv else None,
+                              np.ascontiguousarray(gp.times[:nobs], dtype=np.float64) if tv else None))
+            self._native = (key, _core.PosteriorMeans(self.p, sorted(self.constants.items()), parts))
+        return self._native[1]
+
     def params(self, cap: int) -> dict[str, float]:
         """The parameter values of the current data."""
         vals: dict[str, float] = {}
@@ -337,6 +357,11 @@ class GPMeans:
 def coord_value(c: Any, x: F64) -> float:
     """A GP coordinate (``"x<j>"`` or a :class:`LinearCoord`) at the state ``x``."""
     return float(c(x)) if isinstance(c, LinearCoord) else float(x[int(c[1:])])
+
+
+def _coord_terms(c: Any) -> Any:
+    """A GP coordinate in the engine's form: a state index, or ``[(state, weight), ...]``."""
+    return list(c.terms) if isinstance(c, LinearCoord) else int(c[1:])
 
 
 def _coord_expr(c: Any, x: Any) -> Any:

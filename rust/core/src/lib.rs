@@ -10,6 +10,7 @@
 //! * [`integrate`]: Euler / RK4 tubes, point simulation and rayon batches (lock-step lanes).
 //! * [`simd`]: run-time choice of the instruction set for the lane loops.
 //! * [`margins`]: box-obstacle separation margins of a tube (tube MPC's `Avoid`).
+//! * [`means`]: GP posterior means on points (the disturbance of reference roll-outs).
 
 pub mod bounds;
 pub mod decomp;
@@ -18,6 +19,7 @@ pub mod embed;
 pub mod integrate;
 pub mod interval;
 pub mod margins;
+pub mod means;
 pub mod simd;
 pub mod names;
 pub mod ops;

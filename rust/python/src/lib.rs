@@ -7,7 +7,7 @@
 //! One module per area: `tape` (the model: evaluation, embedding, tubes, simulation), `derivatives`
 //! (its Jacobians), `prepared` (tube calls with the fixed arguments validated once), `bounds`,
 //! `intervals` (elementwise interval functions and decompositions), `margins` (tube MPC's
-//! separation margins), `convert` (arrays in and out,
+//! separation margins), `means` (GP posterior means for reference roll-outs), `convert` (arrays in and out,
 //! size checks), `errors` (core errors to Python exceptions), `pool` (recycled result memory).
 
 mod bounds;
@@ -16,6 +16,7 @@ mod derivatives;
 mod errors;
 mod intervals;
 mod margins;
+mod means;
 mod pool;
 mod prepared;
 mod tape;
@@ -45,6 +46,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tape::recorded_steps, m)?)?;
     m.add_function(wrap_pyfunction!(margins::separations, m)?)?;
     m.add_class::<margins::PyMarginProgram>()?;
+    m.add_class::<means::PyPosteriorMeans>()?;
     let codes = PyDict::new(m.py());
     for (name, code, arity) in OPCODES {
         codes.set_item(*name, (*code, *arity))?;

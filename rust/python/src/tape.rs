@@ -16,6 +16,7 @@ use crate::convert::*;
 use crate::errors::*;
 use crate::bounds::PyBounds;
 use crate::derivatives;
+use crate::means::PyPosteriorMeans;
 use crate::prepared::PyPrepared;
 use crate::pool;
 use crate::watch;
@@ -681,6 +682,39 @@ impl PyTape {
         })?;
         let t = res.map_err(verr)?;
         Ok(tube_arrays(py, t, n, substeps))
+    }
+
+    /// The point trajectory from x0 (n,) of a tape without inputs whose disturbances are the
+    /// posterior means ``means`` at every RK4 stage: (steps + 1, n).
+    #[pyo3(signature = (x0, means, params, dt, steps, substeps, t0))]
+    #[allow(clippy::too_many_arguments)]
+    fn simulate_means<'py>(
+        &self,
+        py: Python<'py>,
+        x0: PyReadonlyArray1<f64>,
+        means: &PyPosteriorMeans,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+        steps: usize,
+        substeps: usize,
+        t0: f64,
+    ) -> PyResult<Arr2<'py>> {
+        let tape = self.tape.clone();
+        let n = tape.n();
+        let x0 = slice(&x0, "x0")?.to_vec();
+        if x0.len() != n || x0.iter().any(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!("x0 must be {n} finite values")));
+        }
+        let params = slice(&params, "params")?.to_vec();
+        check_params(&tape, &params)?;
+        let mut m = means.means.clone();
+        let mut out = vec![0.0; (steps + 1) * n];
+        let ns = watch::estimate_ns(&tape, 1, steps, substeps * 4, watch::POINT_NS);
+        let res = watch::run(py, ns, None, steps, |w| {
+            integrate::simulate_means_into(&tape, &params, &mut m, &x0, dt, steps, substeps, t0, Record::All, &mut out, w)
+        })?;
+        res.map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(Array2::from_shape_vec((steps + 1, n), out).unwrap().into_pyarray(py))
     }
 
     /// Point trajectories: x0 (B, n), u (1 or B, rows, m), w (1 or B, rows, p) -> (B, rows kept,

@@ -452,7 +452,7 @@ mod step;
 mod watch;
 
 use lockstep::*;
-pub use simulate::{simulate, simulate_into, SimError};
+pub use simulate::{simulate, simulate_into, simulate_means_into, SimError};
 pub use watch::{Blocks, Stopped, Watch};
 
 #[cfg(test)]
@@ -506,6 +506,40 @@ mod tests {
         let tr = simulate(&tape, &[], &[1.0, 0.0], &[], 1, &[], 1, 0.01, 100, 4, 0.0).unwrap();
         assert!((tr[200] - 1.0f64.cos()).abs() < 1e-12);
         assert!((tr[201] + 1.0f64.sin()).abs() < 1e-12);
+    }
+
+    /// x0' = x1, x1' = -x0 + w with w the GP mean at x0 (one observation): the stages see the
+    /// mean at their own states (against a hand-written RK4); a constant mean is the held w.
+    #[test]
+    fn simulate_with_means_evaluates_them_at_every_stage() {
+        use crate::means::{MeanCoord, MeanPart, PosteriorMeans};
+        let tape = Tape::new(vec![X(0), X(1), W(0), Neg(0), Add(3, 2)], vec![1, 4], 2, 0, 1, 0).unwrap();
+        let part = MeanPart { w: 0, coords: vec![MeanCoord::State(0)], length_scales: vec![0.8], signal_variance: 1.5,
+                              centers: vec![0.5], alpha: vec![0.4], decay: None };
+        let mut means = PosteriorMeans::new(1, vec![], vec![part]).unwrap();
+        let (dt, steps) = (0.05, 40);
+        let mut out = vec![0.0; (steps + 1) * 2];
+        simulate_means_into(&tape, &[], &mut means, &[1.0, 0.0], dt, steps, 1, 0.0, Record::All, &mut out, Watch::idle()).unwrap();
+        let w = |x: f64| 0.4 * (1.5 * (((x - 0.5) / 0.8) * ((x - 0.5) / 0.8) * -0.5).exp());
+        let f = |s: [f64; 2]| [s[1], -s[0] + w(s[0])];
+        let mut s = [1.0, 0.0];
+        for k in 0..steps {
+            let k1 = f(s);
+            let k2 = f([s[0] + 0.5 * dt * k1[0], s[1] + 0.5 * dt * k1[1]]);
+            let k3 = f([s[0] + 0.5 * dt * k2[0], s[1] + 0.5 * dt * k2[1]]);
+            let k4 = f([s[0] + dt * k3[0], s[1] + dt * k3[1]]);
+            for i in 0..2 {
+                s[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+            assert!((out[2 * (k + 1)] - s[0]).abs() < 1e-13 && (out[2 * (k + 1) + 1] - s[1]).abs() < 1e-13, "step {k}");
+        }
+        let mut constant = PosteriorMeans::new(1, vec![(0, 0.3)], vec![]).unwrap();
+        simulate_means_into(&tape, &[], &mut constant, &[1.0, 0.0], dt, steps, 2, 0.0, Record::All, &mut out, Watch::idle()).unwrap();
+        assert_eq!(out, simulate(&tape, &[], &[1.0, 0.0], &[], 1, &[0.3], 1, dt, steps, 2, 0.0).unwrap());
+        // a tape with inputs, or means of another p: an argument error, not a panic
+        let with_u = Tape::new(vec![X(0), U(0)], vec![1], 1, 1, 1, 0).unwrap();
+        let mut one = vec![0.0; steps + 1];
+        assert!(simulate_means_into(&with_u, &[], &mut constant, &[1.0], dt, steps, 1, 0.0, Record::All, &mut one, Watch::idle()).is_err());
     }
 
     #[test]

@@ -369,11 +369,13 @@ def theorem7_grid(t: int, eta: float, origin: ArrayLike, r: float, p: int, a: fl
 
 # ---------------------------------------------------------------------- tables
 
-def lipschitz_margin(gp: GaussianProcess, axes: Sequence[F64], s_lo: float, s_hi: float) -> float:
+def lipschitz_margin(gp: GaussianProcess, axes: Sequence[F64], s_lo: float, s_hi: float,
+                     half: F64 | None = None) -> float:
     """Margin that makes the corner min / max of ``mu -/+ s sigma`` sound on every grid cell:
-    any point of a cell is within h_k / 2 of a corner along each dimension k."""
+    any point of a cell is within h_k / 2 of a corner along each dimension k (``half``: the axes'
+    largest half cells, if known)."""
     L = gp.lipschitz(s_lo, s_hi)
-    half = _half_cells(axes)
+    half = _half_cells(axes) if half is None else half
     return float((L[: half.size] * half).sum())
 
 
@@ -392,6 +394,7 @@ class GridPosterior:
         self.axes = [np.asarray(a, dtype=np.float64) for a in axes]
         self.shape = tuple(a.shape[0] for a in self.axes)
         self.nodes = np.stack(np.meshgrid(*self.axes, indexing="ij"), -1).reshape(-1, len(self.axes))
+        self.half_cells = _half_cells(self.axes)  # (per axis, for the Lipschitz margins)
         self.t = t
         self._version = -1
         self._rows = 0
@@ -568,13 +571,13 @@ class GPBounds:
             coords, post = part
             mu, sd = post.update(t)
             if self.margin == "lipschitz":
-                half = _half_cells(post.axes)
+                half = post.half_cells
                 dm = float((post.gp.lipschitz_slope()[: half.size] * half).sum())
                 if self.residual:  # sigma alone: its Lipschitz constants times the level
                     m_lo, m_hi = s_lo * dm, s_hi * dm
                 else:
-                    m_lo = lipschitz_margin(post.gp, post.axes, s_lo, s_lo)
-                    m_hi = lipschitz_margin(post.gp, post.axes, s_hi, s_hi)
+                    m_lo = lipschitz_margin(post.gp, post.axes, s_lo, s_lo, half)
+                    m_hi = m_lo if s_hi == s_lo else lipschitz_margin(post.gp, post.axes, s_hi, s_hi, half)
             else:
                 m_lo = m_hi = float(self.margin)
                 dm = 0.0

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..bounds import _query, as_bounds
+from ..bounds import as_bounds
 from ..system import DisturbanceMode, Method, System
 from .reference import Reference, _vector
 
@@ -49,12 +49,14 @@ def _jacobian_over(system: System, lower: ArrayLike, upper: ArrayLike, u_bounds:
                    w: Any) -> tuple[F64, F64]:
     """The core's interval Jacobian ``(lower, upper)``, n x (n + m + p), over the state box, all
     inputs in ``u_bounds`` and ``w``'s bounds on the box (the model's time taken as 0)."""
-    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    lo = np.ascontiguousarray(lower, dtype=np.float64)[None]
+    hi = np.ascontiguousarray(upper, dtype=np.float64)[None]
     u_lo, u_hi = u_bounds
-    w_lo, w_hi = _query(as_bounds(w, system.p)._core, lo, hi, u_lo, u_hi)
-    zlo = np.concatenate([lo, u_lo, w_lo[0]])[None]
-    zhi = np.concatenate([hi, u_hi, w_hi[0]])[None]
-    if not (np.all(np.isfinite(zlo)) and np.all(np.isfinite(zhi))):
+    w_lo, w_hi = as_bounds(w, system.p)._core.query(lo, hi, np.ascontiguousarray(u_lo, dtype=np.float64)[None],
+                                                     np.ascontiguousarray(u_hi, dtype=np.float64)[None])
+    zlo = np.concatenate([lo[0], u_lo, w_lo[0]])[None]
+    zhi = np.concatenate([hi[0], u_hi, w_hi[0]])[None]
+    if not (np.isfinite(zlo).all() and np.isfinite(zhi).all()):
         raise ValueError("the check needs finite bounds of x, u and w over the tube")
     mlo, mhi = system._tape.jacobian_bounds(zlo, zhi, np.zeros(1), system._params.vector(None))
     return mlo[0], mhi[0]
@@ -65,9 +67,13 @@ def authority(system: System, lower: ArrayLike, upper: ArrayLike, u_bounds: tupl
     ``u_bounds``, disturbances over ``w``'s bounds on the box), from the interval Jacobian ``df/du``:
     each input must change exactly one state's derivative and with one sign over the box (for a
     model that reads the time, at t = 0)."""
+    return _authority_from(system, *_jacobian_over(system, lower, upper, u_bounds, w), u_bounds)
+
+
+def _authority_from(system: System, mlo: F64, mhi: F64, u_bounds: tuple[F64, F64]) -> Authority:
+    """:func:`authority` from the interval Jacobian (lower, upper) over the box."""
     u_lo, u_hi = u_bounds
     n, m = system.n, system.m
-    mlo, mhi = _jacobian_over(system, lower, upper, u_bounds, w)
     mu_lo, mu_hi = mlo[:, n:n + m], mhi[:, n:n + m]
     state, up, down = [], u_hi.copy(), u_lo.copy()
     for k in range(m):
@@ -224,10 +230,8 @@ def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayL
     k = L.shape[0] - 1
     if k < reference.steps:
         reference = Reference(reference.times[: k + 1], reference.x[: k + 1], reference.u[:k])
-    if verify:
-        check_authority(system, first, L, U, ub, bounds)
     tube = ControlledTube(L, U, reference.times.copy(), reference, first, ub, bd)
-    return tube if hold is None else hold_margin(system, tube, hold, bounds)
+    return checked(system, tube, hold, bounds, verify) if verify or hold is not None else tube
 
 
 def hold_margin(system: System, tube: ControlledTube, hold: float, w: Any) -> ControlledTube:
@@ -241,6 +245,12 @@ def hold_margin(system: System, tube: ControlledTube, hold: float, w: Any) -> Co
     input is the full push, and since an actuated ``f_i`` must not depend on ``x_i`` itself (checked)
     the state then moves no faster than the face. ValueError if a margin is not below the band
     (the law needs room between the reference and the saturation zones)."""
+    return _hold_margin(system, tube, hold, w, _jacobian_over(system, tube.lower.min(0), tube.upper.max(0),
+                                                               tube.u_bounds, w))
+
+
+def _hold_margin(system: System, tube: ControlledTube, hold: float, w: Any, jacobian: tuple[F64, F64]) -> ControlledTube:
+    """:func:`hold_margin` with the interval Jacobian over the tube's hull given."""
     hold = float(hold)
     if not (np.isfinite(hold) and hold > 0):
         raise ValueError(f"hold must be a positive number of seconds, got {hold}")
@@ -250,7 +260,7 @@ def hold_margin(system: System, tube: ControlledTube, hold: float, w: Any) -> Co
     h_lo, h_hi = np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
     k = h_lo.shape[0]
     U_lo, U_hi = np.broadcast_to(u_lo, (k, system.m)).copy(), np.broadcast_to(u_hi, (k, system.m)).copy()
-    w_lo, w_hi = _query(as_bounds(w, system.p)._core, h_lo, h_hi, U_lo, U_hi)
+    w_lo, w_hi = as_bounds(w, system.p)._core.query(h_lo, h_hi, U_lo, U_hi)  # (contiguous (k, .) rows)
     params = system._params.vector(None)
     f_lo, f_hi = system._tape.eval_interval(np.ascontiguousarray(h_lo), np.ascontiguousarray(h_hi), U_lo, U_hi,
                                             w_lo, w_hi, np.ascontiguousarray(ref.times[:-1]), params,
@@ -260,7 +270,7 @@ def hold_margin(system: System, tube: ControlledTube, hold: float, w: Any) -> Co
     if not np.all(np.isfinite(speed)):
         raise ValueError("the hold margin needs finite bounds of f over the tube")
     margin = np.zeros(n)
-    mlo, mhi = _jacobian_over(system, lo.min(0), hi.max(0), tube.u_bounds, w)
+    mlo, mhi = jacobian
     for i in sorted({i for i in tube.authority.state if i >= 0}):
         if not (mlo[i, i] == 0.0 and mhi[i, i] == 0.0):
             raise ValueError(f"a sampled assurance law needs the derivative of actuated state {i} not to depend on "
@@ -276,7 +286,19 @@ def check_authority(system: System, expected: Authority, lower: F64, upper: F64,
                     w: Any) -> None:
     """ValueError unless the authority structure over the hull of the boxes ``lower`` / ``upper``
     (rows) is ``expected`` (the one a tube was computed with)."""
-    check = authority(system, lower.min(0), upper.max(0), u_bounds, w)
+    _same_authority(expected, authority(system, lower.min(0), upper.max(0), u_bounds, w))
+
+
+def checked(system: System, tube: ControlledTube, hold: float | None, w: Any, verify: bool = True) -> ControlledTube:
+    """:func:`check_authority` of ``tube`` (with ``verify``) and :func:`hold_margin` (with a
+    ``hold``) from one interval Jacobian over the tube's hull."""
+    jac = _jacobian_over(system, tube.lower.min(0), tube.upper.max(0), tube.u_bounds, w)
+    if verify:
+        _same_authority(tube.authority, _authority_from(system, *jac, tube.u_bounds))
+    return tube if hold is None else _hold_margin(system, tube, hold, w, jac)
+
+
+def _same_authority(expected: Authority, check: Authority) -> None:
     if check.state != expected.state or not (np.array_equal(check.up, expected.up)
                                              and np.array_equal(check.down, expected.down)):
         raise ValueError("the inputs' authority structure changes over the tube (an input acts on another state or "

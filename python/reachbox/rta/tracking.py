@@ -23,7 +23,7 @@ from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
-from .invariant import ControlledTube, TubeView, check_authority, controlled_tube, hold_margin, join
+from .invariant import ControlledTube, TubeView, checked, controlled_tube, join
 from .reference import GPMeans, LQRReference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
@@ -190,9 +190,7 @@ class TrackingRTA:
             au[0] = part.authority
             return part
 
-        tube = self._pieces(x, t, self.chunk, piece)
-        check_authority(self.system, tube.authority, tube.lower, tube.upper, tube.u_bounds, w)
-        return tube if self.hold is None else hold_margin(self.system, tube, self.hold, w)
+        return checked(self.system, self._pieces(x, t, self.chunk, piece), self.hold, w)
 
     def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> FeedbackTube:
         model = current_model(self.system, self.means, self._models)  # (parameters set once per plan)

@@ -129,7 +129,9 @@ class GaussianProcess:
             if ta is None or tb is None:
                 raise ValueError("a time-varying GP needs observation and query times")
             dt = np.abs(np.asarray(ta, dtype=np.float64)[:, None] - np.asarray(tb, dtype=np.float64)[None, :])
-            K = K * (1.0 - self.time_decay) ** (dt / 2.0)
+            # (1 - eps)^(dt / 2) as exp(rate dt), rate = ln(1 - eps) / 2: the form of the traced
+            # means (reachbox.rta.GPMeans), and an exp is ~5x cheaper than a power
+            K = K * np.exp((0.5 * math.log(1.0 - self.time_decay)) * dt)
         return K
 
     # ------------------------------------------------------------------ data

@@ -148,6 +148,7 @@ class LQRReference:
             raise ValueError("error_clip must be > 0")
         self._loop: System | None = None  # the closed loop of generate() with GPMeans
         self._loop_trim: tuple | None = None  # the trim its parameters hold
+        self._trim_key: tuple | None = None  # what the current trim was computed from (GPMeans)
         self._now = (self.target, self.u_target)
 
     def policy(self, x: F64) -> F64:
@@ -159,15 +160,25 @@ class LQRReference:
     def _retrim(self, w_mean: Any, t: float) -> None:
         if self.trim is None:
             return
+        key = None
+        if isinstance(w_mean, GPMeans):
+            # the same data (and time, for time-varying GPs) and target give the same trim: kept
+            # (a safety filter plans several candidates from one state)
+            tv = any(gp.time_decay is not None for _, _, gp in w_mean.parts)
+            key = (w_mean, w_mean.data_version(), float(t) if tv else None, self.target.tobytes())
+            if self._trim_key == key:
+                return
         if w_mean is None:
             w = np.zeros(self.system.p)
         else:
             w = np.asarray(w_mean(self.target, t) if isinstance(w_mean, GPMeans) else w_mean(self.target), dtype=np.float64)
+        self._trim_key = None
         xt, ut = self.trim(self.target, w)
         xt, ut = _vector(xt, self.system.n, "trim's x_target"), _vector(ut, self.system.m, "trim's u_target")
         if np.any(ut < self.u_sat[0]) or np.any(ut > self.u_sat[1]):
             raise ValueError(f"the trim input {ut} for the mean disturbance {w} leaves u_bounds shrunk by the reserve")
         self._now = (xt, ut)
+        self._trim_key = key
 
     def generate(self, x0: ArrayLike, *, t0: float, dt: float, steps: int,
                  w_mean: "GPMeans | Callable[[F64], ArrayLike] | None" = None, retrim: bool = True,

@@ -2,8 +2,9 @@
 the engine, tube until eq. 6.13's t_r) in the rta-landing (ch. 6, controlled-invariant tube) and
 rta-tv-landing (ch. 7, eq. 7.41 tube with a time-varying GP) settings:
 `python benches/rta_bench.py [SEEDS]`. Prints median / worst over the recomputations of SEEDS
-landings (default 5) and, for a quieter number, 200 repeated replans from one state; the thesis
-quotes 0.08-0.2 s (ch. 6) and 0.04 s (ch. 7) for reference + tube."""
+landings (default 5), with and without the GP table updates (``Plan.table_seconds``), and, for a
+quieter number, 200 repeated replans from one state; the thesis quotes 0.08-0.2 s (ch. 6) and
+0.04 s (ch. 7) for reference + tube."""
 
 import sys
 import time
@@ -15,15 +16,17 @@ from reachbox.studies import rta_tv_landing as T
 
 seeds = int(sys.argv[1]) if len(sys.argv) > 1 else 5
 for name, study, thesis in (("ch. 6 rta-landing", L, (80.0, 200.0)), ("ch. 7 rta-tv-landing", T, (40.0, 40.0))):
-    secs, steps = [], []
+    secs, tables, steps = [], [], []
     for s in range(seeds):
         rta = study.fly(s)["_rta"]
         secs += [p.seconds for p in rta.plans[1:]]  # (the first plan traces the models)
+        tables += [p.table_seconds for p in rta.plans[1:]]
         steps += [p.tube.steps for p in rta.plans[1:]]
-    t = np.array(secs) * 1e3
+    t, rt = np.array(secs) * 1e3, (np.array(secs) - np.array(tables)) * 1e3
     print(f"{name}: {len(t)} recomputations over {seeds} landings: median {np.median(t):.2f} ms, worst {t.max():.2f} ms "
-          f"(tube steps median {int(np.median(steps))}); thesis {thesis[0]:.0f}-{thesis[1]:.0f} ms: "
-          f"{thesis[0] / np.median(t):.0f}-{thesis[1] / np.median(t):.0f}x")
+          f"(tube steps median {int(np.median(steps))}); reference + tube alone (the thesis's figure, without the GP "
+          f"tables) median {np.median(rt):.2f} ms, worst {rt.max():.2f} ms; thesis {thesis[0]:.0f}-{thesis[1]:.0f} ms: "
+          f"{thesis[0] / np.median(rt):.0f}-{thesis[1] / np.median(rt):.0f}x")
     rta = study.make_rta()
     wind = study.TimeVaryingWind(0) if study is T else (lambda g: (lambda t, z: g(z)))(L.true_wind(0)[1])
     x0 = study.X0

@@ -38,7 +38,9 @@ class Plan:
     ``t_exit`` (the last sample before eq. 6.13's ``t_r``; the horizon's end if the tube stays
     within eps), ``t_land`` (the first tube box inside the landing box up to ``t_exit``, or None),
     ``width`` the tube's largest width up to ``t_exit``, ``bounds`` the disturbance bounds at the
-    planning time (for ``mode="feedback"`` the residual's) and ``seconds`` the time planning took."""
+    planning time (for ``mode="feedback"`` the residual's), ``seconds`` the time planning took and
+    ``table_seconds`` the part of it spent updating the GP tables (the rest is the reference and
+    its tube: what the thesis times)."""
 
     t: float
     x: F64
@@ -49,6 +51,7 @@ class Plan:
     width: float
     bounds: GridBounds
     seconds: float
+    table_seconds: float = 0.0
 
 
 @dataclass
@@ -131,6 +134,7 @@ class TrackingRTA:
             raise ValueError(f"tv_chunk must be a positive number of steps, got {self.tv_chunk}")
         self._models: dict[int, System] = {}
         self._rate: F64 | None = None  # the last held-law piece's rate bound (see _feedback)
+        self._table_seconds = 0.0  # (the plan being made's GP table updates)
 
     # -------------------------------------------------------------- the learned disturbance
     @property
@@ -149,9 +153,10 @@ class TrackingRTA:
     def replan(self, t: float, x: ArrayLike) -> Plan:
         """A new reference from ``x`` at ``t``, its tube from the point ``x``, ``t_r`` (eq. 6.13)."""
         start = time.perf_counter()
+        self._table_seconds = 0.0
         x = _vector(x, self.system.n, "x")
         tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
-        w = self.bounds.update(float(t) if tv else None)
+        w = self._tables(float(t) if tv else None)
         tube = self._controlled(x, float(t), w) if self.mode == "controlled" else self._feedback(x, float(t), w, tv)
         k = tube.valid_until(self.eps)
         land = None
@@ -159,9 +164,17 @@ class TrackingRTA:
             j = tube.first_inside(self.land.lower, self.land.upper, until=k)
             land = None if j is None else float(tube.times[j])
         width = float((tube.upper[: k + 1] - tube.lower[: k + 1]).max())
-        plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, w, time.perf_counter() - start)
+        plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, w, time.perf_counter() - start,
+                    self._table_seconds)
         self.plans.append(plan)
         return plan
+
+    def _tables(self, t: float | None) -> GridBounds:
+        """The GP tables at ``t`` (``bounds.update``), timed into the plan's ``table_seconds``."""
+        start = time.perf_counter()
+        w = self.bounds.update(t)
+        self._table_seconds += time.perf_counter() - start
+        return w
 
     def _pieces(self, x: F64, t: float, size: int, piece: Callable[..., Any]) -> Any:
         """The reference and its tube in pieces of ``size`` steps, each from the last box of the
@@ -196,7 +209,7 @@ class TrackingRTA:
         model = current_model(self.system, self.means, self._models)  # (parameters set once per plan)
 
         def piece(ref, box, t_from, k):
-            resid = self.bounds.update(t_from + k * self.dt) if tv else w
+            resid = self._tables(t_from + k * self.dt) if tv else w
             part = feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
                                  stop=self.eps, hold=self.hold, rate=self._rate)
             if part.rate is not None and part.steps:

@@ -152,7 +152,8 @@ def run_landing(rta: TrackingRTA, g, rhs, x0: np.ndarray, seed: int, t_max: floa
         "worst_deviation": worst_dev, "steps_over_eps": int(over_eps), "tube_escapes": int(outside_tube),
         "wind_outside_3_sigma": int(wind_out), "input_outside_bounds": int(u_out),
         "recomputations": [{"t": p.t, "observations": p.observations, "tube_width": p.width, "valid_until": p.t_exit,
-                            "t_land": p.t_land, "seconds": p.seconds} for p in rta.plans],
+                            "t_land": p.t_land, "seconds": p.seconds, "table_seconds": p.table_seconds}
+                           for p in rta.plans],
         "_rta": rta, "_path": np.array(path),
     }
 
@@ -185,6 +186,8 @@ def report(runs: list[dict], eps: float) -> dict:
     the totals (landings, steps over eps, tube escapes, wind outside 3 sigma, inputs outside their
     bounds, timings, the runs)."""
     secs = [r["seconds"] for run in runs for r in run["recomputations"]]
+    # reference + tube (what the thesis times) without the GP table updates
+    ref_tube = [r["seconds"] - r["table_seconds"] for run in runs for r in run["recomputations"]]
     gaps = [b["t"] - a["t"] for run in runs for a, b in zip(run["recomputations"], run["recomputations"][1:])]
     print("seed 0 recomputations (t, observations, tube width, valid until, compute ms):")
     for r in runs[0]["recomputations"]:
@@ -205,6 +208,7 @@ def report(runs: list[dict], eps: float) -> dict:
         "worst_deviation": max(r["worst_deviation"] for r in runs),
         "landing_times": [r["landing_time"] for r in runs],
         "recomputation_seconds": {"median": float(np.median(secs)), "worst": float(np.max(secs))},
+        "reference_and_tube_seconds": {"median": float(np.median(ref_tube)), "worst": float(np.max(ref_tube))},
         "seconds_between_recomputations": {"median": float(np.median(gaps)) if gaps else None,
                                            "min": float(np.min(gaps)) if gaps else None},
         "runs": [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs],
@@ -213,7 +217,9 @@ def report(runs: list[dict], eps: float) -> dict:
           f"{result['tube_escapes']}; wind samples outside 3 sigma {result['wind_outside_3_sigma']}; inputs outside "
           f"their bounds {result['input_outside_bounds']}; worst deviation {result['worst_deviation']:.4f} (eps {eps}); "
           f"recomputation median {1e3 * result['recomputation_seconds']['median']:.1f} ms, worst "
-          f"{1e3 * result['recomputation_seconds']['worst']:.1f} ms; every "
+          f"{1e3 * result['recomputation_seconds']['worst']:.1f} ms (reference + tube median "
+          f"{1e3 * result['reference_and_tube_seconds']['median']:.2f} ms, worst "
+          f"{1e3 * result['reference_and_tube_seconds']['worst']:.2f} ms; the rest GP tables); every "
           f"{result['seconds_between_recomputations']['median']:.2f} s (median)")
     return result
 

@@ -125,6 +125,15 @@ def test_engine_reference_equals_python_rollout():
     assert ref._now[0][4] == pytest.approx(math.atan2(w[0], G))
     long = ref.generate([0.0, 0.0, -0.5, 0.0, 0.0], t0=0.0, dt=0.01, steps=3000, w_mean=means)
     np.testing.assert_allclose(long.x[-1], ref._now[0], atol=1e-3)
+    # x' = x^2 + u + w from x = 10 with |u| <= 1: finite escape time, in the engine and in Python
+    gp = GaussianProcess([1.0], 1.0, 0.01)
+    gp.fit(np.array([[0.0]]), [0.1])
+    blow = rb.System(lambda x, u, w, t: [x[0] * x[0] + u[0] + w[0]], n=1, m=1, p=1)
+    bref = LQRReference(blow, [0.0], [0.0], [[1.0]], [[1.0]], ([-1.0], [1.0]))
+    bmeans = GPMeans(GPBounds([gp], ["x0"], [np.linspace(-5, 5, 11)], sqrt_beta=3.0))
+    for w_mean in (bmeans, bmeans.__call__):
+        with pytest.raises(ValueError, match="the reference diverged"), np.errstate(over="ignore"):
+            bref.generate([10.0], t0=0.0, dt=0.01, steps=100, w_mean=w_mean)
 
 
 def test_native_means_are_the_traced_expressions_bit_for_bit():

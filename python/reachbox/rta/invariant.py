@@ -111,8 +111,12 @@ class TubeView:
     def steps(self) -> int:
         return int(self.times.shape[0] - 1)
 
-    def deviation(self) -> F64:
-        """Per sample the largest distance of a tube end from the reference (steps + 1,)."""
+    def deviation(self, sample: int | None = None) -> Any:
+        """Per sample the largest distance of a tube end from the reference (steps + 1,), or at
+        one ``sample`` (a float)."""
+        if sample is not None:
+            x = self.reference.x[sample]
+            return float(max((x - self.lower[sample]).max(), (self.upper[sample] - x).max()))
         x = self.reference.x
         return np.maximum(x - self.lower, self.upper - x).max(axis=1)
 
@@ -255,27 +259,19 @@ def _hold_margin(system: System, tube: ControlledTube, hold: float, w: Any, jaco
     if not (np.isfinite(hold) and hold > 0):
         raise ValueError(f"hold must be a positive number of seconds, got {hold}")
     n = system.n
-    lo, hi, ref = tube.lower, tube.upper, tube.reference
+    ref = tube.reference
     u_lo, u_hi = tube.u_bounds
-    h_lo, h_hi = np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
-    k = h_lo.shape[0]
-    U_lo, U_hi = np.broadcast_to(u_lo, (k, system.m)).copy(), np.broadcast_to(u_hi, (k, system.m)).copy()
-    w_lo, w_hi = as_bounds(w, system.p)._core.query(h_lo, h_hi, U_lo, U_hi)  # (contiguous (k, .) rows)
-    params = system._params.vector(None)
-    f_lo, f_hi = system._tape.eval_interval(np.ascontiguousarray(h_lo), np.ascontiguousarray(h_hi), U_lo, U_hi,
-                                            w_lo, w_hi, np.ascontiguousarray(ref.times[:-1]), params,
-                                            np.ascontiguousarray(ref.times[1:]))
-    slope = np.diff(ref.x, axis=0) / ref.dt
-    speed = np.maximum(f_hi, slope) - np.minimum(f_lo, slope)
-    if not np.all(np.isfinite(speed)):
-        raise ValueError("the hold margin needs finite bounds of f over the tube")
+    # (per state the largest speed over the steps, in the engine)
+    c = np.ascontiguousarray
+    speed = system._tape.hold_speeds(c(tube.lower), c(tube.upper), c(ref.x), c(ref.times), c(u_lo), c(u_hi),
+                                     as_bounds(w, system.p)._core, system._params.vector(None), ref.dt)
     margin = np.zeros(n)
     mlo, mhi = jacobian
     for i in sorted({i for i in tube.authority.state if i >= 0}):
         if not (mlo[i, i] == 0.0 and mhi[i, i] == 0.0):
             raise ValueError(f"a sampled assurance law needs the derivative of actuated state {i} not to depend on "
                              f"x_{i} itself (d f_{i} / d x_{i} in [{mlo[i, i]:.3g}, {mhi[i, i]:.3g}])")
-        margin[i] = hold * float(speed[:, i].max()) * 1.01
+        margin[i] = hold * speed[i] * 1.01
         if not margin[i] < tube.band[i]:
             raise ValueError(f"the hold's margin {margin[i]:.3g} of state {i} is not below its band {tube.band[i]:.3g}: "
                              "widen the band or shorten the hold")

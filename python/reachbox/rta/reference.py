@@ -170,8 +170,10 @@ class LQRReference:
                 return
         if w_mean is None:
             w = np.zeros(self.system.p)
+        elif isinstance(w_mean, GPMeans):  # (the engine's means, as the roll-out's)
+            w = np.array(w_mean.native()(self.target, float(t)))
         else:
-            w = np.asarray(w_mean(self.target, t) if isinstance(w_mean, GPMeans) else w_mean(self.target), dtype=np.float64)
+            w = np.asarray(w_mean(self.target), dtype=np.float64)
         self._trim_key = None
         xt, ut = self.trim(self.target, w)
         xt, ut = _vector(xt, self.system.n, "trim's x_target"), _vector(ut, self.system.m, "trim's u_target")
@@ -213,14 +215,19 @@ class LQRReference:
                 values.update({f"ref_u{i}": float(v) for i, v in enumerate(self._now[1])})
                 loop.set_params(**values)
                 self._loop_trim = self._now
-            xs = loop._tape.simulate_means(x0, w_mean.native(), loop._params.vector(None), float(dt), int(steps), 1,
-                                          float(t0))
+            try:  # (the engine stops at a non-finite state)
+                xs = loop._tape.simulate_means(x0, w_mean.native(), loop._params.vector(None), float(dt), int(steps), 1,
+                                              float(t0))
+            except ValueError as e:
+                raise ValueError(f"the reference diverged: {e}") from None
         else:
             wz = np.zeros(p)
             wf = (lambda s: wz) if w_mean is None else (lambda s: np.asarray(w_mean(s), dtype=np.float64).reshape(p))
             f = self.system.eval
 
             def rhs(s: F64) -> F64:
+                if not np.isfinite(s).all():  # (before the disturbance model sees it)
+                    raise ValueError("the reference diverged (non-finite state)")
                 return f(s, self.policy(s), wf(s))
 
             x, out = x0.copy(), [x0]
@@ -232,8 +239,8 @@ class LQRReference:
                 x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
                 out.append(x)
             xs = np.array(out)
-        if not np.all(np.isfinite(xs)):
-            raise ValueError("the reference diverged (non-finite state)")
+            if not np.all(np.isfinite(xs)):
+                raise ValueError("the reference diverged (non-finite state)")
         times = t0 + dt * np.arange(steps + 1)
         return Reference(times, xs, self.policy(xs[:-1]))
 

@@ -188,7 +188,7 @@ class TrackingRTA:
             part = piece(ref, box, t_from, k)
             parts.append(part)
             done += part.steps
-            if part.steps < k or part.deviation()[-1] >= self.eps:
+            if part.steps < k or part.deviation(-1) >= self.eps:
                 break
             x_from, t_from, box = ref.x[-1], float(ref.times[-1]), (part.lower[-1], part.upper[-1])
         return join(parts)

@@ -684,6 +684,33 @@ impl PyTape {
         Ok(tube_arrays(py, t, n, substeps))
     }
 
+    /// Per state the hold margins' speed bound over a tube (reachbox-core
+    /// `integrate::controlled::hold_speeds`): boxes lower / upper and the reference (steps + 1, n),
+    /// the sample times (steps + 1,), the input bounds (m,), the step dt.
+    #[allow(clippy::too_many_arguments)]
+    fn hold_speeds(
+        &self,
+        py: Python<'_>,
+        lower: PyReadonlyArray2<f64>,
+        upper: PyReadonlyArray2<f64>,
+        reference: PyReadonlyArray2<f64>,
+        times: PyReadonlyArray1<f64>,
+        u_lo: PyReadonlyArray1<f64>,
+        u_hi: PyReadonlyArray1<f64>,
+        bounds: PyRef<'_, PyBounds>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+    ) -> PyResult<Vec<f64>> {
+        let (lo, _, _) = flat2(&lower, "lower")?;
+        let (hi, _, _) = flat2(&upper, "upper")?;
+        let (rv, _, _) = flat2(&reference, "reference")?;
+        let (ts, ul, uh) = (slice(&times, "times")?.to_vec(), slice(&u_lo, "u_lo")?.to_vec(), slice(&u_hi, "u_hi")?.to_vec());
+        let params = slice(&params, "params")?.to_vec();
+        let (tape, bounds) = (self.tape.clone(), bounds.bounds.clone());
+        py.detach(|| reachbox_core::integrate::controlled::hold_speeds(&tape, &bounds, &params, &lo, &hi, &rv, &ts, &ul, &uh, dt))
+            .map_err(PyValueError::new_err)
+    }
+
     /// The point trajectory from x0 (n,) of a tape without inputs whose disturbances are the
     /// posterior means ``means`` at every RK4 stage: (steps + 1, n).
     #[pyo3(signature = (x0, means, params, dt, steps, substeps, t0))]

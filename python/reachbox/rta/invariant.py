@@ -223,7 +223,16 @@ def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayL
     if stop is not None and not (np.isfinite(stop) and stop > 0):
         raise ValueError(f"stop must be a positive number (eps) or None, got {stop}")
     bounds = as_bounds(w, system.p)
-    ub = (u_lo, u_hi)
+    tube = _controlled_tube(system, reference, (u_lo, u_hi), bd, lo0, hi0, bounds, disturbance, method, substeps, inflate,
+                            stop, authority_)
+    return checked(system, tube, hold, bounds, verify) if verify or hold is not None else tube
+
+
+def _controlled_tube(system: System, reference: Reference, ub: tuple[F64, F64], bd: F64, lo0: F64, hi0: F64,
+                     bounds: Any, disturbance: DisturbanceMode, method: Method, substeps: int, inflate: bool,
+                     stop: float | None, authority_: Authority | None) -> ControlledTube:
+    """:func:`controlled_tube` on checked arguments (input bounds and band arrays, the initial
+    box's ends, a bounds object), without the final checks."""
     first = authority_ if authority_ is not None else authority(
         system, np.minimum(reference.x.min(0) - bd, lo0), np.maximum(reference.x.max(0) + bd, hi0), ub, bounds)
     L, U, _, _ = system._tape.reach_controlled(
@@ -234,8 +243,7 @@ def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayL
     k = L.shape[0] - 1
     if k < reference.steps:
         reference = Reference(reference.times[: k + 1], reference.x[: k + 1], reference.u[:k])
-    tube = ControlledTube(L, U, reference.times.copy(), reference, first, ub, bd)
-    return checked(system, tube, hold, bounds, verify) if verify or hold is not None else tube
+    return ControlledTube(L, U, reference.times.copy(), reference, first, ub, bd)
 
 
 def hold_margin(system: System, tube: ControlledTube, hold: float, w: Any) -> ControlledTube:

@@ -23,7 +23,7 @@ from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
-from .invariant import ControlledTube, TubeView, checked, controlled_tube, join
+from .invariant import ControlledTube, TubeView, _controlled_tube, checked, join
 from .reference import GPMeans, LQRReference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
@@ -198,8 +198,11 @@ class TrackingRTA:
         au = [self.plan.tube.authority if self.plan is not None else None]
 
         def piece(ref, box, t_from, k):
-            part = controlled_tube(self.system, ref, self.reference.u_bounds, w, x0=box, band=self.band,
-                                   disturbance=self.disturbance, stop=self.eps, authority_=au[0], verify=False)
+            # (controlled_tube's arguments checked once: the reference's inputs lie in its u_bounds
+            # by construction, the band in __post_init__)
+            lo0, hi0 = (ref.x[0], ref.x[0]) if box is None else box
+            part = _controlled_tube(self.system, ref, self.reference.u_bounds, self.band, lo0, hi0, w, self.disturbance,
+                                    "rk4", 0, True, self.eps, au[0])
             au[0] = part.authority
             return part
 

@@ -94,6 +94,9 @@ def main() -> None:
     if same:
         r = times["b"] / times["a"]
         print(f"b / a: per step median {np.median(r):.3f}, sums {times['b'].sum() / times['a'].sum():.3f}")
+    else:  # (other steps: only the medians and sums compare)
+        print(f"b / a: medians {np.median(times['b']) / np.median(times['a']):.3f}, "
+              f"sums {times['b'].sum() / times['a'].sum():.3f}")
 
 
 if __name__ == "__main__":

@@ -225,7 +225,7 @@ def controlled_tube(system: System, reference: Reference, u_bounds: tuple[ArrayL
     bounds = as_bounds(w, system.p)
     tube = _controlled_tube(system, reference, (u_lo, u_hi), bd, lo0, hi0, bounds, disturbance, method, substeps, inflate,
                             stop, authority_)
-    return checked(system, tube, hold, bounds, verify) if verify or hold is not None else tube
+    return _checked(system, tube, hold, bounds, verify) if verify or hold is not None else tube
 
 
 def _controlled_tube(system: System, reference: Reference, ub: tuple[F64, F64], bd: F64, lo0: F64, hi0: F64,
@@ -293,7 +293,7 @@ def check_authority(system: System, expected: Authority, lower: F64, upper: F64,
     _same_authority(expected, authority(system, lower.min(0), upper.max(0), u_bounds, w))
 
 
-def checked(system: System, tube: ControlledTube, hold: float | None, w: Any, verify: bool = True) -> ControlledTube:
+def _checked(system: System, tube: ControlledTube, hold: float | None, w: Any, verify: bool = True) -> ControlledTube:
     """:func:`check_authority` of ``tube`` (with ``verify``) and :func:`hold_margin` (with a
     ``hold``) from one interval Jacobian over the tube's hull."""
     jac = _jacobian_over(system, tube.lower.min(0), tube.upper.max(0), tube.u_bounds, w)

@@ -262,9 +262,10 @@ class LQRReference:
 
 class GPMeans:
     """The posterior means of a :class:`~reachbox.gp.GPBounds`' GPs (constant parts: their
-    midpoints) as traced expressions of the state and time, the GP data entering as parameters
-    (zero-padded to a capacity that doubles as observations arrive), so that a traced model can
-    use them (:meth:`LQRReference.generate`)."""
+    midpoints) at states and times: with numpy (calling the object), in the engine
+    (:meth:`native`, what :meth:`LQRReference.generate` rolls out with), and as traced expressions
+    of the state and time with the GP data entering as parameters (zero-padded to a capacity that
+    doubles as observations arrive), so that a traced model can carry them (:func:`with_means`)."""
 
     def __init__(self, bounds: GPBounds) -> None:
         if not isinstance(bounds, GPBounds):

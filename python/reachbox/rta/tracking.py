@@ -23,7 +23,7 @@ from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
-from .invariant import ControlledTube, TubeView, _controlled_tube, checked, join
+from .invariant import ControlledTube, TubeView, _checked, _controlled_tube, join
 from .reference import GPMeans, LQRReference, _vector
 
 __all__ = ["Plan", "TrackingRTA"]
@@ -206,7 +206,7 @@ class TrackingRTA:
             au[0] = part.authority
             return part
 
-        return checked(self.system, self._pieces(x, t, self.chunk, piece), self.hold, w)
+        return _checked(self.system, self._pieces(x, t, self.chunk, piece), self.hold, w)
 
     def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> FeedbackTube:
         model = current_model(self.system, self.means, self._models)  # (parameters set once per plan)

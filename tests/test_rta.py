@@ -36,6 +36,18 @@ def body_f(x, u, w):
     return np.stack([h * c - v * s, -G * s + w * c, h * s + v * c, u[..., 0] - G * c - w * s, u[..., 1]], -1)
 
 
+def numpy_step_ranges(model, tube, u_lo, u_hi, w):
+    """The interval extension of f over each step's hull of two boxes with inputs (steps, m) and
+    the reference's slope: the numpy formulas the engine's hold speeds / feedback rates replace."""
+    lo, hi, ref = tube.lower, tube.upper, tube.reference
+    h_lo, h_hi = np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
+    w_lo, w_hi = rb.bounds._query(rb.bounds.as_bounds(w, model.p)._core, h_lo, h_hi, u_lo, u_hi)
+    f_lo, f_hi = model._tape.eval_interval(h_lo, h_hi, np.ascontiguousarray(u_lo), np.ascontiguousarray(u_hi), w_lo, w_hi,
+                                           np.ascontiguousarray(ref.times[:-1]), model._params.vector(None),
+                                           np.ascontiguousarray(ref.times[1:]))
+    return f_lo, f_hi, np.diff(ref.x, axis=0) / ref.dt
+
+
 def test_controlled_tube_contains_the_true_closed_loop():
     """10^4 true trajectories from a box under eq. 6.19 sampled every 1 ms and held (the tube's
     hold margins) with disturbance signals (uniform, bang-bang, vertex) inside the GP table's
@@ -52,6 +64,11 @@ def test_controlled_tube_contains_the_true_closed_loop():
     tube = controlled_tube(model, r, L.U_BOUNDS, bounds, x0=box, band=L.BAND, hold=h)
     assert tube.authority.state == (3, 4)
     assert np.all(tube.margin[[3, 4]] > 0) and np.all(tube.margin[[0, 1, 2]] == 0)
+    k = tube.steps  # the engine's hold speeds: the numpy formula's bits
+    f_lo, f_hi, slope = numpy_step_ranges(model, tube, np.tile(L.U_BOUNDS[0], (k, 1)), np.tile(L.U_BOUNDS[1], (k, 1)),
+                                          bounds)
+    speed = (np.maximum(f_hi, slope) - np.minimum(f_lo, slope)).max(axis=0)
+    np.testing.assert_array_equal(tube.margin[[3, 4]], h * speed[[3, 4]] * 1.01)
     assert np.all(tube.margin < np.maximum(L.BAND, 1e-300))
     with pytest.raises(ValueError, match="not below its band"):
         controlled_tube(model, r, L.U_BOUNDS, bounds, x0=box, band=[0, 0, 0, 0.05, 0.004], hold=h)
@@ -410,6 +427,15 @@ def test_feedback_tube_rate_guess_passes_the_same_check():
         delta = 0.001 * t.rate @ np.abs(ref.K).T
         seen = _rate_bound(model, t, delta, ref.K, resid, None)
         assert np.all(seen <= t.rate)
+        # the engine's rates: the numpy formula's bits
+        tr = t.reference
+        d_lo = np.minimum(t.lower[:-1], t.lower[1:]) - np.maximum(tr.x[:-1], tr.x[1:])
+        d_hi = np.maximum(t.upper[:-1], t.upper[1:]) - np.minimum(tr.x[:-1], tr.x[1:])
+        Kp, Km = np.maximum(ref.K, 0.0), np.minimum(ref.K, 0.0)
+        u_lo = tr.u - delta + np.einsum("si,ji->sj", d_lo, Kp) + np.einsum("si,ji->sj", d_hi, Km)
+        u_hi = tr.u + delta + np.einsum("si,ji->sj", d_hi, Kp) + np.einsum("si,ji->sj", d_lo, Km)
+        f_lo, f_hi, slope = numpy_step_ranges(model, t, u_lo, u_hi, resid)
+        np.testing.assert_allclose(seen, np.maximum(f_hi - slope, slope - f_lo), rtol=1e-12, atol=1e-12)
         assert np.all(t.rate >= guess)  # the guess is never lowered
     wide = feedback_tube(model, r, ref.K, resid, hold=0.001, rate=10 * free.rate.max(axis=0))
     assert np.all(wide.lower <= free.lower) and np.all(wide.upper >= free.upper)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..bounds import _query, as_bounds
+from ..bounds import as_bounds
 from ..system import DisturbanceMode, Method, System
 from .invariant import TubeView
 from .reference import GPMeans, Reference
@@ -133,24 +133,10 @@ def _rate_bound(model: System, tube: FeedbackTube, delta: F64, K: F64, residual:
     """Per step a bound of ``|x' - x_r'|`` (steps, n): the interval extension of the model over the
     hull of the step's two boxes, the closed-loop inputs over it (widened by ``delta``), the
     residual's bounds over it and the step's time interval, against the reference's slope."""
-    lo, hi, ref = tube.lower, tube.upper, tube.reference
-    steps = tube.steps
-    if steps == 0:
+    ref = tube.reference
+    if tube.steps == 0:
         return np.zeros((0, model.n))
-    h_lo, h_hi = np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
-    r_lo, r_hi = np.minimum(ref.x[:-1], ref.x[1:]), np.maximum(ref.x[:-1], ref.x[1:])
-    d_lo, d_hi = h_lo - r_hi, h_hi - r_lo  # x - x_r over the step
-    Kp, Km = np.maximum(K, 0.0), np.minimum(K, 0.0)
-    u_lo = ref.u - delta + d_lo @ Kp.T + d_hi @ Km.T
-    u_hi = ref.u + delta + d_hi @ Kp.T + d_lo @ Km.T
-    w = as_bounds(residual, model.p)
-    w_lo, w_hi = _query(w._core, h_lo, h_hi, u_lo, u_hi)
-    f_lo, f_hi = model._tape.eval_interval(
-        np.ascontiguousarray(h_lo), np.ascontiguousarray(h_hi), np.ascontiguousarray(u_lo), np.ascontiguousarray(u_hi),
-        np.ascontiguousarray(w_lo), np.ascontiguousarray(w_hi), np.ascontiguousarray(ref.times[:-1]),
-        model._params.vector(params), np.ascontiguousarray(ref.times[1:]))
-    slope = np.diff(ref.x, axis=0) / ref.dt
-    V = np.maximum(f_hi - slope, slope - f_lo)
-    if not np.all(np.isfinite(V)):
-        raise ValueError("the hold's error bound is not finite on this tube")
-    return V
+    c = np.ascontiguousarray
+    return model._tape.feedback_rates(c(tube.lower), c(tube.upper), c(ref.x), c(ref.times), c(ref.u), c(delta, dtype=np.float64),
+                                      c(K, dtype=np.float64), as_bounds(residual, model.p)._core,
+                                      model._params.vector(params), ref.dt)

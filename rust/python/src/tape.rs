@@ -707,8 +707,42 @@ impl PyTape {
         let (ts, ul, uh) = (slice(&times, "times")?.to_vec(), slice(&u_lo, "u_lo")?.to_vec(), slice(&u_hi, "u_hi")?.to_vec());
         let params = slice(&params, "params")?.to_vec();
         let (tape, bounds) = (self.tape.clone(), bounds.bounds.clone());
-        py.detach(|| reachbox_core::integrate::controlled::hold_speeds(&tape, &bounds, &params, &lo, &hi, &rv, &ts, &ul, &uh, dt))
+        py.detach(|| reachbox_core::integrate::speeds::hold_speeds(&tape, &bounds, &params, &lo, &hi, &rv, &ts, &ul, &uh, dt))
             .map_err(PyValueError::new_err)
+    }
+
+    /// Per step the held feedback law's bound of |x' - x_r'| over a tube (reachbox-core
+    /// `integrate::speeds::feedback_rates`): boxes and reference (steps + 1, n), times (steps + 1,),
+    /// the reference inputs and their widening delta (steps, m), the gain K (m, n): (steps, n).
+    #[allow(clippy::too_many_arguments)]
+    fn feedback_rates<'py>(
+        &self,
+        py: Python<'py>,
+        lower: PyReadonlyArray2<f64>,
+        upper: PyReadonlyArray2<f64>,
+        reference: PyReadonlyArray2<f64>,
+        times: PyReadonlyArray1<f64>,
+        u_ref: PyReadonlyArray2<f64>,
+        delta: PyReadonlyArray2<f64>,
+        gain: PyReadonlyArray2<f64>,
+        bounds: PyRef<'_, PyBounds>,
+        params: PyReadonlyArray1<f64>,
+        dt: f64,
+    ) -> PyResult<Arr2<'py>> {
+        let (lo, _, _) = flat2(&lower, "lower")?;
+        let (hi, _, _) = flat2(&upper, "upper")?;
+        let (rv, _, _) = flat2(&reference, "reference")?;
+        let (ur, _, _) = flat2(&u_ref, "u_ref")?;
+        let (de, _, _) = flat2(&delta, "delta")?;
+        let (k, _, _) = flat2(&gain, "gain")?;
+        let ts = slice(&times, "times")?.to_vec();
+        let params = slice(&params, "params")?.to_vec();
+        let (tape, bounds) = (self.tape.clone(), bounds.bounds.clone());
+        let n = tape.n();
+        let out = py
+            .detach(|| reachbox_core::integrate::speeds::feedback_rates(&tape, &bounds, &params, &lo, &hi, &rv, &ts, &ur, &de, &k, dt))
+            .map_err(PyValueError::new_err)?;
+        Ok(Array2::from_shape_vec((out.len() / n.max(1), n), out).unwrap().into_pyarray(py))
     }
 
     /// The point trajectory from x0 (n,) of a tape without inputs whose disturbances are the

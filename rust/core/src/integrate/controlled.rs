@@ -15,7 +15,6 @@
 
 use super::step::*;
 use super::*;
-use crate::bounds::Bounds;
 
 /// What the two faces see: the inputs applied on lower faces and on upper faces (each `m`).
 #[derive(Clone, Copy, Debug)]
@@ -170,63 +169,6 @@ pub fn reach_controlled(
         }
     }
     Ok(tube)
-}
-
-/// What a sampled assurance law's hold margins are made of (`reachbox.rta.hold_margin`): per
-/// state the largest over the steps of `max(f_hi, slope) - min(f_lo, slope)`, with `[f_lo, f_hi]`
-/// the interval extension of `f` over the hull of the step's two boxes, every input in
-/// `[u_lo, u_hi]`, the disturbance bounds over that hull and the step's time interval, and
-/// `slope` the reference's over the step (`(x_r[k + 1] - x_r[k]) / dt`): how fast a state and
-/// its faces can move apart. `lower`, `upper`, `reference` hold `steps + 1` rows of `n`, `times`
-/// the `steps + 1` sample times. An error if there is no step or a speed is not finite.
-#[allow(clippy::too_many_arguments)]
-pub fn hold_speeds(
-    tape: &Tape,
-    bounds: &Bounds,
-    params: &[f64],
-    lower: &[f64],
-    upper: &[f64],
-    reference: &[f64],
-    times: &[f64],
-    u_lo: &[f64],
-    u_hi: &[f64],
-    dt: f64,
-) -> Result<Vec<f64>, String> {
-    let (n, m, p) = (tape.n(), tape.m(), tape.p());
-    let rows = times.len();
-    if rows < 2 || lower.len() != rows * n || upper.len() != rows * n || reference.len() != rows * n {
-        return Err(format!("hold speeds: at least one step of (steps + 1, n = {n}) boxes, reference and times"));
-    }
-    if u_lo.len() != m || u_hi.len() != m || bounds.p() != p || params.len() != tape.n_params() {
-        return Err(format!("hold speeds: {m} input bounds, p = {p} disturbance bounds and the tape's parameters"));
-    }
-    bounds.check_coords(n, m).map_err(|e| e.to_string())?;
-    let u: Vec<Interval> = u_lo.iter().zip(u_hi).map(|(&a, &b)| Interval::new(a, b)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
-    let (mut x, mut w) = (vec![Interval::point(0.0); n], vec![Interval::point(0.0); p]);
-    let mut v = vec![Interval::point(0.0); tape.len()];
-    let mut speed = vec![f64::NEG_INFINITY; n];
-    for k in 0..rows - 1 {
-        let (a, b) = (k * n, (k + 1) * n);
-        for i in 0..n {
-            x[i] = Interval::new(lower[a + i].min(lower[b + i]), upper[a + i].max(upper[b + i])).map_err(|e| e.to_string())?;
-        }
-        for (j, wj) in w.iter_mut().enumerate() {
-            let q = bounds.eval(j, &x, &u);
-            *wj = Interval::new(q.lo, q.hi).map_err(|e| e.to_string())?;
-        }
-        let tk = Interval::new(times[k], times[k + 1]).map_err(|e| e.to_string())?;
-        tape.eval(&x, &u, &w, tk, params, &mut v);
-        for (i, &o) in tape.outputs().iter().enumerate() {
-            let f = v[o as usize];
-            let slope = (reference[b + i] - reference[a + i]) / dt;
-            let s = f.hi.max(slope) - f.lo.min(slope);
-            if !(s.is_finite() && f.lo.is_finite() && f.hi.is_finite() && slope.is_finite()) {
-                return Err("the hold margin needs finite bounds of f over the tube".into());
-            }
-            speed[i] = speed[i].max(s);
-        }
-    }
-    Ok(speed)
 }
 
 #[cfg(test)]

@@ -445,6 +445,7 @@ mod band;
 mod lockstep;
 pub mod validated;
 pub mod controlled;
+pub mod speeds;
 pub mod mixed;
 mod record;
 mod simulate;

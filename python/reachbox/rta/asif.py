@@ -168,7 +168,7 @@ class ImplicitASIF:
         if self.backup_target is not None and not callable(self.backup_target):
             raise TypeError("backup_target must be a callable x -> target state, or None")
         self.means = GPMeans(self.bounds)
-        self._models: dict[int, System] = {}
+        self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
         self._calls = 0  # certify() calls (the log's "candidates" per filter step)
         self._tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
 

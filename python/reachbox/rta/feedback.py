@@ -59,12 +59,15 @@ def with_means(system: System, means: GPMeans, cap: int) -> System:
 
 def current_model(system: System, means: GPMeans, cache: dict) -> System:
     """:func:`with_means` at the means' current capacity (traced once per capacity, kept in
-    ``cache``) with its parameters set to the current data."""
+    ``cache``) with its parameters set to the current data (once per data version)."""
     cap = means.capacity()
     model = cache.get(cap)
     if model is None:
         model = cache[cap] = with_means(system, means, cap)
-    model.set_params(**means.params(cap))
+    key = (cap, means.data_version())
+    if cache.get("data") != key:  # (the parameters already hold these data otherwise)
+        model.set_params(**means.params(cap))
+        cache["data"] = key
     return model
 
 

@@ -132,7 +132,7 @@ class TrackingRTA:
                              "mode='controlled' needs the full mu -/+ s sigma tables")
         if not (isinstance(self.tv_chunk, (int, np.integer)) and self.tv_chunk >= 1):
             raise ValueError(f"tv_chunk must be a positive number of steps, got {self.tv_chunk}")
-        self._models: dict[int, System] = {}
+        self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
         self._rate: F64 | None = None  # the last held-law piece's rate bound (see _feedback)
         self._table_seconds = 0.0  # (the plan being made's GP table updates)
 

@@ -6,6 +6,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use reachbox_core::bounds::Bounds;
 use reachbox_core::embed::{DisturbanceMode, Embedding, Plan};
+use reachbox_core::integrate::speeds::TubeSteps;
 use reachbox_core::integrate::{self, BatchItem, Inputs, Method, Problem, ReachSpec, Record, TubeOut};
 use reachbox_core::interval::Interval;
 use reachbox_core::tape::Tape;
@@ -685,7 +686,7 @@ impl PyTape {
     }
 
     /// Per state the hold margins' speed bound over a tube (reachbox-core
-    /// `integrate::controlled::hold_speeds`): boxes lower / upper and the reference (steps + 1, n),
+    /// `integrate::speeds::TubeSteps::hold_speeds`): boxes lower / upper and the reference (steps + 1, n),
     /// the sample times (steps + 1,), the input bounds (m,), the step dt.
     #[allow(clippy::too_many_arguments)]
     fn hold_speeds(
@@ -707,12 +708,13 @@ impl PyTape {
         let (ts, ul, uh) = (slice(&times, "times")?.to_vec(), slice(&u_lo, "u_lo")?.to_vec(), slice(&u_hi, "u_hi")?.to_vec());
         let params = slice(&params, "params")?.to_vec();
         let (tape, bounds) = (self.tape.clone(), bounds.bounds.clone());
-        py.detach(|| reachbox_core::integrate::speeds::hold_speeds(&tape, &bounds, &params, &lo, &hi, &rv, &ts, &ul, &uh, dt))
+        let steps = TubeSteps { tape: &tape, bounds: &bounds, params: &params, lower: &lo, upper: &hi, reference: &rv, times: &ts, dt };
+        py.detach(|| steps.hold_speeds(&ul, &uh))
             .map_err(PyValueError::new_err)
     }
 
     /// Per step the held feedback law's bound of |x' - x_r'| over a tube (reachbox-core
-    /// `integrate::speeds::feedback_rates`): boxes and reference (steps + 1, n), times (steps + 1,),
+    /// `integrate::speeds::TubeSteps::feedback_rates`): boxes and reference (steps + 1, n), times (steps + 1,),
     /// the reference inputs and their widening delta (steps, m), the gain K (m, n): (steps, n).
     #[allow(clippy::too_many_arguments)]
     fn feedback_rates<'py>(
@@ -740,7 +742,10 @@ impl PyTape {
         let (tape, bounds) = (self.tape.clone(), bounds.bounds.clone());
         let n = tape.n();
         let out = py
-            .detach(|| reachbox_core::integrate::speeds::feedback_rates(&tape, &bounds, &params, &lo, &hi, &rv, &ts, &ur, &de, &k, dt))
+            .detach(|| {
+                TubeSteps { tape: &tape, bounds: &bounds, params: &params, lower: &lo, upper: &hi, reference: &rv, times: &ts, dt }
+                    .feedback_rates(&ur, &de, &k)
+            })
             .map_err(PyValueError::new_err)?;
         Ok(Array2::from_shape_vec((out.len() / n.max(1), n), out).unwrap().into_pyarray(py))
     }

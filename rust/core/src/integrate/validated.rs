@@ -30,7 +30,10 @@
 //!    [`HALVINGS`] times, both halves proven the same way); past that the tube fails with
 //!    [`ReachError::NotValidated`] naming the step. A step proven only with a slack above
 //!    [`SLACK_SHARE`] of a box component is halved too (stiff dynamics at a large step), down to
-//!    the same limit, where it is kept. Nothing unproven is returned.
+//!    the same limit, where it is kept; a check that fails where the slack already swamps the box
+//!    halves at once (more slack would be refused). The next step starts halved as often as the
+//!    last piece needed, one halving less when its slack was far below the refusal share
+//!    ([`COARSEN`]). Nothing unproven is returned.
 //!
 //! The step is generic over its check ([`StepCheck`]): the natural embedding's ([`NaturalCheck`])
 //! and the Jacobian-based embedding's (`super::mixed::MixedCheck`, the closed loop `u = u_r + K (x
@@ -58,6 +61,9 @@ pub const HALVINGS: u32 = 4;
 /// The share of a box component (its width plus its move over the step) the slack of a step may
 /// take before the step is halved instead.
 pub const SLACK_SHARE: f64 = 0.05;
+/// A step starts one halving coarser than the last when that one's slack took less than this
+/// share of what is refused (see [`Validator::step`]).
+pub const COARSEN: f64 = 0.1;
 /// Micro-steps per step at most (see [`micro_steps`]).
 pub const MAX_MICRO: usize = 256;
 
@@ -142,6 +148,12 @@ pub(super) struct Validator<C> {
     gamma: Vec<f64>,
     /// The slack the last proven check needed, per box end.
     guess: Vec<f64>,
+    /// The halving depth the next step starts at (what the last one needed, see [`Self::step`]),
+    /// the depth the last piece was proven at and the largest share of its refusal threshold its
+    /// slack took (see [`Validator::swamps`]).
+    level: u32,
+    last_depth: u32,
+    last_share: f64,
     pos: Vec<Fn1>,
     der: Vec<Fn1>,
     defect: Vec<f64>,
@@ -166,6 +178,9 @@ impl<C: StepCheck> Validator<C> {
             k5_u: Vec::new(),
             gamma: vec![0.0; 2 * n],
             guess: vec![0.0; 2 * n],
+            level: 0,
+            last_depth: 0,
+            last_share: f64::INFINITY,
             pos: vec![f; 2 * n],
             der: vec![f; 2 * n],
             defect: vec![0.0; 2 * n],
@@ -176,25 +191,43 @@ impl<C: StepCheck> Validator<C> {
     /// real times `t` (an enclosure of the start; `t.lo` is the float the candidate uses): the box
     /// at its end into `next`, the hull of its boxes into `hull`. Halves the step where the check
     /// fails (module docs); `Err` when even the smallest piece fails.
+    ///
+    /// The step starts halved as often as the last one ended up (the slack guesses are for that
+    /// length): a step the dynamics make too long for one proof is not tried whole again at
+    /// every step only to fail. It starts one halving coarser when the last piece's slack was far
+    /// below what is refused ([`COARSEN`]; the slack grows about 4-8 times when a step doubles).
     pub(super) fn step(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], next: &mut [f64], hull: &mut [f64]) -> Result<(), ()> {
-        self.step_at(s, t, h, u, Proven { next, hull }, 0)
+        let level = self.level;
+        self.step_at(s, t, h, u, Proven { next, hull }, 0, level)?;
+        self.level = self.last_depth;
+        if self.level > 0 && self.last_share < COARSEN {
+            self.level -= 1;
+            self.gamma.iter_mut().for_each(|g| *g *= 4.0);
+        }
+        Ok(())
     }
 
-    fn step_at(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], out: Proven, depth: u32) -> Result<(), ()> {
+    /// The step at halving `depth`, split without a try while `depth < level`.
+    #[allow(clippy::too_many_arguments)]
+    fn step_at(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], out: Proven, depth: u32, level: u32) -> Result<(), ()> {
         let Proven { next, hull } = out;
-        if self.try_step(s, t, h, u, next, hull, depth < HALVINGS) {
-            return Ok(());
+        if depth >= level {
+            if self.try_step(s, t, h, u, next, hull, depth < HALVINGS) {
+                self.last_depth = depth;
+                return Ok(());
+            }
+            if depth >= HALVINGS {
+                return Err(());
+            }
+            // the slack needed shrinks with the step
+            self.gamma.iter_mut().for_each(|g| *g *= 0.25);
         }
-        if depth >= HALVINGS {
-            return Err(());
-        }
-        // two halves (h / 2 is exact), each proven; the slack needed shrinks with the step
-        self.gamma.iter_mut().for_each(|g| *g *= 0.25);
+        // two halves (h / 2 is exact), each proven
         let (n2, half) = (s.len(), 0.5 * h);
         let mut mid = vec![0.0; n2];
         let mut hull2 = vec![0.0; n2];
-        self.step_at(s, t, half, u, Proven { next: &mut mid, hull: &mut *hull }, depth + 1)?;
-        self.step_at(&mid, t.add(Interval::point(half)), half, u, Proven { next, hull: &mut hull2 }, depth + 1)?;
+        self.step_at(s, t, half, u, Proven { next: &mut mid, hull: &mut *hull }, depth + 1, level)?;
+        self.step_at(&mid, t.add(Interval::point(half)), half, u, Proven { next, hull: &mut hull2 }, depth + 1, level)?;
         let n = n2 / 2;
         for j in 0..n {
             hull[j] = hull[j].min(hull2[j]);
@@ -249,16 +282,11 @@ impl<C: StepCheck> Validator<C> {
                     next[c] = if c < n { self.pos[c].r.lo.max(self.end(c, h).lo) } else { self.pos[c].r.hi.min(self.end(c, h).hi) };
                     hull[c] = if c < n { self.pos[c].r.lo } else { self.pos[c].r.hi };
                 }
-                // (slacks at the rounding floor count for neither test below)
-                let floor = |c: usize| 1e-9 * self.sc.k1[c].abs();
-                let swamped = (0..2 * n).any(|c| {
-                    let j = c % n;
-                    self.gamma[c] * h > SLACK_SHARE * ((s[n + j] - s[j]) + (self.cand[c] - s[c]).abs()) && self.gamma[c] > floor(c)
-                });
+                let swamped = (0..2 * n).any(|c| self.swamps(c, s, h));
                 let mut loose = false;
                 for c in 0..2 * n {
                     let needed = (self.gamma[c] - self.defect[c]).max(0.0);
-                    loose |= needed < 0.3 * self.gamma[c] && self.gamma[c] > floor(c);
+                    loose |= needed < 0.3 * self.gamma[c] && self.gamma[c] > self.floor(c);
                     self.guess[c] = needed;
                 }
                 let first = proven.is_none();
@@ -276,6 +304,9 @@ impl<C: StepCheck> Validator<C> {
             if proven.is_some() {
                 break;
             }
+            // a box end the check failed at needs more than its slack: if that already swamps
+            // the box, any proof here would be refused, so the step is halved at once
+            let refused = may_halve && (0..2 * n).any(|c| self.defect[c] < 0.0 && self.swamps(c, s, h));
             for (g, &d) in self.gamma.iter_mut().zip(&self.defect) {
                 if d < 0.0 {
                     *g = (*g - d) * 1.25;
@@ -285,10 +316,14 @@ impl<C: StepCheck> Validator<C> {
                 self.gamma.fill(0.0);
                 return false;
             }
+            if refused {
+                return false;
+            }
         }
         match proven {
             // a proof whose slack swamps the box is refused while the step may still be halved
             Some(swamped) if !(swamped && may_halve) => {
+                self.last_share = (0..2 * n).map(|c| self.share(c, s, h)).fold(0.0, f64::max);
                 for c in 0..2 * n {
                     self.gamma[c] = self.guess[c] * 1.25 + 1e-12 * self.sc.k1[c].abs();
                 }
@@ -297,6 +332,28 @@ impl<C: StepCheck> Validator<C> {
             }
             _ => false,
         }
+    }
+
+    /// Whether box end `c`'s slack swamps its component of the box `s` over a step `h` (more than
+    /// [`SLACK_SHARE`] of its width plus its move; slacks at the rounding floor never do).
+    fn swamps(&self, c: usize, s: &[f64], h: f64) -> bool {
+        self.share(c, s, h) > 1.0
+    }
+
+    /// Box end `c`'s slack over a step `h` as a share of what [`Validator::swamps`] refuses (0
+    /// at the rounding floor).
+    fn share(&self, c: usize, s: &[f64], h: f64) -> f64 {
+        let n = s.len() / 2;
+        let j = c % n;
+        if self.gamma[c] <= self.floor(c) {
+            return 0.0;
+        }
+        self.gamma[c] * h / (SLACK_SHARE * ((s[n + j] - s[j]) + (self.cand[c] - s[c]).abs()))
+    }
+
+    /// The rounding-size slack of box end `c`, below which a slack counts as none.
+    fn floor(&self, c: usize) -> f64 {
+        1e-9 * self.sc.k1[c].abs()
     }
 
     /// The curve of box end `c` at the step's end, `s_c -/+ gamma h`, enclosed.

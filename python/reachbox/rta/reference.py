@@ -291,28 +291,31 @@ class GPMeans:
         most = max([gp.n_observations for _, _, gp in self.parts] + [1])
         return 1 << max(2, (most - 1).bit_length())
 
-    def _kernels(self, k: int, coords: list, gp: GaussianProcess, x: Any, t: Any, cap: int) -> list:
-        """The kernel values between the query (t, x) and the observation slots, as expressions."""
-        q = [_coord_expr(c, x) for c in coords]
-        ls = np.broadcast_to(gp.length_scale, (len(q),))
-        out = []
-        for j in range(cap):
-            d2 = sum(((q[d] - param(f"gp{k}_c{j}_{d}", 0.0)) / float(ls[d])) ** 2 for d in range(len(q)))
-            kj = gp.signal_variance * exp(-0.5 * d2)
-            if gp.time_decay is not None:
-                rate = 0.5 * math.log(1.0 - gp.time_decay)
-                kj = kj * exp(rate * abs(t - param(f"gp{k}_t{j}", 0.0)))
-            out.append(kj)
-        return out
-
     def expressions(self, x: Any, t: Any, cap: int) -> list:
-        """The p means at the traced state ``x`` and time ``t``."""
+        """The p means at the traced state ``x`` and time ``t``: per observation slot j,
+        ``a_j exp(rate |t - t_j| - sum_d ((q_d - c_jd) r_d)^2)`` with ``a_j = sf alpha_j`` and
+        ``r_d = sqrt(0.5) / l_d`` (the kernel's factors in one exponential: one ``exp`` per slot, the
+        fewest ops, as :meth:`native` computes them)."""
         out: list = [0.0] * self.p
         for k, v in self.constants.items():
             out[k] = v
         for k, coords, gp in self.parts:
-            kk = self._kernels(k, coords, gp, x, t, cap)
-            out[k] = sum((param(f"gp{k}_a{j}", 0.0) * kk[j] for j in range(cap)), start=0.0)
+            q = [_coord_expr(c, x) for c in coords]
+            r = [math.sqrt(0.5) / float(l) for l in np.broadcast_to(gp.length_scale, (len(q),))]
+            mean = None
+            for j in range(cap):
+                d2 = None
+                for d in range(len(q)):
+                    s2 = ((q[d] - param(f"gp{k}_c{j}_{d}", 0.0)) * r[d]) ** 2
+                    d2 = s2 if d2 is None else d2 + s2
+                if gp.time_decay is not None:
+                    rate = 0.5 * math.log(1.0 - gp.time_decay)
+                    e = rate * abs(t - param(f"gp{k}_t{j}", 0.0)) - d2
+                else:
+                    e = -d2
+                term = param(f"gp{k}_a{j}", 0.0) * exp(e)
+                mean = term if mean is None else mean + term
+            out[k] = mean
         return out
 
     def observe(self, t: float, x: F64, w: ArrayLike) -> None:
@@ -354,7 +357,7 @@ class GPMeans:
             if nobs > cap:
                 raise ValueError(f"GP {k} has {nobs} observations, more than the {cap} slots")
             for j in range(cap):
-                vals[f"gp{k}_a{j}"] = float(gp._alpha[j]) if j < nobs else 0.0
+                vals[f"gp{k}_a{j}"] = float(gp.signal_variance) * float(gp._alpha[j]) if j < nobs else 0.0
                 for d in range(len(coords)):
                     vals[f"gp{k}_c{j}_{d}"] = float(gp.X[j, d]) if j < nobs else 0.0
                 if gp.time_decay is not None:

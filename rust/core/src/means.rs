@@ -3,9 +3,11 @@
 //!
 //! A mean is `sum_j alpha_j k(q, X_j)` with the squared-exponential kernel
 //! `k = sf exp(-0.5 sum_d ((q_d - X_jd) / l_d)^2)`, times `exp(rate |t - t_j|)` for a
-//! time-varying GP, over coordinates `q` of the state. Every term is formed with the same
+//! time-varying GP, over coordinates `q` of the state, computed as
+//! `sum_j a_j exp(rate |t - t_j| - sum_d ((q_d - X_jd) r_d)^2)` with `a_j = sf alpha_j` and
+//! `r_d = sqrt(0.5) / l_d` (one `exp` per term). Every term is formed with the same
 //! floating-point operations, in the same order, as the traced expressions of `GPMeans` (so a
-//! roll-out gives the same bits as the traced closed loop did), but over the observations only:
+//! roll-out gives the same bits as the traced closed loop would), but over the observations only:
 //! no padding to a capacity, no re-tracing when observations arrive.
 
 /// A GP input coordinate: a state, or `sum w_i x_i` (accumulated from 0 in term order).
@@ -53,6 +55,8 @@ pub struct PosteriorMeans {
     p: usize,
     constants: Vec<(usize, f64)>,
     parts: Vec<MeanPart>,
+    /// Per part the weights `a_j = sf alpha_j` and the factors `r_d = sqrt(0.5) / l_d`.
+    scaled: Vec<(Vec<f64>, Vec<f64>)>,
     /// Coordinate values of the current query (scratch).
     q: Vec<f64>,
 }
@@ -103,7 +107,14 @@ impl PosteriorMeans {
         if let Some(k) = seen.iter().position(|s| !s) {
             return Err(format!("disturbance {k} has neither a GP nor a constant mean"));
         }
-        Ok(PosteriorMeans { p, constants, parts, q: vec![0.0; width] })
+        let scaled = parts
+            .iter()
+            .map(|part| {
+                let a = part.alpha.iter().map(|&a| part.signal_variance * a).collect();
+                (a, part.length_scales.iter().map(|&l| 0.5f64.sqrt() / l).collect())
+            })
+            .collect();
+        Ok(PosteriorMeans { p, constants, parts, scaled, q: vec![0.0; width] })
     }
 
     pub fn p(&self) -> usize {
@@ -120,24 +131,27 @@ impl PosteriorMeans {
         for &(k, v) in &self.constants {
             out[k] = v;
         }
-        for part in &self.parts {
+        for (part, (weights, r)) in self.parts.iter().zip(&self.scaled) {
             let d = part.coords.len();
             for (q, c) in self.q.iter_mut().zip(&part.coords) {
                 *q = c.value(x);
             }
+            // (the traced sums start from their first term, not from 0)
             let mut mean = 0.0;
-            for (j, &a) in part.alpha.iter().enumerate() {
+            for (j, &a) in weights.iter().enumerate() {
                 let c = &part.centers[j * d..(j + 1) * d];
-                let mut d2 = 0.0;
-                for i in 0..d {
-                    let s = (self.q[i] - c[i]) / part.length_scales[i];
+                let s = (self.q[0] - c[0]) * r[0];
+                let mut d2 = s * s;
+                for i in 1..d {
+                    let s = (self.q[i] - c[i]) * r[i];
                     d2 += s * s;
                 }
-                let mut k = part.signal_variance * (d2 * -0.5).exp();
-                if let Some((rate, times)) = &part.decay {
-                    k *= ((t - times[j]).abs() * rate).exp();
-                }
-                mean += a * k;
+                let e = match &part.decay {
+                    Some((rate, times)) => (t - times[j]).abs() * rate - d2,
+                    None => -d2,
+                };
+                let term = a * e.exp();
+                mean = if j == 0 { term } else { mean + term };
             }
             out[part.w] = mean;
         }

@@ -445,6 +445,50 @@ def test_feedback_tube_rate_guess_passes_the_same_check():
         feedback_tube(model, r, ref.K, resid, hold=0.001, rate=-np.ones(5))
 
 
+def test_feedback_tube_in_pieces_is_the_successive_pieces():
+    """piece=k: a tube whose residual bounds change every k steps (ch. 7's tables at the pieces'
+    ends) in one engine call is the pieces computed one after the other from each other's last box
+    (each with its own reference slice: up to the ulp by which a slice's step, the difference of
+    its times, differs from dt), with a held law's rate bound measured with each piece's bounds;
+    wrong lists are errors."""
+    from reachbox.rta import Reference, feedback_tube
+    from reachbox.rta.feedback import _rate_bound
+
+    steps, k = 25, 10
+    gp, model, ref, r, _ = world_setup(steps)
+    resid = [rb.ConstantBounds([-b], [b]) for b in (0.1, 0.2, 0.3)]
+    whole = feedback_tube(model, r, ref.K, resid, piece=k)
+    lo, hi, box = [], [], None
+    for i, b in enumerate(resid):
+        a, e = i * k, min((i + 1) * k, steps)
+        part = feedback_tube(model, Reference(r.times[a:e + 1], r.x[a:e + 1], r.u[a:e]), ref.K, b, x0=box)
+        lo.append(part.lower[1 if i else 0:])
+        hi.append(part.upper[1 if i else 0:])
+        box = (part.lower[-1], part.upper[-1])
+    np.testing.assert_allclose(whole.lower, np.concatenate(lo), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(whole.upper, np.concatenate(hi), rtol=1e-13, atol=1e-13)
+    # the wider later bounds widen the tube faster than one table of the first piece would
+    first = feedback_tube(model, r, ref.K, resid[0])
+    assert np.all(whole.lower[:k + 1] == first.lower[:k + 1]) and np.all(whole.lower[k + 2:] < first.lower[k + 2:])
+    # a held law: each step's rate from its own piece's bounds
+    held = feedback_tube(model, r, ref.K, resid, hold=0.001, piece=k)
+    delta = 0.001 * held.rate @ np.abs(ref.K).T
+    seen = _rate_bound(model, held, delta, ref.K, resid, None, k)
+    assert np.all(seen <= held.rate)
+    one = _rate_bound(model, held, delta, ref.K, resid[0], None)
+    np.testing.assert_array_equal(seen[:k], one[:k])
+    # (the wind enters vy' alone: its rate grows by the extra residual, 0.1 and 0.2)
+    np.testing.assert_allclose(seen[k:, 1] - one[k:, 1], np.repeat([0.1, 0.2], [k, steps - 2 * k]), atol=1e-12)
+    np.testing.assert_array_equal(np.delete(seen, 1, axis=1), np.delete(one, 1, axis=1))
+    with pytest.raises(ValueError, match="residual must be a list of 3"):
+        feedback_tube(model, r, ref.K, resid[:2], piece=k)
+    with pytest.raises(ValueError, match="piece"):
+        feedback_tube(model, r, ref.K, resid, piece=0)
+    with pytest.raises(TypeError, match="list of Bounds"):
+        model._tape.reach_mixed(r.x[0], r.x[0], r.u, r.u, "not bounds", model._params.vector(None), 0.01, steps, 0,
+                                "rk4", "face", 0.0, True, ref.K, None, r.x, False, None, k)
+
+
 def test_reference_target_moves_and_trims_there():
     """generate(target=) sends the LQR to the new point (the hover trim recomputed there: the
     reference settles at it in the learned wind), keeps it for later calls, and refuses a new

@@ -39,10 +39,10 @@ class Tape:
                           with_params: bool = True) -> tuple[F64, F64, F64, F64, F64]: ...
     def prepare(self, bounds: Bounds, params: F64, dt: float, steps: int, substeps: int, method: str,
                 disturbance: str, t0: float, inflate: bool, record: int = 1) -> Prepared: ...
-    def reach_mixed(self, x0_lo: F64, x0_hi: F64, u_lo: F64, u_hi: F64, bounds: Bounds, params: F64, dt: float,
-                    steps: int, substeps: int, method: str, disturbance: str, t0: float, inflate: bool,
-                    feedback: F64 | None, order: Sequence[int] | None, reference: F64,
-                    natural: bool, stop: float | None = None
+    def reach_mixed(self, x0_lo: F64, x0_hi: F64, u_lo: F64, u_hi: F64, bounds: Bounds | Sequence[Bounds],
+                    params: F64, dt: float, steps: int, substeps: int, method: str, disturbance: str, t0: float,
+                    inflate: bool, feedback: F64 | None, order: Sequence[int] | None, reference: F64,
+                    natural: bool, stop: float | None = None, piece: int | None = None
                     ) -> tuple[F64, F64, F64, F64, F64, tuple[F64, F64] | None]: ...
     def reach_controlled(self, x0_lo: F64, x0_hi: F64, up: F64, down: F64, bounds: Bounds, params: F64, dt: float,
                          steps: int, substeps: int, method: str, disturbance: str, t0: float, inflate: bool,
@@ -63,7 +63,7 @@ class Tape:
     def hold_speeds(self, lower: F64, upper: F64, reference: F64, times: F64, u_lo: F64, u_hi: F64, bounds: Bounds,
                     params: F64, dt: float) -> list[float]: ...
     def feedback_rates(self, lower: F64, upper: F64, reference: F64, times: F64, u_ref: F64, delta: F64, gain: F64,
-                       bounds: Bounds, params: F64, dt: float) -> F64: ...
+                       bounds: Bounds | Sequence[Bounds], params: F64, dt: float, piece: int | None = None) -> F64: ...
 
 class Coord:
     @staticmethod

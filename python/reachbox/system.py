@@ -827,7 +827,7 @@ class System:
     def _reach_mixed(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                      disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
                      params: Mapping[str, float] | None, embedding: Any, reference: Any, feedback: Any,
-                     order: Any, stop: float | None = None) -> Tube:
+                     order: Any, stop: float | None = None, piece: int | None = None) -> Tube:
         if not isinstance(embedding, str):
             raise TypeError(f"embedding must be a string, one of {', '.join(map(repr, EMBEDDINGS))}")
         if embedding not in EMBEDDINGS:
@@ -852,11 +852,13 @@ class System:
             elif ref.shape != (steps + 1, self.n):
                 raise ValueError(f"reference must be a state ({self.n},) or a trajectory (steps + 1, n) = "
                                  f"({steps + 1}, {self.n}), got shape {ref.shape}")
+        # (piece: w is a list of bounds, one per piece of that many steps)
+        core = as_bounds(w, self.p)._core if piece is None else [as_bounds(b, self.p)._core for b in w]
         L, U, IL, IU, R, steps_hull = self._tape.reach_mixed(
             np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
-            np.ascontiguousarray(uh[0]), as_bounds(w, self.p)._core, self._params.vector(params), dt, steps,
+            np.ascontiguousarray(uh[0]), core, self._params.vector(params), dt, steps,
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
-            np.ascontiguousarray(ref), embedding == "both", stop)
+            np.ascontiguousarray(ref), embedding == "both", stop, piece)
         times, inner_t, kept = _tube_times(t0, dt, L.shape[0] - 1, substeps)
         tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept, embedding, R)
         if steps_hull is not None:

@@ -74,7 +74,7 @@ def current_model(system: System, means: GPMeans, cache: dict) -> System:
 def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: Any, *, x0: Any = None,
                   params: dict | None = None, disturbance: DisturbanceMode = "face", method: Method = "rk4",
                   inflate: bool = True, stop: float | None = None, hold: float | None = None,
-                  rounds: int = 6, rate: ArrayLike | None = None) -> FeedbackTube:
+                  rounds: int = 6, rate: ArrayLike | None = None, piece: int | None = None) -> FeedbackTube:
     """The eq. 7.41 tube of ``model`` (typically :func:`with_means`) from the box ``x0`` (default the
     point ``reference.x[0]``) around ``reference`` under ``u = u_r + K (x - x_r)``, the residual
     disturbances bounded by ``residual``; ``stop=eps`` ends it (and its reference) at the first
@@ -89,17 +89,28 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
     (at most ``rounds``; ValueError if it does not settle, e.g. a hold too long for the gain).
     ``rate`` (n,) or (steps, n): the first assumption (e.g. the previous piece's ``tube.rate``),
     which saves the tube that measures it; the check is the same, so a low guess costs a round
-    and a high one only width (``T_s |K|`` times the excess)."""
+    and a high one only width (``T_s |K|`` times the excess).
+
+    ``piece=k``: ``residual`` is a list of bounds, one per piece of k steps (the last may be
+    shorter), each holding over its piece (ch. 7: the residual table at the piece's end); one
+    engine call for the whole tube."""
     K = np.asarray(K, dtype=np.float64)
     if stop is not None and not (np.isfinite(stop) and stop > 0):
         raise ValueError(f"stop must be a positive number (eps) or None, got {stop}")
+    if piece is not None:
+        if not (isinstance(piece, (int, np.integer)) and piece >= 1):
+            raise ValueError(f"piece must be a number of steps >= 1, got {piece!r}")
+        pieces = -(-reference.steps // piece) if reference.steps else 1
+        if not isinstance(residual, (list, tuple)) or len(residual) != pieces:
+            raise ValueError(f"with piece={piece}, residual must be a list of {pieces} bounds (one per piece of the "
+                             f"{reference.steps} steps)")
     box = (reference.x[0], reference.x[0]) if x0 is None else x0
 
     def tube_with(delta: F64 | None) -> FeedbackTube:
         u = reference.u if delta is None else (reference.u - delta, reference.u + delta)
         tube = model._reach_mixed(box, u, residual, reference.dt, reference.steps, method, disturbance, 0,
                                   float(reference.times[0]), inflate, params, "mixed-jacobian", reference.x, K, None,
-                                  stop=None if stop is None else float(stop))
+                                  stop=None if stop is None else float(stop), piece=piece)
         k = tube.lower.shape[0] - 1
         ref = reference if k == reference.steps else Reference(reference.times[: k + 1], reference.x[: k + 1],
                                                                reference.u[:k])
@@ -113,7 +124,7 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
         raise ValueError(f"hold must be a positive divisor of the step {reference.dt}, got {hold}")
     if rate is None:
         tube = tube_with(None)
-        V = _rate_bound(model, tube, np.zeros_like(tube.reference.u), K, residual, params)
+        V = _rate_bound(model, tube, np.zeros_like(tube.reference.u), K, residual, params, piece)
     else:
         V = np.asarray(rate, dtype=np.float64)
         n = reference.x.shape[1]
@@ -125,21 +136,23 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
         V = np.vstack([V, np.repeat(V[-1:], reference.steps - V.shape[0], axis=0)]) if V.shape[0] < reference.steps else V
         delta = hold * V @ np.abs(K).T  # (steps, m)
         tube = tube_with(delta)
-        seen = _rate_bound(model, tube, delta[: tube.steps], K, residual, params)
+        seen = _rate_bound(model, tube, delta[: tube.steps], K, residual, params, piece)
         if np.all(seen <= V[: tube.steps]):
             return dataclasses.replace(tube, rate=np.array(V[: tube.steps]))
         V = np.maximum(V, np.vstack([seen, V[tube.steps:]])) * 1.05
     raise ValueError(f"the hold's error bound did not settle in {rounds} rounds (hold {hold} too long for this gain?)")
 
 
-def _rate_bound(model: System, tube: FeedbackTube, delta: F64, K: F64, residual: Any, params: dict | None) -> F64:
+def _rate_bound(model: System, tube: FeedbackTube, delta: F64, K: F64, residual: Any, params: dict | None,
+                piece: int | None = None) -> F64:
     """Per step a bound of ``|x' - x_r'|`` (steps, n): the interval extension of the model over the
     hull of the step's two boxes, the closed-loop inputs over it (widened by ``delta``), the
-    residual's bounds over it and the step's time interval, against the reference's slope."""
+    residual's bounds over it (each piece's, see :func:`feedback_tube`) and the step's time
+    interval, against the reference's slope."""
     ref = tube.reference
     if tube.steps == 0:
         return np.zeros((0, model.n))
     c = np.ascontiguousarray
+    core = as_bounds(residual, model.p)._core if piece is None else [as_bounds(b, model.p)._core for b in residual]
     return model._tape.feedback_rates(c(tube.lower), c(tube.upper), c(ref.x), c(ref.times), c(ref.u), c(delta, dtype=np.float64),
-                                      c(K, dtype=np.float64), as_bounds(residual, model.p)._core,
-                                      model._params.vector(params), ref.dt)
+                                      c(K, dtype=np.float64), core, model._params.vector(params), ref.dt, piece)

@@ -134,6 +134,7 @@ class TrackingRTA:
             raise ValueError(f"tv_chunk must be a positive number of steps, got {self.tv_chunk}")
         self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
         self._rate: F64 | None = None  # the last held-law piece's rate bound (see _feedback)
+        self._batch = 4  # tv_chunk pieces per engine call (see _feedback)
         self._table_seconds = 0.0  # (the plan being made's GP table updates)
 
     # -------------------------------------------------------------- the learned disturbance
@@ -210,18 +211,26 @@ class TrackingRTA:
 
     def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> FeedbackTube:
         model = current_model(self.system, self.means, self._models)  # (parameters set once per plan)
+        size = self.tv_chunk
 
         def piece(ref, box, t_from, k):
-            resid = self._tables(t_from + k * self.dt) if tv else w
+            # time-varying: the residual table at the end of each piece of tv_chunk steps, the
+            # pieces in one engine call
+            resid = [self._tables(t_from + min(i + size, k) * self.dt) for i in range(0, k, size)] if tv else w
             part = feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
-                                 stop=self.eps, hold=self.hold, rate=self._rate)
+                                 stop=self.eps, hold=self.hold, rate=self._rate, piece=size if tv else None)
             if part.rate is not None and part.steps:
-                # the next piece (or plan) starts from this one's bound: one tube per piece
-                # while it holds
+                # the next call (or plan) starts from this one's bound: one tube per call while
+                # it holds
                 self._rate = part.rate.max(axis=0)
             return part
 
-        return self._pieces(x, t, self.tv_chunk if tv else self.chunk, piece)
+        if not tv:
+            return self._pieces(x, t, self.chunk, piece)
+        # as many pieces per call as the last plan used (tables for pieces past eps are wasted)
+        tube = self._pieces(x, t, size * self._batch, piece)
+        self._batch = max(1, -(-tube.steps // size))
+        return tube
 
     def due(self, t: float) -> bool:
         """Is a new plan due at ``t`` (no plan yet, or ``t`` past the plan's last sample before

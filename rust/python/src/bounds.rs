@@ -161,3 +161,21 @@ impl PyBounds {
         ))
     }
 }
+
+/// ``bounds``: one Bounds (``piece`` None), or a list of them with ``piece`` steps each (a tube in
+/// pieces, the last piece may be shorter): the bounds and the piece length (one bounds: no
+/// pieces, `usize::MAX`).
+pub(crate) fn bounds_pieces(bounds: &Bound<'_, PyAny>, piece: Option<usize>) -> PyResult<(Vec<Arc<Bounds>>, usize)> {
+    if let Ok(b) = bounds.extract::<PyRef<'_, PyBounds>>() {
+        if piece.is_some() {
+            return Err(PyValueError::new_err("piece is the steps per bounds of a list of bounds; one bounds needs none"));
+        }
+        return Ok((vec![b.bounds.clone()], usize::MAX));
+    }
+    let list: Vec<PyRef<'_, PyBounds>> =
+        bounds.extract().map_err(|_| PyTypeError::new_err("bounds must be a Bounds or a list of Bounds (one per piece)"))?;
+    match piece {
+        Some(every) if every >= 1 && !list.is_empty() => Ok((list.iter().map(|b| b.bounds.clone()).collect(), every)),
+        _ => Err(PyValueError::new_err("a list of bounds needs at least one entry and piece >= 1 (the steps of each)")),
+    }
+}

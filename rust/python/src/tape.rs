@@ -564,8 +564,10 @@ impl PyTape {
     /// `reference` (1, n) (integrated alongside from there) or (steps + 1, n) (given), `natural`:
     /// intersect with the natural embedding's field. Returns (lower, upper, inner lower, inner
     /// upper, reference, step enclosures: (lower, upper) for method 'validated', else None); with
-    /// `stop` as many rows as were integrated (see the core's `reach_mixed`).
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural, stop=None))]
+    /// `stop` as many rows as were integrated (see the core's `reach_mixed`). `bounds` a list with
+    /// `piece` steps each: the tube in pieces, each with its bounds (the core's
+    /// `reach_mixed_pieces`; a given reference, no `natural`).
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural, stop=None, piece=None))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_mixed<'py>(
         &self,
@@ -574,7 +576,7 @@ impl PyTape {
         x0_hi: PyReadonlyArray1<f64>,
         u_lo: PyReadonlyArray2<f64>,
         u_hi: PyReadonlyArray2<f64>,
-        bounds: PyRef<'py, PyBounds>,
+        bounds: &Bound<'py, PyAny>,
         params: PyReadonlyArray1<f64>,
         dt: f64,
         steps: usize,
@@ -588,9 +590,11 @@ impl PyTape {
         reference: PyReadonlyArray2<f64>,
         natural: bool,
         stop: Option<f64>,
+        piece: Option<usize>,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr2<'py>, Option<(Arr2<'py>, Arr2<'py>)>)> {
         use reachbox_core::embed::mixed::MixedEmbedding;
-        use reachbox_core::integrate::mixed::{reach_mixed, Reference};
+        use reachbox_core::integrate::mixed::{reach_mixed, reach_mixed_pieces, Reference};
+        let (pieces, every) = crate::bounds::bounds_pieces(bounds, piece)?;
         let tape = self.tape.clone();
         let (n, m) = (tape.n(), tape.m());
         let method = parse::<Method>(method)?;
@@ -614,12 +618,23 @@ impl PyTape {
         let params = slice(&params, "params")?.to_vec();
         check_params(&tape, &params)?;
         let spec = ReachSpec { dt, steps, substeps, method, t0, inflate, record: Record::All };
-        let bounds = bounds.bounds.clone();
+        if every != usize::MAX && (natural || rr == 1) {
+            return Err(PyValueError::new_err("a tube in pieces takes the reference trajectory (steps + 1, n) and no natural field"));
+        }
         // (a mixed-Jacobian step costs about n + m + p natural ones)
         let ns = watch::estimate_ns(&tape, n + m + tape.p(), steps, substeps + 1, watch::SINGLE_NS);
         let res = watch::run(py, ns, None, steps, |w| -> Result<_, String> {
-            let emb = MixedEmbedding::new(&tape, &bounds, &params, mode, k.as_deref(), order.as_deref())?;
-            let nat = if natural { Some(self.embedding_for(&tape, &bounds, &params, mode)?) } else { None };
+            if every != usize::MAX {
+                let embs = pieces
+                    .iter()
+                    .map(|b| MixedEmbedding::new(&tape, b, &params, mode, k.as_deref(), order.as_deref()))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
+                return reach_mixed_pieces(&embs, every, &xl, &xh, &rv, &inputs, &spec, stop, w).map_err(|e| e.to_string());
+            }
+            let bounds = &pieces[0];
+            let emb = MixedEmbedding::new(&tape, bounds, &params, mode, k.as_deref(), order.as_deref())?;
+            let nat = if natural { Some(self.embedding_for(&tape, bounds, &params, mode)?) } else { None };
             let reference = if rr == 1 { Reference::From(&rv) } else { Reference::Given(&rv) };
             let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
             reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop, w).map_err(|e| e.to_string())
@@ -708,7 +723,7 @@ impl PyTape {
         let (ts, ul, uh) = (slice(&times, "times")?.to_vec(), slice(&u_lo, "u_lo")?.to_vec(), slice(&u_hi, "u_hi")?.to_vec());
         let params = slice(&params, "params")?.to_vec();
         let (tape, bounds) = (self.tape.clone(), bounds.bounds.clone());
-        let steps = TubeSteps { tape: &tape, bounds: &bounds, params: &params, lower: &lo, upper: &hi, reference: &rv, times: &ts, dt };
+        let steps = TubeSteps { tape: &tape, bounds: &[&*bounds], every: 1, params: &params, lower: &lo, upper: &hi, reference: &rv, times: &ts, dt };
         py.detach(|| steps.hold_speeds(&ul, &uh))
             .map_err(PyValueError::new_err)
     }
@@ -716,6 +731,8 @@ impl PyTape {
     /// Per step the held feedback law's bound of |x' - x_r'| over a tube (reachbox-core
     /// `integrate::speeds::TubeSteps::feedback_rates`): boxes and reference (steps + 1, n), times (steps + 1,),
     /// the reference inputs and their widening delta (steps, m), the gain K (m, n): (steps, n).
+    /// `bounds` a list with `piece` steps each: each piece's steps with its bounds.
+    #[pyo3(signature = (lower, upper, reference, times, u_ref, delta, gain, bounds, params, dt, piece=None))]
     #[allow(clippy::too_many_arguments)]
     fn feedback_rates<'py>(
         &self,
@@ -727,10 +744,12 @@ impl PyTape {
         u_ref: PyReadonlyArray2<f64>,
         delta: PyReadonlyArray2<f64>,
         gain: PyReadonlyArray2<f64>,
-        bounds: PyRef<'_, PyBounds>,
+        bounds: &Bound<'py, PyAny>,
         params: PyReadonlyArray1<f64>,
         dt: f64,
+        piece: Option<usize>,
     ) -> PyResult<Arr2<'py>> {
+        let (pieces, every) = crate::bounds::bounds_pieces(bounds, piece)?;
         let (lo, _, _) = flat2(&lower, "lower")?;
         let (hi, _, _) = flat2(&upper, "upper")?;
         let (rv, _, _) = flat2(&reference, "reference")?;
@@ -739,11 +758,12 @@ impl PyTape {
         let (k, _, _) = flat2(&gain, "gain")?;
         let ts = slice(&times, "times")?.to_vec();
         let params = slice(&params, "params")?.to_vec();
-        let (tape, bounds) = (self.tape.clone(), bounds.bounds.clone());
+        let tape = self.tape.clone();
         let n = tape.n();
         let out = py
             .detach(|| {
-                TubeSteps { tape: &tape, bounds: &bounds, params: &params, lower: &lo, upper: &hi, reference: &rv, times: &ts, dt }
+                let bounds: Vec<&Bounds> = pieces.iter().map(|b| &**b).collect();
+                TubeSteps { tape: &tape, bounds: &bounds, every, params: &params, lower: &lo, upper: &hi, reference: &rv, times: &ts, dt }
                     .feedback_rates(&ur, &de, &k)
             })
             .map_err(PyValueError::new_err)?;

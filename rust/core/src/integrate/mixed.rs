@@ -449,6 +449,75 @@ pub fn reach_mixed(
     Ok(out)
 }
 
+/// [`reach_mixed`] in pieces of `every` steps, piece `i` with the embedding `embs[i]` (the same
+/// tape and gain, the disturbance bounds of that piece: ch. 7's residual tables, each taken at
+/// its piece's end), each from the last box of the one before: the tube (and, validated, its step
+/// enclosures) of the whole `spec.steps`, stopped as [`reach_mixed`] stops. Piece `i` starts at
+/// `t0 + (i every) dt`, as a separate call from there would; errors name the step of the whole
+/// tube.
+#[allow(clippy::too_many_arguments)]
+pub fn reach_mixed_pieces(
+    embs: &[MixedEmbedding],
+    every: usize,
+    x0_lo: &[f64],
+    x0_hi: &[f64],
+    reference: &[f64],
+    inputs: &Inputs,
+    spec: &ReachSpec,
+    stop: Option<f64>,
+    watch: &Watch,
+) -> Result<MixedTube, ReachError> {
+    let n = x0_lo.len();
+    if every == 0 || embs.len() != spec.steps.div_ceil(every).max(1) {
+        return Err(ReachError::Args(format!(
+            "{} pieces of {every} steps do not make the {} steps (give one bounds per piece, the last may be shorter)",
+            embs.len(),
+            spec.steps
+        )));
+    }
+    if embs.iter().any(|e| !std::ptr::eq(e.tape(), embs[0].tape())) {
+        return Err(ReachError::Args("every piece's embedding must be of the same tape".into()));
+    }
+    if reference.len() != (spec.steps + 1) * n || (inputs.rows != 1 && inputs.rows != spec.steps) {
+        return Err(ReachError::Args(format!("reference must have (steps + 1, n) = ({}, {n}) values and u 1 or steps rows", spec.steps + 1)));
+    }
+    let m = inputs.m;
+    let mut out: Option<MixedTube> = None;
+    let mut from = 0;
+    for emb in embs {
+        let steps = every.min(spec.steps - from);
+        let part_spec = ReachSpec { steps, t0: spec.t0 + from as f64 * spec.dt, ..*spec };
+        let rows = if inputs.rows == 1 { 0..m } else { from * m..(from + steps) * m };
+        let part_inputs = Inputs { lo: &inputs.lo[rows.clone()], hi: &inputs.hi[rows], rows: if inputs.rows == 1 { 1 } else { steps }, m };
+        let tr = &reference[from * n..(from + steps + 1) * n];
+        let (lo, hi) = match &out {
+            None => (x0_lo.to_vec(), x0_hi.to_vec()),
+            Some(t) => (t.tube.lower[t.tube.lower.len() - n..].to_vec(), t.tube.upper[t.tube.upper.len() - n..].to_vec()),
+        };
+        let part = reach_mixed(emb, None, &lo, &hi, Reference::Given(tr), &part_inputs, &part_spec, stop, watch).map_err(|e| e.after(from))?;
+        let done = part.tube.lower.len() / n - 1;
+        match &mut out {
+            None => out = Some(part),
+            Some(t) => {
+                // (the piece's first box is the last one's end)
+                let (a, b) = (&mut t.tube, part.tube);
+                a.lower.extend_from_slice(&b.lower[n..]);
+                a.upper.extend_from_slice(&b.upper[n..]);
+                a.inner_lower.extend_from_slice(&b.inner_lower);
+                a.inner_upper.extend_from_slice(&b.inner_upper);
+                a.step_lower.extend_from_slice(&b.step_lower);
+                a.step_upper.extend_from_slice(&b.step_upper);
+                t.reference.extend_from_slice(&part.reference[n..]);
+            }
+        }
+        from += done;
+        if done < steps {
+            break;
+        }
+    }
+    Ok(out.expect("at least one piece"))
+}
+
 /// [`reach_mixed`] with `method = Validated`: every box, and the hull of the boxes over each
 /// step (`tube.step_lower` / `step_upper`), proven by [`MixedCheck`] for the closed loop `u = u_r
 /// + K (x - x_r(t))` with `x_r(t)` linear between the reference's samples.
@@ -639,6 +708,73 @@ mod tests {
                 eprintln!("eq. 7.30 {mode:?} natural {}: validated / RK4 width {ratio:.5}", natural.is_some());
                 assert!((0..steps).all(|j| va.tube.step_lower[j] <= va.tube.lower[j].min(va.tube.lower[j + 1])));
             }
+        }
+    }
+
+    /// Pieces with their own bounds are the tube of successive calls, each from the last box of
+    /// the one before, in one call (bit for bit); the same bounds everywhere give the one-call
+    /// tube (RK4: bit for bit); a stop inside a piece ends the whole tube; errors count steps from
+    /// the tube's start.
+    #[test]
+    fn pieces_are_successive_tubes_with_their_own_bounds() {
+        let steps = 25;
+        let xr: Vec<f64> = (0..=steps).map(|k| 5.0 * (-0.01 * k as f64).exp()).collect();
+        let ur: Vec<f64> = xr[..steps].iter().map(|v| -v).collect();
+        let k = [-1.0];
+        let tape = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Neg(0), Add(4, 2), Add(3, 5)], vec![6], 1, 1, 1, 0).unwrap();
+        let widths = [0.5, 1.0, 2.0];
+        let bounds: Vec<Bounds> = widths.iter().map(|&b| Bounds::constant(&[Interval { lo: -b, hi: b }])).collect();
+        for method in [Method::Rk4, Method::Validated] {
+            let spec = |steps, t0| ReachSpec { dt: 0.01, steps, substeps: 1, method, t0, inflate: method == Method::Rk4, record: Record::All };
+            let embs: Vec<MixedEmbedding> = bounds.iter().map(|b| MixedEmbedding::new(&tape, b, &[], DisturbanceMode::Face, Some(&k), None).unwrap()).collect();
+            let inputs = Inputs { lo: &ur, hi: &ur, rows: steps, m: 1 };
+            let all = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), None, Watch::idle()).unwrap();
+            let (mut lo, mut hi) = (vec![4.75], vec![5.25]);
+            let (mut rows_lo, mut rows_hi, mut step_lo) = (vec![4.75], vec![5.25], vec![]);
+            for (i, emb) in embs.iter().enumerate() {
+                let (a, b) = (10 * i, (10 * i + 10).min(steps));
+                let part_inputs = Inputs { lo: &ur[a..b], hi: &ur[a..b], rows: b - a, m: 1 };
+                let t = reach_mixed(emb, None, &lo, &hi, Reference::Given(&xr[a..=b]), &part_inputs, &spec(b - a, a as f64 * 0.01), None, Watch::idle()).unwrap();
+                rows_lo.extend_from_slice(&t.tube.lower[1..]);
+                rows_hi.extend_from_slice(&t.tube.upper[1..]);
+                step_lo.extend_from_slice(&t.tube.step_lower);
+                (lo, hi) = (vec![t.tube.lower[b - a]], vec![t.tube.upper[b - a]]);
+            }
+            assert_eq!((&all.tube.lower, &all.tube.upper, &all.tube.step_lower), (&rows_lo, &rows_hi, &step_lo), "{method:?}");
+            assert_eq!(all.reference, xr);
+            // wider bounds in later pieces: the tube widens faster there
+            let w = |j: usize| all.tube.upper[j] - all.tube.lower[j];
+            assert!(w(25) - w(20) > w(10) - w(5), "{method:?}");
+            // one bounds for every piece: the one-call tube
+            let same: Vec<MixedEmbedding> = (0..3).map(|_| MixedEmbedding::new(&tape, &bounds[0], &[], DisturbanceMode::Face, Some(&k), None).unwrap()).collect();
+            let one = reach_mixed(&same[0], None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(steps, 0.0), None, Watch::idle()).unwrap();
+            let pieces = reach_mixed_pieces(&same, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), None, Watch::idle()).unwrap();
+            if method == Method::Rk4 {
+                assert_eq!((&pieces.tube.lower, &pieces.tube.upper), (&one.tube.lower, &one.tube.upper));
+            } else {
+                // (a validated piece starts its step-size and slack guesses afresh: other proofs,
+                // as tight)
+                let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-8);
+                assert!(close(&pieces.tube.lower, &one.tube.lower) && close(&pieces.tube.upper, &one.tube.upper));
+            }
+            // stopped in the second piece at the first sample 0.3 from the reference
+            let cut = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), Some(0.3), Watch::idle()).unwrap();
+            let rows = cut.tube.lower.len();
+            let dev = |j: usize| (xr[j] - cut.tube.lower[j]).max(cut.tube.upper[j] - xr[j]);
+            assert!(rows > 11 && rows < steps + 1 && dev(rows - 1) >= 0.3 && (0..rows - 1).all(|j| dev(j) < 0.3), "{method:?} {rows}");
+            assert_eq!((cut.reference.len(), &cut.tube.lower[..], cut.tube.step_lower.len()),
+                       (rows, &all.tube.lower[..rows], if method == Method::Validated { rows - 1 } else { 0 }));
+        }
+        // the wrong number of pieces; an error in the third piece names the tube's step
+        let embs: Vec<MixedEmbedding> = bounds.iter().map(|b| MixedEmbedding::new(&tape, b, &[], DisturbanceMode::Face, Some(&k), None).unwrap()).collect();
+        let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
+        let inputs = Inputs { lo: &ur, hi: &ur, rows: steps, m: 1 };
+        assert!(matches!(reach_mixed_pieces(&embs[..2], 10, &[4.75], &[5.25], &xr, &inputs, &spec, None, Watch::idle()), Err(ReachError::Args(_))));
+        let unbounded = Bounds::constant(&[Interval::ENTIRE]);
+        let embs = [&bounds[0], &bounds[1], &unbounded].map(|b| MixedEmbedding::new(&tape, b, &[], DisturbanceMode::Face, Some(&k), None).unwrap());
+        match reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec, None, Watch::idle()) {
+            Err(e) => assert!(e.to_string().contains("at step 21"), "{e}"),
+            Ok(_) => panic!("an unbounded disturbance in the third piece"),
         }
     }
 }

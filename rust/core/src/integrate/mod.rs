@@ -166,6 +166,19 @@ impl fmt::Display for ReachError {
 
 impl std::error::Error for ReachError {}
 
+impl ReachError {
+    /// The error with its step counted from `by` steps earlier (a piece of a longer tube).
+    pub fn after(self, by: usize) -> ReachError {
+        match self {
+            ReachError::Inverted { step, state, lo, hi } => ReachError::Inverted { step: step + by, state, lo, hi },
+            ReachError::Unbounded { step, state } => ReachError::Unbounded { step: step + by, state },
+            ReachError::DisturbanceUnbounded { step, disturbance } => ReachError::DisturbanceUnbounded { step: step + by, disturbance },
+            ReachError::NotValidated { step } => ReachError::NotValidated { step: step + by },
+            e => e,
+        }
+    }
+}
+
 /// A computed tube: row-major `(rows, n)` sample boxes and `(inner rows, substeps, n)` inner boxes
 /// (`(steps + 1, n)` and `(steps, substeps, n)` when every box is kept, see [`Record`]).
 #[derive(Clone, Debug, Default, PartialEq)]

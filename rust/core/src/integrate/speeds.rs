@@ -11,10 +11,13 @@ use crate::bounds::Bounds;
 /// A tube's steps as [`hold_speeds`](TubeSteps::hold_speeds) and
 /// [`feedback_rates`](TubeSteps::feedback_rates) read them: the boxes `lower` / `upper` and the
 /// `reference` (`times.len()` rows of n each, row-major), the sample `times`, the step `dt`, and
-/// the model with its disturbance bounds and parameters.
+/// the model with its disturbance bounds and parameters: `bounds[i]` over steps `i every ..
+/// (i + 1) every` (the last one past the list: one bounds for a whole tube, or a tube in pieces,
+/// see [`super::mixed::reach_mixed_pieces`]).
 pub struct TubeSteps<'a> {
     pub tape: &'a Tape,
-    pub bounds: &'a Bounds,
+    pub bounds: &'a [&'a Bounds],
+    pub every: usize,
     pub params: &'a [f64],
     pub lower: &'a [f64],
     pub upper: &'a [f64],
@@ -38,10 +41,12 @@ impl TubeSteps<'_> {
         if rows < 2 || lower.len() != rows * n || upper.len() != rows * n || reference.len() != rows * n {
             return Err(format!("at least one step of (steps + 1, n = {n}) boxes, reference and times"));
         }
-        if bounds.p() != p || self.params.len() != tape.n_params() {
-            return Err(format!("p = {p} disturbance bounds and the tape's {} parameters", tape.n_params()));
+        if bounds.is_empty() || self.every == 0 || bounds.iter().any(|b| b.p() != p) || self.params.len() != tape.n_params() {
+            return Err(format!("one or more sets of p = {p} disturbance bounds, a piece length >= 1 and the tape's {} parameters", tape.n_params()));
         }
-        bounds.check_coords(n, m).map_err(|e| e.to_string())?;
+        for b in bounds {
+            b.check_coords(n, m).map_err(|e| e.to_string())?;
+        }
         let z = Interval::point(0.0);
         let (mut x, mut u, mut w) = (vec![z; n], vec![z; m], vec![z; p]);
         let (mut h_lo, mut h_hi, mut slope) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
@@ -56,8 +61,9 @@ impl TubeSteps<'_> {
                 slope[i] = (reference[b + i] - reference[a + i]) / self.dt;
             }
             inputs(k, &h_lo, &h_hi, &mut u)?;
+            let piece = bounds[(k / self.every).min(bounds.len() - 1)];
             for (j, wj) in w.iter_mut().enumerate() {
-                let q = bounds.eval(j, &x, &u);
+                let q = piece.eval(j, &x, &u);
                 *wj = Interval::new(q.lo, q.hi).map_err(|e| e.to_string())?;
             }
             tape.eval(&x, &u, &w, Interval::new(times[k], times[k + 1]).map_err(|e| e.to_string())?, self.params, &mut v);
@@ -166,13 +172,19 @@ mod tests {
         let bounds = Bounds::constant(&[Interval { lo: -0.5, hi: 0.5 }]);
         let (times, reference) = ([0.0, 0.1, 0.2], [0.0, 0.1, 0.2]);
         let (lower, upper) = ([0.0, 0.05, 0.1], [0.0, 0.15, 0.3]);
-        let steps = TubeSteps { tape: &tape, bounds: &bounds, params: &[], lower: &lower, upper: &upper, reference: &reference, times: &times, dt: 0.1 };
+        let steps = TubeSteps { tape: &tape, bounds: &[&bounds], every: 1, params: &[], lower: &lower, upper: &upper, reference: &reference, times: &times, dt: 0.1 };
         let v = steps.hold_speeds(&[-1.0], &[2.0]).unwrap();
         assert!((v[0] - 4.0).abs() < 1e-12, "{v:?}");
         // step 0: x in [0, 0.15], x_r in [0, 0.1]: x - x_r in [-0.1, 0.15], K (x - x_r) in [-0.15, 0.1]
         let r = steps.feedback_rates(&[1.0, 1.0], &[0.0, 0.0], &[-1.0]).unwrap();
         let (f_lo, f_hi) = (1.0 - 0.15 - 0.5, 1.0 + 0.1 + 0.5);
         assert!((r[0] - (f_hi - 1.0f64).max(1.0 - f_lo)).abs() < 1e-12, "{r:?}");
+        // bounds per piece of one step: the second step sees |w| <= 2, its rate 1.5 more
+        let wide = Bounds::constant(&[Interval { lo: -2.0, hi: 2.0 }]);
+        let both = [&bounds, &wide];
+        let pieces = TubeSteps { bounds: &both, every: 1, ..steps }.feedback_rates(&[1.0, 1.0], &[0.0, 0.0], &[-1.0]).unwrap();
+        assert!(pieces[0] == r[0] && (pieces[1] - r[1] - 1.5).abs() < 1e-12, "{pieces:?} {r:?}");
+        assert!(TubeSteps { bounds: &[], ..steps }.hold_speeds(&[-1.0], &[2.0]).is_err());
         // no step, a non-finite tube, mismatched inputs: errors, not panics
         let one = TubeSteps { lower: &lower[..1], upper: &upper[..1], reference: &reference[..1], times: &times[..1], ..steps };
         assert!(one.hold_speeds(&[-1.0], &[2.0]).is_err());

@@ -71,7 +71,8 @@ class TrackingRTA:
     the GP means traced into the model (:func:`with_means`, exact in time) and ``bounds`` built
     with ``residual=True`` (``-/+ s sigma``); for time-varying GPs the tube runs in pieces of
     ``tv_chunk`` steps, each with the residual table at its end (sigma only grows while no
-    observation arrives, so that table holds over the piece). ``hold=T_s``: the controller samples
+    observation arrives, so that table holds over the piece), as many pieces per engine call as
+    the last plan needed. ``hold=T_s``: the controller samples
     the state every ``T_s`` and holds its input; the plans then cover the hold too (ch. 7: inputs
     widened by the hold's error, :func:`feedback_tube`; ch. 6: the law saturates a hold's travel
     before the faces, :func:`hold_margin`); without it they assume the law acts continuously.

@@ -511,7 +511,11 @@ pub fn reach_mixed_pieces(
             }
         }
         from += done;
-        if done < steps {
+        // stopped inside the piece, or at its last sample (a piece stops only before its end)
+        let t = out.as_ref().expect("a piece was computed");
+        let (a, b) = (t.tube.lower.len() - n, t.tube.upper.len() - n);
+        let end = [&t.tube.lower[a..], &t.tube.upper[b..]].concat();
+        if done < steps || stop.is_some_and(|eps| leaves(&end, &reference[from * n..(from + 1) * n], eps)) {
             break;
         }
     }
@@ -764,6 +768,11 @@ mod tests {
             assert!(rows > 11 && rows < steps + 1 && dev(rows - 1) >= 0.3 && (0..rows - 1).all(|j| dev(j) < 0.3), "{method:?} {rows}");
             assert_eq!((cut.reference.len(), &cut.tube.lower[..], cut.tube.step_lower.len()),
                        (rows, &all.tube.lower[..rows], if method == Method::Validated { rows - 1 } else { 0 }));
+            // reaching eps exactly at a piece's last sample ends the tube there too
+            let dev_all = |j: usize| (xr[j] - all.tube.lower[j]).max(all.tube.upper[j] - xr[j]);
+            assert!((0..10).all(|j| dev_all(j) < dev_all(10)));
+            let at = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), Some(dev_all(10)), Watch::idle()).unwrap();
+            assert_eq!(at.tube.lower.len(), 11, "{method:?}");
         }
         // the wrong number of pieces; an error in the third piece names the tube's step
         let embs: Vec<MixedEmbedding> = bounds.iter().map(|b| MixedEmbedding::new(&tape, b, &[], DisturbanceMode::Face, Some(&k), None).unwrap()).collect();

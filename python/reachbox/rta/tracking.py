@@ -38,7 +38,8 @@ class Plan:
     ``t_exit`` (the last sample before eq. 6.13's ``t_r``; the horizon's end if the tube stays
     within eps), ``t_land`` (the first tube box inside the landing box up to ``t_exit``, or None),
     ``width`` the tube's largest width up to ``t_exit``, ``bounds`` the disturbance bounds at the
-    planning time (for ``mode="feedback"`` the residual's), ``seconds`` the time planning took and
+    planning time (for ``mode="feedback"`` the residual's; with a time-varying GP those of the
+    tube's first piece, taken at that piece's end), ``seconds`` the time planning took and
     ``table_seconds`` the part of it spent updating the GP tables (the rest is the reference and
     its tube: what the thesis times)."""
 
@@ -158,8 +159,13 @@ class TrackingRTA:
         self._table_seconds = 0.0
         x = _vector(x, self.system.n, "x")
         tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
-        w = self._tables(float(t) if tv else None)
-        tube = self._controlled(x, float(t), w) if self.mode == "controlled" else self._feedback(x, float(t), w, tv)
+        if self.mode == "controlled":
+            w = self._tables(float(t) if tv else None)
+            tube = self._controlled(x, float(t), w)
+        else:
+            # (time-varying: the pieces make their own tables; the plan keeps its first piece's)
+            w = None if tv else self._tables(None)
+            tube, w = self._feedback(x, float(t), w, tv)
         k = tube.valid_until(self.eps)
         land = None
         if self.land is not None:
@@ -210,14 +216,18 @@ class TrackingRTA:
 
         return _checked(self.system, self._pieces(x, t, self.chunk, piece), self.hold, w)
 
-    def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> FeedbackTube:
+    def _feedback(self, x: F64, t: float, w: Any, tv: bool) -> tuple[FeedbackTube, GridBounds]:
+        """The plan's tube and the bounds of its first piece (``w`` unless time-varying)."""
         model = current_model(self.system, self.means, self._models)  # (parameters set once per plan)
         size = self.tv_chunk
+        first: list = [w]
 
         def piece(ref, box, t_from, k):
             # time-varying: the residual table at the end of each piece of tv_chunk steps, the
             # pieces in one engine call
             resid = [self._tables(t_from + min(i + size, k) * self.dt) for i in range(0, k, size)] if tv else w
+            if first[0] is None:
+                first[0] = resid[0]
             part = feedback_tube(model, ref, self.reference.K, resid, x0=box, disturbance=self.disturbance,
                                  stop=self.eps, hold=self.hold, rate=self._rate, piece=size if tv else None)
             if part.rate is not None and part.steps:
@@ -227,11 +237,11 @@ class TrackingRTA:
             return part
 
         if not tv:
-            return self._pieces(x, t, self.chunk, piece)
+            return self._pieces(x, t, self.chunk, piece), w
         # as many pieces per call as the last plan used (tables for pieces past eps are wasted)
         tube = self._pieces(x, t, size * self._batch, piece)
         self._batch = max(1, -(-tube.steps // size))
-        return tube
+        return tube, first[0]
 
     def due(self, t: float) -> bool:
         """Is a new plan due at ``t`` (no plan yet, or ``t`` past the plan's last sample before

@@ -435,8 +435,8 @@ class GridPosterior:
             self.var_sum += row * row
         self._rows = n
 
-    def update(self, t: float | None = None) -> tuple[F64, F64]:
-        """(mean, std) on the nodes, shaped like the grid.
+    def update(self, t: float | None = None, mean: bool = True) -> tuple[F64 | None, F64]:
+        """(mean, std) on the nodes, shaped like the grid (``mean=False``: None for the mean).
 
         For a time-varying GP queried later than the posterior was built, with no observation
         since and none later than the build time, every kernel column carries the same temporal
@@ -457,9 +457,11 @@ class GridPosterior:
         elif self._rows != gp.n_observations:
             self._append()
         r = self._rows
+        sd = np.sqrt(np.maximum(gp.signal_variance - scale * scale * self.var_sum, 0.0)).reshape(self.shape)
+        if not mean:
+            return None, sd
         mu = scale * (self._V[:r].T @ self._w[:r]) if r else np.zeros(self.nodes.shape[0])
-        sd = np.sqrt(np.maximum(gp.signal_variance - scale * scale * self.var_sum, 0.0))
-        return mu.reshape(self.shape), sd.reshape(self.shape)
+        return mu.reshape(self.shape), sd
 
 
 class GPBounds:
@@ -571,7 +573,7 @@ class GPBounds:
                 comps.append(part)
                 continue
             coords, post = part
-            mu, sd = post.update(t)
+            mu, sd = post.update(t, mean=not self.residual)  # (residual tables: sigma alone)
             if self.margin == "lipschitz":
                 half = post.half_cells
                 dm = float((post.gp.lipschitz_slope()[: half.size] * half).sum())
@@ -584,8 +586,9 @@ class GPBounds:
                 m_lo = m_hi = float(self.margin)
                 dm = 0.0
             if self.residual:
-                mu = np.zeros_like(mu)
-            lo, hi = mu - s_lo * sd - m_lo, mu + s_hi * sd + m_hi
+                lo, hi = -s_lo * sd - m_lo, s_hi * sd + m_hi
+            else:
+                lo, hi = mu - s_lo * sd - m_lo, mu + s_hi * sd + m_hi
             keep_lo = keep_hi = np.ones(lo.shape, dtype=bool)
             if self.clip is not None:  # the function is known to lie in [clip]: intersect (sound)
                 keep_lo, keep_hi = lo >= self.clip[0], hi <= self.clip[1]

@@ -238,9 +238,11 @@ class TrackingRTA:
 
         if not tv:
             return self._pieces(x, t, self.chunk, piece), w
-        # as many pieces per call as the last plan used (tables for pieces past eps are wasted)
+        # as many pieces per call as the last plan used (tables for pieces past eps are wasted),
+        # at most 8 (a plan that ran to the horizon would otherwise ask the next for its whole
+        # horizon's tables up front)
         tube = self._pieces(x, t, size * self._batch, piece)
-        self._batch = max(1, -(-tube.steps // size))
+        self._batch = min(max(1, -(-tube.steps // size)), 8)
         return tube, first[0]
 
     def due(self, t: float) -> bool:

@@ -484,18 +484,19 @@ pub fn reach_mixed_pieces(
     let m = inputs.m;
     let mut out: Option<MixedTube> = None;
     let mut from = 0;
+    // the box a piece starts from: the last one's end
+    let mut end = [x0_lo, x0_hi].concat();
     for emb in embs {
         let steps = every.min(spec.steps - from);
         let part_spec = ReachSpec { steps, t0: spec.t0 + from as f64 * spec.dt, ..*spec };
         let rows = if inputs.rows == 1 { 0..m } else { from * m..(from + steps) * m };
         let part_inputs = Inputs { lo: &inputs.lo[rows.clone()], hi: &inputs.hi[rows], rows: if inputs.rows == 1 { 1 } else { steps }, m };
         let tr = &reference[from * n..(from + steps + 1) * n];
-        let (lo, hi) = match &out {
-            None => (x0_lo.to_vec(), x0_hi.to_vec()),
-            Some(t) => (t.tube.lower[t.tube.lower.len() - n..].to_vec(), t.tube.upper[t.tube.upper.len() - n..].to_vec()),
-        };
-        let part = reach_mixed(emb, None, &lo, &hi, Reference::Given(tr), &part_inputs, &part_spec, stop, watch).map_err(|e| e.after(from))?;
+        let part = reach_mixed(emb, None, &end[..n], &end[n..], Reference::Given(tr), &part_inputs, &part_spec, stop, watch)
+            .map_err(|e| e.after(from))?;
         let done = part.tube.lower.len() / n - 1;
+        end[..n].copy_from_slice(&part.tube.lower[done * n..]);
+        end[n..].copy_from_slice(&part.tube.upper[done * n..]);
         match &mut out {
             None => out = Some(part),
             Some(t) => {
@@ -512,9 +513,6 @@ pub fn reach_mixed_pieces(
         }
         from += done;
         // stopped inside the piece, or at its last sample (a piece stops only before its end)
-        let t = out.as_ref().expect("a piece was computed");
-        let (a, b) = (t.tube.lower.len() - n, t.tube.upper.len() - n);
-        let end = [&t.tube.lower[a..], &t.tube.upper[b..]].concat();
         if done < steps || stop.is_some_and(|eps| leaves(&end, &reference[from * n..(from + 1) * n], eps)) {
             break;
         }

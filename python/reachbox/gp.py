@@ -26,6 +26,7 @@ from scipy.special import ndtr, ndtri
 
 from .bounds import GridBounds, GridTable, _single_coord
 from .system import _positive
+from ._blas import one_blas_thread
 
 __all__ = [
     "GaussianProcess",
@@ -155,6 +156,7 @@ class GaussianProcess:
             ta = np.zeros(Xa.shape[0])
         return Xa, ya, ta
 
+    @one_blas_thread
     def fit(self, X: ArrayLike, y: ArrayLike, times: ArrayLike | None = None) -> "GaussianProcess":
         """Condition on observations ``X`` (N, d), ``y`` (N,) (replacing earlier ones)."""
         Xa, ya, ta = self._check_xy(X, y, times)
@@ -167,6 +169,7 @@ class GaussianProcess:
         self.version += 1
         return self
 
+    @one_blas_thread
     def add(self, X: ArrayLike, y: ArrayLike, times: ArrayLike | None = None) -> "GaussianProcess":
         """Add observations with an O(N^2) update of the Cholesky factor (a refit when the sliding
         window drops old points)."""
@@ -198,6 +201,7 @@ class GaussianProcess:
 
     # ------------------------------------------------------------------ posterior
 
+    @one_blas_thread
     def predict(self, Q: ArrayLike, return_std: bool = True, t: float | None = None) -> F64 | tuple[F64, F64]:
         """Posterior mean (and standard deviation) at query points ``Q`` (M, d); for a
         time-varying GP at time ``t`` (eqs. 7.7-7.11)."""
@@ -226,6 +230,7 @@ class GaussianProcess:
         sd, grad = self.std_gradients(qa[None, :], "std_gradient: q")
         return float(sd[0]), grad[0]
 
+    @one_blas_thread
     def std_gradients(self, Q: ArrayLike, name: str = "std_gradients: Q", *, gradients: bool = True) -> tuple[F64, F64 | None]:
         """:meth:`std_gradient` at the points ``Q`` (M, d) in one solve: stds (M,) and gradients
         (M, d) (0 where the std is 0); with ``gradients=False`` the stds (the same numbers) and
@@ -268,6 +273,7 @@ class GaussianProcess:
         n = self.n_observations
         return float(-0.5 * self.y @ self._alpha - np.log(np.diag(self._L)).sum() - 0.5 * n * math.log(2 * math.pi))
 
+    @one_blas_thread
     def optimize(self, bounds: Sequence[tuple[float, float]] | None = None) -> "GaussianProcess":
         """Fit length scales, signal and noise variance by maximising the log marginal likelihood
         (L-BFGS-B on log parameters, scipy), then refit."""
@@ -435,6 +441,7 @@ class GridPosterior:
             self.var_sum += row * row
         self._rows = n
 
+    @one_blas_thread
     def update(self, t: float | None = None, mean: bool = True) -> tuple[F64 | None, F64]:
         """(mean, std) on the nodes, shaped like the grid (``mean=False``: None for the mean).
 
@@ -551,6 +558,7 @@ class GPBounds:
         self._prev: list | None = None
         self._last: tuple | None = None  # (what the last update was made of, its bounds)
 
+    @one_blas_thread
     def update(self, t: float | None = None, *, s_lo: float | None = None, s_hi: float | None = None) -> GridBounds:
         """Bounds from the GPs' current observations (at time ``t`` for time-varying GPs), at the
         levels ``s_lo`` / ``s_hi`` (default: the constructor's)."""

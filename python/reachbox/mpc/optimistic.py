@@ -28,6 +28,7 @@ from ..system import System, Tube
 from .constraints import Constraint
 from .costs import Cost
 from .problem import TubeMPC, at_points
+from .._blas import one_blas_thread
 
 F64 = NDArray[np.float64]
 
@@ -162,6 +163,7 @@ class OptimisticMPC:
                 G = np.vstack([G, np.concatenate([np.zeros(nz - 2), [norm.pdf(bl), norm.pdf(bh)]])])
         return J, dJ, g, G
 
+    @one_blas_thread
     def solve(self, box0: Box | tuple[ArrayLike, ArrayLike], warm_start: ArrayLike | None = None,
               beta0: tuple[float, float] | None = None) -> OptimisticResult:
         """Solve from ``box0`` (inputs from ``warm_start`` (moves, m), default the bounds' midpoint;

@@ -16,6 +16,7 @@ from ..system import System, Tube
 from .constraints import Avoid, AvoidAll, Constraint, Margins, StayIn, cost_part, margin_program, smooth_min
 from .costs import Cost
 from ._slsqp import slsqp
+from .._blas import one_blas_thread
 
 F64 = NDArray[np.float64]
 
@@ -267,6 +268,7 @@ class TubeMPC:
         return ok, worst, tube, per
 
     # ------------------------------------------------------------------ solve
+    @one_blas_thread
     def solve(self, box0: Box, warm_start: ArrayLike | None = None) -> MPCResult:
         """Solve from the initial box; ``warm_start`` (moves, m), default the input bounds'
         midpoint, then the ``restarts`` while no plan is feasible (the feasible one of least

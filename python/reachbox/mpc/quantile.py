@@ -23,6 +23,7 @@ from scipy.optimize import minimize
 from ..bounds import ConstantBounds, as_bounds
 from ..box import Box
 from ..system import System, TubeBatch
+from .._blas import one_blas_thread
 
 F64 = NDArray[np.float64]
 
@@ -220,6 +221,7 @@ class QuantileMPC:
         parts = [self._cost(tubes.lower[k], tubes.upper[k], None, None, rho, tau) for k, rho in enumerate(self.levels)]
         return sum(j for j, _, _ in parts), [p for _, _, p in parts]
 
+    @one_blas_thread
     def solve(self, box0: Box | tuple[ArrayLike, ArrayLike], warm_start: ArrayLike | None = None) -> QuantileResult:
         """The plan of least smooth cost from ``warm_start`` (moves, m; default zero inputs clipped to
         the bounds); the result reports the exact cost of its tubes. A solver failure is a status."""

@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..box import Box
 from ..system import Tube
 from .problem import MPCResult, TubeMPC
+from .._blas import one_blas_thread
 
 F64 = NDArray[np.float64]
 
@@ -102,6 +103,7 @@ class SafeLearningController:
         rows = (moves + [moves[-1]] * mpc.moves)[: mpc.moves]
         return np.array(rows)
 
+    @one_blas_thread
     def step(self, box: Box) -> Decision:
         """Decide the next move from the box of the current state (and shift the stored plan)."""
         t0 = time.perf_counter()

@@ -49,6 +49,7 @@ from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
 from .reference import GPMeans, LQRReference, _vector
+from .._blas import one_blas_thread
 
 __all__ = ["Certificate", "ImplicitASIF", "ParabolicSafeSet"]
 
@@ -173,6 +174,7 @@ class ImplicitASIF:
         self._tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
 
     # -------------------------------------------------------------- learning
+    @one_blas_thread
     def observe(self, t: float, x: ArrayLike, w: ArrayLike) -> None:
         """Add the observed disturbance values ``w`` (p,) at state ``x`` (time ``t``) to the GPs."""
         self.means.observe(t, _vector(x, self.system.n, "x"), w)
@@ -182,6 +184,7 @@ class ImplicitASIF:
         return current_model(self.system, self.means, self._models)
 
     # -------------------------------------------------------------- certificates
+    @one_blas_thread
     def certify(self, t: float, x: ArrayLike, u: ArrayLike) -> Certificate | None:
         """The certificate of holding ``u`` from state ``x`` at ``t`` (module docs), or None."""
         x = _vector(x, self.system.n, "x")
@@ -221,6 +224,7 @@ class ImplicitASIF:
             return None
         return Certificate(t, u, first, back, min(m1, m2))
 
+    @one_blas_thread
     def filter(self, t: float, x: ArrayLike, u_des: ArrayLike,
                measure: Callable[[float, F64], ArrayLike] | None = None) -> dict:
         """The filter at a control instant: makes the new certificate (or keeps the last one's

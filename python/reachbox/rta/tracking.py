@@ -25,6 +25,7 @@ from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
 from .invariant import ControlledTube, TubeView, _checked, _controlled_tube, join
 from .reference import GPMeans, LQRReference, _vector
+from .._blas import one_blas_thread
 
 __all__ = ["Plan", "TrackingRTA"]
 
@@ -148,11 +149,13 @@ class TrackingRTA:
     def observations(self) -> int:
         return sum(gp.n_observations for _, _, gp in self.means.parts)
 
+    @one_blas_thread
     def observe(self, t: float, x: ArrayLike, w: ArrayLike) -> None:
         """Add the observed disturbance values ``w`` (p,) at state ``x`` (time ``t``) to the GPs."""
         self.means.observe(t, _vector(x, self.system.n, "x"), w)
 
     # -------------------------------------------------------------- Algorithm 4
+    @one_blas_thread
     def replan(self, t: float, x: ArrayLike) -> Plan:
         """A new reference from ``x`` at ``t``, its tube from the point ``x``, ``t_r`` (eq. 6.13)."""
         start = time.perf_counter()

@@ -40,11 +40,11 @@ class Box:
     def __init__(self, lower: ArrayLike, upper: ArrayLike) -> None:
         lo = as_vector(lower, "lower", finite=False)
         hi = as_vector(upper, "upper", lo.shape[0], finite=False)
-        bad = np.nonzero(lo > hi)[0]
-        if bad.size:
-            i = int(bad[0])
+        # (comparisons: np.isposinf / isneginf cost several times more, boxes are made in loops)
+        if (lo > hi).any():
+            i = int(np.nonzero(lo > hi)[0][0])
             raise ValueError(f"Box: lower[{i}] = {lo[i]} is above upper[{i}] = {hi[i]}")
-        if np.isposinf(lo).any() or np.isneginf(hi).any():
+        if (lo == np.inf).any() or (hi == -np.inf).any():
             raise ValueError("Box: a lower end of +inf or an upper end of -inf contains no point")
         lo.setflags(write=False)
         hi.setflags(write=False)

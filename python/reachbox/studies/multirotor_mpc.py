@@ -102,11 +102,14 @@ def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, ma
     # the goal problem's screen (TubeMPC(screen=), as the icy road's): 72 % of the hopeless goal
     # attempts are more than 1 from feasible after 20 iterations (MPC step median 280 -> 176 ms over
     # the 20 seeds); seed 19 then reaches the goal in 21 moves instead of 18, the other 19 runs are
-    # the same.
+    # the same. After 10 iterations instead of 20 (session 22, one BLAS thread, 20 seeds): step
+    # median 75 -> 65.5 ms, solving time 36.3 -> 33.1 s; seed 2 reaches the goal in 29 moves instead
+    # of 22, the other 19 runs are the same (after 5: 55 ms, but median 31.5 moves instead of 20;
+    # with a screen depth of 0.5: 64 ms, seeds 5 and 19 7-9 moves longer).
     # (stop_feasible, as the icy road's: SLSQP otherwise ran on past certified goal plans and
     # ended outside; seeds 10 and 17 then reach the goal in 15 and 23 moves instead of 25 and 33)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance(GOAL_CENTER),
-                       screen=(20, 1.0), stop_feasible=True, **kw)
+                       screen=(10, 1.0), stop_feasible=True, **kw)
     safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], CenterSum(2, -1.0), **kw)
 
     def safety(x):

@@ -110,7 +110,14 @@ def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, ma
     # ended outside; seeds 10 and 17 then reach the goal in 15 and 23 moves instead of 25 and 33)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance(GOAL_CENTER),
                        screen=(10, 1.0), stop_feasible=True, **kw)
-    safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], CenterSum(2, -1.0), **kw)
+    # the explore problem screened too (session 22, 20 seeds, goal screen (10, 1.0)): an explore
+    # start more than 1 from feasible for 15 iterations is abandoned and the move falls back to the
+    # stored plan (Algorithm 1's fallback, safe either way): step median 65.5 -> 23 ms, solving
+    # time 33 -> 15 s, median moves to the goal 20 -> 15 (every seed reaches it; 0 unsafe, 0
+    # outside). After 10 iterations: 39 ms, seed 4 no longer reaches the goal in 60 moves; after
+    # 20: 29 ms, worst 553 ms; after 30: 38 ms; depth 2 after 20: 33 ms, worst 610 ms.
+    safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE_END)], CenterSum(2, -1.0),
+                       screen=(15, 1.0), **kw)
 
     def safety(x):
         # hold the position (y clipped into the safe set, z = -1) against the GP mean wind:

@@ -537,6 +537,21 @@ def test_multirotor_run_explores_then_reaches_the_goal_safely():
     assert r["observations"] == 3 + len(r["steps"])
 
 
+def test_start_iterations_caps_a_start_over_its_working_set_rounds(bike):
+    """``max_iter`` bounds each solver call, so a start whose working set grows may take several
+    times as many iterations; ``start_iterations`` caps the start's total (and the plan it ends
+    with is still re-verified)."""
+    cons = [OBSTACLE, Avoid([2.5, 0.4], [3.5, 2.0], dims=[0, 1]), Avoid([2.5, -2.0], [3.5, -0.4], dims=[0, 1])]
+    free = problem(bike, constraints=cons, working_set=2, max_iter=8).solve(BOX0)
+    assert free.solver_rounds > 1 and free.iterations > 8, (free.solver_rounds, free.iterations)
+    capped = problem(bike, constraints=cons, working_set=2, max_iter=8, start_iterations=8).solve(BOX0)
+    assert capped.iterations <= 8 and capped.solver_rounds <= free.solver_rounds
+    assert not capped.feasible or capped.margin >= 0
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="start_iterations must be an integer >= 1 or None"):
+            problem(bike, start_iterations=bad)
+
+
 def test_aggregated_margins_are_lower_bounds_and_solve(bike):
     mpc = problem(bike, aggregate=True)
     rng = np.random.default_rng(5)

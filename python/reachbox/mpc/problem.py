@@ -55,7 +55,9 @@ class TubeMPC:
     ``w`` is any bounds object (a live ``GPBounds`` table: pass ``w`` again or set ``mpc.w``
     after an update). ``u_bounds`` is ``(lower, upper)`` (m,) each. The solver sees the smooth
     lower bounds of the margins (temperature ``tau``, in state units) and the tube's exact
-    sensitivities; ``max_iter`` and ``time_limit`` (seconds, checked between iterations) bound it.
+    sensitivities; ``max_iter`` and ``time_limit`` (seconds, checked between iterations) bound it
+    (``max_iter`` per solver call: each working-set round below may take as many;
+    ``start_iterations=k`` caps a start's iterations over all its rounds at k).
     The solver's margins are backed off by ``backoff`` (SQP accepts small violations; the exact
     check does not). ``aggregate=True`` gives the solver one smooth-min margin per constraint and
     move (a lower bound again) instead of one per box. ``restarts``: further initial plans (moves, m) tried in turn while no
@@ -88,7 +90,7 @@ class TubeMPC:
                  tol: float = 1e-6, backoff: float = 1e-6, restarts: Sequence[ArrayLike] = (),
                  aggregate: bool = False, restart_margin: float = math.inf, verify_method: str | None = None,
                  working_set: int | None = 64, screen: tuple[int, float] | None = None,
-                 stop_feasible: bool = False) -> None:
+                 stop_feasible: bool = False, start_iterations: int | None = None) -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -135,6 +137,10 @@ class TubeMPC:
             raise ValueError(f"verify_method must be None, 'rk4', 'euler' or 'validated', got {verify_method!r}")
         self.verify_method = method if verify_method is None else verify_method
         self.tau, self.max_iter, self.time_limit, self.tol = float(tau), int(max_iter), time_limit, float(tol)
+        if start_iterations is not None and not (isinstance(start_iterations, (int, np.integer))
+                                                 and not isinstance(start_iterations, bool) and start_iterations >= 1):
+            raise ValueError(f"start_iterations must be an integer >= 1 or None, got {start_iterations!r}")
+        self.start_iterations = None if start_iterations is None else int(start_iterations)
         if not (isinstance(backoff, (int, float)) and backoff >= 0 and math.isfinite(backoff)):
             raise ValueError(f"backoff must be a finite number >= 0, got {backoff!r}")
         self.backoff = float(backoff)
@@ -369,8 +375,9 @@ class TubeMPC:
                 cons = lambda v, sel=sel, k=k: -np.ones(k) if value(v) is None else value(v)[1][sel]
                 jac = lambda v, sel=sel, k=k: np.zeros((k, nz)) if derivative(v) is None else derivative(v)[1][sel]
                 rounds += 1
+                cap = self.max_iter if self.start_iterations is None else min(self.max_iter, self.start_iterations - sum_nit)
                 try:
-                    res = slsqp(fun, grad, cons if ncon else None, jac, v, -np.ones(nz), np.ones(nz), self.max_iter,
+                    res = slsqp(fun, grad, cons if ncon else None, jac, v, -np.ones(nz), np.ones(nz), cap,
                                 self.tol, callback)
                     v, status, success = res.x, res.message, res.success
                     iterations += int(res.nit)
@@ -380,7 +387,7 @@ class TubeMPC:
                     iterations += seen["iterations"] - sum_nit  # (the interrupted round's)
                     break
                 r = value(v)
-                if active is None or r is None:
+                if active is None or r is None or (self.start_iterations is not None and sum_nit >= self.start_iterations):
                     break
                 missed = np.setdiff1d(np.flatnonzero(r[1] < 0), active)
                 if missed.size == 0:

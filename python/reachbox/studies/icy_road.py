@@ -92,7 +92,12 @@ def run_icy_road(seed: int = 0, max_steps: int = 40, verbose: bool = False, max_
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance([6.0, 0.0, 0.0, 0.0]),
                        screen=(20, 3.0), stop_feasible=True, **kw)
     explore = CenterStd(learn, dims=[0, 1], goal=[6.0, 0.0], alpha=5.0)
-    safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore, **kw)
+    # (the explore problem at 25 iterations, not max_iter: its plans ran to the limit while
+    # feasible, refining the information gain. Session 22, 20 seeds: step median 46 -> 37 ms,
+    # solving time 3.7 -> 2.5 s, median moves to the goal 6 -> 5, every seed reaching it, 0 unsafe,
+    # 0 outside; at 30: 38 ms, the same median)
+    safe_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*SAFE)], explore,
+                       **{**kw, "max_iter": min(max_iter, 25)})
     brake = lambda x: np.array([float(np.clip(-x[3] / TS, -600.0, 600.0)), 0.0])
     ctrl = SafeLearningController(goal_mpc, safe_mpc, brake)
     x0 = np.array([-1.5, 0.0, 0.0, 0.0]) + rng.normal(0, [0.02, 0.02, 0.005, 0.0])

@@ -106,10 +106,15 @@ def run_multirotor(seed: int = 0, max_steps: int = 60, verbose: bool = False, ma
     # median 75 -> 65.5 ms, solving time 36.3 -> 33.1 s; seed 2 reaches the goal in 29 moves instead
     # of 22, the other 19 runs are the same (after 5: 55 ms, but median 31.5 moves instead of 20;
     # with a screen depth of 0.5: 64 ms, seeds 5 and 19 7-9 moves longer).
+    # (start_iterations: a goal start that stays within 1 of feasible takes max_iter iterations in
+    # all, not max_iter per working-set round; the steps over 0.3 s were such starts, 0.26-0.42 s.
+    # Session 22, 20 seeds: worst step 474 -> 244 ms, median 23 ms either way, median moves 15 ->
+    # 15.5: seeds 4 and 17 take 24 and 26 moves instead of 16 and 15, seeds 11 and 16 one more,
+    # the other 16 the same. Not the icy road's: with every problem capped it lost a landing)
     # (stop_feasible, as the icy road's: SLSQP otherwise ran on past certified goal plans and
     # ended outside; seeds 10 and 17 then reach the goal in 15 and 23 moves instead of 25 and 33)
     goal_mpc = TubeMPC(model, w, dt, SPM, MOVES, U_BOUNDS, avoid + [FinalIn(*GOAL)], GoalDistance(GOAL_CENTER),
-                       screen=(10, 1.0), stop_feasible=True, **kw)
+                       screen=(10, 1.0), stop_feasible=True, start_iterations=max_iter, **kw)
     # the explore problem screened too (session 22, 20 seeds, goal screen (10, 1.0)): an explore
     # start more than 1 from feasible for 15 iterations is abandoned and the move falls back to the
     # stored plan (Algorithm 1's fallback, safe either way): step median 65.5 -> 23 ms, solving

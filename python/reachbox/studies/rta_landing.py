@@ -250,10 +250,11 @@ def _figure(run: dict, out: pathlib.Path, name: str, wind, title: str) -> pathli
     out.mkdir(parents=True, exist_ok=True)
     rta: TrackingRTA = run["_rta"]
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 8), gridspec_kw={"height_ratios": [3, 1.3]})
+    every = max(1, int(round(0.05 / rta.dt)))  # (a box every 0.05 s, whatever the tube's step)
     for p in rta.plans:
-        k = int(round((p.t_exit - p.t) / TUBE_DT))
+        k = int(round((p.t_exit - p.t) / rta.dt))
         tube, ref = p.tube, p.tube.reference
-        for j in range(0, k + 1, 5):
+        for j in range(0, k + 1, every):
             a.add_patch(plt.Rectangle((tube.lower[j, 0], tube.lower[j, 2]), tube.upper[j, 0] - tube.lower[j, 0],
                                       tube.upper[j, 2] - tube.lower[j, 2], fc="none", ec="tab:red", lw=0.4))
         a.plot(ref.x[: k + 1, 0], ref.x[: k + 1, 2], "k--", lw=0.8)

@@ -48,6 +48,12 @@ U_BOUNDS = (U0 - 10.0, U0 + 10.0)
 Q = np.diag([1000.0, 20.0, 500.0, 500.0, 1.0])
 R = np.diag([20.0, 20.0])
 T_MAX = 40.0
+# the tube's step and its residual-table pieces (4 steps: 0.1 s, as 10 of 0.01 s were). Session
+# 22, 20 landings: reference + tube median 1.41 -> 1.07 ms against 0.01 s steps, 752 -> 769
+# recomputations, every landing, 0 steps over eps, 0 tube escapes (0.02 s: 1.12 ms; 0.05 s:
+# 0.97 ms but 827 recomputations)
+TUBE_DT = 0.025
+TV_CHUNK = 4
 
 
 class TimeVaryingWind:
@@ -92,7 +98,8 @@ def make_rta() -> TrackingRTA:
     gp = GaussianProcess([LS], SF, SN ** 2, window=WINDOW, time_decay=DECAY)
     bounds = GPBounds([gp], ["x2"], [GRID], sqrt_beta=3.0, outside=(-OUTSIDE, OUTSIDE), residual=True)
     ref = LQRReference(model, TARGET, U0, Q, R, U_BOUNDS, reserve=0.25, trim=hover_trim, error_clip=ERROR_CLIP)
-    return TrackingRTA(model, bounds, ref, THRESHOLD, land=LAND, mode="feedback", hold=SIM_DT)
+    return TrackingRTA(model, bounds, ref, THRESHOLD, land=LAND, mode="feedback", hold=SIM_DT, dt=TUBE_DT,
+                       tv_chunk=TV_CHUNK)
 
 
 def fly(seed: int, t_max: float = T_MAX) -> dict:

@@ -17,6 +17,7 @@ too. Without ``threadpoolctl`` (a dependency) it does nothing.
 from __future__ import annotations
 
 import functools
+import sys
 import threading
 from typing import Any, Callable, TypeVar
 
@@ -35,8 +36,6 @@ def _controllers() -> list[tuple[Callable[[], int], Callable[[int], Any]]]:
     """Per BLAS library loaded now, its thread count's getter and setter (rescanned when the
     process has loaded more modules, e.g. a BLAS imported after the first call)."""
     global _libs, _seen
-    import sys
-
     if _libs is None or len(sys.modules) != _seen:
         _seen = len(sys.modules)
         try:

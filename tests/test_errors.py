@@ -38,6 +38,16 @@ def reach(**kw):
     (dict(u=np.where(np.arange(20).reshape(10, 2) == 13, math.nan, 1.0)), ValueError, r"u contains NaN \(at step 6, input 1\)"),
     (dict(u=np.full((10, 2), math.inf)[::-1]), ValueError, "u must be finite"),
     (dict(u=(np.array([1.0, 1.0]), np.array([0.0, 0.0]))), ValueError, "lower end above upper"),
+    (dict(u=(np.ones((10, 2)), np.where(np.arange(20).reshape(10, 2) == 7, 0.0, 1.0))), ValueError,
+     r"u: lower end above upper end \(at step 3, input 1"),
+    (dict(u=(np.array([0.0, math.nan]), np.array([1.0, 1.0]))), ValueError, r"u contains NaN \(at input 1\)"),
+    # a (lower, upper) pair of float64 arrays is passed to the engine as it is: its checks
+    (dict(box=(np.zeros(6), np.where(np.arange(6) == 4, -1.0, 1.0))), ValueError,
+     "initial box: lower 0 > upper -1 at entry 4"),
+    (dict(box=(np.full(6, math.nan), np.ones(6))), ValueError, "initial lower contains NaN"),
+    (dict(box=(np.zeros(6), np.full(6, math.inf))), ValueError, "initial box: entry 0 is not finite"),
+    (dict(box=(np.zeros(5), np.ones(5))), ValueError, "n = 6"),
+    (dict(box=([0.0] * 6, [math.nan] * 6)), ValueError, "upper contains NaN"),
     (dict(u=None), ValueError, "u is required"),
     (dict(w=None), ValueError, "p = 2 disturbances"),
     (dict(w=rb.ConstantBounds([0.0], [1.0])), ValueError, "bounds have 1"),
@@ -329,3 +339,40 @@ def test_bounds_objects_pickle_and_query_the_same():
     assert pickle.loads(pickle.dumps(lin)) == lin and repr(t) == repr(pickle.loads(pickle.dumps(t)))
     c = pickle.loads(pickle.dumps(rb.ConstantBounds([-1.0], [1.0])))
     assert c.lower.tolist() == [-1.0] and c.upper.tolist() == [1.0]
+
+
+@pytest.mark.parametrize("embedding", ["natural", "mixed-jacobian"])
+def test_box_pairs_are_checked_in_every_embedding(embedding):
+    bad = (np.zeros(6), np.where(np.arange(6) == 2, math.nan, 1.0))
+    with pytest.raises(ValueError, match=r"initial (upper contains NaN|box: entry 2 is not finite)"):
+        reach(box=bad, embedding=embedding)
+    flipped = (np.ones(6), np.zeros(6))
+    with pytest.raises(ValueError, match="lower 1 > upper 0 at entry 0"):
+        reach(box=flipped, embedding=embedding)
+    # and a good pair gives the tube of the same Box
+    lo, hi = BOX.lower.copy(), BOX.upper.copy()
+    a, b = reach(box=(lo, hi), embedding=embedding), reach(box=BOX, embedding=embedding)
+    np.testing.assert_array_equal(a.lower, b.lower)
+    np.testing.assert_array_equal(a.upper, b.upper)
+
+
+def test_assigning_parameters_by_name_tuple():
+    def f(x, u, w, t):
+        return [rb.param("a") * x[0] + rb.param("b", 2.0)]
+
+    s = rb.System(f, n=1)
+    with pytest.raises(ValueError, match="parameter 'a' has no value"):
+        s.eval([1.0])
+    s._params.assign(("a",), np.array([3.0]))
+    assert s.eval([1.0])[0] == 5.0
+    v = s._params.vector(None)
+    s._params.assign(("b", "a"), np.array([1.0, -1.0]))  # the cached vector is rewritten, not edited
+    assert s.eval([1.0])[0] == 0.0 and s.params == {"a": -1.0, "b": 1.0}
+    assert list(v) == [3.0, 2.0] and not v.flags.writeable
+    with pytest.raises(ValueError, match="unknown parameter 'c'"):
+        s._params.assign(("a", "c"), np.array([1.0, 2.0]))
+    with pytest.raises(ValueError, match="parameter 'b' must be finite, got nan"):
+        s._params.assign(("a", "b"), np.array([1.0, math.nan]))
+    with pytest.raises(ValueError, match="2 parameter values expected"):
+        s._params.assign(("a", "b"), np.array([1.0]))
+    assert s.params == {"a": -1.0, "b": 1.0}

@@ -134,6 +134,13 @@ def _input_intervals(u: Any, m: int, steps: int, batch: bool = False) -> tuple[F
         # calls: the engine checks finiteness in one pass and names u as these checks do
         a = u.reshape(1, 1, m) if u.ndim == 1 else u.reshape(1, steps, m) if u.ndim == 2 else u
         return a, a
+    if (not batch and type(u) is tuple and len(u) == 2 and type(u[0]) is np.ndarray and type(u[1]) is np.ndarray
+            and u[0].dtype == np.float64 and u[1].dtype == np.float64 and u[0].shape == u[1].shape
+            and u[0].shape in ((m,), (steps, m))):
+        # an interval schedule of float64 arrays (a held law's widened inputs): finite and ordered
+        # is checked in the engine too, in one pass
+        rows = 1 if u[0].ndim == 1 else steps
+        return u[0].reshape(1, rows, m), u[1].reshape(1, rows, m)
     if u is None:
         if m:
             raise ValueError(f"u is required: the model has m = {m} inputs")
@@ -186,6 +193,34 @@ class _Params:
                 known = ", ".join(self.names) or "none"
                 raise ValueError(f"unknown parameter {k!r} (the model's parameters: {known})")
             self.values[k] = _finite(v, f"parameter {k!r}")
+
+    def assign(self, names: tuple[str, ...], values: F64) -> None:
+        """Set the parameters ``names`` to ``values`` (an array in that order) at once: what a
+        control loop does at every new data version (the vector is written by index, the index
+        of a tuple of names worked out once)."""
+        index = self.__dict__.setdefault("_index", {})
+        idx = index.get(names)
+        if idx is None:
+            pos = {k: i for i, k in enumerate(self.names)}
+            unknown = [k for k in names if k not in pos]
+            if unknown:
+                known = ", ".join(self.names) or "none"
+                raise ValueError(f"unknown parameter {unknown[0]!r} (the model's parameters: {known})")
+            idx = index[names] = np.array([pos[k] for k in names], dtype=np.intp)
+        vals = np.asarray(values, dtype=np.float64)
+        if vals.shape != (len(names),):
+            raise ValueError(f"{len(names)} parameter values expected, got shape {vals.shape}")
+        if not np.isfinite(vals).all():
+            i = int(np.flatnonzero(~np.isfinite(vals))[0])
+            raise ValueError(f"parameter {names[i]!r} must be finite, got {vals[i]}")
+        self.values.update(zip(names, vals.tolist()))
+        cached = getattr(self, "_vector", None)
+        if cached is None:
+            return
+        vec = cached.copy()  # (a vector handed out earlier is read-only and stays as it was)
+        vec[idx] = vals
+        vec.setflags(write=False)
+        self._vector = vec
 
     def vector(self, override: Mapping[str, Any] | None) -> F64:
         cached = getattr(self, "_vector", None)
@@ -770,8 +805,8 @@ class System:
         if embedding != "natural" or reference is not None or feedback is not None or order is not None:
             return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                      embedding, reference, feedback, order)
-        box = self._box(box)
-        return self._reach(box.lower[None], box.upper[None], u, w, dt, steps, method, disturbance, substeps, t0,
+        lo, hi = self._box_ends(box)
+        return self._reach(lo[None], hi[None], u, w, dt, steps, method, disturbance, substeps, t0,
                            inflate, params, False, None, record, progress)
 
     def _box(self, box: Any) -> Box:
@@ -785,11 +820,21 @@ class System:
             raise ValueError(f"box has {box.n} entries, the system has n = {self.n} states")
         return box
 
+    def _box_ends(self, box: Any) -> tuple[F64, F64]:
+        """:meth:`_box`'s ends. A pair of float64 arrays of n entries (a control loop's boxes) is
+        passed on as it is: the engine checks the initial box (finite, ordered) in one pass."""
+        if (type(box) is tuple and len(box) == 2 and type(box[0]) is np.ndarray and type(box[1]) is np.ndarray
+                and box[0].dtype == np.float64 and box[1].dtype == np.float64
+                and box[0].shape == (self.n,) and box[1].shape == (self.n,)):
+            return box
+        b = self._box(box)
+        return b.lower, b.upper
+
     def _reach_sensitivity(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                            disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
                            params: Mapping[str, float] | None, hold: int = 1,
                            wrt: frozenset[str] = frozenset(SENSITIVITY_WRT)) -> Tube:
-        box = self._box(box)
+        lo, hi = self._box_ends(box)
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         if isinstance(u, (Box, tuple)):
             raise ValueError("sensitivity=True needs point inputs u ((m,) or (steps, m)), not an interval")
@@ -800,7 +845,7 @@ class System:
             raise ValueError(f"hold={hold}: u must be constant over each block of {hold} steps")
         bounds = as_bounds(w, self.p)
         L, U, IL, IU, d = self._tape.reach_sensitivity(
-            np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
+            np.ascontiguousarray(lo), np.ascontiguousarray(hi), np.ascontiguousarray(ul[0]),
             bounds._core, self._params.vector(params), dt, steps, substeps, method, disturbance, t0,
             bool(inflate), hold, "x0" in wrt, "params" in wrt)
         n, m = self.n, self.m
@@ -834,7 +879,7 @@ class System:
             raise ValueError(f"unknown embedding {embedding!r}: expected one of {', '.join(map(repr, EMBEDDINGS))}")
         if embedding == "natural":
             raise ValueError("reference, feedback and order belong to embedding='mixed-jacobian' or 'both'")
-        box = self._box(box)
+        lo, hi = self._box_ends(box)
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         ul, uh = _input_intervals(u, self.m, steps)
         k = None
@@ -844,7 +889,7 @@ class System:
                 raise ValueError(f"feedback must have shape (m, n) = ({self.m}, {self.n}), got {k.shape}")
             k = np.ascontiguousarray(k)
         if reference is None:
-            ref = box.center[None]
+            ref = (0.5 * (lo + hi))[None]
         else:
             ref = _float_array(reference, "reference")
             if ref.shape == (self.n,):
@@ -855,7 +900,7 @@ class System:
         # (piece: w is a list of bounds, one per piece of that many steps)
         core = as_bounds(w, self.p)._core if piece is None else [as_bounds(b, self.p)._core for b in w]
         L, U, IL, IU, R, steps_hull = self._tape.reach_mixed(
-            np.ascontiguousarray(box.lower), np.ascontiguousarray(box.upper), np.ascontiguousarray(ul[0]),
+            np.ascontiguousarray(lo), np.ascontiguousarray(hi), np.ascontiguousarray(ul[0]),
             np.ascontiguousarray(uh[0]), core, self._params.vector(params), dt, steps,
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
             np.ascontiguousarray(ref), embedding == "both", stop, piece)
@@ -947,7 +992,7 @@ class System:
                out: Any = None, record: Any = "all", progress: Progress = None) -> Any:
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         code = 1 if record is _ALL else record_code(record)
-        # a single reach gets a validated Box (ordered, no NaN; finiteness is checked in Rust)
+        # (a single box is checked in Rust: finite and ordered)
         if batch and (lo > hi).any():
             raise ValueError("lower0 has an entry above upper0")
         b = lo.shape[0]

@@ -171,7 +171,7 @@ class ImplicitASIF:
         self.means = GPMeans(self.bounds)
         self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
         self._calls = 0  # certify() calls (the log's "candidates" per filter step)
-        self._tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
+        self._tv = self.means.time_varying
 
     # -------------------------------------------------------------- learning
     @one_blas_thread

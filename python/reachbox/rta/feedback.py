@@ -9,7 +9,6 @@ table of a piece of tube is taken at the piece's end.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,7 +65,7 @@ def current_model(system: System, means: GPMeans, cache: dict) -> System:
         model = cache[cap] = with_means(system, means, cap)
     key = (cap, means.data_version())
     if cache.get("data") != key:  # (the parameters already hold these data otherwise)
-        model.set_params(**means.params(cap))
+        model._params.assign(means.param_names(cap), means.param_values(cap))
         cache["data"] = key
     return model
 
@@ -106,7 +105,7 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
                              f"{reference.steps} steps)")
     box = (reference.x[0], reference.x[0]) if x0 is None else x0
 
-    def tube_with(delta: F64 | None) -> FeedbackTube:
+    def tube_with(delta: F64 | None, V: F64 | None = None) -> FeedbackTube:
         u = reference.u if delta is None else (reference.u - delta, reference.u + delta)
         tube = model._reach_mixed(box, u, residual, reference.dt, reference.steps, method, disturbance, 0,
                                   float(reference.times[0]), inflate, params, "mixed-jacobian", reference.x, K, None,
@@ -114,7 +113,8 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
         k = tube.lower.shape[0] - 1
         ref = reference if k == reference.steps else Reference(reference.times[: k + 1], reference.x[: k + 1],
                                                                reference.u[:k])
-        return FeedbackTube(tube.lower, tube.upper, ref.times.copy(), ref, K, tube.step_lower, tube.step_upper)
+        return FeedbackTube(tube.lower, tube.upper, ref.times.copy(), ref, K, tube.step_lower, tube.step_upper,
+                            None if V is None else V[:k])
 
     if hold is None:
         return tube_with(None)
@@ -122,23 +122,26 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
     per = reference.dt / hold if hold > 0 else 0.0
     if not (np.isfinite(hold) and hold > 0 and abs(per - round(per)) < 1e-9 and round(per) >= 1):
         raise ValueError(f"hold must be a positive divisor of the step {reference.dt}, got {hold}")
+    steps, n = reference.steps, reference.x.shape[1]
     if rate is None:
         tube = tube_with(None)
         V = _rate_bound(model, tube, np.zeros_like(tube.reference.u), K, residual, params, piece)
     else:
-        V = np.asarray(rate, dtype=np.float64)
-        n = reference.x.shape[1]
-        if V.shape not in ((n,), (reference.steps, n)) or not np.all(V >= 0):
-            raise ValueError(f"rate must be a bound >= 0 of shape ({n},) or (steps, n) = ({reference.steps}, {n}), "
+        V = np.array(rate, dtype=np.float64)  # (a copy: the tube keeps it as its rate)
+        if V.shape not in ((n,), (steps, n)) or not (V >= 0).all():
+            raise ValueError(f"rate must be a bound >= 0 of shape ({n},) or (steps, n) = ({steps}, {n}), "
                              f"got shape {V.shape}")
-        V = np.broadcast_to(V, (reference.steps, n))
+        if V.ndim == 1:
+            V = np.repeat(V[None], steps, axis=0)
+    absK_T = np.abs(K).T
     for _ in range(rounds):
-        V = np.vstack([V, np.repeat(V[-1:], reference.steps - V.shape[0], axis=0)]) if V.shape[0] < reference.steps else V
-        delta = hold * V @ np.abs(K).T  # (steps, m)
-        tube = tube_with(delta)
+        if V.shape[0] < steps:  # (measured on a tube stopped early: its last bound for the rest)
+            V = np.vstack([V, np.repeat(V[-1:], steps - V.shape[0], axis=0)])
+        delta = hold * V @ absK_T  # (steps, m)
+        tube = tube_with(delta, V)
         seen = _rate_bound(model, tube, delta[: tube.steps], K, residual, params, piece)
-        if np.all(seen <= V[: tube.steps]):
-            return dataclasses.replace(tube, rate=np.array(V[: tube.steps]))
+        if (seen <= tube.rate).all():
+            return tube
         V = np.maximum(V, np.vstack([seen, V[tube.steps:]])) * 1.05
     raise ValueError(f"the hold's error bound did not settle in {rounds} rounds (hold {hold} too long for this gain?)")
 

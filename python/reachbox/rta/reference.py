@@ -154,8 +154,9 @@ class LQRReference:
     def policy(self, x: F64) -> F64:
         """The saturated LQR input at states ``x`` (n,) or (N, n) (towards the current trim)."""
         xt, ut = self._now
-        e = np.clip(np.asarray(x) - xt, -self.error_clip, self.error_clip)
-        return np.clip(ut + e @ self.K.T, *self.u_sat)
+        # (np.minimum / np.maximum: np.clip's Python wrapper costs more than the arithmetic here)
+        e = np.minimum(np.maximum(np.asarray(x) - xt, -self.error_clip), self.error_clip)
+        return np.minimum(np.maximum(ut + e @ self.K.T, self.u_sat[0]), self.u_sat[1])
 
     def _retrim(self, w_mean: Any, t: float) -> None:
         if self.trim is None:
@@ -164,8 +165,7 @@ class LQRReference:
         if isinstance(w_mean, GPMeans):
             # the same data (and time, for time-varying GPs) and target give the same trim: kept
             # (a safety filter plans several candidates from one state)
-            tv = any(gp.time_decay is not None for _, _, gp in w_mean.parts)
-            key = (w_mean, w_mean.data_version(), float(t) if tv else None, self.target.tobytes())
+            key = (w_mean, w_mean.data_version(), float(t) if w_mean.time_varying else None, self.target.tobytes())
             if self._trim_key == key:
                 return
         if w_mean is None:
@@ -177,7 +177,7 @@ class LQRReference:
         self._trim_key = None
         xt, ut = self.trim(self.target, w)
         xt, ut = _vector(xt, self.system.n, "trim's x_target"), _vector(ut, self.system.m, "trim's u_target")
-        if np.any(ut < self.u_sat[0]) or np.any(ut > self.u_sat[1]):
+        if (ut < self.u_sat[0]).any() or (ut > self.u_sat[1]).any():
             raise ValueError(f"the trim input {ut} for the mean disturbance {w} leaves u_bounds shrunk by the reserve")
         self._now = (xt, ut)
         self._trim_key = key
@@ -211,9 +211,8 @@ class LQRReference:
                 self._loop = self._closed_loop()
             loop = self._loop
             if self._loop_trim is not self._now:  # the trim as the loop's parameters
-                values = {f"ref_x{j}": float(v) for j, v in enumerate(self._now[0])}
-                values.update({f"ref_u{i}": float(v) for i, v in enumerate(self._now[1])})
-                loop.set_params(**values)
+                names = tuple(f"ref_x{j}" for j in range(n)) + tuple(f"ref_u{i}" for i in range(self.system.m))
+                loop._params.assign(names, np.concatenate(self._now))
                 self._loop_trim = self._now
             try:  # (the engine stops at a non-finite state)
                 xs = loop._tape.simulate_means(x0, w_mean.native(), loop._params.vector(None), float(dt), int(steps), 1,
@@ -281,7 +280,10 @@ class GPMeans:
             else:
                 self.constants[k] = 0.5 * (part[0] + part[1])
         self.p = len(bounds.parts)
+        #: does a GP have a time-varying kernel (the means then depend on the time)?
+        self.time_varying = any(gp.time_decay is not None for _, _, gp in self.parts)
         self._native: tuple | None = None  # (data version, the engine's means)
+        self._names: dict[int, tuple[str, ...]] = {}  # (param_names by capacity)
 
     def capacity(self) -> int:
         """Observation slots of the traced expressions: a GP's window if every GP has one, else
@@ -351,18 +353,39 @@ class GPMeans:
 
     def params(self, cap: int) -> dict[str, float]:
         """The parameter values of the current data."""
-        vals: dict[str, float] = {}
+        return dict(zip(self.param_names(cap), self.param_values(cap).tolist()))
+
+    def param_names(self, cap: int) -> tuple[str, ...]:
+        """The names of :meth:`expressions`' parameters at ``cap`` slots, in the order of
+        :meth:`param_values`: per GP and slot ``j`` the weight, the centre's coordinates, the time."""
+        names = self._names.get(cap)
+        if names is None:
+            names = []
+            for k, coords, gp in self.parts:
+                for j in range(cap):
+                    names.append(f"gp{k}_a{j}")
+                    names += [f"gp{k}_c{j}_{d}" for d in range(len(coords))]
+                    if gp.time_decay is not None:
+                        names.append(f"gp{k}_t{j}")
+            names = self._names[cap] = tuple(names)
+        return names
+
+    def param_values(self, cap: int) -> F64:
+        """The current data as the values of :meth:`param_names` (empty slots 0)."""
+        rows = []
         for k, coords, gp in self.parts:
             nobs = gp.n_observations
             if nobs > cap:
                 raise ValueError(f"GP {k} has {nobs} observations, more than the {cap} slots")
-            for j in range(cap):
-                vals[f"gp{k}_a{j}"] = float(gp.signal_variance) * float(gp._alpha[j]) if j < nobs else 0.0
-                for d in range(len(coords)):
-                    vals[f"gp{k}_c{j}_{d}"] = float(gp.X[j, d]) if j < nobs else 0.0
-                if gp.time_decay is not None:
-                    vals[f"gp{k}_t{j}"] = float(gp.times[j]) if j < nobs else 0.0
-        return vals
+            tv = gp.time_decay is not None
+            block = np.zeros((cap, 1 + len(coords) + tv))
+            if nobs:
+                block[:nobs, 0] = float(gp.signal_variance) * gp._alpha[:nobs]
+                block[:nobs, 1:1 + len(coords)] = gp.X[:nobs, :len(coords)]
+                if tv:
+                    block[:nobs, -1] = gp.times[:nobs]
+            rows.append(block.ravel())
+        return np.concatenate(rows) if rows else np.zeros(0)
 
     def __call__(self, x: ArrayLike, t: float | None = None) -> F64:
         """The means at state ``x`` (n,) (and time ``t`` for time-varying GPs), with numpy."""
@@ -402,6 +425,6 @@ def _vector(v: ArrayLike, size: int, name: str) -> F64:
         raise TypeError(f"{name} must be an array of {size} numbers") from None
     if a.shape != (size,):
         raise ValueError(f"{name} must have {size} entries, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name} must be finite")
     return a

@@ -161,7 +161,7 @@ class TrackingRTA:
         start = time.perf_counter()
         self._table_seconds = 0.0
         x = _vector(x, self.system.n, "x")
-        tv = any(gp.time_decay is not None for _, _, gp in self.means.parts)
+        tv = self.means.time_varying
         if self.mode == "controlled":
             w = self._tables(float(t) if tv else None)
             tube = self._controlled(x, float(t), w)

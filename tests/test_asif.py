@@ -113,13 +113,13 @@ def test_filtered_landing_stays_in_the_safety_set(seed):
 
 def test_rk4_filter_keeps_the_landing_in_the_safety_set():
     """The faster mode (RK4 tubes, S checked on consecutive boxes' hulls) on the wind where the
-    desired controller leaves S furthest: h >= 0 at every step, lands, and the states stay in
-    their tubes up to rounding (RK4 tubes are not rounded outward: a coordinate of zero width, the
-    tilt under a held input, may differ from the plant's finer RK4 by an ulp; the validated default
-    has no such slack)."""
+    desired controller leaves S furthest: h >= 0 at every step, lands, and the state at every
+    control instant inside the tube in force (RK4 tubes are not rounded outward: the tilt under a
+    held input has zero width and lands an ulp or so from the plant's own RK4 without the
+    filter's rounding allowance)."""
     run = A.fly(17, method="rk4")
     assert run["h_violations"] == 0 and run["exhausted"] == 0
-    assert run["worst_escape"] <= 1e-12
+    assert run["tube_escapes"] == 0 and run["worst_escape"] <= 0
     assert run["landed"] and run["modified"] > 0
 
 

@@ -44,7 +44,6 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..box import Box
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
@@ -54,6 +53,10 @@ from .._blas import one_blas_thread
 __all__ = ["Certificate", "ImplicitASIF", "ParabolicSafeSet"]
 
 F64 = NDArray[np.float64]
+
+#: the rk4 mode's widening of the held period's end box (relative, and absolute near 0): float
+#: rounding of the period's RK4 steps (~100 ulps of O(1) increments), far below any tube's width
+_RK4_ROUNDING = 1e-14
 
 
 @dataclass(frozen=True)
@@ -188,7 +191,7 @@ class ImplicitASIF:
     def certify(self, t: float, x: ArrayLike, u: ArrayLike) -> Certificate | None:
         """The certificate of holding ``u`` from state ``x`` at ``t`` (module docs), or None."""
         x = _vector(x, self.system.n, "x")
-        u = np.clip(_vector(u, self.system.m, "u"), *self.u_bounds)
+        u = np.minimum(np.maximum(_vector(u, self.system.m, "u"), self.u_bounds[0]), self.u_bounds[1])
         t = float(t)
         self._calls += 1
         model = self._model()
@@ -198,17 +201,23 @@ class ImplicitASIF:
         w = self.bounds.update(t1 + self.horizon if self._tv else None)
         try:
             if self.method == "validated":
-                first = model.reach(Box(x, x), u=u, w=w, dt=self.period, steps=1, substeps=self.substeps,
+                first = model.reach((x, x), u=u, w=w, dt=self.period, steps=1, substeps=self.substeps,
                                     method="validated", disturbance=self.disturbance, t0=t)
             else:  # the period in `substeps` RK4 steps (their hulls checked)
-                first = model.reach(Box(x, x), u=u, w=w, dt=self.period / self.substeps, steps=self.substeps,
+                first = model.reach((x, x), u=u, w=w, dt=self.period / self.substeps, steps=self.substeps,
                                     method="rk4", disturbance=self.disturbance, t0=t)
         except ValueError:
             return None
-        m1 = float(self.safe.box_min(*_enclosures(first)).min())
+        m1 = _margin(self.safe, first)
         if not m1 >= 0:
             return None
         lo, hi = first.lower[-1], first.upper[-1]
+        if self.method == "rk4":
+            # RK4 tubes are not rounded outward: a coordinate the held input moves exactly (the
+            # tilt under a held rate: zero width, zero truncation estimate) lands where our float
+            # RK4 puts it, and the plant's own integrator (other steps, other operation order) may
+            # end some ulps of the increments away; the backup starts from the box widened by that
+            lo, hi = lo - _RK4_ROUNDING * (1.0 + np.abs(lo)), hi + _RK4_ROUNDING * (1.0 + np.abs(hi))
         c = 0.5 * (lo + hi)
         # (checked here: inside the try below a bad target would read as "no certificate")
         target = None if self.backup_target is None else _vector(self.backup_target(c), self.system.n,
@@ -219,7 +228,7 @@ class ImplicitASIF:
                                  method=self.method)
         except ValueError:
             return None
-        m2 = float(self.safe.box_min(*_enclosures(back)).min())
+        m2 = _margin(self.safe, back)
         if not m2 >= 0:
             return None
         return Certificate(t, u, first, back, min(m1, m2))
@@ -236,7 +245,7 @@ class ImplicitASIF:
         start = time.perf_counter()
         calls = self._calls
         x = _vector(x, self.system.n, "x")
-        u_des = np.clip(_vector(u_des, self.system.m, "u_des"), *self.u_bounds)
+        u_des = np.minimum(np.maximum(_vector(u_des, self.system.m, "u_des"), self.u_bounds[0]), self.u_bounds[1])
         cert = self._search(t, x, u_des)
         observed = False
         if cert is None and measure is not None:
@@ -249,7 +258,7 @@ class ImplicitASIF:
         active = self.certificate
         info = {
             "t": float(t), "certified": cert is not None, "observed": observed,
-            "modified": cert is not None and bool(np.any(cert.u != u_des)),
+            "modified": cert is not None and bool((cert.u != u_des).any()),
             "backup": cert is None, "exhausted": active is None or t > active.t_end,
             "margin": None if cert is None else cert.margin, "seconds": 0.0, "candidates": self._calls - calls,
         }
@@ -290,10 +299,13 @@ class ImplicitASIF:
         return c.backup.control(t, x)
 
 
-def _enclosures(tube: Any) -> tuple[F64, F64]:
-    """What S is checked on: a validated tube's step enclosures, else the hulls of consecutive
-    sample boxes."""
+def _margin(safe: ParabolicSafeSet, tube: Any) -> float:
+    """The least lower bound of h over what S is checked on: a validated tube's step enclosures,
+    else the hulls of consecutive sample boxes (:meth:`ParabolicSafeSet.box_min` of those boxes,
+    on the two coordinates h reads: a certificate's hot path)."""
+    i, j = safe.dims
     if getattr(tube, "step_lower", None) is not None:
-        return tube.step_lower, tube.step_upper
-    lo, hi = tube.lower, tube.upper
-    return np.minimum(lo[:-1], lo[1:]), np.maximum(hi[:-1], hi[1:])
+        return float(safe.box_min(tube.step_lower, tube.step_upper).min())
+    lo_i, hi_i, lo_j = tube.lower[:, i], tube.upper[:, i], tube.lower[:, j]
+    big = np.maximum(lo_i * lo_i, hi_i * hi_i)
+    return float((np.minimum(lo_j[:-1], lo_j[1:]) - safe.a * (np.maximum(big[:-1], big[1:]) - safe.c)).min())

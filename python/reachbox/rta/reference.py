@@ -146,6 +146,7 @@ class LQRReference:
             raise ValueError(f"error_clip must have {n} entries (inf: no clip), got shape {self.error_clip.shape}")
         if np.any(~(self.error_clip > 0)):
             raise ValueError("error_clip must be > 0")
+        self._clips = bool(np.isfinite(self.error_clip).any())  # (policy: no clip when all are inf)
         self._loop: System | None = None  # the closed loop of generate() with GPMeans
         self._loop_trim: tuple | None = None  # the trim its parameters hold
         self._trim_key: tuple | None = None  # what the current trim was computed from (GPMeans)
@@ -155,7 +156,9 @@ class LQRReference:
         """The saturated LQR input at states ``x`` (n,) or (N, n) (towards the current trim)."""
         xt, ut = self._now
         # (np.minimum / np.maximum: np.clip's Python wrapper costs more than the arithmetic here)
-        e = np.minimum(np.maximum(np.asarray(x) - xt, -self.error_clip), self.error_clip)
+        e = np.asarray(x) - xt
+        if self._clips:
+            e = np.minimum(np.maximum(e, -self.error_clip), self.error_clip)
         return np.minimum(np.maximum(ut + e @ self.K.T, self.u_sat[0]), self.u_sat[1])
 
     def _retrim(self, w_mean: Any, t: float) -> None:
@@ -288,8 +291,9 @@ class GPMeans:
     def capacity(self) -> int:
         """Observation slots of the traced expressions: a GP's window if every GP has one, else
         the next power of two (at least 4) above the most observations."""
-        if self.parts and all(gp.window is not None for _, _, gp in self.parts):
-            return max(gp.window for _, _, gp in self.parts)
+        windows = [gp.window for _, _, gp in self.parts]
+        if windows and None not in windows:
+            return max(windows)
         most = max([gp.n_observations for _, _, gp in self.parts] + [1])
         return 1 << max(2, (most - 1).bit_length())
 

@@ -161,6 +161,9 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
     start = time.perf_counter()
     runs = [fly(s, t_max) for s in range(seeds)]
     base = [fly(s, t_max, filtered=False) for s in range(seeds)]
+    # the same landings behind the filter with RK4 tubes (the thesis's kind: estimates, not proofs
+    # between samples), for its speed beside the validated default's
+    fast = [fly(s, t_max, method="rk4") for s in range(seeds)]
     total = lambda key: sum(r[key] for r in runs)  # noqa: E731
     result = {
         "seeds": seeds,
@@ -181,6 +184,12 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
         "filter_median_ms": float(np.median(np.concatenate([[e["seconds"] for e in r["_asif"].log] for r in runs])) * 1e3),
         "filter_worst_ms": max(r["filter_worst_ms"] for r in runs),
         "thesis_filter_ms": 10.0,
+        "rk4": {k: sum(r[k] for r in fast) for k in ("landed", "h_violations", "tube_escapes", "exhausted",
+                                                      "modified", "backup_used", "filter_steps")}
+        | {"worst_escape": max(r["worst_escape"] for r in fast), "min_h": min(r["min_h"] for r in fast),
+           "filter_median_ms": float(np.median(np.concatenate([[e["seconds"] for e in r["_asif"].log]
+                                                               for r in fast])) * 1e3),
+           "filter_worst_ms": max(r["filter_worst_ms"] for r in fast)},
         "unfiltered": {"seeds_leaving_S": sum(r["h_violations"] > 0 for r in base),
                        "h_violations": sum(r["h_violations"] for r in base), "min_h": min(r["min_h"] for r in base),
                        "landed": sum(r["landed"] for r in base)},
@@ -201,6 +210,11 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
           f"min h {result['min_h']:.3f}; input modified at {result['modified']} of {result['filter_steps']} filter "
           f"steps, backup followed at {result['backup_used']}; filter median {result['filter_median_ms']:.2f} ms, "
           f"worst {result['filter_worst_ms']:.1f} ms (thesis ~10 ms)")
+    f = result["rk4"]
+    print(f"with RK4 tubes (method='rk4'): {f['landed']} / {seeds} landed, h < 0 at {f['h_violations']} steps, "
+          f"{f['tube_escapes']} control instants outside the tube in force, {f['exhausted']} exhausted, min h "
+          f"{f['min_h']:.3f}; modified at {f['modified']} of {f['filter_steps']}, backup at {f['backup_used']}; "
+          f"filter median {f['filter_median_ms']:.2f} ms, worst {f['filter_worst_ms']:.1f} ms")
     print(f"unfiltered desired controller: {u['seeds_leaving_S']} / {seeds} seeds leave S (min h {u['min_h']:.2f}), "
           f"{u['landed']} land")
     result["study_seconds"] = time.perf_counter() - start

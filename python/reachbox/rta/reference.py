@@ -148,6 +148,8 @@ class LQRReference:
             raise ValueError("error_clip must be > 0")
         self._clips = bool(np.isfinite(self.error_clip).any())  # (policy: no clip when all are inf)
         self._loop: System | None = None  # the closed loop of generate() with GPMeans
+        # (its parameters: the trim the loop steers to)
+        self._trim_names = tuple(f"ref_x{j}" for j in range(n)) + tuple(f"ref_u{i}" for i in range(m))
         self._loop_trim: tuple | None = None  # the trim its parameters hold
         self._trim_key: tuple | None = None  # what the current trim was computed from (GPMeans)
         self._now = (self.target, self.u_target)
@@ -214,8 +216,7 @@ class LQRReference:
                 self._loop = self._closed_loop()
             loop = self._loop
             if self._loop_trim is not self._now:  # the trim as the loop's parameters
-                names = tuple(f"ref_x{j}" for j in range(n)) + tuple(f"ref_u{i}" for i in range(self.system.m))
-                loop._params.assign(names, np.concatenate(self._now))
+                loop._params.assign(self._trim_names, np.concatenate(self._now))
                 self._loop_trim = self._now
             try:  # (the engine stops at a non-finite state)
                 xs = loop._tape.simulate_means(x0, w_mean.native(), loop._params.vector(None), float(dt), int(steps), 1,

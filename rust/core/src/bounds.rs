@@ -9,7 +9,7 @@
 
 use crate::interval::Interval;
 use std::fmt;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 /// A coordinate a table is indexed by: state `x[i]`, input `u[i]`, or a linear output
 /// `sum_j c_j x[j]` of the state (e.g. a position that is a combination of the eigen-coordinates
@@ -101,7 +101,10 @@ impl std::error::Error for BoundsError {}
 struct SparseTable {
     shape: Vec<usize>,
     nlev: Vec<usize>,
-    tables: Vec<Vec<f64>>,
+    /// Per level combination the min (max) over blocks of 2^lev nodes along each axis, built on
+    /// the first query that needs it: a tube's boxes span a few cells, so of a table rebuilt at
+    /// every recomputation (ch. 7: four per plan over 881 nodes) only the low levels are read.
+    tables: Vec<OnceLock<Vec<f64>>>,
     take_min: bool,
 }
 
@@ -111,56 +114,66 @@ fn floor_log2(x: usize) -> usize {
 
 impl SparseTable {
     fn new(shape: &[usize], data: &[f64], take_min: bool) -> SparseTable {
-        let d = shape.len();
         let nlev: Vec<usize> = shape.iter().map(|&s| floor_log2(s) + 1).collect();
         let nlevels: usize = nlev.iter().product();
-        let comb = |a: f64, b: f64| if take_min { a.min(b) } else { a.max(b) };
-        let mut tables: Vec<Vec<f64>> = Vec::with_capacity(nlevels);
-        for li in 0..nlevels {
-            let lev = unflatten(li, &nlev);
-            if li == 0 {
-                tables.push(data.to_vec());
-                continue;
-            }
-            // Extend along the first axis with a non-zero level from the table one level down.
-            let k = (0..d).find(|&k| lev[k] > 0).unwrap();
-            let mut prev_lev = lev.clone();
-            prev_lev[k] -= 1;
-            let prev = &tables[flatten(&prev_lev, &nlev)];
-            let prev_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << prev_lev[i])).collect();
-            let cur_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << lev[i])).collect();
-            let half = 1usize << prev_lev[k];
-            // prev and cur differ only along axis k: view both as outer x mid x inner blocks
-            let outer: usize = cur_shape[..k].iter().product();
-            let inner: usize = cur_shape[k + 1..].iter().product();
-            let (mid, pmid) = (cur_shape[k], prev_shape[k]);
-            let mut cur = vec![0.0; outer * mid * inner];
-            if inner == 1 {
-                // (the last axis, e.g. every 1-D table: one contiguous run per outer index; slicing
-                // per element cost ~5 ns each, most of a table's build)
-                for o in 0..outer {
-                    let (src, dst) = (o * pmid, o * mid);
-                    let (a, b) = (&prev[src..src + mid], &prev[src + half..src + half + mid]);
-                    for ((c, &x), &y) in cur[dst..dst + mid].iter_mut().zip(a).zip(b) {
-                        *c = comb(x, y);
-                    }
-                }
-                tables.push(cur);
-                continue;
-            }
-            for o in 0..outer {
-                for i in 0..mid {
-                    let src = (o * pmid + i) * inner;
-                    let dst = (o * mid + i) * inner;
-                    let (a, b) = (&prev[src..src + inner], &prev[src + half * inner..src + half * inner + inner]);
-                    for ((c, &x), &y) in cur[dst..dst + inner].iter_mut().zip(a).zip(b) {
-                        *c = comb(x, y);
-                    }
-                }
-            }
-            tables.push(cur);
-        }
+        let tables: Vec<OnceLock<Vec<f64>>> = (0..nlevels).map(|_| OnceLock::new()).collect();
+        tables[0].set(data.to_vec()).expect("a fresh cell");
         SparseTable { shape: shape.to_vec(), nlev, tables, take_min }
+    }
+
+    /// The table of level combination `li` (flattened over `nlev`), built from the one a level
+    /// down along its first non-zero axis if no query has needed it yet.
+    #[inline]
+    fn table(&self, li: usize) -> &[f64] {
+        match self.tables[li].get() {
+            Some(t) => t,
+            None => self.tables[li].get_or_init(|| self.build(li)),
+        }
+    }
+
+    #[cold]
+    fn build(&self, li: usize) -> Vec<f64> {
+        let (shape, nlev) = (&self.shape, &self.nlev);
+        let d = shape.len();
+        let take_min = self.take_min;
+        let comb = |a: f64, b: f64| if take_min { a.min(b) } else { a.max(b) };
+        let lev = unflatten(li, nlev);
+        // Extend along the first axis with a non-zero level from the table one level down.
+        let k = (0..d).find(|&k| lev[k] > 0).expect("level 0 is built at construction");
+        let mut prev_lev = lev.clone();
+        prev_lev[k] -= 1;
+        let prev = self.table(flatten(&prev_lev, nlev));
+        let prev_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << prev_lev[i])).collect();
+        let cur_shape: Vec<usize> = (0..d).map(|i| shape[i] + 1 - (1 << lev[i])).collect();
+        let half = 1usize << prev_lev[k];
+        // prev and cur differ only along axis k: view both as outer x mid x inner blocks
+        let outer: usize = cur_shape[..k].iter().product();
+        let inner: usize = cur_shape[k + 1..].iter().product();
+        let (mid, pmid) = (cur_shape[k], prev_shape[k]);
+        let mut cur = vec![0.0; outer * mid * inner];
+        if inner == 1 {
+            // (the last axis, e.g. every 1-D table: one contiguous run per outer index; slicing
+            // per element cost ~5 ns each, most of a table's build)
+            for o in 0..outer {
+                let (src, dst) = (o * pmid, o * mid);
+                let (a, b) = (&prev[src..src + mid], &prev[src + half..src + half + mid]);
+                for ((c, &x), &y) in cur[dst..dst + mid].iter_mut().zip(a).zip(b) {
+                    *c = comb(x, y);
+                }
+            }
+            return cur;
+        }
+        for o in 0..outer {
+            for i in 0..mid {
+                let src = (o * pmid + i) * inner;
+                let dst = (o * mid + i) * inner;
+                let (a, b) = (&prev[src..src + inner], &prev[src + half * inner..src + half * inner + inner]);
+                for ((c, &x), &y) in cur[dst..dst + inner].iter_mut().zip(a).zip(b) {
+                    *c = comb(x, y);
+                }
+            }
+        }
+        cur
     }
 
     /// Min (max) over the index block `lo[k] ..= hi[k]` along every axis.
@@ -173,7 +186,7 @@ impl SparseTable {
             lev[k] = l;
             starts[k] = [lo[k], hi[k] + 1 - (1 << l)];
         }
-        let table = &self.tables[flatten(&lev[..d], &self.nlev)];
+        let table = self.table(flatten(&lev[..d], &self.nlev));
         let mut acc = if self.take_min { f64::INFINITY } else { f64::NEG_INFINITY };
         for corner in 0..(1usize << d) {
             let mut off = 0;
@@ -202,7 +215,7 @@ fn query_pair(lower: &SparseTable, upper: &SparseTable, lo: &[usize], hi: &[usiz
         1 => {
             let l = level(0);
             let (a, b) = (lo[0], hi[0] + 1 - (1 << l));
-            let (tl, tu) = (&lower.tables[l], &upper.tables[l]);
+            let (tl, tu) = (lower.table(l), upper.table(l));
             (tl[a].min(tl[b]), tu[a].max(tu[b]))
         }
         2 => {
@@ -211,7 +224,7 @@ fn query_pair(lower: &SparseTable, upper: &SparseTable, lo: &[usize], hi: &[usiz
             let stride = shape[1] + 1 - (1 << l1);
             let (a0, b0) = (lo[0] * stride, (hi[0] + 1 - (1 << l0)) * stride);
             let (a1, b1) = (lo[1], hi[1] + 1 - (1 << l1));
-            let (tl, tu) = (&lower.tables[t], &upper.tables[t]);
+            let (tl, tu) = (lower.table(t), upper.table(t));
             (
                 tl[a0 + a1].min(tl[a0 + b1]).min(tl[b0 + a1]).min(tl[b0 + b1]),
                 tu[a0 + a1].max(tu[a0 + b1]).max(tu[b0 + a1]).max(tu[b0 + b1]),
@@ -739,6 +752,38 @@ mod tests {
                 assert_eq!(r.hi, brute(std::slice::from_ref(&ax), &upper, &q, false));
             }
         }
+    }
+
+    #[test]
+    fn levels_are_built_on_demand_in_any_order_and_from_any_thread() {
+        // a fresh table holds level 0 only; the widest block first (its levels built
+        // recursively), then every block from 4 threads at once on a clone and on the original:
+        // the scan's values throughout
+        let len = 881usize;
+        let ax: Vec<f64> = (0..len).map(|i| i as f64 * 0.5).collect();
+        let lower: Vec<f64> = (0..len).map(|i| ((i * 7919) % 211) as f64 - 100.0).collect();
+        let upper: Vec<f64> = lower.iter().map(|v| v + 2.0).collect();
+        let t = GridTable::new(vec![Coord::X(0)], vec![ax.clone()], &lower, &upper, Interval::ENTIRE).unwrap();
+        assert_eq!(t.lower.tables.iter().filter(|c| c.get().is_some()).count(), 1);
+        let all = [Interval::hull_of(0.0, ax[len - 1])];
+        let r = t.query(&all, &[]);
+        assert_eq!((r.lo, r.hi), (brute(std::slice::from_ref(&ax), &lower, &all, true), brute(std::slice::from_ref(&ax), &upper, &all, false)));
+        let copy = t.clone();
+        std::thread::scope(|s| {
+            for k in 0..4u64 {
+                let (tab, ax, lower, upper) = (if k % 2 == 0 { &t } else { &copy }, &ax, &lower, &upper);
+                s.spawn(move || {
+                    let mut rng = crate::testing::Rng::new(100 + k);
+                    for _ in 0..300 {
+                        let (a, b) = (rng.uniform(0.0, ax[len - 1]), rng.uniform(0.0, ax[len - 1]));
+                        let q = [Interval::hull_of(a, b)];
+                        let r = tab.query(&q, &[]);
+                        assert_eq!(r.lo, brute(std::slice::from_ref(ax), lower, &q, true));
+                        assert_eq!(r.hi, brute(std::slice::from_ref(ax), upper, &q, false));
+                    }
+                });
+            }
+        });
     }
 
     #[test]

@@ -185,3 +185,24 @@ def test_without_new_certificates_the_last_backup_keeps_the_state_safe(monkeypat
     assert run["backup_used"] == 6 and run["exhausted"] == 0
     assert run["h_violations"] == 0 and run["tube_escapes"] == 0
     assert all(e["certified"] for e in log if e["t"] > 2.3)
+
+
+def test_keep_bounds_the_history_and_log():
+    """``ImplicitASIF(keep=3)``: the newest three certificates and log entries, those of the
+    unbounded filter; bad values are a ValueError naming keep."""
+    import dataclasses
+
+    (full, wind), kept = learned_asif(), dataclasses.replace(learned_asif()[0], keep=3)
+    x = A.X0.copy()
+    for k in range(6):
+        for asif in (full, kept):
+            asif.filter(0.05 * k, x, A.desired(x))
+        x = x + np.array([0.01, 0.0, -0.05, 0.0, 0.0])
+    assert len(full.log) == 6 and len(kept.log) == 3 and len(kept.history) <= 3
+    for a, b in zip(full.log[-3:], kept.log):
+        assert {k: v for k, v in a.items() if k not in ("seconds", "u")} == {k: v for k, v in b.items() if k not in ("seconds", "u")}
+        np.testing.assert_array_equal(a["u"], b["u"])
+    assert kept.certificate is kept.history[-1]
+    np.testing.assert_array_equal(full.certificate.backup.lower, kept.certificate.backup.lower)
+    with pytest.raises(ValueError, match="keep must be None"):
+        dataclasses.replace(learned_asif()[0], keep=0)

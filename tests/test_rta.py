@@ -512,3 +512,26 @@ def test_reference_target_moves_and_trims_there():
     with pytest.raises(ValueError, match="retrim"):
         ref.generate(goal, t0=0.0, dt=0.01, steps=2, w_mean=means, target=np.zeros(5), retrim=False)
     np.testing.assert_array_equal(ref.target, goal)
+
+
+def test_keep_bounds_the_plans_kept_and_changes_no_plan():
+    """``TrackingRTA(keep=2)``: a long-running loop keeps the newest two plans; the plans are
+    those of the unbounded loop; bad values are a ValueError naming keep."""
+    import dataclasses
+
+    _, wind = L.true_wind(0)
+    full, kept = L.make_rta(), dataclasses.replace(L.make_rta(), keep=2)
+    for k in range(5):
+        x = L.X0 + np.array([0.1 * k, 0.0, -0.2 * k, 0.0, 0.0])
+        for rta in (full, kept):
+            rta.observe(0.3 * k, x, [wind(float(x[2]))])
+            rta.replan(0.3 * k, x)
+    assert len(full.plans) == 5 and len(kept.plans) == 2
+    for a, b in zip(full.plans[-2:], kept.plans):
+        assert a.t == b.t and a.t_exit == b.t_exit
+        np.testing.assert_array_equal(a.tube.lower, b.tube.lower)
+        np.testing.assert_array_equal(a.tube.upper, b.tube.upper)
+    assert kept.plan is kept.plans[-1]
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="keep must be None"):
+            dataclasses.replace(L.make_rta(), keep=bad)

@@ -47,6 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
+from ._history import append_bounded, checked_keep
 from .reference import GPMeans, LQRReference, _vector
 from .._blas import one_blas_thread
 
@@ -117,7 +118,9 @@ class ImplicitASIF:
     (the backup's gain is kept; its trim follows the target). ``method="validated"`` (default)
     proves the tubes and checks S on their step enclosures; ``"rk4"`` uses the (inflated) RK4
     tubes and checks S on the hulls of consecutive boxes, as :class:`~reachbox.mpc.TubeMPC` does
-    by default: several times faster, not a proof between samples."""
+    by default: several times faster, not a proof between samples. ``keep``: how many
+    certificates (``history``) and log entries (``log``) to keep, the newest (default None: all;
+    a long-running loop should bound them)."""
 
     system: System
     bounds: GPBounds
@@ -132,6 +135,7 @@ class ImplicitASIF:
     search: int = 5
     backup_target: Callable[[F64], ArrayLike] | None = None
     method: str = "validated"
+    keep: int | None = None
     certificate: Certificate | None = field(default=None, init=False)
     #: every certificate made, in order (the figure's tubes)
     history: list[Certificate] = field(default_factory=list, init=False)
@@ -169,6 +173,7 @@ class ImplicitASIF:
             raise ValueError(f"safe.dims {self.safe.dims} out of range for n = {self.system.n} states")
         if self.method not in ("validated", "rk4"):
             raise ValueError(f"method must be 'validated' or 'rk4', got {self.method!r}")
+        self.keep = checked_keep(self.keep)
         if self.backup_target is not None and not callable(self.backup_target):
             raise TypeError("backup_target must be a callable x -> target state, or None")
         self.means = GPMeans(self.bounds)
@@ -254,7 +259,7 @@ class ImplicitASIF:
             cert = self._search(t, x, u_des)
         if cert is not None:
             self.certificate = cert
-            self.history.append(cert)
+            append_bounded(self.history, cert, self.keep)
         active = self.certificate
         info = {
             "t": float(t), "certified": cert is not None, "observed": observed,
@@ -264,7 +269,7 @@ class ImplicitASIF:
         }
         info["u"] = self.control(t, x) if active is not None else self.backup.policy(x)
         info["seconds"] = time.perf_counter() - start
-        self.log.append(info)
+        append_bounded(self.log, info, self.keep)
         return info
 
     def _search(self, t: float, x: F64, u_des: F64) -> Certificate | None:

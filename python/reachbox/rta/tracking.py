@@ -24,6 +24,7 @@ from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
 from .invariant import ControlledTube, TubeView, _checked, _controlled_tube, join
+from ._history import append_bounded, checked_keep
 from .reference import GPMeans, LQRReference, _vector
 from .._blas import one_blas_thread
 
@@ -80,7 +81,8 @@ class TrackingRTA:
     before the faces, :func:`hold_margin`); without it they assume the law acts continuously.
 
     Use :meth:`step` in the control loop: it plans when needed (taking an observation through
-    ``measure(t, x) -> w`` at every ``t_r``) and returns the assurance input."""
+    ``measure(t, x) -> w`` at every ``t_r``) and returns the assurance input. ``keep``: how many
+    plans ``plans`` keeps, the newest (default None: all; a long-running loop should bound it)."""
 
     system: System
     bounds: GPBounds
@@ -95,6 +97,7 @@ class TrackingRTA:
     mode: str = "controlled"
     tv_chunk: int = 10
     hold: float | None = None
+    keep: int | None = None
     plans: list[Plan] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
@@ -133,6 +136,7 @@ class TrackingRTA:
         if (self.mode == "feedback") != self.bounds.residual:
             raise ValueError("mode='feedback' needs GPBounds(..., residual=True) (the model carries the means); "
                              "mode='controlled' needs the full mu -/+ s sigma tables")
+        self.keep = checked_keep(self.keep)
         if not (isinstance(self.tv_chunk, (int, np.integer)) and self.tv_chunk >= 1):
             raise ValueError(f"tv_chunk must be a positive number of steps, got {self.tv_chunk}")
         self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
@@ -177,7 +181,7 @@ class TrackingRTA:
         width = float((tube.upper[: k + 1] - tube.lower[: k + 1]).max())
         plan = Plan(float(t), x, self.observations, tube, float(tube.times[k]), land, width, w, time.perf_counter() - start,
                     self._table_seconds)
-        self.plans.append(plan)
+        append_bounded(self.plans, plan, self.keep)
         return plan
 
     def _tables(self, t: float | None) -> GridBounds:

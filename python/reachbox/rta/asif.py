@@ -48,7 +48,7 @@ from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
 from ._history import append_bounded, checked_keep
-from .reference import GPMeans, LQRReference, _vector
+from .reference import GPMeans, LQRReference, _clamp, _vector
 from .._blas import one_blas_thread
 
 __all__ = ["Certificate", "ImplicitASIF", "ParabolicSafeSet"]
@@ -196,7 +196,7 @@ class ImplicitASIF:
     def certify(self, t: float, x: ArrayLike, u: ArrayLike) -> Certificate | None:
         """The certificate of holding ``u`` from state ``x`` at ``t`` (module docs), or None."""
         x = _vector(x, self.system.n, "x")
-        u = np.minimum(np.maximum(_vector(u, self.system.m, "u"), self.u_bounds[0]), self.u_bounds[1])
+        u = _clamp(_vector(u, self.system.m, "u"), *self.u_bounds)
         t = float(t)
         self._calls += 1
         model = self._model()
@@ -250,7 +250,7 @@ class ImplicitASIF:
         start = time.perf_counter()
         calls = self._calls
         x = _vector(x, self.system.n, "x")
-        u_des = np.minimum(np.maximum(_vector(u_des, self.system.m, "u_des"), self.u_bounds[0]), self.u_bounds[1])
+        u_des = _clamp(_vector(u_des, self.system.m, "u_des"), *self.u_bounds)
         cert = self._search(t, x, u_des)
         observed = False
         if cert is None and measure is not None:

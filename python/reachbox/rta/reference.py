@@ -157,11 +157,10 @@ class LQRReference:
     def policy(self, x: F64) -> F64:
         """The saturated LQR input at states ``x`` (n,) or (N, n) (towards the current trim)."""
         xt, ut = self._now
-        # (np.minimum / np.maximum: np.clip's Python wrapper costs more than the arithmetic here)
         e = np.asarray(x) - xt
         if self._clips:
-            e = np.minimum(np.maximum(e, -self.error_clip), self.error_clip)
-        return np.minimum(np.maximum(ut + e @ self.K.T, self.u_sat[0]), self.u_sat[1])
+            e = _clamp(e, -self.error_clip, self.error_clip)
+        return _clamp(ut + e @ self.K.T, *self.u_sat)
 
     def _retrim(self, w_mean: Any, t: float) -> None:
         if self.trim is None:
@@ -421,6 +420,12 @@ def _coord_expr(c: Any, x: Any) -> Any:
     if isinstance(c, LinearCoord):
         return None if x is None else sum(w * x[j] for j, w in c.terms)
     raise ValueError(f"only disturbances learned over state coordinates are supported here; {c!r} is not one")
+
+
+def _clamp(v: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> F64:
+    """``np.clip(v, lo, hi)`` (the same values) without np.clip's Python wrapper, which costs
+    more than the arithmetic on a control loop's few numbers."""
+    return np.minimum(np.maximum(v, lo), hi)
 
 
 def _vector(v: ArrayLike, size: int, name: str) -> F64:

@@ -132,6 +132,12 @@ impl Fn1 {
     pub fn max(self, o: Fn1) -> Fn1 {
         self.neg().min(o.neg()).neg()
     }
+    /// `c * self` for the constant `c`: value, range and derivative scaled (tightness kept).
+    #[inline(always)]
+    fn scale(self, c: f64) -> Fn1 {
+        let c = Interval::point(c);
+        Fn1 { v: c.mul(self.v), r: c.mul(self.r), d: c.mul(self.d) }
+    }
 }
 
 macro_rules! smooth_unary {
@@ -245,6 +251,34 @@ impl Band {
             Band { lo, hi }
         };
         (band(sa, sb, false), band(ca, cb, true))
+    }
+
+    /// `a * self` for a constant interval `a` (a Jacobian entry times a moving offset): the
+    /// product's rule with the constant's ends as factors, two scalings per end instead of the
+    /// general rule's products of functions.
+    pub fn scale(self, a: Interval) -> Band {
+        let (lo, hi) = (self.lo, self.hi);
+        if a.hi <= 0.0 && a.lo < 0.0 {
+            // (-a) (-self), with -a >= 0
+            return self.neg().scale(a.neg());
+        }
+        if a.lo >= 0.0 {
+            // a * lo is smallest at a.lo where lo >= 0 and at a.hi where lo <= 0; hi the other way
+            let end = |f: Fn1, small: bool| {
+                if f.r.lo >= 0.0 {
+                    f.scale(if small { a.lo } else { a.hi })
+                } else if f.r.hi <= 0.0 {
+                    f.scale(if small { a.hi } else { a.lo })
+                } else if small {
+                    f.scale(a.lo).min(f.scale(a.hi))
+                } else {
+                    f.scale(a.lo).max(f.scale(a.hi))
+                }
+            };
+            return Band { lo: end(lo, true), hi: end(hi, false) };
+        }
+        // a.lo < 0 < a.hi: min(a.lo hi, a.hi lo) and max(a.lo lo, a.hi hi) for any lo <= hi
+        Band { lo: hi.scale(a.lo).min(lo.scale(a.hi)), hi: lo.scale(a.lo).max(hi.scale(a.hi)) }
     }
 
     /// The interval over every argument the step reaches.
@@ -473,6 +507,54 @@ mod tests {
                         "{op:?} trial {trial} s {s}: upper end {hi:?} below {exact:?}"
                     );
                     checked += 1;
+                }
+            }
+        }
+        assert!(checked > 100_000, "{checked}");
+    }
+
+    #[test]
+    fn scaling_by_a_constant_interval_bounds_the_product_as_tightly_as_the_general_rule() {
+        // a * [lo(s), hi(s)] for constants of every sign (zero and signed zeros too: a [0, 0]
+        // Jacobian entry once recursed forever) against the product's interval rule at each s,
+        // and never looser than the general band product with the constant as a band
+        let mut seed = 777u64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let consts = [(0.0, 0.0), (-0.0, 0.0), (-0.0, -0.0), (0.0, 2.0), (-2.0, 0.0), (-1.0, 3.0), (2.0, 2.0), (-3.0, -1.0), (0.5, 4.0), (-4.0, 0.25)];
+        let at = |f: &Fn1, s: f64| {
+            let m = f.v.add(f.d.mul(Interval::point(s)));
+            (m.lo.max(f.r.lo), m.hi.min(f.r.hi))
+        };
+        let mut checked = 0;
+        for trial in 0..300 {
+            let c0 = 2.0 * rnd() - 1.0;
+            let (c1, c2) = (0.6 * (rnd() - 0.5), 0.2 * (rnd() - 0.5));
+            let width = if trial % 4 == 0 { 0.0 } else { 0.5 * rnd() };
+            let (lo, flo) = quad([c0, c1, c2]);
+            let (hi, fhi) = quad([c0 + width + 0.05, c1 + 0.05 * (rnd() - 0.5), c2]);
+            let bands = [Band { lo, hi }, Band::point(lo)];
+            for (k, x) in bands.iter().enumerate() {
+                for &(a0, a1) in &consts {
+                    let a = Interval { lo: a0, hi: a1 };
+                    let (scaled, general) = (x.scale(a), Band::constant(a).mul(*x));
+                    for i in 0..=20 {
+                        let s = -1.0 + 0.1 * i as f64;
+                        let xi = if k == 0 { Interval::hull_of(flo(s), fhi(s)) } else { Interval::point(flo(s)) };
+                        if k == 0 && fhi(s) < flo(s) {
+                            continue;
+                        }
+                        let exact = a.mul(xi);
+                        let (l, h) = (at(&scaled.lo, s).0, at(&scaled.hi, s).1);
+                        assert!(l <= exact.lo + 1e-12 && h >= exact.hi - 1e-12, "a {a:?} trial {trial} s {s}: [{l}, {h}] misses {exact:?}");
+                        let (gl, gh) = (at(&general.lo, s).0, at(&general.hi, s).1);
+                        assert!(l >= gl - 1e-9 && h <= gh + 1e-9, "a {a:?} trial {trial} s {s}: [{l}, {h}] looser than [{gl}, {gh}]");
+                        checked += 1;
+                    }
                 }
             }
         }

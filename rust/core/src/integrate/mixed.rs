@@ -301,12 +301,12 @@ impl StepCheck for MixedCheck<'_, '_> {
             }
             let mut shared = self.v[tape.outputs()[i] as usize].add(Band::constant(rest));
             for j in (0..n).filter(|&j| j != i) {
-                shared = shared.add(Band::constant(self.a_m[i * n + j]).mul(self.dxb[j]));
+                shared = shared.add(self.dxb[j].scale(self.a_m[i * n + j]));
             }
             for upper in [false, true] {
                 let c = if upper { n + i } else { i };
                 let d = pos[c].sub(self.xr[i]);
-                let mut f = shared.add(Band::constant(self.a_m[i * n + i]).mul(Band::point(d)));
+                let mut f = shared.add(Band::point(d).scale(self.a_m[i * n + i]));
                 if !fw.is_empty() {
                     // the face's own disturbance bounds over the step (with feedback, at the
                     // face's inputs)

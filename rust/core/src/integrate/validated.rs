@@ -59,8 +59,10 @@ pub const TRIES: usize = 6;
 /// Halvings of a step before the tube fails.
 pub const HALVINGS: u32 = 4;
 /// The share of a box component (its width plus its move over the step) the slack of a step may
-/// take before the step is halved instead.
-pub const SLACK_SHARE: f64 = 0.05;
+/// take before the step is halved instead. (0.05 before: on the ASIF's stiff backup loop it halved
+/// nearly every 0.05 s step, and the pieces' wrapping cost more width than the larger slack; 8
+/// landings: 0.66x the time per filter step, 307 instead of 712 modified inputs.)
+pub const SLACK_SHARE: f64 = 0.2;
 /// A step starts one halving coarser than the last when that one's slack took less than this
 /// share of what is refused (see [`Validator::step`]).
 pub const COARSEN: f64 = 0.1;

@@ -37,7 +37,8 @@ import numpy as np
 from ..gp import GaussianProcess, GPBounds
 from ..models import world_frame_multirotor
 from ..rta import ImplicitASIF, LQRReference, ParabolicSafeSet
-from .rta_landing import A_G, ERROR_CLIP, GRID, LAND, LS, OUTSIDE, SF, SN, _rk4, hover_trim, true_wind
+from .rta_landing import (A_G, ERROR_CLIP, GRID, LAND, LS, OUTSIDE, SF, SN, _rk4, first_kept, hover_trim,
+                          true_wind)
 from .rta_tv_landing import U0, U_BOUNDS, Q, R, world_rhs
 
 X0 = np.array([0.0, 0.0, 5.0, 0.0, 0.0])
@@ -149,7 +150,7 @@ def fly(seed: int, t_max: float = T_MAX, filtered: bool = True, method: str = "v
         "modified": sum(e["modified"] for e in log), "backup_used": sum(e["backup"] for e in log),
         "exhausted": sum(e["exhausted"] for e in log), "observations": sum(e["observed"] for e in log) + 1,
         "filter_median_ms": 1e3 * float(np.median(secs)), "filter_worst_ms": 1e3 * float(secs.max()),
-        "_asif": asif, "_wind": wind,
+        "_asif": asif, "_wind": wind, "_seconds": secs,
     })
     return out
 
@@ -159,11 +160,11 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
     """Filtered landings over ``seeds`` winds (and the unfiltered baseline); prints the per-seed
     checks, writes Figure 7.4 (seed 0)."""
     start = time.perf_counter()
-    runs = [fly(s, t_max) for s in range(seeds)]
+    runs = first_kept((fly(s, t_max) for s in range(seeds)), "_asif")
     base = [fly(s, t_max, filtered=False) for s in range(seeds)]
     # the same landings behind the filter with RK4 tubes (the thesis's kind: estimates, not proofs
     # between samples), for its speed beside the validated default's
-    fast = [fly(s, t_max, method="rk4") for s in range(seeds)]
+    fast = first_kept((fly(s, t_max, method="rk4") for s in range(seeds)), "_asif")
     total = lambda key: sum(r[key] for r in runs)  # noqa: E731
     result = {
         "seeds": seeds,
@@ -181,14 +182,13 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
         "observations": total("observations"),
         "min_h": min(r["min_h"] for r in runs),
         "landing_time_median": float(np.median([r["landing_time"] for r in runs if r["landed"]] or [math.nan])),
-        "filter_median_ms": float(np.median(np.concatenate([[e["seconds"] for e in r["_asif"].log] for r in runs])) * 1e3),
+        "filter_median_ms": float(np.median(np.concatenate([r["_seconds"] for r in runs])) * 1e3),
         "filter_worst_ms": max(r["filter_worst_ms"] for r in runs),
         "thesis_filter_ms": 10.0,
         "rk4": {k: sum(r[k] for r in fast) for k in ("landed", "h_violations", "tube_escapes", "exhausted",
                                                       "modified", "backup_used", "filter_steps")}
         | {"worst_escape": max(r["worst_escape"] for r in fast), "min_h": min(r["min_h"] for r in fast),
-           "filter_median_ms": float(np.median(np.concatenate([[e["seconds"] for e in r["_asif"].log]
-                                                               for r in fast])) * 1e3),
+           "filter_median_ms": float(np.median(np.concatenate([r["_seconds"] for r in fast])) * 1e3),
            "filter_worst_ms": max(r["filter_worst_ms"] for r in fast)},
         "unfiltered": {"seeds_leaving_S": sum(r["h_violations"] > 0 for r in base),
                        "h_violations": sum(r["h_violations"] for r in base), "min_h": min(r["min_h"] for r in base),

@@ -35,6 +35,7 @@ import copy
 import math
 import pathlib
 import time
+from typing import Iterable
 
 import numpy as np
 
@@ -224,12 +225,24 @@ def report(runs: list[dict], eps: float) -> dict:
     return result
 
 
+def first_kept(flights: Iterable[dict], key: str) -> list[dict]:
+    """A study's landings, each's loop object (``key``) dropped as the next finishes but the
+    first's (the figure's): kept, their plans would pile up in the study's heap, and the garbage
+    collector's passes over that heap would land in later landings' timings."""
+    runs: list[dict] = []
+    for r in flights:
+        if runs:
+            r[key] = None
+        runs.append(r)
+    return runs
+
+
 def rta_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds: int = 20,
                       t_max: float = T_MAX) -> dict:
     """Algorithm 4 landings over ``seeds`` winds; prints the recomputations of seed 0 and the
     per-seed checks, writes Figure 6.2 (seed 0)."""
     start = time.perf_counter()
-    runs = [fly(s, t_max) for s in range(seeds)]
+    runs = first_kept((fly(s, t_max) for s in range(seeds)), "_rta")
     result = report(runs, EPS)
     result["study_seconds"] = time.perf_counter() - start
     if plot:

@@ -35,7 +35,7 @@ from ..gp import GaussianProcess, GPBounds
 from ..models import world_frame_multirotor
 from ..rta import LQRReference, TrackingRTA
 from .rta_landing import (A_G, ERROR_CLIP, GRID, LAND, LS, NODES, OUTSIDE, SF, SIM_DT, SN, TARGET, WIND,
-                          _figure, hover_trim, node_mean, report, run_landing)
+                          _figure, first_kept, hover_trim, node_mean, report, run_landing)
 
 H0 = np.array([2.80494480741922, -1.65967058757266, -2.21529178685802, -2.41828274757721, -0.976879063072681,
                -2.89172701466510, -3.91337304908981, -3.33944976072828])
@@ -112,7 +112,7 @@ def rta_tv_landing_study(out: str | pathlib.Path = "out", plot: bool = True, see
     """Algorithm 5 landings over ``seeds`` time-varying winds; prints seed 0's recomputations and
     the per-seed checks, writes Figure 7.3 (seed 0)."""
     start = time.perf_counter()
-    runs = [fly(s, t_max) for s in range(seeds)]
+    runs = first_kept((fly(s, t_max) for s in range(seeds)), "_rta")
     result = {"time_decay": DECAY, "window": WINDOW, **report(runs, THRESHOLD)}
     result["study_seconds"] = time.perf_counter() - start
     if plot:

@@ -4,7 +4,8 @@ rta-tv-landing (ch. 7, eq. 7.41 tube with a time-varying GP) settings:
 `python benches/rta_bench.py [SEEDS]`. Prints median / worst over the recomputations of SEEDS
 landings (default 5), with and without the GP table updates (``Plan.table_seconds``), and, for a
 quieter number, 200 repeated replans from one state; the thesis quotes 0.08-0.2 s (ch. 6) and
-0.04 s (ch. 7) for reference + tube."""
+0.04 s (ch. 7) for reference + tube. Then the ASIF's filter steps (asif-landing, both methods) and
+its certificates' backup tubes of one landing replayed warm (the engine part, quietest)."""
 
 import sys
 import time
@@ -59,3 +60,33 @@ for method in ("validated", "rk4"):
           f"{np.median(t):.2f} ms, worst {t.max():.2f} ms; thesis ~10 ms: {10.0 / np.median(t):.1f}x; inputs tried "
           f"per step median {int(np.median(c))} (max {c.max()}); steps where u_des was certified at once: "
           f"{one.size}, median {np.median(one):.2f} ms")
+
+# the certificates' backup tubes (eq. 7.41 over the 0.5 s horizon) of landing 0 replayed warm, one
+# after another, five rounds: the engine part of a filter step without the simulation between
+import reachbox.rta.asif as AS  # noqa: E402
+
+for method in ("validated", "rk4"):
+    calls, tube_of = [], AS.feedback_tube
+
+    def recording(*a, **k):
+        calls.append((a, k))
+        return tube_of(*a, **k)
+
+    AS.feedback_tube = recording
+    try:
+        A.fly(0, t_max=4.0, method=method)
+    finally:
+        AS.feedback_tube = tube_of
+    rounds = []
+    for _ in range(5):
+        per = []
+        for a, k in calls:
+            t0 = time.perf_counter()
+            try:
+                tube_of(*a, **k)
+            except ValueError:  # (a candidate whose tube fails: the filter's "no certificate")
+                pass
+            per.append(time.perf_counter() - t0)
+        rounds.append(np.median(per))
+    print(f"  {method} backup tubes of landing 0 replayed ({len(calls)} tubes, 5 rounds): median per tube "
+          f"{np.median(rounds) * 1e6:.0f} us (rounds {min(rounds) * 1e6:.0f}-{max(rounds) * 1e6:.0f})")

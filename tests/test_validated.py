@@ -294,7 +294,8 @@ def mixed_ratio(system, box, **kw):
 
 # (face mode with the Jacobian-based embedding alone meets Jacobian entries of exactly [0, 0] in
 # the step check: the case that once recursed forever in `Band::scale`)
-@pytest.mark.parametrize("mode,embedding", [("box", "mixed-jacobian"), ("face", "mixed-jacobian"), ("face", "both")])
+@pytest.mark.parametrize("mode,embedding", [("box", "mixed-jacobian"), ("face", "mixed-jacobian"), ("box", "both"),
+                                            ("face", "both")])
 def test_mixed_jacobian_quadrotor_wind_table(mode, embedding, quadrotor):
     noise = 0.05
     tube, ratio = mixed_ratio(quadrotor, MT.QBOX, u=MT.QU, w=MT.wind_table(noise), dt=0.01, steps=100,

@@ -183,12 +183,15 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
         "min_h": min(r["min_h"] for r in runs),
         "landing_time_median": float(np.median([r["landing_time"] for r in runs if r["landed"]] or [math.nan])),
         "filter_median_ms": float(np.median(np.concatenate([r["_seconds"] for r in runs])) * 1e3),
+        # (the thesis's ~10 ms is an average)
+        "filter_mean_ms": float(np.mean(np.concatenate([r["_seconds"] for r in runs])) * 1e3),
         "filter_worst_ms": max(r["filter_worst_ms"] for r in runs),
         "thesis_filter_ms": 10.0,
         "rk4": {k: sum(r[k] for r in fast) for k in ("landed", "h_violations", "tube_escapes", "exhausted",
                                                       "modified", "backup_used", "filter_steps")}
         | {"worst_escape": max(r["worst_escape"] for r in fast), "min_h": min(r["min_h"] for r in fast),
            "filter_median_ms": float(np.median(np.concatenate([r["_seconds"] for r in fast])) * 1e3),
+           "filter_mean_ms": float(np.mean(np.concatenate([r["_seconds"] for r in fast])) * 1e3),
            "filter_worst_ms": max(r["filter_worst_ms"] for r in fast)},
         "unfiltered": {"seeds_leaving_S": sum(r["h_violations"] > 0 for r in base),
                        "h_violations": sum(r["h_violations"] for r in base), "min_h": min(r["min_h"] for r in base),
@@ -209,12 +212,14 @@ def asif_landing_study(out: str | pathlib.Path = "out", plot: bool = True, seeds
           f"{result['wind_outside_band']}, {result['exhausted']} exhausted certificates, "
           f"min h {result['min_h']:.3f}; input modified at {result['modified']} of {result['filter_steps']} filter "
           f"steps, backup followed at {result['backup_used']}; filter median {result['filter_median_ms']:.2f} ms, "
-          f"worst {result['filter_worst_ms']:.1f} ms (thesis ~10 ms)")
+          f"mean {result['filter_mean_ms']:.2f} ms, worst {result['filter_worst_ms']:.1f} ms "
+          f"(thesis ~10 ms on average)")
     f = result["rk4"]
     print(f"with RK4 tubes (method='rk4'): {f['landed']} / {seeds} landed, h < 0 at {f['h_violations']} steps, "
           f"{f['tube_escapes']} control instants outside the tube in force, {f['exhausted']} exhausted, min h "
           f"{f['min_h']:.3f}; modified at {f['modified']} of {f['filter_steps']}, backup at {f['backup_used']}; "
-          f"filter median {f['filter_median_ms']:.2f} ms, worst {f['filter_worst_ms']:.1f} ms")
+          f"filter median {f['filter_median_ms']:.2f} ms, mean {f['filter_mean_ms']:.2f} ms, "
+          f"worst {f['filter_worst_ms']:.1f} ms")
     print(f"unfiltered desired controller: {u['seeds_leaving_S']} / {seeds} seeds leave S (min h {u['min_h']:.2f}), "
           f"{u['landed']} land")
     result["study_seconds"] = time.perf_counter() - start

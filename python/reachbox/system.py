@@ -126,6 +126,13 @@ def _schedule(v: Any, k: int, steps: int, name: str, batch: bool) -> F64:
         f" or (B, {steps} or 1, {k})" if batch else ""))
 
 
+def _float64_pair(v: Any) -> bool:
+    """Is ``v`` a tuple of two float64 ndarrays of one shape (a control loop's box ends or interval
+    inputs, passed to the engine as they are: it checks them finite and ordered in one pass)?"""
+    return (type(v) is tuple and len(v) == 2 and type(v[0]) is np.ndarray and type(v[1]) is np.ndarray
+            and v[0].dtype == np.float64 and v[1].dtype == np.float64 and v[0].shape == v[1].shape)
+
+
 def _input_intervals(u: Any, m: int, steps: int, batch: bool = False) -> tuple[F64, F64]:
     """Inputs as (lo, hi) schedules: a point / sequence, a Box, or a tuple (lo, hi) of arrays."""
     if type(u) is np.ndarray and u.dtype == np.float64 and (
@@ -134,9 +141,7 @@ def _input_intervals(u: Any, m: int, steps: int, batch: bool = False) -> tuple[F
         # calls: the engine checks finiteness in one pass and names u as these checks do
         a = u.reshape(1, 1, m) if u.ndim == 1 else u.reshape(1, steps, m) if u.ndim == 2 else u
         return a, a
-    if (not batch and type(u) is tuple and len(u) == 2 and type(u[0]) is np.ndarray and type(u[1]) is np.ndarray
-            and u[0].dtype == np.float64 and u[1].dtype == np.float64 and u[0].shape == u[1].shape
-            and u[0].shape in ((m,), (steps, m))):
+    if not batch and _float64_pair(u) and u[0].shape in ((m,), (steps, m)):
         # an interval schedule of float64 arrays (a held law's widened inputs): finite and ordered
         # is checked in the engine too, in one pass
         rows = 1 if u[0].ndim == 1 else steps
@@ -823,9 +828,7 @@ class System:
     def _box_ends(self, box: Any) -> tuple[F64, F64]:
         """:meth:`_box`'s ends. A pair of float64 arrays of n entries (a control loop's boxes) is
         passed on as it is: the engine checks the initial box (finite, ordered) in one pass."""
-        if (type(box) is tuple and len(box) == 2 and type(box[0]) is np.ndarray and type(box[1]) is np.ndarray
-                and box[0].dtype == np.float64 and box[1].dtype == np.float64
-                and box[0].shape == (self.n,) and box[1].shape == (self.n,)):
+        if _float64_pair(box) and box[0].shape == (self.n,):
             return box
         b = self._box(box)
         return b.lower, b.upper

@@ -450,18 +450,28 @@ mod tests {
         )
     }
 
+    /// Uniform numbers in [0, 1) from a xorshift generator (reproducible, no dependency).
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// What `f` is known to be at `sigma = s`: its mean-value form from the midpoint, cut by its range.
+    fn known_at(f: &Fn1, s: f64) -> (f64, f64) {
+        let m = f.v.add(f.d.mul(Interval::point(s)));
+        (m.lo.max(f.r.lo), m.hi.min(f.r.hi))
+    }
+
     #[test]
     fn band_rules_bound_every_op_over_the_step() {
         // random moving intervals [a(s), b(s)] (a <= b for every s), every op: the op's interval
         // rule at each sampled s lies inside the band's ends at s, as far as the band knows them
         // (mean-value form from its value at 0, and its range)
-        let mut seed = 12345u64;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = uniform(12345);
         let mut checked = 0;
         for trial in 0..400 {
             let mk = |rnd: &mut dyn FnMut() -> f64| {
@@ -493,17 +503,13 @@ mod tests {
                     if !(exact.lo.is_finite() && exact.hi.is_finite()) {
                         continue;
                     }
-                    let at = |f: &Fn1| {
-                        let m = f.v.add(f.d.mul(Interval::point(s)));
-                        m.lo.max(f.r.lo)..=m.hi.min(f.r.hi)
-                    };
-                    let (lo, hi) = (at(&band.lo), at(&band.hi));
+                    let (lo, hi) = (known_at(&band.lo, s), known_at(&band.hi, s));
                     assert!(
-                        *lo.start() <= exact.lo + 1e-9,
+                        lo.0 <= exact.lo + 1e-9,
                         "{op:?} trial {trial} s {s}: lower end {lo:?} above {exact:?}"
                     );
                     assert!(
-                        *hi.end() >= exact.hi - 1e-9,
+                        hi.1 >= exact.hi - 1e-9,
                         "{op:?} trial {trial} s {s}: upper end {hi:?} below {exact:?}"
                     );
                     checked += 1;
@@ -518,18 +524,8 @@ mod tests {
         // a * [lo(s), hi(s)] for constants of every sign (zero and signed zeros too: a [0, 0]
         // Jacobian entry once recursed forever) against the product's interval rule at each s,
         // and never looser than the general band product with the constant as a band
-        let mut seed = 777u64;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = uniform(777);
         let consts = [(0.0, 0.0), (-0.0, 0.0), (-0.0, -0.0), (0.0, 2.0), (-2.0, 0.0), (-1.0, 3.0), (2.0, 2.0), (-3.0, -1.0), (0.5, 4.0), (-4.0, 0.25)];
-        let at = |f: &Fn1, s: f64| {
-            let m = f.v.add(f.d.mul(Interval::point(s)));
-            (m.lo.max(f.r.lo), m.hi.min(f.r.hi))
-        };
         let mut checked = 0;
         for trial in 0..300 {
             let c0 = 2.0 * rnd() - 1.0;
@@ -549,9 +545,9 @@ mod tests {
                             continue;
                         }
                         let exact = a.mul(xi);
-                        let (l, h) = (at(&scaled.lo, s).0, at(&scaled.hi, s).1);
+                        let (l, h) = (known_at(&scaled.lo, s).0, known_at(&scaled.hi, s).1);
                         assert!(l <= exact.lo + 1e-12 && h >= exact.hi - 1e-12, "a {a:?} trial {trial} s {s}: [{l}, {h}] misses {exact:?}");
-                        let (gl, gh) = (at(&general.lo, s).0, at(&general.hi, s).1);
+                        let (gl, gh) = (known_at(&general.lo, s).0, known_at(&general.hi, s).1);
                         assert!(l >= gl - 1e-9 && h <= gh + 1e-9, "a {a:?} trial {trial} s {s}: [{l}, {h}] looser than [{gl}, {gh}]");
                         checked += 1;
                     }

@@ -157,3 +157,26 @@ def test_table_4_1_runs_of_seed_0():
     assert opt["status"] == "goal", opt
     assert opt["betas"] and all(norm.cdf(bh) - norm.cdf(-bl) >= 0.2 - 1e-9 for bl, bh in opt["betas"])
     assert all(np.isfinite(r["cost"]) and r["cost"] > 0 for r in (pess, opt))
+
+
+def test_table_4_1_summary_and_the_codes_selection(tmp_path, monkeypatch):
+    """The study's table from given runs: means over the seeds where every strategy reached the
+    goal, and the thesis code's selection (the seeds where the oracle cost less than both Opt4 and
+    pessimism)."""
+    import reachbox.studies.optimistic as o
+
+    names = ["Pessimism", *(o.strategy_name(p) for p in o.LEVELS), "Oracle"]
+    costs = {0: dict.fromkeys(names, 50.0) | {"Oracle": 20.0},  # selected
+             1: dict.fromkeys(names, 50.0) | {"Oracle": 60.0},  # the oracle above Opt4: not selected
+             2: dict.fromkeys(names, 50.0) | {"Opt4": 10.0}}  # Opt4 below the oracle: not selected
+
+    def trial(seed):
+        return {n: {"status": "goal", "cost": c, "fallbacks": 0, "outside_predicted": 0, "step_seconds": [0.1]}
+                for n, c in costs[seed].items()}
+
+    monkeypatch.setattr(o, "trial", trial)
+    res = o.optimistic_mpc_study(tmp_path, plot=False, trials=3)
+    assert res["complete_seeds"] == 3 and res["strategies"]["Oracle"]["mean"] == pytest.approx(130 / 3)
+    sel = res["code_selection"]
+    assert sel["seeds"] == 1 and sel["means"]["Oracle"] == 20.0 and sel["means"]["Opt4"] == 50.0
+    assert res["best_optimistic"] == "Opt4" and res["best_optimistic_beats_pessimism"]

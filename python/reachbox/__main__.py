@@ -24,6 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--trials", type=int, default=None, help="Monte Carlo trials (studies with a campaign)")
     st.add_argument("--executor", default=None,
                     help="where a study's campaign runs: serial, process, thread or dask (a LocalCluster)")
+    st.add_argument("--overlap", default=None, choices=("area", "depth"),
+                    help="eq. 5.9's overlap measure (quantile studies; default: depth, the thesis code's)")
     d = sub.add_parser("demo", help="planar quadrotor tube: prints the final box, writes a PNG")
     d.add_argument("--out", default="out", help="directory for the figure (default: out)")
     d.add_argument("--trajectories", type=int, default=2000, help="Monte Carlo trajectories to check")
@@ -32,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, (_, doc) in sorted(STUDIES.items()):
             print(f"{name:24s} {doc}")
     elif args.cmd == "study":
-        options = {k: v for k, v in (("trials", args.trials), ("executor", args.executor)) if v is not None}
+        options = {k: v for k, v in (("trials", args.trials), ("executor", args.executor),
+                                                  ("overlap", args.overlap)) if v is not None}
         try:
             run(args.name, args.out, **options)
         except ValueError as e:

@@ -67,31 +67,57 @@ def _softmin2(a: F64, b: float, tau: float) -> tuple[F64, F64]:
     return v, 0.5 * (1.0 + np.tanh(0.5 * (b - a) / tau))
 
 
-def _overlap(lo: F64, hi: F64, glo: F64, ghi: F64, tau: float | None) -> tuple[F64, F64, F64]:
-    """Area of [lo, hi] x ... intersected with [glo, ghi] as a fraction of the box's area, per
-    box (rows of lo / hi over the overlap's dims), with its derivatives in lo and hi (exact
-    where the overlap is positive and the box is not on a kink; smooth with tau)."""
+#: the overlap measures of eq. 5.9's terms (``QuantileMPC(overlap=...)``)
+OVERLAPS = ("area", "depth")
+
+
+def _overlap(lo: F64, hi: F64, glo: F64, ghi: F64, tau: float | None,
+             kind: str = "area") -> tuple[F64, F64, F64]:
+    """Overlap of the boxes [lo, hi] (rows, over the overlap's dims) with [glo, ghi] as a fraction
+    of each box's area, with its derivatives in lo and hi (exact where the overlap is positive and
+    the box is not on a kink; smooth with tau).
+
+    ``kind="area"``: the intersection's area, per axis ``min(hi, ghi) - max(lo, glo)`` (a fraction
+    in [0, 1]). ``kind="depth"``: the thesis code's formula (kinbike_distribution_mpc.ipynb,
+    ``intersection``), per axis ``min(hi - glo, ghi - lo)``, the depth the box reaches into the set
+    from its nearer side: the intersection's length while neither interval holds the other, more
+    than the box's width when the box lies inside (the fraction then exceeds 1 and grows as the
+    box shrinks: about 25 per axis for a 0.02 box at the centre of a 1 m goal)."""
     w = hi - lo
-    if tau is None:
-        top, dtop = np.minimum(hi, ghi), (hi < ghi).astype(float)
-        bot, dbot = np.maximum(lo, glo), (lo > glo).astype(float)
-        ov = top - bot
-        pos = ov > 0
-        ln, dln = np.where(pos, ov, 0.0), pos.astype(float)
+    if kind == "area":
+        if tau is None:
+            top, dtop = np.minimum(hi, ghi), (hi < ghi).astype(float)
+            bot, dbot = np.maximum(lo, glo), (lo > glo).astype(float)
+            ov = top - bot
+            pos = ov > 0
+            ln, dln = np.where(pos, ov, 0.0), pos.astype(float)
+        else:
+            top, dtop = _softmin2(hi, ghi, tau)
+            nb, dnb = _softmin2(-lo, -glo, tau)  # max(lo, glo) = -min(-lo, -glo)
+            bot, dbot = -nb, dnb
+            ln, dln = _softplus(top - bot, tau)
+        dlen_lo, dlen_hi = -dln * dbot, dln * dtop
+    elif kind == "depth":
+        a, b = hi - glo, ghi - lo
+        if tau is None:
+            d, da = np.minimum(a, b), (a < b).astype(float)
+            pos = d > 0
+            ln, dln = np.where(pos, d, 0.0), pos.astype(float)
+        else:
+            d, da = _softmin2(a, b, tau)
+            ln, dln = _softplus(d, tau)
+        dlen_lo, dlen_hi = -dln * (1.0 - da), dln * da
     else:
-        top, dtop = _softmin2(hi, ghi, tau)
-        nb, dnb = _softmin2(-lo, -glo, tau)  # max(lo, glo) = -min(-lo, -glo)
-        bot, dbot = -nb, dnb
-        ln, dln = _softplus(top - bot, tau)
+        raise ValueError(f"overlap must be one of {OVERLAPS}, got {kind!r}")
     frac = np.prod(ln / w, axis=1)
-    # frac = prod_j ln_j / w_j: d / d lo_j = rest_j dln_j (-dbot_j) + frac / w_j and
-    # d / d hi_j = rest_j dln_j dtop_j - frac / w_j, rest_j = prod_{k != j} (ln_k / w_k) / w_j
+    # frac = prod_j ln_j / w_j: d / d lo_j = rest_j d ln_j / d lo_j + frac / w_j and
+    # d / d hi_j = rest_j d ln_j / d hi_j - frac / w_j, rest_j = prod_{k != j} (ln_k / w_k) / w_j
     # (no division by ln_j, which is 0 outside the set)
     rest = np.empty_like(ln)
     for j in range(ln.shape[1]):
         rest[:, j] = np.prod(np.delete(ln / w, j, axis=1), axis=1) / w[:, j]
-    dfl = rest * dln * (-dbot) + frac[:, None] / w
-    dfh = rest * dln * dtop - frac[:, None] / w
+    dfl = rest * dlen_lo + frac[:, None] / w
+    dfh = rest * dlen_hi - frac[:, None] / w
     return frac, dfl, dfh
 
 
@@ -116,6 +142,9 @@ class QuantileMPC:
     eq. 5.9: ``sum_rho sum_d a dist(C_d, C_goal) + b rho inter(B_d, goal) + c rho inter(B_d,
     unsafe)`` over the boxes B_d of every step (d = 0..D), ``inter`` the overlap area fraction
     over ``dims`` (two coordinates), ``dist`` the distance of the box centre to the goal's centre.
+    ``overlap``: ``"area"`` (default; the intersection's area) or ``"depth"`` (the thesis code's
+    formula, which exceeds 1 for a box inside the set and so rewards small boxes deep inside the
+    goal; Table 5.2's ordering comes from it; see :func:`_overlap`).
 
     ``goal`` and ``unsafe`` are ``(lower, upper)`` over ``dims``. The default integration is
     forward Euler without inflation: the thesis's discrete-time system ``x+ = x + dt f`` (for
@@ -128,7 +157,7 @@ class QuantileMPC:
                  unsafe: tuple[ArrayLike, ArrayLike], dims: Sequence[int] = (0, 1), a: float = 0.005,
                  b: float = -10.0, c: float = 10.0, steps_per_move: int = 1, method: str = "euler",
                  disturbance: str = "face", inflate: bool = False, tau: float = 0.02, solver: str = "L-BFGS-B",
-                 max_iter: int = 300, tol: float = 1e-9) -> None:
+                 max_iter: int = 300, tol: float = 1e-9, overlap: str = "area") -> None:
         if not isinstance(system, System):
             raise TypeError(f"system must be a reachbox.System, got {type(system).__name__}")
         self.system = system
@@ -157,6 +186,9 @@ class QuantileMPC:
             setattr(self, name, bx)
         if solver not in ("L-BFGS-B", "SLSQP"):
             raise ValueError(f"solver must be 'L-BFGS-B' or 'SLSQP', got {solver!r}")
+        if overlap not in OVERLAPS:
+            raise ValueError(f"overlap must be one of {OVERLAPS}, got {overlap!r}")
+        self.overlap = overlap
         if not (isinstance(tau, (int, float)) and tau > 0):
             raise ValueError(f"tau must be a positive number, got {tau!r}")
         self.dt, self.moves, self.spm = float(dt), int(moves), int(steps_per_move)
@@ -184,8 +216,8 @@ class QuantileMPC:
         L, H = lo[:, i], hi[:, i]
         e = 0.5 * (L + H) - self.goal.center
         r = np.sqrt((e * e).sum(axis=1) + 1e-18)
-        fg, gl, gh = _overlap(L, H, self.goal.lower, self.goal.upper, tau)
-        fu, ul_, uh_ = _overlap(L, H, self.unsafe.lower, self.unsafe.upper, tau)
+        fg, gl, gh = _overlap(L, H, self.goal.lower, self.goal.upper, tau, self.overlap)
+        fu, ul_, uh_ = _overlap(L, H, self.unsafe.lower, self.unsafe.upper, tau, self.overlap)
         parts = {"dist": float(r.sum()), "goal": float(fg.sum()), "unsafe": float(fu.sum())}
         J = self.a * parts["dist"] + self.b * rho * parts["goal"] + self.c * rho * parts["unsafe"]
         if dlo is None:

@@ -40,6 +40,10 @@ LEVELS = (0.5, 0.4, 0.3, 0.2, 0.1, 0.05, 0.01)
 THESIS = {"Pessimism": (140.97, 77.88), "Opt5": (144.72, 85.69), "Opt4": (136.20, 70.70), "Opt3": (136.34, 70.89),
           "Opt2": (124.44, 57.60), "Opt1": (136.50, 81.89), "Opt05": (139.72, 85.01), "Opt01": (140.21, 84.11),
           "Oracle": (51.65, None)}
+#: the thesis code's result files (multirotor/results/results_0-1.txt, 121 complete runs) before the
+#: selection of its collect_opt_results.m, which keeps a run only when the oracle cost less than
+#: both Opt4 and pessimism (113 runs: Table 4.1's 140.97 / 136.20 / 51.65): mean cost over all 121
+THESIS_ALL_RUNS = {"Pessimism": 139.80, "Opt4": 135.65, "Oracle": 64.45}
 X0 = np.array([-4.5, 0.0, 3.0, 0.0, 0.0, 0.0])
 GOAL_LO = np.array([-1.0, -8.0, 0.0, -8.0, -np.pi, -np.pi])
 GOAL_HI = np.array([1.0, 8.0, 10.0, 8.0, np.pi, np.pi])
@@ -219,6 +223,16 @@ def optimistic_mpc_study(out: str | pathlib.Path = "out", plot: bool = True, tri
         print(f"{n:10s}  {fmt(rr['mean'])} [{tm:6.2f}]  {fmt(rr['std'])}   {rr['reached']:3d}/{trials}   {rr['fallbacks']:5d}"
               f"      {rr['outside_predicted']:5d}            {1e3 * (rr['step_seconds']['median'] or 0):5.0f} / "
               f"{1e3 * (rr['step_seconds']['worst'] or 0):5.0f} ms")
+    # Table 4.1 as the thesis's code selected its runs: the seeds where the oracle cost less than
+    # both Opt4 and pessimism (8 of its 121 runs failed that: there its oracle averaged 245)
+    chosen = [r for r in complete if r["Oracle"]["cost"] < min(r["Opt4"]["cost"], r["Pessimism"]["cost"])]
+    selected = {"seeds": len(chosen),
+                "means": {n: float(np.mean([r[n]["cost"] for r in chosen])) if chosen else None for n in names},
+                "thesis_all_runs": THESIS_ALL_RUNS}
+    print(f"the code's selection (oracle below Opt4 and pessimism): {len(chosen)} of {len(complete)} seeds, means "
+          + ", ".join(f"{n} {v:.2f}" for n, v in selected["means"].items() if v is not None)
+          + "; the thesis's code over all its 121 runs: "
+          + ", ".join(f"{n} {v:.2f}" for n, v in THESIS_ALL_RUNS.items()))
     opt = {n: results[n]["mean"] for n in names if n.startswith("Opt") and results[n]["mean"] is not None}
     best = min(opt, key=opt.get) if opt else None
     res = {"trials": trials, "complete_seeds": len(complete), "strategies": results, "best_optimistic": best,
@@ -226,7 +240,7 @@ def optimistic_mpc_study(out: str | pathlib.Path = "out", plot: bool = True, tri
                                                    and opt[best] < results["Pessimism"]["mean"]),
            "oracle_far_below": bool(results["Oracle"]["mean"] is not None and results["Pessimism"]["mean"] is not None
                                     and results["Oracle"]["mean"] < 0.8 * min([results["Pessimism"]["mean"], *opt.values()])),
-           "campaign_seconds": mc.seconds, "runs": rows}
+           "code_selection": selected, "campaign_seconds": mc.seconds, "runs": rows}
     print(f"best optimistic level: {best}; beats pessimism: {res['best_optimistic_beats_pessimism']}; "
           f"oracle far below both: {res['oracle_far_below']}")
     res["study_seconds"] = time.perf_counter() - start

@@ -9,10 +9,14 @@ seeded campaign: per trial an initial state in the box and a friction mu from th
 obstacle hit: a sample with X > 5 (the code's rule; the obstacle is X [5, 6] x Y [-5, 5]).
 Soundness check: every trajectory whose mu lies in a level's bounds stays in that level's tube.
 
-Closed loop (Table 5.2): from x0 = [1, 2, 0, 0] (a box of +-0.005 around the measured state at
-every step), obstacle X [5, 6] x Y [-10, 10], the plan re-solved at every step (warm start: the
-previous plan shifted) and its first move applied to the true system, until the state is in the
-goal; per trial a friction mu from the density, the same for the three strategies.
+Closed loop (Table 5.2): from x0 = [1, 2, 0, 0] (a box of +-0.01 around the measured state at
+every step, the code's ``emb_buffer``), obstacle X [5, 6] x Y [-10, 10], the plan re-solved at
+every step (warm start: the previous plan shifted) and its first move applied to the true system,
+until the state is in the goal. Trial ``k``'s friction is the code's k-th draw (numpy's legacy
+generator seeded 269, mapped onto the density as its ``calculate_friction`` does), so the default
+10 trials are the thesis's 10 frictions; the same for the three strategies. Reported per
+strategy: the moves applied until the state is in the goal (the code prints its loop index at
+that point, one less: ``code_steps``) and the total ``|a|`` of the applied moves.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ U_BOUNDS = ([-10.0, -1.5], [10.0, 1.5])
 #: Table 5.1 (1000 runs): goal hits, obstacle hits, seconds per plan
 THESIS = {"Conservative": (580, 0, 162.0), "Reckless": (719, 256, 154.0), "Full": (651, 0, 527.0)}
 MPC_X0 = np.array([1.0, 2.0, 0.0, 0.0])
-MPC_HALF = 0.005
+MPC_HALF = 0.01
 MPC_UNSAFE = ([5.0, -10.0], [6.0, 10.0])
 MPC_MAX_STEPS = 40
 #: Table 5.2 (10 runs): steps to the goal, total acceleration, seconds per step
@@ -63,14 +67,37 @@ def level_bounds(rho: float) -> ConstantBounds:
     return ConstantBounds([MU_LOWER[k]], [MU_UPPER[k]])
 
 
-def planner(levels: tuple[float, ...], unsafe=UNSAFE, **solver: Any) -> QuantileMPC:
+#: the studies' overlap measure: the thesis code's (``QuantileMPC(overlap="depth")``, more than the
+#: area for a box inside the set). Tables 5.1-5.2 come from it: with the exact area (``"area"``)
+#: Reckless, not Full, needs the fewest closed-loop moves (10.9 / 12.8 / 13.2 for Reckless / Full /
+#: Conservative on the code's 10 frictions) and its one-shot plan hits the obstacle in 6 of 1000
+#: trials instead of 58 (thesis 256)
+OVERLAP = "depth"
+
+
+def planner(levels: tuple[float, ...], unsafe=UNSAFE, overlap: str = OVERLAP, **solver: Any) -> QuantileMPC:
     return QuantileMPC(_model(), levels, [level_bounds(r) for r in levels], dt=DT, moves=MOVES, u_bounds=U_BOUNDS,
-                       goal=GOAL, unsafe=unsafe, **solver)
+                       goal=GOAL, unsafe=unsafe, overlap=overlap, **solver)
 
 
 #: the closed loop's solver settings: warm-started steps need fewer iterations (the same steps to
 #: the goal as tol 1e-9 / 300 iterations in 4 frictions, a third of the time)
 MPC_SOLVER = {"tol": 1e-7, "max_iter": 100}
+
+
+#: the code's seed for Table 5.2's frictions (``np.random.seed(269); fr = np.random.rand(10)``)
+MPC_FRICTION_SEED = 269
+
+
+def code_friction(k: int) -> float:
+    """Table 5.2's k-th friction as the thesis's code drew it: the k-th uniform draw r of numpy's
+    legacy generator seeded 269, ``0.2 + 0.4 (2r - 1)`` above r = 0.5 and ``0.2 + 0.1 (2r - 1)``
+    below (the density of eq. 5.13: half the mass on [0.1, 0.2], half on (0.2, 0.6])."""
+    if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 0:
+        raise ValueError(f"k must be an integer >= 0, got {k!r}")
+    r = float(np.random.RandomState(MPC_FRICTION_SEED).rand(int(k) + 1)[-1])
+    f = 2.0 * (r - 0.5)
+    return 0.2 + (0.4 if f > 0 else 0.1) * f
 
 
 def draw_mu(rng: np.random.Generator) -> float:
@@ -112,14 +139,15 @@ def trial(seed: int, plans: dict[str, list], tubes: dict[str, dict]) -> dict[str
 
 
 def quantile_oneshot_study(out: str | pathlib.Path = "out", plot: bool = True, trials: int = 1000,
-                           executor: Any = "serial") -> dict:
+                           executor: Any = "serial", overlap: str = OVERLAP) -> dict:
     """Table 5.1: the three plans, their solve times, and ``trials`` Monte Carlo runs of each (a
-    campaign through ``executor``: "serial", "process", "dask", an Executor or a dask Client)."""
+    campaign through ``executor``: "serial", "process", "dask", an Executor or a dask Client);
+    ``overlap``: eq. 5.9's overlap measure (:data:`OVERLAP`)."""
     start = time.perf_counter()
     box0 = Box(*BOX0)
     plans, results = {}, {}
     for name, levels in STRATEGIES.items():
-        r = planner(levels).solve(box0)
+        r = planner(levels, overlap=overlap).solve(box0)
         plans[name] = r
         results[name] = {"levels": list(levels), "cost": r.cost, "plan_seconds": r.time, "iterations": r.iterations,
                          "status": r.status, "cost_evaluations": r.evaluations, "u": r.u,
@@ -131,7 +159,7 @@ def quantile_oneshot_study(out: str | pathlib.Path = "out", plot: bool = True, t
     rows = list(mc.ok.values())
     if mc.errors or len(rows) != trials:
         raise RuntimeError(f"quantile-oneshot: {len(mc.errors)} trials failed: {list(mc.errors.items())[:1]}")
-    print(f"Table 5.1 ({trials} Monte Carlo runs of each one-shot plan; thesis in brackets):")
+    print(f"Table 5.1 ({trials} Monte Carlo runs of each one-shot plan, overlap {overlap!r}; thesis in brackets):")
     print("strategy      goal hits        obstacle hits (X > 5)   in the obstacle box   tube escapes   plan time")
     for name in STRATEGIES:
         g = sum(r[f"{name}_goal"] for r in rows)
@@ -143,7 +171,7 @@ def quantile_oneshot_study(out: str | pathlib.Path = "out", plot: bool = True, t
                              thesis={"goal_hits": tg, "obstacle_hits": to, "plan_seconds": tt})
         print(f"{name:12s}  {g:4d} [{tg:4d}]      {o:4d} [{to:4d}]              {ob:4d}                 {esc:4d}        "
               f"{results[name]['plan_seconds']:.2f} s [{tt:.0f} s]  ({results[name]['iterations']} iterations)")
-    res = {"trials": trials, "strategies": results, "campaign_seconds": mc.seconds,
+    res = {"trials": trials, "overlap": overlap, "strategies": results, "campaign_seconds": mc.seconds,
            "ordering": {
                "reckless_most_goals": results["Reckless"]["goal_hits"] >= max(results["Full"]["goal_hits"],
                                                                                results["Conservative"]["goal_hits"]),
@@ -196,11 +224,13 @@ def _in(box: tuple, X: float, Y: float) -> bool:
     return bool(box[0][0] <= X <= box[1][0] and box[0][1] <= Y <= box[1][1])
 
 
-def mpc_run(levels: tuple[float, ...], mu: float, x0: np.ndarray = MPC_X0, max_steps: int = MPC_MAX_STEPS) -> dict:
+def mpc_run(levels: tuple[float, ...], mu: float, x0: np.ndarray = MPC_X0, max_steps: int = MPC_MAX_STEPS,
+            overlap: str = OVERLAP) -> dict:
     """One closed loop of the multi-quantile MPC against the true (Euler) system with friction
-    ``mu``: steps to the goal (None if not reached), the applied accelerations, the solve
-    times, obstacle hits, and the true states outside the first move's predicted boxes."""
-    mpc = planner(levels, MPC_UNSAFE, **MPC_SOLVER)
+    ``mu``: the moves applied until the state is in the goal (None if not reached), the total
+    ``|a|`` of those moves, the solve times, obstacle hits, and the true states outside the first
+    move's predicted boxes."""
+    mpc = planner(levels, MPC_UNSAFE, overlap, **MPC_SOLVER)
     sys_ = _model()
     x, warm = np.asarray(x0, dtype=float), None
     states, accel, secs, outside = [x], [], [], 0
@@ -219,7 +249,7 @@ def mpc_run(levels: tuple[float, ...], mu: float, x0: np.ndarray = MPC_X0, max_s
             kk = LEVELS.index(rho)
             if MU_LOWER[kk] <= mu <= MU_UPPER[kk]:
                 outside += int(((x_next < r.tubes.lower[j, 1]) | (x_next > r.tubes.upper[j, 1])).any())
-        accel.append(float(u[0]))
+        accel.append(abs(float(u[0])))
         warm = np.vstack([r.u[1:], np.zeros((1, r.u.shape[1]))])
         x = x_next
         states.append(x)
@@ -232,28 +262,32 @@ def mpc_run(levels: tuple[float, ...], mu: float, x0: np.ndarray = MPC_X0, max_s
             "outside_predicted": outside, "states": xs}
 
 
-def mpc_trial(seed: int) -> dict[str, Any]:
-    """One Table 5.2 instance: a friction from the density, the three strategies' closed loops."""
-    mu = draw_mu(np.random.default_rng(10_000 + seed))
+def mpc_trial(seed: int, overlap: str = OVERLAP) -> dict[str, Any]:
+    """One Table 5.2 instance: the code's friction number ``seed`` (:func:`code_friction`), the three
+    strategies' closed loops."""
+    mu = code_friction(seed)
     out: dict[str, Any] = {"mu": mu}
     for name, levels in STRATEGIES.items():
-        r = mpc_run(levels, mu)
+        r = mpc_run(levels, mu, overlap=overlap)
         out[name] = {k: v for k, v in r.items() if k != "states"}
         out[name]["path"] = r["states"][:, :2].tolist()
     return out
 
 
 def quantile_mpc_study(out: str | pathlib.Path = "out", plot: bool = True, trials: int = 10,
-                       executor: Any = "serial") -> dict:
-    """Table 5.2: ``trials`` closed loops of each strategy (a campaign through ``executor``)."""
+                       executor: Any = "serial", overlap: str = OVERLAP) -> dict:
+    """Table 5.2: ``trials`` closed loops of each strategy (a campaign through ``executor``);
+    ``overlap``: eq. 5.9's overlap measure (:data:`OVERLAP`)."""
     start = time.perf_counter()
-    mc = campaign.run(mpc_trial, range(trials), executor=executor, progress=False, name="quantile-mpc")
+    planner((1.0,), MPC_UNSAFE, overlap)  # a bad overlap fails here, not in every trial
+    mc = campaign.run(functools.partial(mpc_trial, overlap=overlap), range(trials), executor=executor, progress=False,
+                      name="quantile-mpc")
     if mc.errors or len(mc.ok) != trials:
         raise RuntimeError(f"quantile-mpc: {len(mc.errors)} trials failed: {list(mc.errors.items())[:1]}")
     rows = list(mc.ok.values())
     results = {}
-    print(f"Table 5.2 ({trials} closed loops per strategy; thesis in brackets):")
-    print("strategy      reached  steps to goal   total acceleration   step time median / worst   obstacle hits  "
+    print(f"Table 5.2 ({trials} closed loops per strategy, overlap {overlap!r}; thesis in brackets):")
+    print("strategy      reached  moves (code's count) [thesis]   total |a|   step time median / worst   obstacle hits  "
           "outside predicted")
     for name in STRATEGIES:
         runs = [r[name] for r in rows]
@@ -261,6 +295,8 @@ def quantile_mpc_study(out: str | pathlib.Path = "out", plot: bool = True, trial
         secs = [s for r in runs for s in r["step_seconds"]]
         ts, ta, tt = THESIS_MPC[name]
         results[name] = {"reached": len(reached), "steps_mean": float(np.mean(reached)) if reached else None,
+                         # the code's count: its loop index when the goal is reached (moves - 1)
+                         "code_steps_mean": float(np.mean(reached)) - 1.0 if reached else None,
                          "total_acceleration_mean": float(np.mean([r["total_acceleration"] for r in runs])),
                          "step_seconds": {"median": float(np.median(secs)), "worst": float(np.max(secs)),
                                           "mean": float(np.mean(secs))},
@@ -268,14 +304,15 @@ def quantile_mpc_study(out: str | pathlib.Path = "out", plot: bool = True, trial
                          "outside_predicted": sum(r["outside_predicted"] for r in runs),
                          "thesis": {"steps": ts, "total_acceleration": ta, "step_seconds": tt}}
         rr = results[name]
-        print(f"{name:12s}  {rr['reached']:3d}/{trials}   {rr['steps_mean'] or float('nan'):5.1f} [{ts:4.1f}]    "
+        print(f"{name:12s}  {rr['reached']:3d}/{trials}   {rr['steps_mean'] or float('nan'):5.1f} "
+              f"({(rr['code_steps_mean'] if rr['code_steps_mean'] is not None else float('nan')):4.1f}) [{ts:4.1f}]    "
               f"{rr['total_acceleration_mean']:7.2f} [{ta:6.2f}]      {1e3 * rr['step_seconds']['median']:6.0f} / "
               f"{1e3 * rr['step_seconds']['worst']:5.0f} ms [{tt:.1f} s]   {rr['obstacle_hits']:5d}          "
               f"{rr['outside_predicted']:5d}")
     steps = {n: results[n]["steps_mean"] for n in STRATEGIES}
-    res = {"trials": trials, "strategies": results, "campaign_seconds": mc.seconds,
-           "full_fewest_steps": all(steps["Full"] is not None and (steps[n] is None or steps["Full"] <= steps[n])
-                                    for n in STRATEGIES),
+    res = {"trials": trials, "overlap": overlap, "strategies": results, "campaign_seconds": mc.seconds,
+           "full_fewest_steps": all(steps["Full"] is not None and (steps[n] is None or steps["Full"] < steps[n])
+                                    for n in STRATEGIES if n != "Full"),
            "obstacle_hits": sum(results[n]["obstacle_hits"] for n in STRATEGIES),
            "runs": rows}
     print(f"Full needs the fewest steps: {res['full_fewest_steps']}; obstacle hits {res['obstacle_hits']}")

@@ -69,7 +69,7 @@ def level_bounds(rho: float) -> ConstantBounds:
 
 #: the studies' overlap measure: the thesis code's (``QuantileMPC(overlap="depth")``, more than the
 #: area for a box inside the set). Tables 5.1-5.2 come from it: with the exact area (``"area"``)
-#: Reckless, not Full, needs the fewest closed-loop moves (10.9 / 12.8 / 13.2 for Reckless / Full /
+#: Reckless, not Full, needs the fewest closed-loop moves (10.9 / 12.8 / 13.1 for Reckless / Full /
 #: Conservative on the code's 10 frictions) and its one-shot plan hits the obstacle in 6 of 1000
 #: trials instead of 58 (thesis 256)
 OVERLAP = "depth"

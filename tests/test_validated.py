@@ -294,8 +294,10 @@ def mixed_ratio(system, box, **kw):
 
 # (face mode with the Jacobian-based embedding alone meets Jacobian entries of exactly [0, 0] in
 # the step check: the case that once recursed forever in `Band::scale`)
-@pytest.mark.parametrize("mode,embedding", [("box", "mixed-jacobian"), ("face", "mixed-jacobian"), ("box", "both"),
-                                            ("face", "both")])
+PAIRS = [(mode, embedding) for embedding in ("mixed-jacobian", "both") for mode in MODES]
+
+
+@pytest.mark.parametrize("mode,embedding", PAIRS)
 def test_mixed_jacobian_quadrotor_wind_table(mode, embedding, quadrotor):
     noise = 0.05
     tube, ratio = mixed_ratio(quadrotor, MT.QBOX, u=MT.QU, w=MT.wind_table(noise), dt=0.01, steps=100,
@@ -305,11 +307,12 @@ def test_mixed_jacobian_quadrotor_wind_table(mode, embedding, quadrotor):
                0.01)
 
 
-def test_mixed_jacobian_bicycle(bike):
+@pytest.mark.parametrize("mode,embedding", PAIRS)
+def test_mixed_jacobian_bicycle(mode, embedding, bike):
     u = maneuver(np.arange(100) * 0.01)
     lo, hi = np.array([-2.0]), np.array([2.0])
     tube, ratio = mixed_ratio(bike, MT.BBOX, u=u, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100,
-                              embedding="mixed-jacobian")
+                              disturbance=mode, embedding=embedding)
     assert (ratio >= 1 - 1e-9).all() and (ratio < 1.02).all(), ratio
 
     def f(x, u, w, t):
@@ -320,8 +323,8 @@ def test_mixed_jacobian_bicycle(bike):
     check_loop(tube, f, 4, 2, 1, None, MT.BBOX, u, MT.signals(lo, hi, 100 * S.FINE), 0.01, seed=1)
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_mixed_jacobian_lqr_closed_loop(mode):
+@pytest.mark.parametrize("mode,embedding", PAIRS)
+def test_mixed_jacobian_lqr_closed_loop(mode, embedding):
     """The LQR closed loop of eq. 6.17 with its wind table (test_mixed_tubes): a tube that grows
     ~1.7x per 0.1 s, where the bounds over each step's hull cost most (<= 1.12x RK4's width)."""
     K = MT.lqr_gain()
@@ -334,7 +337,7 @@ def test_mixed_jacobian_lqr_closed_loop(mode):
     dt, steps = 0.01, 60
     xr, ur = MT.lqr_reference(model, box.center, K, lambda zz: 0.5 * np.sin(2 * zz), dt, steps)
     tube, ratio = mixed_ratio(model, box, u=ur, w=table, dt=dt, steps=steps, disturbance=mode,
-                              embedding="mixed-jacobian", feedback=K, reference=xr)
+                              embedding=embedding, feedback=K, reference=xr)
     assert (ratio >= 1 - 1e-9).all() and (ratio < 1.12).all(), ratio
     f_true = MT.body_frame(lambda zz: 0.5 * rb.sin(2 * zz))
     check_loop(tube, f_true, 5, 2, 1, K, box, ur, MT.signals([-noise], [noise], steps * S.FINE), dt, seed=2)

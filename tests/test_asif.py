@@ -4,6 +4,8 @@ inside the safety set on the winds where the desired controller alone leaves it,
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -47,10 +49,6 @@ def test_certificate_contains_every_trajectory_and_keeps_it_in_the_safety_set():
     N, h = 2000, 0.005
     extreme = np.arange(N) < N // 2
     x = np.tile(x0, (N, 1))
-    periods = [(cert.first.step_lower[0], cert.first.step_upper[0], 0.0, asif.period)]
-    times = cert.backup.times
-    periods += [(cert.backup.step_lower[j], cert.backup.step_upper[j], times[j], times[j + 1])
-                for j in range(len(times) - 1)]
     t, s = 0.0, None
     worst_h = np.inf
     for k in range(int(round(cert.t_end / h))):
@@ -69,12 +67,36 @@ def test_certificate_contains_every_trajectory_and_keeps_it_in_the_safety_set():
         k4 = rhs(t + h, x + h * k3)
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         t = (k + 1) * h
-        lo, hi = next((lo, hi) for lo, hi, a, b in periods if a - 1e-9 <= t <= b + 1e-9)
+        if t < asif.period - 1e-9:  # inside the held period: its one step's enclosure
+            lo, hi = cert.first.step_lower[0], cert.first.step_upper[0]
+        else:  # the backup tube's box at t (its samples every 0.05 s, its step enclosures between)
+            lo, hi = cert.backup.enclosure_at(t)
         assert np.all(x >= lo) and np.all(x <= hi), f"a trajectory left the certificate's tube at t = {t}"
         worst_h = min(worst_h, float(A.SAFE.h(x).min()))
     assert worst_h >= 0
     # the certificate's own margin is a lower bound of what the trajectories reached
     assert cert.margin <= worst_h
+
+
+def test_enclosure_at_reads_samples_and_step_hulls():
+    asif, _ = learned_asif()
+    x0 = np.array([0.25, 0.6, 5.0, -0.8, 0.1])
+    back = asif._search(0.0, x0, A.desired(x0)).backup
+    t = back.times
+    for k in (0, 3, len(t) - 1):  # a sample time: its box (also a hair off it)
+        for tt in (t[k], t[k] * (1 + 1e-12)):
+            lo, hi = back.enclosure_at(tt)
+            assert (lo == back.lower[k]).all() and (hi == back.upper[k]).all()
+    lo, hi = back.enclosure_at(0.5 * (t[2] + t[3]))  # between: the validated step's enclosure
+    assert (lo == back.step_lower[2]).all() and (hi == back.step_upper[2]).all()
+    assert (lo <= np.minimum(back.lower[2], back.lower[3])).all()
+    # without step enclosures (an rk4 tube): the hull of the two samples
+    rk = dataclasses.replace(back, step_lower=None, step_upper=None)
+    lo, hi = rk.enclosure_at(0.5 * (t[2] + t[3]))
+    assert (lo == np.minimum(back.lower[2], back.lower[3])).all() and (hi == np.maximum(back.upper[2], back.upper[3])).all()
+    for bad in (t[0] - 0.01, t[-1] + 0.01):
+        with pytest.raises(ValueError, match="outside the tube's times"):
+            back.enclosure_at(bad)
 
 
 def test_filter_modifies_an_input_that_would_leave_the_safety_set():

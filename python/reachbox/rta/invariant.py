@@ -138,6 +138,26 @@ class TubeView:
         idx = np.flatnonzero(ok)
         return int(idx[0]) if idx.size else None
 
+    def enclosure_at(self, t: float) -> tuple[F64, F64]:
+        """The box the tube holds every trajectory in at time ``t``: the sample's box at a sample
+        time (to 1e-9 relative), else the hull over the step around ``t`` (a validated tube's step
+        enclosure ``step_lower`` / ``step_upper``; otherwise the hull of the two samples, which is
+        not a proof between samples). ``t`` outside the tube's times: ValueError."""
+        t = float(t)
+        times = self.times
+        tol = 1e-9 * max(1.0, abs(t))
+        if not (times[0] - tol <= t <= times[-1] + tol):
+            raise ValueError(f"t = {t} is outside the tube's times [{times[0]}, {times[-1]}]")
+        k = int(np.searchsorted(times, t))  # the first sample at or after t
+        for j in (k - 1, k):
+            if 0 <= j < times.shape[0] and abs(times[j] - t) <= tol:
+                return self.lower[j], self.upper[j]
+        j = k - 1  # the step from sample j to j + 1
+        step_lower = getattr(self, "step_lower", None)
+        if step_lower is not None:
+            return step_lower[j], self.step_upper[j]
+        return np.minimum(self.lower[j], self.lower[j + 1]), np.maximum(self.upper[j], self.upper[j + 1])
+
     def box_at(self, t: ArrayLike, step_of: float | None = None) -> tuple[F64, F64]:
         """The tube's ends at times ``t`` (scalar or (N,)), linear between samples: (..., n)."""
         k, a = self.reference.segment(t, step_of)

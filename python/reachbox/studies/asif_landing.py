@@ -111,9 +111,10 @@ def fly(seed: int, t_max: float = T_MAX, filtered: bool = True, method: str = "v
                 c = asif.certificate
                 if c is not None and c.t + 1e-12 < t <= c.t_end + 1e-12:
                     # the state inside the tube of the certificate in force until now (its held
-                    # period's end box, or its backup tube's sample at t)
-                    k = int(round((t - c.backup.times[0]) / c.backup.reference.dt))
-                    out = max(float((c.backup.lower[k] - x).max()), float((x - c.backup.upper[k]).max()))
+                    # period's end box, or its backup tube's box at t: a sample, or the enclosure
+                    # of the step around t when the backup's dt is not the period)
+                    lo_t, hi_t = c.backup.enclosure_at(t)
+                    out = max(float((lo_t - x).max()), float((x - hi_t).max()))
                     escapes += out > 0
                     worst_escape = max(worst_escape, out)
                 # the wind against the GP's band here (the certificates assume it inside)

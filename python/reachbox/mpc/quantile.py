@@ -143,8 +143,8 @@ class QuantileMPC:
     unsafe)`` over the boxes B_d of every step (d = 0..D), ``inter`` the overlap area fraction
     over ``dims`` (two coordinates), ``dist`` the distance of the box centre to the goal's centre.
     ``overlap``: ``"area"`` (default; the intersection's area) or ``"depth"`` (the thesis code's
-    formula, which exceeds 1 for a box inside the set and so rewards small boxes deep inside the
-    goal; Table 5.2's ordering comes from it; see :func:`_overlap`).
+    formula, with which the thesis's tables were computed: it exceeds 1 for a box inside the set
+    and so rewards small boxes deep inside the goal; see :func:`_overlap`).
 
     ``goal`` and ``unsafe`` are ``(lower, upper)`` over ``dims``. The default integration is
     forward Euler without inflation: the thesis's discrete-time system ``x+ = x + dt f`` (for

@@ -68,10 +68,11 @@ def level_bounds(rho: float) -> ConstantBounds:
 
 
 #: the studies' overlap measure: the thesis code's (``QuantileMPC(overlap="depth")``, more than the
-#: area for a box inside the set). Tables 5.1-5.2 come from it: with the exact area (``"area"``)
-#: Reckless, not Full, needs the fewest closed-loop moves (10.9 / 12.8 / 13.1 for Reckless / Full /
-#: Conservative on the code's 10 frictions) and its one-shot plan hits the obstacle in 6 of 1000
-#: trials instead of 58 (thesis 256)
+#: area for a box inside the set), with which Tables 5.1-5.2 were computed. With the exact area
+#: (``"area"``) Reckless's one-shot plan hits the obstacle in 6 of 1000 trials instead of 58 (thesis
+#: 256) and Reckless needs the fewest closed-loop moves (10.9 / 12.8 / 13.1 for Reckless / Full /
+#: Conservative on the code's 10 frictions); with the depth the three need about the same (14.4 /
+#: 14.1 / 14.1; thesis, its count + 1: 14.9 / 13.3 / 17.2)
 OVERLAP = "depth"
 
 

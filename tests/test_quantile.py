@@ -157,6 +157,10 @@ def test_closed_loop_study_on_the_codes_frictions():
         assert st["code_steps_mean"] == pytest.approx(st["steps_mean"] - 1)
         assert 0 < st["total_acceleration_mean"] <= 10.0 * st["steps_mean"]  # |a| <= 10 per move
     assert sorted(r["mu"] for r in res["runs"]) == sorted(q.code_friction(k) for k in range(10))
+    for n, v in res["full_minus"].items():  # the paired comparison is the runs'
+        d = [r["Full"]["steps"] - r[n]["steps"] for r in res["runs"]]
+        assert v["mean_difference"] == pytest.approx(np.mean(d)) and v["fewer"] + v["same"] + v["more"] == 10
+        assert v["fewer"] == sum(x < 0 for x in d) and v["standard_error"] >= 0
 
 
 def test_closed_loop_frictions_are_the_codes_draws():

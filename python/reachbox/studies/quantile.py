@@ -22,6 +22,7 @@ that point, one less: ``code_steps``) and the total ``|a|`` of the applied moves
 from __future__ import annotations
 
 import functools
+import math
 import pathlib
 import time
 from typing import Any
@@ -316,7 +317,22 @@ def quantile_mpc_study(out: str | pathlib.Path = "out", plot: bool = True, trial
                                     for n in STRATEGIES if n != "Full"),
            "obstacle_hits": sum(results[n]["obstacle_hits"] for n in STRATEGIES),
            "runs": rows}
-    print(f"Full needs the fewest steps: {res['full_fewest_steps']}; obstacle hits {res['obstacle_hits']}")
+    # Full against each other strategy, paired by friction: the moves' mean difference and its
+    # standard error (10 trials cannot separate strategies < 0.5 moves apart)
+    paired = {}
+    for n in STRATEGIES:
+        if n == "Full":
+            continue
+        d = np.array([r["Full"]["steps"] - r[n]["steps"] for r in rows
+                      if r["Full"]["steps"] is not None and r[n]["steps"] is not None], dtype=float)
+        paired[n] = {"mean_difference": float(d.mean()) if d.size else None,
+                     "standard_error": float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else None,
+                     "fewer": int((d < 0).sum()), "same": int((d == 0).sum()), "more": int((d > 0).sum())}
+    res["full_minus"] = paired
+    print(f"Full needs the fewest steps: {res['full_fewest_steps']}; obstacle hits {res['obstacle_hits']}; Full's moves "
+          "minus, paired by friction: " + ", ".join(
+              f"{n} {v['mean_difference']:+.2f} (se {v['standard_error'] if v['standard_error'] is not None else float('nan'):.2f}; "
+              f"fewer in {v['fewer']}, more in {v['more']})" for n, v in paired.items() if v["mean_difference"] is not None))
     res["study_seconds"] = time.perf_counter() - start
     if plot:
         res["figure"] = str(_mpc_figure(rows[0], pathlib.Path(out)))

@@ -1,7 +1,7 @@
 """Multi-quantile tubes and MPC (thesis ch. 5): nested levels give nested tubes (Proposition 2),
 each level's tube holds the true runs whose friction lies in its bounds, the cost's gradient is
 the finite differences' (for both overlap measures), the one-shot study reproduces Table 5.1's
-ordering and the closed loop Table 5.2's."""
+ordering, and the closed loops on the code's frictions reach the goal safely."""
 
 from __future__ import annotations
 
@@ -74,8 +74,8 @@ def test_overlap_fractions():
     # around the set (2 / 3 per axis), 0 apart
     frac, dl, dh = _overlap(lo, hi, glo, ghi, None, "depth")
     assert np.allclose(frac, [0.5, 0.0, 2.25, 4.0 / 9.0])
-    # the inner box: (hi - glo) / (hi - lo) per axis (hi - glo < ghi - lo there only for ties: both
-    # are 0.75, the kink; off it, moved up by 0.05): d/dhi = (lo - glo) / w^2 per axis, times the other's
+    # a box inside, off the kink in x (ghi - lo = 0.7 < hi - glo = 0.8): fx = (ghi - lo) / w, so
+    # d fx / d lo = -1 / w + fx / w, times the y factor (y sits on the kink: both depths 0.75)
     lo2, hi2 = np.array([[0.3, 0.25]]), np.array([[0.8, 0.75]])
     frac, dl, dh = _overlap(lo2, hi2, glo, ghi, None, "depth")
     fx, fy = (ghi[0] - lo2[0, 0]) / 0.5, 0.75 / 0.5  # x: ghi - lo = 0.7 < hi - glo = 0.8
@@ -148,7 +148,8 @@ def test_closed_loop_study_on_the_codes_frictions():
     # Table 5.2's setting (the code's 10 frictions and overlap measure): every closed loop reaches
     # the goal, nobody hits the obstacle or leaves a predicted box whose bounds hold mu; the
     # code's step count is ours minus one. (The thesis's ordering, Full fewest, is not asserted:
-    # here the three need 13.9-14.4 moves and rounding-level changes swap Full and Conservative.)
+    # on these 10 frictions Full ties Conservative, and rounding-level changes swap them; over 100
+    # frictions Full needs 0.16 +- 0.07 moves fewer, BENCHMARKS.md.)
     res = q.quantile_mpc_study(plot=False)
     assert res["overlap"] == "depth" and res["obstacle_hits"] == 0
     for name in q.STRATEGIES:

@@ -42,6 +42,10 @@ def test_certificate_contains_every_trajectory_and_keeps_it_in_the_safety_set():
     asif, _ = learned_asif()
     x0 = np.array([0.25, 0.6, 5.0, -0.8, 0.1])
     u_des = A.desired(x0)
+    # certificates from nearby states first: the one checked starts from their slack hints
+    for dy in (0.02, -0.02, 0.01):
+        asif._search(0.0, x0 + [dy, 0, 0, 0, 0], u_des)
+    assert len(asif._hints) == asif.steps
     cert = asif._search(0.0, x0, u_des)
     assert cert is not None, "the study's filter certifies this state"
     gp = asif.means.parts[0][2]
@@ -172,6 +176,8 @@ def test_asif_bad_input():
         ImplicitASIF(**{**ok, "method": "euler"})
     with pytest.raises(TypeError, match="backup_target"):
         ImplicitASIF(**{**ok, "backup_target": 3.0})
+    with pytest.raises(TypeError, match="slack_hints"):
+        ImplicitASIF(**{**ok, "slack_hints": "yes"})
     with pytest.raises(TypeError, match="ParabolicSafeSet"):
         ImplicitASIF(**{**ok, "safe": lambda x: x[2]})
     with pytest.raises(ValueError, match="safe.dims"):

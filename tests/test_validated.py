@@ -343,6 +343,49 @@ def test_mixed_jacobian_lqr_closed_loop(mode, embedding):
     check_loop(tube, f_true, 5, 2, 1, K, box, ur, MT.signals([-noise], [noise], steps * S.FINE), dt, seed=2)
 
 
+def test_slack_hints_over_a_sequence_of_closed_loop_tubes():
+    """``hints=rb.SlackHints()`` carried over the LQR loop's tubes from five nearby boxes at 0.05 s
+    steps (the ASIF's backup setting): each hinted tube holds 10^3 true closed-loop trajectories
+    (step enclosures included), and after the first they make about half the checks of their cold
+    twins and are no wider."""
+    K = MT.lqr_gain()
+    model = rb.System(MT.body_frame(None), n=5, m=2, p=1)
+    z = np.linspace(-10, 10, 401)
+    noise = 0.05
+    margin = 0.5 * (z[1] - z[0]) + noise
+    table = rb.GridBounds([rb.GridTable("x2", z, 0.5 * np.sin(2 * z) - margin, 0.5 * np.sin(2 * z) + margin)])
+    f_true = MT.body_frame(lambda zz: 0.5 * rb.sin(2 * zz))
+    dt, steps = 0.05, 8
+    hints = rb.SlackHints()
+    assert len(hints) == 0 and hints.checks == 0 and "SlackHints" in repr(hints)
+    cold_checks, warm_checks = 0, 0
+    for i in range(5):
+        box = rb.Box.from_center([0.5 + 0.01 * i, 0.0, 1.0, 0.0, 0.1], [0.02, 0.02, 0.02, 0.02, 0.01])
+        xr, ur = MT.lqr_reference(model, box.center, K, lambda zz: 0.5 * np.sin(2 * zz), dt, steps)
+        kw = dict(u=ur, w=table, dt=dt, steps=steps, embedding="mixed-jacobian", feedback=K, reference=xr, method=V)
+        fresh = rb.SlackHints()
+        cold = model.reach(box, hints=fresh, **kw)
+        warm = model.reach(box, hints=hints, **kw)
+        assert len(hints) == steps
+        if i:
+            cold_checks += fresh.checks
+            warm_checks += hints.checks
+        # (measured: 0.80-0.94x, the cold tube's first slacks overshoot; not a property of hints)
+        assert (widths(warm) <= 1.05 * widths(cold)).all(), widths(warm) / widths(cold)
+        check_loop(warm, f_true, 5, 2, 1, K, box, ur, MT.signals([-noise], [noise], steps * S.FINE), dt, count=1_000,
+                   seed=i)
+    assert warm_checks <= 0.6 * cold_checks, (warm_checks, cold_checks)  # (measured 34 against 76)
+    hints.clear()
+    assert len(hints) == 0
+    # hints belong to validated mixed-Jacobian tubes
+    with pytest.raises(ValueError, match="hints apply"):
+        model.reach(box, u=ur, w=table, dt=dt, steps=steps, method=V, hints=hints)
+    with pytest.raises(ValueError, match="hints apply"):
+        model.reach(box, hints=hints, **{**kw, "method": "rk4"})
+    with pytest.raises(TypeError, match="hints must be"):
+        model.reach(box, hints=object(), **kw)
+
+
 def test_mixed_jacobian_random_systems_with_feedback():
     for k, s, K, box, lo, hi, u in MT.random_feedback_problems(18):
         tube = s.reach(box, u=u, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=100, disturbance=MODES[k % 2],

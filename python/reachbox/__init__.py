@@ -30,8 +30,11 @@ globals().update({_name: getattr(_trace, _name) for _name in OP_FUNCTIONS})
 
 __version__ = _core.__version__
 
+#: the validated method's slack hints carried between similar tubes (see :meth:`System.reach`)
+SlackHints = _core.SlackHints
+
 __all__ = [
-    "Box", "System", "Tube", "TubeBatch", "ConstantBounds", "GridBounds", "GridTable", "LinearCoord",
+    "Box", "System", "Tube", "TubeBatch", "SlackHints", "ConstantBounds", "GridBounds", "GridTable", "LinearCoord",
     *OP_FUNCTIONS, "OP_FUNCTIONS", "clip", "param",
     "d_sin", "d_cos", "d_mul", "recorded_steps", "result_limit", "set_result_limit", "ResultTooLarge",
     "__version__",

@@ -722,7 +722,7 @@ class System:
               embedding: EmbeddingKind = "natural", reference: ArrayLike | None = None,
               feedback: ArrayLike | None = None, order: ArrayLike | None = None,
               sensitivity: bool | Collection[str] = False, hold: int = 1, record: Record = "all",
-              progress: Progress = None) -> Tube:
+              progress: Progress = None, hints: _core.SlackHints | None = None) -> Tube:
         """Box tube from ``box`` over ``steps`` steps of ``dt``.
 
         ``disturbance="box"`` bounds w over the whole box (Theorem 1, eq. 2.7); ``"face"`` over
@@ -769,6 +769,14 @@ class System:
         (with feedback, the natural one sees the inputs ``u + K (X - x_r)`` over the box).
         The tube is sound for any reference; one near the middle of the set keeps it tight.
 
+        ``hints``: a :class:`reachbox.SlackHints` carried from call to call by a loop that
+        computes similar validated tubes one after another (``method="validated"`` with
+        ``embedding="mixed-jacobian"`` or ``"both"``; e.g. a safety filter's certificates): each
+        step's proof starts from the slack and step halving the same step needed in the last call
+        that used these hints, and leaves its own (on the ASIF's backup tubes about a third fewer
+        checks). What is proven does not change; the slack found can, so the boxes can differ in
+        their last digits from a call without hints (or with other hints).
+
         ``sensitivity=True`` (natural embedding, point inputs) also returns the derivatives of every
         box end: ``tube.dlower_du`` / ``dupper_du`` (steps + 1, n, steps, m) w.r.t. each held input
         value (a constant ``u`` counts as one value per step), ``dlower_dx0`` / ``dupper_dx0``
@@ -807,9 +815,11 @@ class System:
                 raise ValueError("sensitivity=True is available for embedding='natural' only")
             return self._reach_sensitivity(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                            hold, wrt)
+        if hints is not None and (embedding == "natural" or method != "validated"):
+            raise ValueError("hints apply to method='validated' with embedding='mixed-jacobian' or 'both'")
         if embedding != "natural" or reference is not None or feedback is not None or order is not None:
             return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
-                                     embedding, reference, feedback, order)
+                                     embedding, reference, feedback, order, hints=hints)
         lo, hi = self._box_ends(box)
         return self._reach(lo[None], hi[None], u, w, dt, steps, method, disturbance, substeps, t0,
                            inflate, params, False, None, record, progress)
@@ -875,13 +885,16 @@ class System:
     def _reach_mixed(self, box: Any, u: Any, w: Any, dt: float, steps: int, method: Method,
                      disturbance: DisturbanceMode, substeps: int, t0: float, inflate: bool,
                      params: Mapping[str, float] | None, embedding: Any, reference: Any, feedback: Any,
-                     order: Any, stop: float | None = None, piece: int | None = None) -> Tube:
+                     order: Any, stop: float | None = None, piece: int | None = None,
+                     hints: _core.SlackHints | None = None) -> Tube:
         if not isinstance(embedding, str):
             raise TypeError(f"embedding must be a string, one of {', '.join(map(repr, EMBEDDINGS))}")
         if embedding not in EMBEDDINGS:
             raise ValueError(f"unknown embedding {embedding!r}: expected one of {', '.join(map(repr, EMBEDDINGS))}")
         if embedding == "natural":
             raise ValueError("reference, feedback and order belong to embedding='mixed-jacobian' or 'both'")
+        if hints is not None and not isinstance(hints, _core.SlackHints):
+            raise TypeError(f"hints must be a reachbox.SlackHints, got {type(hints).__name__}")
         lo, hi = self._box_ends(box)
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         ul, uh = _input_intervals(u, self.m, steps)
@@ -906,7 +919,7 @@ class System:
             np.ascontiguousarray(lo), np.ascontiguousarray(hi), np.ascontiguousarray(ul[0]),
             np.ascontiguousarray(uh[0]), core, self._params.vector(params), dt, steps,
             substeps, method, disturbance, t0, bool(inflate), k, None if order is None else self._order(order),
-            np.ascontiguousarray(ref), embedding == "both", stop, piece)
+            np.ascontiguousarray(ref), embedding == "both", stop, piece, hints)
         times, inner_t, kept = _tube_times(t0, dt, L.shape[0] - 1, substeps)
         tube = _built(Tube, L, U, times, IL, IU, inner_t, method, disturbance, kept, embedding, R)
         if steps_hull is not None:

@@ -220,7 +220,7 @@ fn mixed_tubes(c: &mut Criterion) {
     let mut g = c.benchmark_group("mixed-jacobian tube, body-frame quadrotor, 1000 Euler steps");
     g.sample_size(20);
     g.bench_function("mixed-jacobian", |b| {
-        b.iter(|| reach_mixed(&emb, None, black_box(&lo), &hi, Reference::From(&xr0), &inputs, &spec, None, Watch::idle()).unwrap())
+        b.iter(|| reach_mixed(&emb, None, black_box(&lo), &hi, Reference::From(&xr0), &inputs, &spec, None, Watch::idle(), None).unwrap())
     });
     g.bench_function("natural (same problem, open loop)", |b| {
         b.iter(|| reach(&nat, black_box(&lo), &hi, &inputs, &spec).unwrap())

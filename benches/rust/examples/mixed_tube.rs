@@ -17,7 +17,7 @@ fn main() {
     let spec = ReachSpec { dt: 0.01, steps: 1000, substeps: 0, method: Method::Euler, t0: 0.0, inflate: false, record: Record::All };
     let mut w = 0.0;
     for _ in 0..count {
-        let t = reach_mixed(&emb, None, &lo, &hi, Reference::From(&xr0), &Inputs::constant(&u, &u), &spec, None, Watch::idle()).unwrap();
+        let t = reach_mixed(&emb, None, &lo, &hi, Reference::From(&xr0), &Inputs::constant(&u, &u), &spec, None, Watch::idle(), None).unwrap();
         w += t.tube.upper[5000] - t.tube.lower[5000];
     }
     println!("{w}");

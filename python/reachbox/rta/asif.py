@@ -44,6 +44,7 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._core import SlackHints
 from ..gp import GPBounds
 from ..system import DisturbanceMode, System
 from .feedback import FeedbackTube, current_model, feedback_tube
@@ -120,7 +121,11 @@ class ImplicitASIF:
     tubes and checks S on the hulls of consecutive boxes, as :class:`~reachbox.mpc.TubeMPC` does
     by default: several times faster, not a proof between samples. ``keep``: how many
     certificates (``history``) and log entries (``log``) to keep, the newest (default None: all;
-    a long-running loop should bound them)."""
+    a long-running loop should bound them). ``slack_hints`` (validated): each backup tube's steps
+    start their proofs from the slack the same steps of the last backup tube needed
+    (:class:`reachbox.SlackHints`): about half the checks and no looser on the ch. 7.5.3 landings;
+    the certificates then depend on the filter's history as well as on its inputs (each is proven
+    all the same)."""
 
     system: System
     bounds: GPBounds
@@ -136,6 +141,7 @@ class ImplicitASIF:
     backup_target: Callable[[F64], ArrayLike] | None = None
     method: str = "validated"
     keep: int | None = None
+    slack_hints: bool = True
     certificate: Certificate | None = field(default=None, init=False)
     #: every certificate made, in order (the figure's tubes)
     history: list[Certificate] = field(default_factory=list, init=False)
@@ -174,9 +180,14 @@ class ImplicitASIF:
         if self.method not in ("validated", "rk4"):
             raise ValueError(f"method must be 'validated' or 'rk4', got {self.method!r}")
         self.keep = checked_keep(self.keep)
+        if not isinstance(self.slack_hints, bool):
+            raise TypeError(f"slack_hints must be True or False, got {self.slack_hints!r}")
         if self.backup_target is not None and not callable(self.backup_target):
             raise TypeError("backup_target must be a callable x -> target state, or None")
         self.means = GPMeans(self.bounds)
+        # the backup tubes' slack hints: each certificate's backup tube starts its steps' proofs
+        # where the last one's ended (validated; a third fewer checks, the same proofs)
+        self._hints = SlackHints() if self.slack_hints else None
         self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
         self._calls = 0  # certify() calls (the log's "candidates" per filter step)
         self._tv = self.means.time_varying
@@ -230,7 +241,7 @@ class ImplicitASIF:
         try:
             ref = self.backup.generate(c, t0=t1, dt=self.dt, steps=self.steps, w_mean=self.means, target=target)
             back = feedback_tube(model, ref, self.backup.K, w, x0=(lo, hi), disturbance=self.disturbance,
-                                 method=self.method)
+                                 method=self.method, hints=self._hints)
         except ValueError:
             return None
         m2 = _margin(self.safe, back)

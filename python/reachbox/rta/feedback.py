@@ -73,7 +73,8 @@ def current_model(system: System, means: GPMeans, cache: dict) -> System:
 def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: Any, *, x0: Any = None,
                   params: dict | None = None, disturbance: DisturbanceMode = "face", method: Method = "rk4",
                   inflate: bool = True, stop: float | None = None, hold: float | None = None,
-                  rounds: int = 6, rate: ArrayLike | None = None, piece: int | None = None) -> FeedbackTube:
+                  rounds: int = 6, rate: ArrayLike | None = None, piece: int | None = None,
+                  hints: Any = None) -> FeedbackTube:
     """The eq. 7.41 tube of ``model`` (typically :func:`with_means`) from the box ``x0`` (default the
     point ``reference.x[0]``) around ``reference`` under ``u = u_r + K (x - x_r)``, the residual
     disturbances bounded by ``residual``; ``stop=eps`` ends it (and its reference) at the first
@@ -92,7 +93,8 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
 
     ``piece=k``: ``residual`` is a list of bounds, one per piece of k steps (the last may be
     shorter), each holding over its piece (ch. 7: the residual table at the piece's end); one
-    engine call for the whole tube."""
+    engine call for the whole tube. ``hints``: a :class:`reachbox.SlackHints` for
+    ``method="validated"`` (see :meth:`reachbox.System.reach`)."""
     K = np.asarray(K, dtype=np.float64)
     if stop is not None and not (np.isfinite(stop) and stop > 0):
         raise ValueError(f"stop must be a positive number (eps) or None, got {stop}")
@@ -109,7 +111,8 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
         u = reference.u if delta is None else (reference.u - delta, reference.u + delta)
         tube = model._reach_mixed(box, u, residual, reference.dt, reference.steps, method, disturbance, 0,
                                   float(reference.times[0]), inflate, params, "mixed-jacobian", reference.x, K, None,
-                                  stop=None if stop is None else float(stop), piece=piece)
+                                  stop=None if stop is None else float(stop), piece=piece,
+                                  hints=hints if method == "validated" else None)
         k = tube.lower.shape[0] - 1
         ref = reference if k == reference.steps else Reference(reference.times[: k + 1], reference.x[: k + 1],
                                                                reference.u[:k])

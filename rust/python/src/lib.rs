@@ -35,6 +35,7 @@ use tape::PyTape;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTape>()?;
+    m.add_class::<tape::PySlackHints>()?;
     m.add_class::<PyBounds>()?;
     m.add_class::<PyCoord>()?;
     m.add_class::<PyTable>()?;

@@ -23,6 +23,44 @@ use crate::pool;
 use crate::watch;
 
 /// A compiled model tape.
+/// The validated method's slack hints carried between similar tubes (the core's
+/// `integrate::validated::SlackHints`): `reachbox.SlackHints`.
+#[pyclass(name = "SlackHints", module = "reachbox._core", frozen)]
+#[derive(Default)]
+pub struct PySlackHints {
+    pub(crate) hints: Mutex<integrate::validated::SlackHints>,
+}
+
+#[pymethods]
+impl PySlackHints {
+    #[new]
+    fn new() -> PySlackHints {
+        PySlackHints::default()
+    }
+
+    /// The number of (micro-)steps holding a hint.
+    fn __len__(&self) -> usize {
+        self.hints.lock().map(|h| h.len()).unwrap_or(0)
+    }
+
+    /// The step checks the last tube that used these hints made.
+    #[getter]
+    fn checks(&self) -> usize {
+        self.hints.lock().map(|h| h.checks).unwrap_or(0)
+    }
+
+    /// Forget every hint (the next tube starts cold).
+    fn clear(&self) {
+        if let Ok(mut h) = self.hints.lock() {
+            h.clear();
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!("SlackHints({} steps)", self.__len__())
+    }
+}
+
 #[pyclass(name = "Tape", module = "reachbox._core", frozen)]
 pub(crate) struct PyTape {
     tape: Arc<Tape>,
@@ -567,7 +605,7 @@ impl PyTape {
     /// `stop` as many rows as were integrated (see the core's `reach_mixed`). `bounds` a list with
     /// `piece` steps each: the tube in pieces, each with its bounds (the core's
     /// `reach_mixed_pieces`; a given reference, no `natural`).
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural, stop=None, piece=None))]
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, feedback, order, reference, natural, stop=None, piece=None, hints=None))]
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn reach_mixed<'py>(
         &self,
@@ -591,6 +629,7 @@ impl PyTape {
         natural: bool,
         stop: Option<f64>,
         piece: Option<usize>,
+        hints: Option<Bound<'py, PySlackHints>>,
     ) -> PyResult<(Arr2<'py>, Arr2<'py>, Arr3<'py>, Arr3<'py>, Arr2<'py>, Option<(Arr2<'py>, Arr2<'py>)>)> {
         use reachbox_core::embed::mixed::MixedEmbedding;
         use reachbox_core::integrate::mixed::{reach_mixed, reach_mixed_pieces, Reference};
@@ -623,21 +662,28 @@ impl PyTape {
         }
         // (a mixed-Jacobian step costs about n + m + p natural ones)
         let ns = watch::estimate_ns(&tape, n + m + tape.p(), steps, substeps + 1, watch::SINGLE_NS);
+        let hints = hints.as_ref().map(|h| h.get());
         let res = watch::run(py, ns, None, steps, |w| -> Result<_, String> {
+            // (one tube at a time per hints object: a second thread waits here)
+            let mut guard = match hints {
+                Some(h) => Some(h.hints.lock().map_err(|_| "the slack hints were poisoned by a panic".to_string())?),
+                None => None,
+            };
+            let hints = guard.as_deref_mut();
             if every != usize::MAX {
                 let embs = pieces
                     .iter()
                     .map(|b| MixedEmbedding::new(&tape, b, &params, mode, k.as_deref(), order.as_deref()))
                     .collect::<Result<Vec<_>, _>>()?;
                 let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
-                return reach_mixed_pieces(&embs, every, &xl, &xh, &rv, &inputs, &spec, stop, w).map_err(|e| e.to_string());
+                return reach_mixed_pieces(&embs, every, &xl, &xh, &rv, &inputs, &spec, stop, w, hints).map_err(|e| e.to_string());
             }
             let bounds = &pieces[0];
             let emb = MixedEmbedding::new(&tape, bounds, &params, mode, k.as_deref(), order.as_deref())?;
             let nat = if natural { Some(self.embedding_for(&tape, bounds, &params, mode)?) } else { None };
             let reference = if rr == 1 { Reference::From(&rv) } else { Reference::Given(&rv) };
             let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
-            reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop, w).map_err(|e| e.to_string())
+            reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop, w, hints).map_err(|e| e.to_string())
         })?;
         let mut t = res.map_err(verr)?;
         let rows = t.reference.len() / n.max(1);

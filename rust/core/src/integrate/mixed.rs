@@ -4,7 +4,7 @@
 
 use super::band::{Band, Fn1};
 use super::step::*;
-use super::validated::{check_substeps, prove_step, NaturalCheck, StepCheck, Validator};
+use super::validated::{check_substeps, prove_step, HintSlots, NaturalCheck, SlackHints, StepCheck, Validator};
 use super::*;
 use crate::deriv::jacobian::{self, Scratch};
 use crate::embed::mixed::{MixedEmbedding, MixedWorkspace};
@@ -340,7 +340,8 @@ impl StepCheck for MixedCheck<'_, '_> {
 /// given, intersected into the field. Steps, sub-steps, the `inflate` widening and the errors are
 /// those of [`reach`]. With `stop = Some(eps)` the integration ends at the first sample at which
 /// an end of the box is `eps` or more from the reference (kept as the last row; the tube and its
-/// reference are then shorter than `steps`).
+/// reference are then shorter than `steps`). `hints`: the validated method's [`SlackHints`] (read
+/// and updated; ignored by the other methods).
 #[allow(clippy::too_many_arguments)]
 pub fn reach_mixed(
     emb: &MixedEmbedding,
@@ -352,6 +353,28 @@ pub fn reach_mixed(
     spec: &ReachSpec,
     stop: Option<f64>,
     watch: &Watch,
+    hints: Option<&mut SlackHints>,
+) -> Result<MixedTube, ReachError> {
+    let hints = hints.map(|h| {
+        h.checks = 0;
+        h
+    });
+    reach_mixed_at(emb, natural, x0_lo, x0_hi, reference, inputs, spec, stop, watch, hints.map(|hints| HintSlots { hints, offset: 0 }))
+}
+
+/// [`reach_mixed`] with its hints at an offset (a piece of a longer tube).
+#[allow(clippy::too_many_arguments)]
+fn reach_mixed_at(
+    emb: &MixedEmbedding,
+    natural: Option<&Embedding>,
+    x0_lo: &[f64],
+    x0_hi: &[f64],
+    reference: Reference,
+    inputs: &Inputs,
+    spec: &ReachSpec,
+    stop: Option<f64>,
+    watch: &Watch,
+    hints: Option<HintSlots>,
 ) -> Result<MixedTube, ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
@@ -385,7 +408,7 @@ pub fn reach_mixed(
         }
     }
     if spec.method == Method::Validated {
-        return reach_mixed_validated(emb, natural, x0_lo, x0_hi, tr, inputs, spec, stop, watch);
+        return reach_mixed_validated(emb, natural, x0_lo, x0_hi, tr, inputs, spec, stop, watch, hints);
     }
     let mut field = MixedField::new(emb, natural);
     field.own = integrated;
@@ -454,7 +477,7 @@ pub fn reach_mixed(
 /// its piece's end), each from the last box of the one before: the tube (and, validated, its step
 /// enclosures) of the whole `spec.steps`, stopped as [`reach_mixed`] stops. Piece `i` starts at
 /// `t0 + (i every) dt`, as a separate call from there would; errors name the step of the whole
-/// tube.
+/// tube. `hints` as for [`reach_mixed`], indexed by the whole tube's steps.
 #[allow(clippy::too_many_arguments)]
 pub fn reach_mixed_pieces(
     embs: &[MixedEmbedding],
@@ -466,8 +489,12 @@ pub fn reach_mixed_pieces(
     spec: &ReachSpec,
     stop: Option<f64>,
     watch: &Watch,
+    mut hints: Option<&mut SlackHints>,
 ) -> Result<MixedTube, ReachError> {
     let n = x0_lo.len();
+    if let Some(h) = hints.as_deref_mut() {
+        h.checks = 0;
+    }
     if every == 0 || embs.len() != spec.steps.div_ceil(every).max(1) {
         return Err(ReachError::Args(format!(
             "{} pieces of {every} steps do not make the {} steps (give one bounds per piece, the last may be shorter)",
@@ -492,7 +519,8 @@ pub fn reach_mixed_pieces(
         let rows = if inputs.rows == 1 { 0..m } else { from * m..(from + steps) * m };
         let part_inputs = Inputs { lo: &inputs.lo[rows.clone()], hi: &inputs.hi[rows], rows: if inputs.rows == 1 { 1 } else { steps }, m };
         let tr = &reference[from * n..(from + steps + 1) * n];
-        let part = reach_mixed(emb, None, &end[..n], &end[n..], Reference::Given(tr), &part_inputs, &part_spec, stop, watch)
+        let slots = hints.as_deref_mut().map(|hints| HintSlots { hints, offset: from });
+        let part = reach_mixed_at(emb, None, &end[..n], &end[n..], Reference::Given(tr), &part_inputs, &part_spec, stop, watch, slots)
             .map_err(|e| e.after(from))?;
         let done = part.tube.lower.len() / n - 1;
         end[..n].copy_from_slice(&part.tube.lower[done * n..]);
@@ -534,6 +562,7 @@ fn reach_mixed_validated(
     spec: &ReachSpec,
     stop: Option<f64>,
     watch: &Watch,
+    mut hints: Option<HintSlots>,
 ) -> Result<MixedTube, ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
@@ -554,7 +583,7 @@ fn reach_mixed_validated(
         let tk = pt(spec.t0).add(pt(k as f64).mul(pt(spec.dt)));
         val.check.line(&tr[k * n..(k + 1) * n], &tr[(k + 1) * n..(k + 2) * n], tk, spec.dt);
         let tube = &mut out.tube;
-        prove_step(&mut val, spec, k, &u, &mut s, &mut next, &mut piece, &mut hull, |jm, b| tube.record_inner(b, n, k, jm, spec))?;
+        prove_step(&mut val, spec, k, &u, &mut s, &mut next, &mut piece, &mut hull, hints.as_mut(), |jm, b| tube.record_inner(b, n, k, jm, spec))?;
         let row = (k + 1) * n..(k + 2) * n;
         out.tube.lower[row.clone()].copy_from_slice(&s[..n]);
         out.tube.upper[row].copy_from_slice(&s[n..]);
@@ -600,14 +629,14 @@ mod tests {
         let mut widths = vec![];
         for mode in [DisturbanceMode::Box, DisturbanceMode::Face] {
             let emb = MixedEmbedding::new(tape, bounds, &[], mode, Some(&k), None).unwrap();
-            let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, Watch::idle()).unwrap();
+            let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, Watch::idle(), None).unwrap();
             widths.push(t.tube.upper[steps] - t.tube.lower[steps]);
         }
         // eq. 7.41: w = -x + d
         let tape = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Neg(0), Add(4, 2), Add(3, 5)], vec![6], 1, 1, 1, 0).unwrap();
         let bounds = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);
         let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
-        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, Watch::idle()).unwrap();
+        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, Watch::idle(), None).unwrap();
         let tight = t.tube.upper[steps] - t.tube.lower[steps];
         let exact_730 = 2.5 * 2f64.exp() - 2.0;
         let exact_741 = 2.0 - 1.5 * (-2f64).exp();
@@ -623,23 +652,65 @@ mod tests {
         assert!((0..=steps).all(|j| t.tube.lower[j] <= xr[j] && xr[j] <= t.tube.upper[j]));
         // integrated alongside from 5 it follows x_r' = u_r (held over each step): the left
         // Riemann sum of -5 e^-t, 0.0217 below 5 e^-2 at t = 2
-        let own = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::From(&[5.0]), &inputs, &spec, None, Watch::idle()).unwrap();
+        let own = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::From(&[5.0]), &inputs, &spec, None, Watch::idle(), None).unwrap();
         let riemann: f64 = 5.0 + ur.iter().map(|v| 0.01 * v).sum::<f64>();
         assert!((own.reference[steps] - riemann).abs() < 1e-9, "{} vs {riemann}", own.reference[steps]);
         // stopped where the eq. 7.30 tube first reaches 1 from the reference (its width 2.5 e^t - 2)
         let emb = MixedEmbedding::new(&tape730, &bounds730, &[], DisturbanceMode::Box, Some(&k), None).unwrap();
-        let cut = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, Some(1.0), Watch::idle()).unwrap();
+        let cut = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, Some(1.0), Watch::idle(), None).unwrap();
         let rows = cut.tube.lower.len();
         assert!(rows < steps + 1 && cut.reference.len() == rows);
         assert!(xr[rows - 1] - cut.tube.lower[rows - 1] >= 1.0 || cut.tube.upper[rows - 1] - xr[rows - 1] >= 1.0);
         assert!(cut.tube.upper[rows - 2] - xr[rows - 2] < 1.0 && xr[rows - 2] - cut.tube.lower[rows - 2] < 1.0);
         let stopped = Watch::new(false);
         stopped.stop();
-        let r = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, &stopped);
+        let r = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec, None, &stopped, None);
         assert!(matches!(r, Err(ReachError::Interrupted)));
         let every = ReachSpec { record: Record::Every(3), ..spec };
-        let r = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &every, None, Watch::idle());
+        let r = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &every, None, Watch::idle(), None);
         assert!(matches!(r, Err(ReachError::Args(_))), "keeps every box");
+    }
+
+    /// A stiff closed loop at large steps (a pendulum under `u = u_r + K (x - x_r)`, K = (-40,
+    /// -12), 0.05 s steps: the ASIF's backup tubes' setting), ten tubes from nearby boxes one after
+    /// another: with slack hints fewer checks after the first, every box close to the cold tube's
+    /// (both proven; the slack found differs) and holding the reference.
+    #[test]
+    fn slack_hints_save_checks_on_a_stiff_loop() {
+        let ops = vec![X(0), X(1), U(0), W(0), Sin(0), Const(-4.0), Mul(5, 4), Add(6, 2), Add(7, 3)];
+        let tape = Tape::new(ops, vec![1, 8], 2, 1, 1, 0).unwrap();
+        let bounds = Bounds::constant(&[Interval { lo: -0.05, hi: 0.05 }]);
+        let k = [-40.0, -12.0];
+        let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
+        let spec = ReachSpec { dt: 0.05, steps: 10, substeps: 0, method: Method::Validated, t0: 0.0, inflate: false, record: Record::All };
+        let u = [0.0];
+        let inputs = Inputs { lo: &u, hi: &u, rows: 1, m: 1 };
+        let mut hints = SlackHints::new();
+        let (mut cold_checks, mut warm_checks, mut ratio, mut worst) = (0, 0, vec![], 0.0f64);
+        for i in 0..10 {
+            let c = [0.6 + 0.01 * i as f64, -0.2];
+            let (lo, hi) = ([c[0] - 0.02, c[1] - 0.02], [c[0] + 0.02, c[1] + 0.02]);
+            let mut fresh = SlackHints::new();
+            let cold = reach_mixed(&emb, None, &lo, &hi, Reference::From(&c), &inputs, &spec, None, Watch::idle(), Some(&mut fresh)).unwrap();
+            let warm = reach_mixed(&emb, None, &lo, &hi, Reference::From(&c), &inputs, &spec, None, Watch::idle(), Some(&mut hints)).unwrap();
+            if i > 0 {
+                cold_checks += fresh.checks;
+                warm_checks += hints.checks;
+            }
+            assert_eq!(cold.reference, warm.reference);
+            let last = cold.tube.lower.len() - 2;
+            ratio.push((warm.tube.upper[last] - warm.tube.lower[last]) / (cold.tube.upper[last] - cold.tube.lower[last]));
+            for j in 0..cold.tube.lower.len() {
+                let w = cold.tube.upper[j] - cold.tube.lower[j];
+                worst = worst.max((warm.tube.lower[j] - cold.tube.lower[j]).abs().max((warm.tube.upper[j] - cold.tube.upper[j]).abs()) / w);
+                let r = cold.reference[j];
+                assert!(warm.tube.lower[j] <= r && r <= warm.tube.upper[j]);
+            }
+        }
+        // (here: 127 cold, 100 with hints; every box within 1.9 % of its width, final widths
+        // 0.995-1.0x: the slack found differs, not what is proven)
+        assert!(100 * warm_checks <= 85 * cold_checks, "checks: cold {cold_checks}, with hints {warm_checks}");
+        assert!(worst < 0.03 && ratio.iter().all(|r| (r - 1.0).abs() < 0.03), "{worst} {ratio:?}");
     }
 
     /// The validated option on the same example: eq. 7.41's tube holds the exact one (in closed
@@ -657,7 +728,7 @@ mod tests {
         let tape = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Neg(0), Add(4, 2), Add(3, 5)], vec![6], 1, 1, 1, 0).unwrap();
         let bounds = Bounds::constant(&[Interval { lo: -1.0, hi: 1.0 }]);
         let emb = MixedEmbedding::new(&tape, &bounds, &[], DisturbanceMode::Face, Some(&k), None).unwrap();
-        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(Method::Validated), None, Watch::idle()).unwrap();
+        let t = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(Method::Validated), None, Watch::idle(), None).unwrap();
         assert_eq!(t.tube.step_lower.len(), steps);
         // the exact tube: with e = x - x_r(t) (x_r the chord on each step, slope s_k),
         // e' = (u_r - s_k) - e + d, so each end moves as e_k(tau) = c +- 1 + (e_k - c -+ 1) e^-tau
@@ -689,6 +760,27 @@ mod tests {
                 assert!(t.tube.step_lower[j] <= lo + 1e-12 && t.tube.step_upper[j] >= hi - 1e-12, "step {j}");
             }
         }
+        // slack hints carried from tube to tube: fewer checks, the same proofs (the exact tube
+        // inside), widths within rounding of the slack found
+        let mut hints = SlackHints::new();
+        let mut checks = vec![];
+        for _ in 0..3 {
+            let h = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(Method::Validated), None, Watch::idle(), Some(&mut hints)).unwrap();
+            checks.push(hints.checks);
+            for j in 0..=steps {
+                let (lo, hi) = exact(j, 0.0);
+                assert!(h.tube.lower[j] <= lo + 1e-12 && h.tube.upper[j] >= hi - 1e-12, "hinted sample {j}");
+                assert!((h.tube.lower[j] - t.tube.lower[j]).abs() < 1e-6 && (h.tube.upper[j] - t.tube.upper[j]).abs() < 1e-6);
+            }
+            for j in 0..steps {
+                for q in 0..=10 {
+                    let (lo, hi) = exact(j, 0.001 * q as f64);
+                    assert!(h.tube.step_lower[j] <= lo + 1e-12 && h.tube.step_upper[j] >= hi - 1e-12, "hinted step {j}");
+                }
+            }
+        }
+        assert_eq!(hints.len(), 2 * steps);
+        assert!(checks[0] >= 2 * steps && checks[1] <= checks[0] && checks[2] <= checks[1], "{checks:?}");
         // eq. 7.30 with a table, box and face modes, and intersected with the natural field
         let tape730 = Tape::new(vec![X(0), U(0), W(0), Add(0, 1), Add(3, 2)], vec![4], 1, 1, 1, 0).unwrap();
         let ax: Vec<f64> = (0..=4000).map(|i| -20.0 + 0.01 * i as f64).collect();
@@ -700,7 +792,7 @@ mod tests {
             let emb = MixedEmbedding::new(&tape730, &b730, &[], mode, Some(&k), None).unwrap();
             let nat = Embedding::new(&tape730, &b730, &[], mode).unwrap();
             for natural in [None, Some(&nat)] {
-                let tube = |method| reach_mixed(&emb, natural, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(method), None, Watch::idle()).unwrap();
+                let tube = |method| reach_mixed(&emb, natural, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(method), None, Watch::idle(), None).unwrap();
                 let (rk, va) = (tube(Method::Rk4), tube(Method::Validated));
                 let width = |t: &MixedTube| t.tube.upper[steps] - t.tube.lower[steps];
                 let ratio = width(&va) / width(&rk);
@@ -730,13 +822,13 @@ mod tests {
             let spec = |steps, t0| ReachSpec { dt: 0.01, steps, substeps: 1, method, t0, inflate: method == Method::Rk4, record: Record::All };
             let embs: Vec<MixedEmbedding> = bounds.iter().map(|b| MixedEmbedding::new(&tape, b, &[], DisturbanceMode::Face, Some(&k), None).unwrap()).collect();
             let inputs = Inputs { lo: &ur, hi: &ur, rows: steps, m: 1 };
-            let all = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), None, Watch::idle()).unwrap();
+            let all = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), None, Watch::idle(), None).unwrap();
             let (mut lo, mut hi) = (vec![4.75], vec![5.25]);
             let (mut rows_lo, mut rows_hi, mut step_lo) = (vec![4.75], vec![5.25], vec![]);
             for (i, emb) in embs.iter().enumerate() {
                 let (a, b) = (10 * i, (10 * i + 10).min(steps));
                 let part_inputs = Inputs { lo: &ur[a..b], hi: &ur[a..b], rows: b - a, m: 1 };
-                let t = reach_mixed(emb, None, &lo, &hi, Reference::Given(&xr[a..=b]), &part_inputs, &spec(b - a, a as f64 * 0.01), None, Watch::idle()).unwrap();
+                let t = reach_mixed(emb, None, &lo, &hi, Reference::Given(&xr[a..=b]), &part_inputs, &spec(b - a, a as f64 * 0.01), None, Watch::idle(), None).unwrap();
                 rows_lo.extend_from_slice(&t.tube.lower[1..]);
                 rows_hi.extend_from_slice(&t.tube.upper[1..]);
                 step_lo.extend_from_slice(&t.tube.step_lower);
@@ -749,8 +841,8 @@ mod tests {
             assert!(w(25) - w(20) > w(10) - w(5), "{method:?}");
             // one bounds for every piece: the one-call tube
             let same: Vec<MixedEmbedding> = (0..3).map(|_| MixedEmbedding::new(&tape, &bounds[0], &[], DisturbanceMode::Face, Some(&k), None).unwrap()).collect();
-            let one = reach_mixed(&same[0], None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(steps, 0.0), None, Watch::idle()).unwrap();
-            let pieces = reach_mixed_pieces(&same, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), None, Watch::idle()).unwrap();
+            let one = reach_mixed(&same[0], None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(steps, 0.0), None, Watch::idle(), None).unwrap();
+            let pieces = reach_mixed_pieces(&same, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), None, Watch::idle(), None).unwrap();
             if method == Method::Rk4 {
                 assert_eq!((&pieces.tube.lower, &pieces.tube.upper), (&one.tube.lower, &one.tube.upper));
             } else {
@@ -760,7 +852,7 @@ mod tests {
                 assert!(close(&pieces.tube.lower, &one.tube.lower) && close(&pieces.tube.upper, &one.tube.upper));
             }
             // stopped in the second piece at the first sample 0.3 from the reference
-            let cut = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), Some(0.3), Watch::idle()).unwrap();
+            let cut = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), Some(0.3), Watch::idle(), None).unwrap();
             let rows = cut.tube.lower.len();
             let dev = |j: usize| (xr[j] - cut.tube.lower[j]).max(cut.tube.upper[j] - xr[j]);
             assert!(rows > 11 && rows < steps + 1 && dev(rows - 1) >= 0.3 && (0..rows - 1).all(|j| dev(j) < 0.3), "{method:?} {rows}");
@@ -769,17 +861,17 @@ mod tests {
             // reaching eps exactly at a piece's last sample ends the tube there too
             let dev_all = |j: usize| (xr[j] - all.tube.lower[j]).max(all.tube.upper[j] - xr[j]);
             assert!((0..10).all(|j| dev_all(j) < dev_all(10)));
-            let at = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), Some(dev_all(10)), Watch::idle()).unwrap();
+            let at = reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec(steps, 0.0), Some(dev_all(10)), Watch::idle(), None).unwrap();
             assert_eq!(at.tube.lower.len(), 11, "{method:?}");
         }
         // the wrong number of pieces; an error in the third piece names the tube's step
         let embs: Vec<MixedEmbedding> = bounds.iter().map(|b| MixedEmbedding::new(&tape, b, &[], DisturbanceMode::Face, Some(&k), None).unwrap()).collect();
         let spec = ReachSpec { dt: 0.01, steps, substeps: 0, method: Method::Rk4, t0: 0.0, inflate: false, record: Record::All };
         let inputs = Inputs { lo: &ur, hi: &ur, rows: steps, m: 1 };
-        assert!(matches!(reach_mixed_pieces(&embs[..2], 10, &[4.75], &[5.25], &xr, &inputs, &spec, None, Watch::idle()), Err(ReachError::Args(_))));
+        assert!(matches!(reach_mixed_pieces(&embs[..2], 10, &[4.75], &[5.25], &xr, &inputs, &spec, None, Watch::idle(), None), Err(ReachError::Args(_))));
         let unbounded = Bounds::constant(&[Interval::ENTIRE]);
         let embs = [&bounds[0], &bounds[1], &unbounded].map(|b| MixedEmbedding::new(&tape, b, &[], DisturbanceMode::Face, Some(&k), None).unwrap());
-        match reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec, None, Watch::idle()) {
+        match reach_mixed_pieces(&embs, 10, &[4.75], &[5.25], &xr, &inputs, &spec, None, Watch::idle(), None) {
             Err(e) => assert!(e.to_string().contains("at step 21"), "{e}"),
             Ok(_) => panic!("an unbounded disturbance in the third piece"),
         }

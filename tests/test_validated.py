@@ -49,6 +49,32 @@ def test_quadrotor_state_dependent_wind_grid(mode, quadrotor):
     check(tube, S.true_quadrotor_wind(), S.QBOX, S.QU, S.signals([-noise] * 2, [noise] * 2, 100 * S.FINE), 0.01)
 
 
+def test_slack_hints_over_a_sequence_of_natural_tubes(quadrotor):
+    """Natural validated tubes with ``hints`` carried over five nearby boxes at 0.05 s steps with
+    substeps (the ASIF's held-period setting, here the quadrotor in its interval wind): each holds
+    10^4 true trajectories, the later ones make fewer checks than their cold twins (here 30
+    against 31: the carried slack already suits the next micro-step, hints save the cold start's
+    failing first check) and their widths stay within 10 % of the cold ones' (here 1e-7)."""
+    lo, hi = np.array([-0.5, -0.5]), np.array([0.5, 0.5])
+    w = rb.ConstantBounds(lo, hi)
+    hints = rb.SlackHints()
+    cold_checks, warm_checks = 0, 0
+    for i in range(5):
+        box = rb.Box(S.QBOX.lower + 0.002 * i, S.QBOX.upper + 0.002 * i)
+        fresh = rb.SlackHints()
+        kw = dict(u=S.QU[:6], w=w, dt=0.05, steps=6, substeps=4, method=V)
+        cold = quadrotor.reach(box, hints=fresh, **kw)
+        warm = quadrotor.reach(box, hints=hints, **kw)
+        assert len(hints) == 6 * 5  # (one per micro-step)
+        if i:
+            cold_checks += fresh.checks
+            warm_checks += hints.checks
+        r = widths(warm) / widths(cold)
+        assert (np.abs(r - 1) < 0.1).all(), r
+        check(warm, quadrotor, box, S.QU[:6], S.signals(lo, hi, 6 * S.FINE), 0.05, seed=i)
+    assert warm_checks < cold_checks, (warm_checks, cold_checks)
+
+
 def test_bicycle_interval_disturbance_table_and_inputs(bike):
     lo, hi = np.array([-3.0]), np.array([3.0])
     tube = bike.reach(S.BBOX, u=S.BU, w=rb.ConstantBounds(lo, hi), dt=0.01, steps=160, method=V)
@@ -377,9 +403,7 @@ def test_slack_hints_over_a_sequence_of_closed_loop_tubes():
     assert warm_checks <= 0.6 * cold_checks, (warm_checks, cold_checks)  # (measured 34 against 76)
     hints.clear()
     assert len(hints) == 0
-    # hints belong to validated mixed-Jacobian tubes
-    with pytest.raises(ValueError, match="hints apply"):
-        model.reach(box, u=ur, w=table, dt=dt, steps=steps, method=V, hints=hints)
+    # hints belong to validated tubes
     with pytest.raises(ValueError, match="hints apply"):
         model.reach(box, hints=hints, **{**kw, "method": "rk4"})
     with pytest.raises(TypeError, match="hints must be"):

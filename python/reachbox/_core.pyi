@@ -63,7 +63,8 @@ class Tape:
               dt: float, steps: int, substeps: int, method: str, disturbance: str,
               t0: float, inflate: bool,
               out: tuple[F64, F64, F64, F64] | None = None, single: bool = False, record: int = 1,
-              progress: Callable[[int, int], object] | None = None) -> tuple[F64, F64, F64, F64]: ...
+              progress: Callable[[int, int], object] | None = None, hints: SlackHints | None = None
+              ) -> tuple[F64, F64, F64, F64, tuple[F64, F64] | None]: ...
     def simulate(self, x0: F64, u: F64, w: F64, params: F64, dt: float, steps: int, substeps: int,
                  t0: float, record: int = 1, progress: Callable[[int, int], object] | None = None) -> F64: ...
     def simulate_means(self, x0: F64, means: PosteriorMeans, params: F64, dt: float, steps: int, substeps: int,

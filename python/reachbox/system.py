@@ -770,12 +770,14 @@ class System:
         The tube is sound for any reference; one near the middle of the set keeps it tight.
 
         ``hints``: a :class:`reachbox.SlackHints` carried from call to call by a loop that
-        computes similar validated tubes one after another (``method="validated"`` with
-        ``embedding="mixed-jacobian"`` or ``"both"``; e.g. a safety filter's certificates): each
-        step's proof starts from the slack and step halving the same step needed in the last call
-        that used these hints, and leaves its own (on the ASIF's backup tubes about a third fewer
-        checks). What is proven does not change; the slack found can, so the boxes can differ in
-        their last digits from a call without hints (or with other hints).
+        computes similar validated tubes one after another (``method="validated"``, any
+        embedding; e.g. a safety filter's certificates): each (micro-)step's proof starts from the
+        slack and step halving the same step needed in the last call that used these hints, and
+        leaves its own (``hints.checks``: the step checks the call made; on the ASIF's backup tubes
+        about half of a cold tube's). What is proven does not change; the slack found does, so the
+        boxes differ from a call without hints (or with other hints) by some of the slack: a few
+        % of their widths at large steps of a stiff loop, either way (on the ASIF's tubes the
+        hinted ones are the tighter).
 
         ``sensitivity=True`` (natural embedding, point inputs) also returns the derivatives of every
         box end: ``tube.dlower_du`` / ``dupper_du`` (steps + 1, n, steps, m) w.r.t. each held input
@@ -815,14 +817,17 @@ class System:
                 raise ValueError("sensitivity=True is available for embedding='natural' only")
             return self._reach_sensitivity(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                            hold, wrt)
-        if hints is not None and (embedding == "natural" or method != "validated"):
-            raise ValueError("hints apply to method='validated' with embedding='mixed-jacobian' or 'both'")
+        if hints is not None:
+            if method != "validated":
+                raise ValueError("hints apply to method='validated'")
+            if not isinstance(hints, _core.SlackHints):
+                raise TypeError(f"hints must be a reachbox.SlackHints, got {type(hints).__name__}")
         if embedding != "natural" or reference is not None or feedback is not None or order is not None:
             return self._reach_mixed(box, u, w, dt, steps, method, disturbance, substeps, t0, inflate, params,
                                      embedding, reference, feedback, order, hints=hints)
         lo, hi = self._box_ends(box)
         return self._reach(lo[None], hi[None], u, w, dt, steps, method, disturbance, substeps, t0,
-                           inflate, params, False, None, record, progress)
+                           inflate, params, False, None, record, progress, hints)
 
     def _box(self, box: Any) -> Box:
         """The box of a single tube: an rb.Box or a (lower, upper) pair with n entries."""
@@ -1005,7 +1010,8 @@ class System:
 
     def _reach(self, lo: F64, hi: F64, u: Any, w: Any, dt: float, steps: int, method: Method, disturbance: DisturbanceMode,
                substeps: int, t0: float, inflate: bool, params: Mapping[str, float] | None, batch: bool,
-               out: Any = None, record: Any = "all", progress: Progress = None) -> Any:
+               out: Any = None, record: Any = "all", progress: Progress = None,
+               hints: _core.SlackHints | None = None) -> Any:
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         code = 1 if record is _ALL else record_code(record)
         # (a single box is checked in Rust: finite and ordered)
@@ -1029,7 +1035,7 @@ class System:
             L, U, IL, IU, steps_hull = self._tape.reach(np.ascontiguousarray(lo), np.ascontiguousarray(hi),
                                             np.ascontiguousarray(ul), np.ascontiguousarray(uh), bounds, pv, dt,
                                             steps, substeps, method, disturbance, t0, bool(inflate), arrays,
-                                            not batch, code, report)
+                                            not batch, code, report, hints)
         except BaseException as e:
             if out is not None:
                 note_partial_out(e, what)

@@ -121,9 +121,9 @@ class ImplicitASIF:
     tubes and checks S on the hulls of consecutive boxes, as :class:`~reachbox.mpc.TubeMPC` does
     by default: several times faster, not a proof between samples. ``keep``: how many
     certificates (``history``) and log entries (``log``) to keep, the newest (default None: all;
-    a long-running loop should bound them). ``slack_hints`` (validated): each backup tube's steps
-    start their proofs from the slack the same steps of the last backup tube needed
-    (:class:`reachbox.SlackHints`): about half the checks and no looser on the ch. 7.5.3 landings;
+    a long-running loop should bound them). ``slack_hints`` (validated): each held period's and
+    backup tube's steps start their proofs from the slack the same steps of the last such tube
+    needed (:class:`reachbox.SlackHints`): about half the checks and no looser on the ch. 7.5.3 landings;
     the certificates then depend on the filter's history as well as on its inputs (each is proven
     all the same)."""
 
@@ -188,6 +188,7 @@ class ImplicitASIF:
         # the backup tubes' slack hints: each certificate's backup tube starts its steps' proofs
         # where the last one's ended (validated; a third fewer checks, the same proofs)
         self._hints = SlackHints() if self.slack_hints else None
+        self._first_hints = SlackHints() if self.slack_hints else None  # (the held periods')
         self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
         self._calls = 0  # certify() calls (the log's "candidates" per filter step)
         self._tv = self.means.time_varying
@@ -218,7 +219,7 @@ class ImplicitASIF:
         try:
             if self.method == "validated":
                 first = model.reach((x, x), u=u, w=w, dt=self.period, steps=1, substeps=self.substeps,
-                                    method="validated", disturbance=self.disturbance, t0=t)
+                                    method="validated", disturbance=self.disturbance, t0=t, hints=self._first_hints)
             else:  # the period in `substeps` RK4 steps (their hulls checked)
                 first = model.reach((x, x), u=u, w=w, dt=self.period / self.substeps, steps=self.substeps,
                                     method="rk4", disturbance=self.disturbance, t0=t)

@@ -354,7 +354,7 @@ impl PyTape {
     /// tubes are written into its four arrays (B, rows, n), which are returned. The GIL is
     /// released; problems run in parallel. `record` (see `record_of`) picks the rows kept;
     /// `progress(done, total)` is called with the problem-steps done (see `watch`).
-    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, out=None, single=false, record=1, progress=None))]
+    #[pyo3(signature = (x0_lo, x0_hi, u_lo, u_hi, bounds, params, dt, steps, substeps, method, disturbance, t0, inflate, out=None, single=false, record=1, progress=None, hints=None))]
     #[allow(clippy::too_many_arguments)]
     fn reach<'py>(
         &self,
@@ -376,6 +376,7 @@ impl PyTape {
         single: bool,
         record: usize,
         progress: Option<Bound<'py, PyAny>>,
+        hints: Option<Bound<'py, PySlackHints>>,
     ) -> PyResult<(ArrD<'py>, ArrD<'py>, ArrD<'py>, ArrD<'py>, Option<(ArrD<'py>, ArrD<'py>)>)> {
         let tape = self.tape.clone();
         let n = tape.n();
@@ -415,6 +416,10 @@ impl PyTape {
         if single && b != 1 {
             return Err(PyValueError::new_err(format!("single needs one problem, got {b}")));
         }
+        if hints.is_some() && (!single || method != Method::Validated) {
+            return Err(PyValueError::new_err("hints apply to single tubes of method 'validated'"));
+        }
+        let hints = hints.as_ref().map(|h| h.get());
         let arrays: [ArrD<'py>; 4] = match out {
             None => {
                 // the shapes the Python layer hands out (no reshapes, views or copies there)
@@ -504,7 +509,11 @@ impl PyTape {
                     step_upper,
                 })
                 .collect();
-            let res = if b == 1 {
+            let res = if let Some(h) = hints {
+                let mut guard = h.hints.lock().map_err(|_| "the slack hints were poisoned by a panic".to_string())?;
+                let out = outs.into_iter().next().expect("one output");
+                vec![integrate::validated::reach_hinted(&embs[0], &items[0].problem, &spec, out, w, &mut guard)]
+            } else if b == 1 {
                 integrate::reach_lanes(&embs[0], &[items[0].problem], &spec, outs, w)
             } else {
                 integrate::reach_batch_into(&embs, &items, &spec, outs, w)

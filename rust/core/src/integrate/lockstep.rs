@@ -79,7 +79,7 @@ pub(super) fn lanes(emb: &Embedding, problems: &[Problem], spec: &ReachSpec, mut
     if !live.is_empty() && spec.method == Method::Validated {
         // one problem at a time (the batch's chunks run in parallel)
         for ((i, p), o) in live.into_iter().zip(lane_problems).zip(lane_outs.iter_mut()) {
-            results[i] = Some(super::validated::reach_validated(emb, p, spec, o, watch));
+            results[i] = Some(super::validated::reach_validated(emb, p, spec, o, watch, None));
         }
     } else if !live.is_empty() {
         for (i, r) in live.into_iter().zip(lockstep(emb, &lane_problems, spec, &mut lane_outs, stream, watch)) {

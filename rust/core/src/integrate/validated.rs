@@ -628,7 +628,7 @@ pub(super) fn prove_step<C: StepCheck>(
 /// The validated tube of one problem into `out` (module docs), stopped and counted through
 /// `watch`. Its step enclosures go to `out.step_lower` / `out.step_upper`, one row per step whose
 /// inner boxes the record keeps.
-pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, out: &mut TubeOut, watch: &Watch) -> Result<(), ReachError> {
+pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, out: &mut TubeOut, watch: &Watch, hints: Option<&mut SlackHints>) -> Result<(), ReachError> {
     let tape = emb.tape();
     let (n, m) = (tape.n(), tape.m());
     let (steps, rec) = (spec.steps, spec.record);
@@ -645,6 +645,10 @@ pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, ou
     }
     let mut val = Validator::new(NaturalCheck::new(emb));
     let mut blocks = Blocks::new(watch, steps, 1);
+    let mut hints = hints.map(|hints| {
+        hints.checks = 0;
+        HintSlots { hints, offset: 0 }
+    });
     loop {
         let block = match blocks.next_block() {
             Ok(Some(block)) => block,
@@ -655,7 +659,7 @@ pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, ou
             p.inputs.row(k, &mut row);
             let inner_row = rec.inner_row(k, steps);
             let (il, iu) = (&mut *out.inner_lower, &mut *out.inner_upper);
-            let proven = prove_step(&mut val, spec, k, &row, &mut s, &mut next, &mut piece, &mut hull, None, |jm, b| {
+            let proven = prove_step(&mut val, spec, k, &row, &mut s, &mut next, &mut piece, &mut hull, hints.as_mut(), |jm, b| {
                 if let Some(r) = inner_row {
                     let at = r * spec.substeps + jm;
                     write(il, at, &b[..n]);
@@ -676,6 +680,20 @@ pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, ou
             }
         }
     }
+}
+
+/// One validated tube of the natural embedding written to `out` (sized for `spec`) with slack
+/// `hints` carried from the tubes before (see [`SlackHints`]); [`reach_lanes`] without them.
+pub fn reach_hinted(emb: &Embedding, p: &Problem, spec: &ReachSpec, mut out: TubeOut, watch: &Watch, hints: &mut SlackHints) -> Result<(), ReachError> {
+    let n = emb.tape().n();
+    let (rows, inner) = spec.sizes(n);
+    let st = spec.step_size(n);
+    assert!(out.lower.len() == rows && out.inner_lower.len() == inner && out.step_lower.len() == st, "tube output not sized for n = {n} and the spec");
+    if spec.method != Method::Validated {
+        return Err(ReachError::Args("slack hints belong to method 'validated'".into()));
+    }
+    check_spec(spec).and_then(|_| check_problem(emb.tape(), p, spec))?;
+    reach_validated(emb, p, spec, &mut out, watch, Some(hints))
 }
 
 #[cfg(test)]

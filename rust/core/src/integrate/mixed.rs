@@ -167,6 +167,11 @@ struct MixedCheck<'e, 'a> {
     ub: Vec<Band>,
     wb: Vec<Band>,
     v: Vec<Band>,
+    /// What `v` (the tape at the centre `c(t)` over the step) was evaluated for: the step's
+    /// times and length and the inputs (the line is the current one: [`Self::line`] clears it).
+    /// The checks of one step differ only in the slack, which `c(t)` does not see.
+    v_for: Option<(u64, u64, u64)>,
+    v_u: Vec<Interval>,
 }
 
 impl<'e, 'a> MixedCheck<'e, 'a> {
@@ -203,6 +208,8 @@ impl<'e, 'a> MixedCheck<'e, 'a> {
             ub: vec![e; m],
             wb: vec![e; p],
             v: vec![e; tape.len()],
+            v_for: None,
+            v_u: Vec::new(),
         }
     }
 
@@ -215,6 +222,7 @@ impl<'e, 'a> MixedCheck<'e, 'a> {
             self.bi[j] = pt(to[j]).sub(pt(from[j])).div(pt(dt));
         }
         self.tk = tk;
+        self.v_for = None;
     }
 }
 
@@ -278,12 +286,19 @@ impl StepCheck for MixedCheck<'_, '_> {
             defect.fill(f64::NAN);
             return;
         }
-        // f(c(t)) over the step
-        for j in 0..n {
-            self.xb[j] = Band::point(self.xr[j]);
+        // f(c(t)) over the step (once per step: the same for every slack tried)
+        let key = (t.lo.to_bits(), t.hi.to_bits(), h.to_bits());
+        let same_u = self.v_u.len() == m && self.v_u.iter().zip(u).all(|(a, b)| a.lo.to_bits() == b.lo.to_bits() && a.hi.to_bits() == b.hi.to_bits());
+        if self.v_for != Some(key) || !same_u {
+            for j in 0..n {
+                self.xb[j] = Band::point(self.xr[j]);
+            }
+            let time = Band::point(Fn1 { v: t.add(half), r: times, d: half });
+            tape.eval(&self.xb, &self.ub, &self.wb, time, params, &mut self.v);
+            self.v_for = Some(key);
+            self.v_u.clear();
+            self.v_u.extend_from_slice(u);
         }
-        let time = Band::point(Fn1 { v: t.add(half), r: times, d: half });
-        tape.eval(&self.xb, &self.ub, &self.wb, time, params, &mut self.v);
         for i in 0..n {
             let row = &self.m[i * vars..(i + 1) * vars];
             // A = Mx + Mu K, and the face-independent constant Mu (u - u_r) + Mw (W - w_r)

@@ -82,6 +82,11 @@ pub struct MixedWorkspace {
     ur: Vec<f64>,
     xr_box: Vec<Interval>,
     ur_box: Vec<Interval>,
+    /// Keep the mixed Jacobian of the last call and evaluate only `f(c)` (in floats) at the new
+    /// centre: a validated step's candidate stages (any floats do there; the check proves).
+    pub frozen: bool,
+    cf: Vec<f64>,
+    pv: Vec<f64>,
 }
 
 /// Work arrays of [`MixedEmbedding::reference_velocity`].
@@ -199,6 +204,9 @@ impl<'a> MixedEmbedding<'a> {
             ur: vec![0.0; m],
             xr_box: vec![z; n],
             ur_box: vec![z; m],
+            frozen: false,
+            cf: vec![0.0; n],
+            pv: vec![0.0; self.tape.len()],
         }
     }
 
@@ -302,7 +310,14 @@ impl<'a> MixedEmbedding<'a> {
         }
         // the centre lies in the box and the order was checked: only a NaN (a stage of a diverging
         // tube) can fail here, and then the field is NaN, which the integrator reports
-        if jacobian::mixed(self.tape, &ws.z, &ws.c, self.order, t, self.params, &mut ws.jac, &mut ws.m, Some(&mut ws.fc)).is_err() {
+        if ws.frozen {
+            let (cx, rest) = ws.c.split_at(n);
+            let (cu, cw) = rest.split_at(m);
+            self.tape.eval_point_outputs(cx, cu, cw, t, self.params, &mut ws.pv, &mut ws.cf);
+            for (f, &v) in ws.fc.iter_mut().zip(&ws.cf) {
+                *f = Interval::point(v);
+            }
+        } else if jacobian::mixed(self.tape, &ws.z, &ws.c, self.order, t, self.params, &mut ws.jac, &mut ws.m, Some(&mut ws.fc)).is_err() {
             dlo.fill(f64::NAN);
             dhi.fill(f64::NAN);
             return;

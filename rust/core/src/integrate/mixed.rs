@@ -172,6 +172,7 @@ struct MixedCheck<'e, 'a> {
     /// The checks of one step differ only in the slack, which `c(t)` does not see.
     v_for: Option<(u64, u64, u64)>,
     v_u: Vec<Interval>,
+    fresh_jacobian: bool,
 }
 
 impl<'e, 'a> MixedCheck<'e, 'a> {
@@ -210,6 +211,7 @@ impl<'e, 'a> MixedCheck<'e, 'a> {
             v: vec![e; tape.len()],
             v_for: None,
             v_u: Vec::new(),
+            fresh_jacobian: true,
         }
     }
 
@@ -231,8 +233,15 @@ impl StepCheck for MixedCheck<'_, '_> {
         self.emb.tape().n()
     }
 
+    fn begin_candidate(&mut self) {
+        self.fresh_jacobian = true;
+    }
+
     fn field(&mut self, s: &[f64], t: f64, u: &[Interval], ds: &mut [f64]) {
         let n = self.n();
+        // the candidate's stages after its first share that stage's mixed Jacobian
+        self.field.ws.frozen = !self.fresh_jacobian;
+        self.fresh_jacobian = false;
         self.s3[..2 * n].copy_from_slice(s);
         for j in 0..n {
             self.s3[2 * n + j] = self.a[j] + (t - self.tk.lo) * self.b[j];

@@ -135,6 +135,8 @@ pub(super) trait StepCheck {
     /// into `defect` (lower ends, then upper; NaN where nothing is known) for the box whose ends
     /// are the curves `pos` with time derivatives `der` (module docs, step 3).
     fn defects(&mut self, pos: &[Fn1], der: &[Fn1], t: Interval, h: f64, u: &[Interval], defect: &mut [f64]);
+    /// A new candidate's field evaluations begin (see `MixedCheck`).
+    fn begin_candidate(&mut self) {}
 }
 
 /// Per state: the ops its faces change (None: none) and the disturbances bounded on its faces.
@@ -314,6 +316,7 @@ impl<C: StepCheck> Validator<C> {
     /// stiff component at a large step passes only with a slack that swamps the box).
     fn try_step(&mut self, s: &[f64], t: Interval, h: f64, u: &[Interval], next: &mut [f64], hull: &mut [f64], may_halve: bool) -> bool {
         let n = self.check.n();
+        self.check.begin_candidate();
         {
             let check = &mut self.check;
             let mut field = |x: &[f64], t: f64, u: &[Interval], ds: &mut [f64]| check.field(x, t, u, ds);

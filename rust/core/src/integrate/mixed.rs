@@ -134,7 +134,9 @@ fn nominal(emb: &MixedEmbedding, x0: &[f64], inputs: &Inputs, spec: &ReachSpec) 
 /// step reaches (`jacobian::mixed_box`: the reference's range), so eq. 7.26 holds at every time of
 /// the step with the centre `c(t) = (x_r(t), u_r, w_r)`; `f(c(t))`, `F(t) - x_r(t)` are bands.
 /// With `natural`, the natural embedding's check under the inputs `u + K (X - x_r)` over the step
-/// is taken where it is the larger (both bound the same field from the same side).
+/// is taken where it is the larger (both bound the same field from the same side). The candidate's
+/// RK4 stages after its first reuse that stage's mixed Jacobian (only floats are needed there).
+/// The tape at the reference, `f(c(t))`, is evaluated once per step (it does not see the slack).
 struct MixedCheck<'e, 'a> {
     emb: &'e MixedEmbedding<'a>,
     /// The candidate's field (and its state `[lo, hi, x_r]`).

@@ -35,6 +35,10 @@
 //!    last piece needed, one halving less when its slack was far below the refusal share
 //!    ([`COARSEN`]). Nothing unproven is returned.
 //!
+//! With [`SlackHints`] a tube's steps start from the slack and depth the same steps ended with in
+//! the tube before (a control loop's similar tubes), instead of the first from nothing and each
+//! later one from its predecessor; the checks are the same.
+//!
 //! The step is generic over its check ([`StepCheck`]): the natural embedding's ([`NaturalCheck`])
 //! and the Jacobian-based embedding's (`super::mixed::MixedCheck`, the closed loop `u = u_r + K (x
 //! - x_r(t))` with the reference linear on each step) differ only in step 3.

@@ -49,12 +49,14 @@ def test_quadrotor_state_dependent_wind_grid(mode, quadrotor):
     check(tube, S.true_quadrotor_wind(), S.QBOX, S.QU, S.signals([-noise] * 2, [noise] * 2, 100 * S.FINE), 0.01)
 
 
-def test_slack_hints_over_a_sequence_of_natural_tubes(quadrotor):
+def test_slack_hints_over_a_sequence_of_natural_tubes(quadrotor, bike):
     """Natural validated tubes with ``hints`` carried over five nearby boxes at 0.05 s steps with
     substeps (the ASIF's held-period setting, here the quadrotor in its interval wind): each holds
     10^4 true trajectories, the later ones make fewer checks than their cold twins (here 30
     against 31: the carried slack already suits the next micro-step, hints save the cold start's
-    failing first check) and their widths stay within 10 % of the cold ones' (here 1e-7)."""
+    failing first check) and their widths stay within 10 % of the cold ones' (here 1e-7). Copies
+    and pickles of hints start empty; hints of another problem (another n) are ignored: the
+    bicycle's tube with the quadrotor's hints is the cold tube bit for bit, and sound."""
     lo, hi = np.array([-0.5, -0.5]), np.array([0.5, 0.5])
     w = rb.ConstantBounds(lo, hi)
     hints = rb.SlackHints()
@@ -73,6 +75,17 @@ def test_slack_hints_over_a_sequence_of_natural_tubes(quadrotor):
         assert (np.abs(r - 1) < 0.1).all(), r
         check(warm, quadrotor, box, S.QU[:6], S.signals(lo, hi, 6 * S.FINE), 0.05, seed=i)
     assert warm_checks < cold_checks, (warm_checks, cold_checks)
+    # copies start empty (a cache of the work); hints of another problem (another n) are ignored
+    import copy
+    import pickle
+    assert len(copy.deepcopy(hints)) == 0 and len(pickle.loads(pickle.dumps(hints))) == 0 and len(hints) == 30
+    bw = rb.ConstantBounds([-3.0], [3.0])
+    kw = dict(u=S.BU[:6], w=bw, dt=0.05, steps=6, substeps=4, method=V)
+    cold = bike.reach(S.BBOX, **kw)
+    mixed_up = bike.reach(S.BBOX, hints=hints, **kw)  # (the quadrotor's hints: n = 6, not 4)
+    np.testing.assert_array_equal(mixed_up.lower, cold.lower)
+    np.testing.assert_array_equal(mixed_up.upper, cold.upper)
+    check(mixed_up, bike, S.BBOX, S.BU[:6], S.signals(bw.lower, bw.upper, 6 * S.FINE), 0.05, count=2000)
 
 
 def test_bicycle_interval_disturbance_table_and_inputs(bike):

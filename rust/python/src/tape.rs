@@ -59,6 +59,11 @@ impl PySlackHints {
     fn __repr__(&self) -> String {
         format!("SlackHints({} steps)", self.__len__())
     }
+
+    /// Copies and pickles start empty: the hints are a cache of the work, not a result.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, pyo3::types::PyType>, ())> {
+        Ok((slf.get_type(), ()))
+    }
 }
 
 #[pyclass(name = "Tape", module = "reachbox._core", frozen)]

@@ -898,8 +898,11 @@ class System:
             raise ValueError(f"unknown embedding {embedding!r}: expected one of {', '.join(map(repr, EMBEDDINGS))}")
         if embedding == "natural":
             raise ValueError("reference, feedback and order belong to embedding='mixed-jacobian' or 'both'")
-        if hints is not None and not isinstance(hints, _core.SlackHints):
-            raise TypeError(f"hints must be a reachbox.SlackHints, got {type(hints).__name__}")
+        if hints is not None:
+            if not isinstance(hints, _core.SlackHints):
+                raise TypeError(f"hints must be a reachbox.SlackHints, got {type(hints).__name__}")
+            if method != "validated":
+                raise ValueError("hints apply to method='validated'")
         lo, hi = self._box_ends(box)
         dt, steps, substeps, t0 = _spec(dt, steps, substeps, t0, inflate)
         ul, uh = _input_intervals(u, self.m, steps)

@@ -185,10 +185,11 @@ class ImplicitASIF:
         if self.backup_target is not None and not callable(self.backup_target):
             raise TypeError("backup_target must be a callable x -> target state, or None")
         self.means = GPMeans(self.bounds)
-        # the backup tubes' slack hints: each certificate's backup tube starts its steps' proofs
-        # where the last one's ended (validated; a third fewer checks, the same proofs)
-        self._hints = SlackHints() if self.slack_hints else None
-        self._first_hints = SlackHints() if self.slack_hints else None  # (the held periods')
+        # the backup tubes' and the held periods' slack hints: each tube starts its steps' proofs
+        # where the last one's ended (validated tubes; about half the checks, the same proofs)
+        hinted = self.slack_hints and self.method == "validated"
+        self._hints = SlackHints() if hinted else None
+        self._first_hints = SlackHints() if hinted else None
         self._models: dict = {}  # (current_model: the traced models by capacity, and their data)
         self._calls = 0  # certify() calls (the log's "candidates" per filter step)
         self._tv = self.means.time_varying

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._core import SlackHints
 from ..bounds import as_bounds
 from ..system import DisturbanceMode, Method, System
 from .invariant import TubeView
@@ -74,7 +75,7 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
                   params: dict | None = None, disturbance: DisturbanceMode = "face", method: Method = "rk4",
                   inflate: bool = True, stop: float | None = None, hold: float | None = None,
                   rounds: int = 6, rate: ArrayLike | None = None, piece: int | None = None,
-                  hints: Any = None) -> FeedbackTube:
+                  hints: SlackHints | None = None) -> FeedbackTube:
     """The eq. 7.41 tube of ``model`` (typically :func:`with_means`) from the box ``x0`` (default the
     point ``reference.x[0]``) around ``reference`` under ``u = u_r + K (x - x_r)``, the residual
     disturbances bounded by ``residual``; ``stop=eps`` ends it (and its reference) at the first
@@ -112,7 +113,7 @@ def feedback_tube(model: System, reference: Reference, K: ArrayLike, residual: A
         tube = model._reach_mixed(box, u, residual, reference.dt, reference.steps, method, disturbance, 0,
                                   float(reference.times[0]), inflate, params, "mixed-jacobian", reference.x, K, None,
                                   stop=None if stop is None else float(stop), piece=piece,
-                                  hints=hints if method == "validated" else None)
+                                  hints=hints)
         k = tube.lower.shape[0] - 1
         ref = reference if k == reference.steps else Reference(reference.times[: k + 1], reference.x[: k + 1],
                                                                reference.u[:k])

@@ -91,10 +91,11 @@ pub fn micro_steps(dt: f64, micro: usize) -> (f64, f64) {
 /// that computes similar tubes one after another (a safety filter's candidates and certificates:
 /// the same dynamics from nearby boxes), each step starts from what the same step needed the last
 /// time instead of from where the step before it ended (a cold start at the tube's first step,
-/// the slack's own change along the tube at the others): on the ASIF's backup tubes about 35 %
-/// fewer checks. Only the work changes, not what is proven: every step is checked as without (the
-/// slack found can differ, so the boxes can differ in their last digits). A slot of another size
-/// (another problem) is ignored and overwritten.
+/// the slack's own change along the tube at the others): on the ASIF's backup tubes a third to a
+/// half fewer checks. Only the work changes, not what is proven: every step is checked as without
+/// (the slack found differs, so the boxes differ by some of it: a few % of their widths at large
+/// steps of a stiff loop, either way). A slot of another size (another problem) is ignored and
+/// overwritten.
 #[derive(Clone, Debug, Default)]
 pub struct SlackHints {
     slots: Vec<Option<(Vec<f64>, u32)>>,

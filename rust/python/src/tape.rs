@@ -22,9 +22,13 @@ use crate::prepared::PyPrepared;
 use crate::pool;
 use crate::watch;
 
-/// A compiled model tape.
-/// The validated method's slack hints carried between similar tubes (the core's
-/// `integrate::validated::SlackHints`): `reachbox.SlackHints`.
+/// Slack hints for validated tubes: pass one object as `hints=` to a loop's calls of
+/// `System.reach(..., method="validated")` (any embedding) that compute similar tubes one after
+/// another; each step's proof then starts from the slack and step halving the same step needed in
+/// the last call, which saves checks (the proofs are the same; the boxes differ by some of the
+/// slack). `len(h)`: the steps holding a hint, `h.checks`: the step checks of the last call,
+/// `h.clear()`: start cold. Copies and pickles start empty. (The core's
+/// `integrate::validated::SlackHints`.)
 #[pyclass(name = "SlackHints", module = "reachbox._core", frozen)]
 #[derive(Default)]
 pub struct PySlackHints {
@@ -66,6 +70,7 @@ impl PySlackHints {
     }
 }
 
+/// A compiled model tape.
 #[pyclass(name = "Tape", module = "reachbox._core", frozen)]
 pub(crate) struct PyTape {
     tape: Arc<Tape>,

@@ -362,23 +362,29 @@ def test_mixed_jacobian_bicycle(mode, embedding, bike):
     check_loop(tube, f, 4, 2, 1, None, MT.BBOX, u, MT.signals(lo, hi, 100 * S.FINE), 0.01, seed=1)
 
 
-@pytest.mark.parametrize("mode,embedding", PAIRS)
-def test_mixed_jacobian_lqr_closed_loop(mode, embedding):
-    """The LQR closed loop of eq. 6.17 with its wind table (test_mixed_tubes): a tube that grows
-    ~1.7x per 0.1 s, where the bounds over each step's hull cost most (<= 1.12x RK4's width)."""
+def lqr_wind_loop():
+    """The LQR loop of eq. 6.17 (test_mixed_tubes): gain, model, its wind table (-/+ noise and the
+    grid's margin), the true closed-loop field and the noise."""
     K = MT.lqr_gain()
     model = rb.System(MT.body_frame(None), n=5, m=2, p=1)
     z = np.linspace(-10, 10, 401)
     noise = 0.05
     margin = 0.5 * (z[1] - z[0]) + noise
     table = rb.GridBounds([rb.GridTable("x2", z, 0.5 * np.sin(2 * z) - margin, 0.5 * np.sin(2 * z) + margin)])
+    return K, model, table, MT.body_frame(lambda zz: 0.5 * rb.sin(2 * zz)), noise
+
+
+@pytest.mark.parametrize("mode,embedding", PAIRS)
+def test_mixed_jacobian_lqr_closed_loop(mode, embedding):
+    """The LQR closed loop of eq. 6.17 with its wind table (test_mixed_tubes): a tube that grows
+    ~1.7x per 0.1 s, where the bounds over each step's hull cost most (<= 1.12x RK4's width)."""
+    K, model, table, f_true, noise = lqr_wind_loop()
     box = rb.Box.from_center([0.5, 0.0, 1.0, 0.0, 0.1], [0.05, 0.05, 0.05, 0.05, 0.02])
     dt, steps = 0.01, 60
     xr, ur = MT.lqr_reference(model, box.center, K, lambda zz: 0.5 * np.sin(2 * zz), dt, steps)
     tube, ratio = mixed_ratio(model, box, u=ur, w=table, dt=dt, steps=steps, disturbance=mode,
                               embedding=embedding, feedback=K, reference=xr)
     assert (ratio >= 1 - 1e-9).all() and (ratio < 1.12).all(), ratio
-    f_true = MT.body_frame(lambda zz: 0.5 * rb.sin(2 * zz))
     check_loop(tube, f_true, 5, 2, 1, K, box, ur, MT.signals([-noise], [noise], steps * S.FINE), dt, seed=2)
 
 
@@ -387,13 +393,7 @@ def test_slack_hints_over_a_sequence_of_closed_loop_tubes():
     steps (the ASIF's backup setting): each hinted tube holds 10^3 true closed-loop trajectories
     (step enclosures included), and after the first they make about half the checks of their cold
     twins and are no wider."""
-    K = MT.lqr_gain()
-    model = rb.System(MT.body_frame(None), n=5, m=2, p=1)
-    z = np.linspace(-10, 10, 401)
-    noise = 0.05
-    margin = 0.5 * (z[1] - z[0]) + noise
-    table = rb.GridBounds([rb.GridTable("x2", z, 0.5 * np.sin(2 * z) - margin, 0.5 * np.sin(2 * z) + margin)])
-    f_true = MT.body_frame(lambda zz: 0.5 * rb.sin(2 * zz))
+    K, model, table, f_true, noise = lqr_wind_loop()
     dt, steps = 0.05, 8
     hints = rb.SlackHints()
     assert len(hints) == 0 and hints.checks == 0 and "SlackHints" in repr(hints)

@@ -702,6 +702,7 @@ impl PyTape {
             let nat = if natural { Some(self.embedding_for(&tape, bounds, &params, mode)?) } else { None };
             let reference = if rr == 1 { Reference::From(&rv) } else { Reference::Given(&rv) };
             let inputs = Inputs { lo: &ul, hi: &uh, rows, m };
+            let hints = hints.map(integrate::validated::HintSlots::whole);
             reach_mixed(&emb, nat.as_ref(), &xl, &xh, reference, &inputs, &spec, stop, w, hints).map_err(|e| e.to_string())
         })?;
         let mut t = res.map_err(verr)?;

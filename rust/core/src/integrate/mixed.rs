@@ -169,11 +169,10 @@ struct MixedCheck<'e, 'a> {
     ub: Vec<Band>,
     wb: Vec<Band>,
     v: Vec<Band>,
-    /// What `v` (the tape at the centre `c(t)` over the step) was evaluated for: the step's
-    /// times and length and the inputs (the line is the current one: [`Self::line`] clears it).
-    /// The checks of one step differ only in the slack, which `c(t)` does not see.
+    /// What `v` (the tape at the centre `c(t)` over the step) was evaluated for: the piece's
+    /// start and length (the line and the inputs are the step's: [`Self::line`] clears it). The
+    /// checks of one piece differ only in the slack, which `c(t)` does not see.
     v_for: Option<(u64, u64, u64)>,
-    v_u: Vec<Interval>,
     fresh_jacobian: bool,
 }
 
@@ -212,7 +211,6 @@ impl<'e, 'a> MixedCheck<'e, 'a> {
             wb: vec![e; p],
             v: vec![e; tape.len()],
             v_for: None,
-            v_u: Vec::new(),
             fresh_jacobian: true,
         }
     }
@@ -299,16 +297,13 @@ impl StepCheck for MixedCheck<'_, '_> {
         }
         // f(c(t)) over the step (once per step: the same for every slack tried)
         let key = (t.lo.to_bits(), t.hi.to_bits(), h.to_bits());
-        let same_u = self.v_u.len() == m && self.v_u.iter().zip(u).all(|(a, b)| a.lo.to_bits() == b.lo.to_bits() && a.hi.to_bits() == b.hi.to_bits());
-        if self.v_for != Some(key) || !same_u {
+        if self.v_for != Some(key) {
             for j in 0..n {
                 self.xb[j] = Band::point(self.xr[j]);
             }
             let time = Band::point(Fn1 { v: t.add(half), r: times, d: half });
             tape.eval(&self.xb, &self.ub, &self.wb, time, params, &mut self.v);
             self.v_for = Some(key);
-            self.v_u.clear();
-            self.v_u.extend_from_slice(u);
         }
         for i in 0..n {
             let row = &self.m[i * vars..(i + 1) * vars];
@@ -367,30 +362,9 @@ impl StepCheck for MixedCheck<'_, '_> {
 /// those of [`reach`]. With `stop = Some(eps)` the integration ends at the first sample at which
 /// an end of the box is `eps` or more from the reference (kept as the last row; the tube and its
 /// reference are then shorter than `steps`). `hints`: the validated method's [`SlackHints`] (read
-/// and updated; ignored by the other methods).
+/// and updated; ignored by the other methods), as `HintSlots::whole(&mut h)` for a whole tube.
 #[allow(clippy::too_many_arguments)]
 pub fn reach_mixed(
-    emb: &MixedEmbedding,
-    natural: Option<&Embedding>,
-    x0_lo: &[f64],
-    x0_hi: &[f64],
-    reference: Reference,
-    inputs: &Inputs,
-    spec: &ReachSpec,
-    stop: Option<f64>,
-    watch: &Watch,
-    hints: Option<&mut SlackHints>,
-) -> Result<MixedTube, ReachError> {
-    let hints = hints.map(|h| {
-        h.checks = 0;
-        h
-    });
-    reach_mixed_at(emb, natural, x0_lo, x0_hi, reference, inputs, spec, stop, watch, hints.map(|hints| HintSlots { hints, offset: 0 }))
-}
-
-/// [`reach_mixed`] with its hints at an offset (a piece of a longer tube).
-#[allow(clippy::too_many_arguments)]
-fn reach_mixed_at(
     emb: &MixedEmbedding,
     natural: Option<&Embedding>,
     x0_lo: &[f64],
@@ -546,7 +520,7 @@ pub fn reach_mixed_pieces(
         let part_inputs = Inputs { lo: &inputs.lo[rows.clone()], hi: &inputs.hi[rows], rows: if inputs.rows == 1 { 1 } else { steps }, m };
         let tr = &reference[from * n..(from + steps + 1) * n];
         let slots = hints.as_deref_mut().map(|hints| HintSlots { hints, offset: from });
-        let part = reach_mixed_at(emb, None, &end[..n], &end[n..], Reference::Given(tr), &part_inputs, &part_spec, stop, watch, slots)
+        let part = reach_mixed(emb, None, &end[..n], &end[n..], Reference::Given(tr), &part_inputs, &part_spec, stop, watch, slots)
             .map_err(|e| e.after(from))?;
         let done = part.tube.lower.len() / n - 1;
         end[..n].copy_from_slice(&part.tube.lower[done * n..]);
@@ -717,8 +691,8 @@ mod tests {
             let c = [0.6 + 0.01 * i as f64, -0.2];
             let (lo, hi) = ([c[0] - 0.02, c[1] - 0.02], [c[0] + 0.02, c[1] + 0.02]);
             let mut fresh = SlackHints::new();
-            let cold = reach_mixed(&emb, None, &lo, &hi, Reference::From(&c), &inputs, &spec, None, Watch::idle(), Some(&mut fresh)).unwrap();
-            let warm = reach_mixed(&emb, None, &lo, &hi, Reference::From(&c), &inputs, &spec, None, Watch::idle(), Some(&mut hints)).unwrap();
+            let cold = reach_mixed(&emb, None, &lo, &hi, Reference::From(&c), &inputs, &spec, None, Watch::idle(), Some(HintSlots::whole(&mut fresh))).unwrap();
+            let warm = reach_mixed(&emb, None, &lo, &hi, Reference::From(&c), &inputs, &spec, None, Watch::idle(), Some(HintSlots::whole(&mut hints))).unwrap();
             if i > 0 {
                 cold_checks += fresh.checks;
                 warm_checks += hints.checks;
@@ -791,7 +765,7 @@ mod tests {
         let mut hints = SlackHints::new();
         let mut checks = vec![];
         for _ in 0..3 {
-            let h = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(Method::Validated), None, Watch::idle(), Some(&mut hints)).unwrap();
+            let h = reach_mixed(&emb, None, &[4.75], &[5.25], Reference::Given(&xr), &inputs, &spec(Method::Validated), None, Watch::idle(), Some(HintSlots::whole(&mut hints))).unwrap();
             checks.push(hints.checks);
             for j in 0..=steps {
                 let (lo, hi) = exact(j, 0.0);

@@ -130,6 +130,14 @@ pub struct HintSlots<'h> {
     pub offset: usize,
 }
 
+impl<'h> HintSlots<'h> {
+    /// A whole tube's view (offset 0), its check count started afresh.
+    pub fn whole(hints: &'h mut SlackHints) -> HintSlots<'h> {
+        hints.checks = 0;
+        HintSlots { hints, offset: 0 }
+    }
+}
+
 /// What a validated step proves things about: an embedding of `n` states, its field at a box (in
 /// floats, for the candidate) and the defects of given curves over a step.
 pub(super) trait StepCheck {
@@ -653,10 +661,7 @@ pub(super) fn reach_validated(emb: &Embedding, p: &Problem, spec: &ReachSpec, ou
     }
     let mut val = Validator::new(NaturalCheck::new(emb));
     let mut blocks = Blocks::new(watch, steps, 1);
-    let mut hints = hints.map(|hints| {
-        hints.checks = 0;
-        HintSlots { hints, offset: 0 }
-    });
+    let mut hints = hints.map(HintSlots::whole);
     loop {
         let block = match blocks.next_block() {
             Ok(Some(block)) => block,
